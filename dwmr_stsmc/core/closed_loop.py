@@ -1,0 +1,126 @@
+"""The closed loop without ROS: kinematic controller every 15 ms (ZOH) around the Powerbot.
+
+At each control instant ``t_k = k T`` the controller takes the newest odometry sample,
+optionally predicts the pose from the sample's stamp to ``t_k`` (the Powerbot's SIP
+packets come every 100 ms by default), computes the tracking error (10) against the
+reference at ``t_k`` and issues ``eta_c``; the plant then runs its 5 ms loops up to
+``t_{k+1}``. Metrics use the true pose at the control instants.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .controllers import Controller, check_k2_direction, make_controller
+from .geometry import Pose, tracking_error, unicycle_step
+from .metrics import summarize
+from .plant import Odometry, Powerbot, PowerbotParams, Uncertainty, profile
+from .trajectories import make_trajectory
+
+CONTROL_PERIOD = 0.015  # s, paper Section 4.1
+
+# Columns of ClosedLoopResult.data, one row per control instant.
+COLUMNS = ("t", "x", "y", "theta", "v", "w", "x_r", "y_r", "theta_r", "v_r", "w_r",
+           "x_e", "y_e", "theta_e", "v_c", "w_c", "v_raw", "w_raw", "sigma_v", "sigma_w",
+           "int_v", "int_w", "odom_age")
+
+
+@dataclass(frozen=True)
+class ClosedLoopResult:
+    """Time series of a run (``data[:, COLUMNS.index(name)]``) and its metrics."""
+
+    data: np.ndarray
+    metrics: dict
+
+    def column(self, name: str) -> np.ndarray:
+        return self.data[:, COLUMNS.index(name)]
+
+
+def predict_pose(odom: Odometry, t: float) -> Pose:
+    """Propagate an odometry pose from its stamp to ``t`` with its own twist (1)."""
+    pose = Pose(odom.x, odom.y, odom.theta)
+    dt = t - odom.t
+    return unicycle_step(pose, odom.v, odom.w, dt) if dt > 0.0 else pose
+
+
+def run_closed_loop(trajectory, controller: Controller, plant: Powerbot, *,
+                    duration: float, period: float = CONTROL_PERIOD,
+                    predict: bool = True) -> ClosedLoopResult:
+    """Run ``duration`` seconds and return the time series and :func:`summarize` metrics."""
+    if not (period > 0.0 and math.isfinite(period)):
+        raise ValueError(f"control period must be > 0, got {period!r}")
+    check_k2_direction(controller.p["k2"], trajectory.direction, controller.p["k2_sign_rule"])
+    steps = int(round(duration / period))
+    rows = np.empty((steps + 1, len(COLUMNS)))
+    plant.advance(plant.t)
+    odom = None
+    t0 = plant.t
+    last_t = None
+    for k in range(steps + 1):
+        t = t0 + k * period
+        samples = plant.take_odometry()
+        if samples:
+            odom = samples[-1]
+        if odom is None:
+            odom = Odometry(t, *plant.pose, plant.v, plant.w)
+        measured = predict_pose(odom, t) if predict else Pose(odom.x, odom.y, odom.theta)
+        ref = trajectory.sample(t)
+        err = tracking_error(measured, ref.pose)
+        out = controller.step(err, ref, 0.0 if last_t is None else t - last_t)
+        last_t = t
+        plant.command(t, out.v, out.w)
+        true_err = tracking_error(plant.pose, ref.pose)
+        rows[k] = (t, *plant.pose, plant.v, plant.w, ref.x, ref.y, ref.theta, ref.v, ref.w,
+                   *true_err, *out, t - odom.t)
+        plant.advance(t + period)
+    result_t = rows[:, 0]
+    e = np.hypot(rows[:, COLUMNS.index("x_e")], rows[:, COLUMNS.index("y_e")])
+    metrics = summarize(result_t - t0, e, rows[:, COLUMNS.index("theta_e")],
+                        rows[:, COLUMNS.index("v_c")], rows[:, COLUMNS.index("w_c")])
+    metrics["torque_saturated_s"] = plant.saturated_loops * plant.params.loop_period
+    return ClosedLoopResult(rows, metrics)
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """One configuration of the closed loop, by names: what the tools and nodes share."""
+
+    trajectory: str = "C1"
+    controller: str = "stsmc"
+    profile: str = "nominal"
+    duration: float = 60.0
+    period: float = CONTROL_PERIOD
+    predict: bool = True
+    ramp_in: bool = True
+    controller_params: tuple[tuple[str, object], ...] = ()
+    trajectory_params: tuple[tuple[str, object], ...] = ()
+    plant_params: tuple[tuple[str, object], ...] = ()
+    uncertainty_params: tuple[tuple[str, object], ...] = ()
+
+    def build(self):
+        """The trajectory, controller and plant of this configuration, robot on the start pose."""
+        traj = make_trajectory(self.trajectory, ramp_in=self.ramp_in, **dict(self.trajectory_params))
+        ctrl = make_controller(self.controller, **dict(self.controller_params))
+        start = traj.sample(traj.start)
+        plant = Powerbot(PowerbotParams(**dict(self.plant_params)),
+                         profile(self.profile, **dict(self.uncertainty_params)),
+                         pose=start.pose)
+        return traj, ctrl, plant
+
+    def run(self) -> ClosedLoopResult:
+        traj, ctrl, plant = self.build()
+        return run_closed_loop(traj, ctrl, plant, duration=self.duration, period=self.period,
+                               predict=self.predict)
+
+
+def simulate(trajectory: str = "C1", controller: str = "stsmc", profile_name: str = "nominal",
+             *, duration: float = 60.0, **options) -> ClosedLoopResult:
+    """Convenience: run one :class:`Experiment` given by names."""
+    return Experiment(trajectory, controller, profile_name, duration, **options).run()
+
+
+__all__ = ["COLUMNS", "CONTROL_PERIOD", "ClosedLoopResult", "Experiment", "predict_pose",
+           "run_closed_loop", "simulate", "Uncertainty"]

@@ -1,0 +1,259 @@
+"""Kinematic controllers: sliding surfaces (12), STSMC (25), FOSMC-BL (27), Kanayama (1990).
+
+Each controller turns the tracking error (10) and the reference sample into a velocity
+command ``eta_c = (v_c, w_c)``. One interface, :class:`Controller`, so nodes and tools swap
+them by name through :func:`make_controller`. Gains, limits and options live in
+:data:`PARAMETERS`, the one table that nodes, tools and validation read.
+
+Discretisation (DESIGN.md): the controller is sampled with zero-order hold; integral terms
+are stepped with the real elapsed time ``dt``; ``sign(0) = 0``; outputs are saturated to
+the platform limits and the integral terms are frozen while that would wind them up.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+from .errors import ConfigError, NonFiniteInputError
+from .geometry import TrackingError, sign
+from .trajectories import RefSample
+
+
+class ControlOutput(NamedTuple):
+    """One controller step: limited command, raw command and internal states."""
+
+    v: float
+    w: float
+    v_raw: float
+    w_raw: float
+    sigma_v: float
+    sigma_w: float
+    int_v: float
+    int_w: float
+
+
+@dataclass(frozen=True)
+class Param:
+    """A tunable: default, inclusive range, and the description nodes show."""
+
+    default: float | str | bool
+    description: str
+    low: float | None = None
+    high: float | None = None
+    choices: tuple[str, ...] = ()
+
+
+POWERBOT_V_MAX = 2.1    # m/s, paper Section 4.1
+POWERBOT_W_MAX = 5.24   # rad/s, paper Section 4.1
+
+# Gains of the paper's experiments (Section 4.2). Ranges are what the theory needs
+# (k1, k3 > 0 by Theorem 2 and Remark 3; STSMC and FOSMC-BL gains > 0) with generous tops.
+PARAMETERS: dict[str, Param] = {
+    "k1": Param(1.0, "sigma_v = k1 x_e (12); > 0 (Remark 3)", 1e-6, 100.0),
+    "k2": Param(5.0, "sigma_w = k2 y_e + k3 sin(theta_e/2) (12); |k2| > 0, its sign "
+                     "must match v_r (Theorem 2) unless k2_sign_rule", -100.0, 100.0),
+    "k3": Param(2.0, "sigma_w gain on sin(theta_e/2) (12); > 0 (Theorem 2)", 1e-6, 100.0),
+    "k2_sign_rule": Param(True, "give k2 the sign of v_r (Theorem 2), so backward "
+                                "trajectories work with a positive k2"),
+    "a_v": Param(0.7, "STSMC proportional gain of the v channel (25)", 1e-6, 100.0),
+    "b_v": Param(0.1, "STSMC integral gain of the v channel (25)", 1e-6, 100.0),
+    "a_w": Param(0.5, "STSMC proportional gain of the w channel (25)", 1e-6, 100.0),
+    "b_w": Param(0.1, "STSMC integral gain of the w channel (25)", 1e-6, 100.0),
+    "rho_v": Param(1.0, "FOSMC-BL gain of the v channel (27), m/s", 1e-6, 100.0),
+    "rho_w": Param(1.0, "FOSMC-BL gain of the w channel (27), rad/s", 1e-6, 100.0),
+    "eps_v": Param(0.1, "FOSMC-BL boundary layer of the v channel (27)", 1e-6, 100.0),
+    "eps_w": Param(0.1, "FOSMC-BL boundary layer of the w channel (27)", 1e-6, 100.0),
+    "kx": Param(2.0, "Kanayama 1990 gain on x_e, 1/s", 1e-6, 100.0),
+    "ky": Param(4.0, "Kanayama 1990 gain on y_e, 1/m^2", 1e-6, 1000.0),
+    "ktheta": Param(4.0, "Kanayama 1990 gain on sin(theta_e), 1/m", 1e-6, 100.0),
+    "v_max": Param(POWERBOT_V_MAX, "linear velocity limit, m/s (Powerbot: 2.1)", 1e-3, 10.0),
+    "w_max": Param(POWERBOT_W_MAX, "angular velocity limit, rad/s (Powerbot: 5.24)", 1e-3, 20.0),
+    "feedforward": Param("reference", "STSMC velocity feed-forward added to (25): none (the "
+                         "paper's printed law) or reference (v_r cos theta_e, w_r); FOSMC-BL "
+                         "is always the printed law (27)", choices=("none", "reference")),
+    "integral_init": Param("zero", "STSMC integral terms at start or reset: zero, or "
+                           "reference (v_2 = v_r, w_2 = w_r at the first step)",
+                           choices=("zero", "reference")),
+}
+
+CONTROLLER_KINDS = ("stsmc", "fosmc_bl", "kanayama")
+
+# The paper's printed control laws, with none of this package's options: what the
+# README calls the textbook form.
+TEXTBOOK_OPTIONS = {"feedforward": "none", "integral_init": "zero"}
+
+
+def validate_params(params: dict) -> dict:
+    """Return a full parameter dict (defaults filled in) or raise :class:`ConfigError`."""
+    unknown = set(params) - set(PARAMETERS)
+    if unknown:
+        raise ConfigError(f"unknown controller parameter(s): {', '.join(sorted(unknown))}")
+    out = {}
+    for name, spec in PARAMETERS.items():
+        value = params.get(name, spec.default)
+        if spec.choices:
+            if value not in spec.choices:
+                raise ConfigError(f"{name} must be one of {spec.choices}, got {value!r}")
+        elif isinstance(spec.default, bool):
+            if not isinstance(value, bool):
+                raise ConfigError(f"{name} must be true or false, got {value!r}")
+        else:
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise ConfigError(f"{name} must be a number, got {value!r}")
+            value = float(value)
+            if not math.isfinite(value) or not spec.low <= value <= spec.high:
+                raise ConfigError(f"{name} = {value!r} is outside [{spec.low}, {spec.high}]")
+        out[name] = value
+    if abs(out["k2"]) < 1e-6:
+        raise ConfigError("k2 must be non-zero (Theorem 2)")
+    return out
+
+
+def check_k2_direction(k2: float, direction: int, sign_rule: bool) -> None:
+    """Theorem 2: without the sign rule, ``k2`` must carry the sign of ``v_r``."""
+    if not sign_rule and direction * k2 < 0:
+        way = "forward" if direction > 0 else "backward"
+        raise ConfigError(f"k2 = {k2} has the wrong sign for a {way} trajectory (Theorem 2); "
+                          "flip it or enable k2_sign_rule")
+
+
+def sliding_surfaces(err: TrackingError, k1: float, k2: float, k3: float) -> tuple[float, float]:
+    """Sliding surfaces (12): ``sigma_v = k1 x_e``, ``sigma_w = k2 y_e + k3 sin(theta_e / 2)``."""
+    return k1 * err.x_e, k2 * err.y_e + k3 * math.sin(0.5 * err.theta_e)
+
+
+def super_twisting(sigma: float, a: float) -> float:
+    """The continuous term of (25): ``a |sigma|^(1/2) sign(sigma)``."""
+    return a * math.sqrt(abs(sigma)) * sign(sigma)
+
+
+def boundary_layer(sigma: float, rho: float, eps: float) -> float:
+    """FOSMC with boundary layer (27): ``rho sigma / (|sigma| + eps)``."""
+    return rho * sigma / (abs(sigma) + eps)
+
+
+def kanayama_law(err: TrackingError, v_r: float, w_r: float,
+                 kx: float, ky: float, ktheta: float) -> tuple[float, float]:
+    """Kanayama et al. 1990: ``v = v_r cos theta_e + kx x_e``,
+    ``w = w_r + v_r (ky y_e + ktheta sin theta_e)``."""
+    return (v_r * math.cos(err.theta_e) + kx * err.x_e,
+            w_r + v_r * (ky * err.y_e + ktheta * math.sin(err.theta_e)))
+
+
+def _clip(value: float, limit: float) -> float:
+    return max(-limit, min(limit, value))
+
+
+class Controller:
+    """Base of the kinematic controllers: validation, limits, the k2 sign rule.
+
+    ``step(err, ref, dt)`` returns a :class:`ControlOutput`; ``reset()`` clears any state.
+    """
+
+    kind = "base"
+
+    def __init__(self, **params) -> None:
+        self.p = validate_params(params)
+        self.reset()
+
+    def reset(self) -> None:
+        self.int_v = 0.0
+        self.int_w = 0.0
+        self._started = False
+
+    def k2_for(self, v_r: float) -> float:
+        """``k2`` with Theorem 2's sign rule applied (``v_r = 0`` keeps forward sign)."""
+        k2 = self.p["k2"]
+        if self.p["k2_sign_rule"]:
+            return -abs(k2) if v_r < 0.0 else abs(k2)
+        return k2
+
+    def step(self, err: TrackingError, ref: RefSample, dt: float) -> ControlOutput:
+        values = (*err, ref.v, ref.w, dt)
+        if not all(math.isfinite(x) for x in values):
+            raise NonFiniteInputError(f"{self.kind}: non-finite input {values!r}")
+        if dt < 0.0:
+            raise NonFiniteInputError(f"{self.kind}: negative time step {dt!r}")
+        sigma_v, sigma_w = sliding_surfaces(err, self.p["k1"], self.k2_for(ref.v), self.p["k3"])
+        v_raw, w_raw = self._law(err, ref, sigma_v, sigma_w, dt)
+        return ControlOutput(_clip(v_raw, self.p["v_max"]), _clip(w_raw, self.p["w_max"]),
+                             v_raw, w_raw, sigma_v, sigma_w, self.int_v, self.int_w)
+
+    def _feedforward(self, err: TrackingError, ref: RefSample) -> tuple[float, float]:
+        if self.p["feedforward"] == "reference":
+            return ref.v * math.cos(err.theta_e), ref.w
+        return 0.0, 0.0
+
+    def _law(self, err, ref, sigma_v, sigma_w, dt):  # pragma: no cover - abstract
+        raise NotImplementedError
+
+
+class Stsmc(Controller):
+    """Super-twisting controller (25), Levant's algorithm on each surface.
+
+    ``v_c = a_v |sigma_v|^(1/2) sign(sigma_v) + v_2``, ``dv_2/dt = b_v sign(sigma_v)``, and
+    the same for ``w`` with ``sigma_w`` (the paper prints ``v_2 = b_v sign(y_1)``; it is
+    the integral term). Options of this package (see :data:`PARAMETERS`): a reference
+    feed-forward added to ``v_c``, ``w_c``, and the initial value of ``v_2``, ``w_2``.
+    Anti-wind-up: an integral step that would push a saturated output further out is skipped.
+    """
+
+    kind = "stsmc"
+
+    def _law(self, err, ref, sigma_v, sigma_w, dt):
+        p = self.p
+        if not self._started:
+            self._started = True
+            if p["integral_init"] == "reference":
+                ff_v, ff_w = self._feedforward(err, ref)
+                self.int_v, self.int_w = ref.v - ff_v, ref.w - ff_w
+        ff_v, ff_w = self._feedforward(err, ref)
+        v_raw = ff_v + super_twisting(sigma_v, p["a_v"]) + self.int_v
+        w_raw = ff_w + super_twisting(sigma_w, p["a_w"]) + self.int_w
+        self.int_v = self._integrate(self.int_v, p["b_v"] * sign(sigma_v), dt, v_raw, p["v_max"])
+        self.int_w = self._integrate(self.int_w, p["b_w"] * sign(sigma_w), dt, w_raw, p["w_max"])
+        return v_raw, w_raw
+
+    @staticmethod
+    def _integrate(state: float, rate: float, dt: float, raw: float, limit: float) -> float:
+        """Euler step of an integral term, frozen while it would deepen saturation."""
+        if abs(raw) >= limit and rate * raw > 0.0:
+            return state
+        return _clip(state + rate * dt, limit)
+
+
+class FosmcBl(Controller):
+    """First-order sliding mode with boundary layer (27), the paper's baseline.
+
+    The paper prints ``y_2`` in the ``w`` line; the ``w``-channel surface ``sigma_w`` is meant.
+    """
+
+    kind = "fosmc_bl"
+
+    def _law(self, err, ref, sigma_v, sigma_w, dt):
+        p = self.p
+        return (boundary_layer(sigma_v, p["rho_v"], p["eps_v"]),
+                boundary_layer(sigma_w, p["rho_w"], p["eps_w"]))
+
+
+class Kanayama(Controller):
+    """Kanayama, Kimura, Miyazaki, Noguchi 1990, the classic tracking law (a second baseline)."""
+
+    kind = "kanayama"
+
+    def _law(self, err, ref, sigma_v, sigma_w, dt):
+        p = self.p
+        return kanayama_law(err, ref.v, ref.w, p["kx"], p["ky"], p["ktheta"])
+
+
+_KINDS = {cls.kind: cls for cls in (Stsmc, FosmcBl, Kanayama)}
+
+
+def make_controller(kind: str, **params) -> Controller:
+    """Build a controller by kind (``stsmc``, ``fosmc_bl``, ``kanayama``) from flat parameters."""
+    key = kind.strip().lower().replace("-", "_")
+    if key not in _KINDS:
+        raise ConfigError(f"unknown controller {kind!r}; known: {', '.join(CONTROLLER_KINDS)}")
+    return _KINDS[key](**params)

@@ -1,0 +1,117 @@
+"""Postures, the tracking error (10) and the error dynamics (9) of the paper.
+
+Pure functions of the standard library only; angles in radians, SI units, REP 103.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+from .errors import NonFiniteInputError
+
+TWO_PI = 2.0 * math.pi
+
+
+class Pose(NamedTuple):
+    """Posture ``xi = (x, y, theta)`` of (1)."""
+
+    x: float
+    y: float
+    theta: float
+
+
+class TrackingError(NamedTuple):
+    """Posture error ``xi_e = (x_e, y_e, theta_e)`` of (10), in the robot frame."""
+
+    x_e: float
+    y_e: float
+    theta_e: float
+
+    @property
+    def distance(self) -> float:
+        """The paper's linear error ``e(x_e, y_e) = sqrt(x_e^2 + y_e^2)`` (Section 4.1)."""
+        return math.hypot(self.x_e, self.y_e)
+
+
+def wrap_angle(angle: float) -> float:
+    """Wrap an angle into ``[-pi, pi)``.
+
+    The paper measures ``theta_e`` in ``[-pi, pi]`` (Theorem 2); the half-open interval
+    makes the wrap a function (``+pi`` maps to ``-pi``).
+    """
+    wrapped = math.fmod(angle + math.pi, TWO_PI)
+    if wrapped < 0.0:
+        wrapped += TWO_PI
+    return wrapped - math.pi
+
+
+def wrap_angles(angles: np.ndarray) -> np.ndarray:
+    """Vectorised :func:`wrap_angle` for numpy arrays."""
+    return np.mod(np.asarray(angles, dtype=float) + math.pi, TWO_PI) - math.pi
+
+
+def sign(value: float) -> float:
+    """``sign(x)`` with ``sign(0) = 0`` (DESIGN.md, discretisation)."""
+    return (value > 0.0) - (value < 0.0)
+
+
+def require_finite(*values: float, what: str = "input") -> None:
+    """Raise :class:`NonFiniteInputError` naming ``what`` if a value is NaN or infinite."""
+    for value in values:
+        if not math.isfinite(value):
+            msg = f"non-finite {what}: {values!r}"
+            raise NonFiniteInputError(msg)
+
+
+def tracking_error(pose: Pose, ref: Pose) -> TrackingError:
+    """Tracking error (10): ``xi_e = R(theta) (xi_r - xi)`` with ``theta_e`` wrapped.
+
+    ``x_e = cos(theta) dx + sin(theta) dy``, ``y_e = -sin(theta) dx + cos(theta) dy``,
+    ``theta_e = wrap(theta_r - theta)``.
+    """
+    require_finite(*pose, *ref, what="pose")
+    dx = ref.x - pose.x
+    dy = ref.y - pose.y
+    c = math.cos(pose.theta)
+    s = math.sin(pose.theta)
+    return TrackingError(c * dx + s * dy, -s * dx + c * dy, wrap_angle(ref.theta - pose.theta))
+
+
+def tracking_errors(x, y, theta, x_r, y_r, theta_r) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Vectorised tracking error (10) over arrays of postures (for evaluating recordings)."""
+    x, y, theta = (np.asarray(a, dtype=float) for a in (x, y, theta))
+    dx = np.asarray(x_r, dtype=float) - x
+    dy = np.asarray(y_r, dtype=float) - y
+    c = np.cos(theta)
+    s = np.sin(theta)
+    return c * dx + s * dy, -s * dx + c * dy, wrap_angles(np.asarray(theta_r) - theta)
+
+
+def error_dynamics(err: TrackingError, v: float, w: float, v_r: float, w_r: float) -> TrackingError:
+    """Error dynamics (9): the time derivative of ``xi_e`` for robot velocity ``(v, w)``."""
+    return TrackingError(
+        w * err.y_e + v_r * math.cos(err.theta_e) - v,
+        -w * err.x_e + v_r * math.sin(err.theta_e),
+        w_r - w,
+    )
+
+
+def unicycle_step(pose: Pose, v: float, w: float, dt: float) -> Pose:
+    """Exact integral of the kinematics (1), (4) over ``dt`` at constant ``(v, w)``.
+
+    Follows the arc of radius ``v / w``; the straight-line limit is taken for small ``w dt``.
+    """
+    dtheta = w * dt
+    if abs(dtheta) < 1e-9:
+        mid = pose.theta + 0.5 * dtheta
+        dist = v * dt
+        return Pose(pose.x + dist * math.cos(mid), pose.y + dist * math.sin(mid),
+                    wrap_angle(pose.theta + dtheta))
+    radius = v / w
+    theta1 = pose.theta + dtheta
+    return Pose(pose.x + radius * (math.sin(theta1) - math.sin(pose.theta)),
+                pose.y - radius * (math.cos(theta1) - math.cos(pose.theta)),
+                wrap_angle(theta1))

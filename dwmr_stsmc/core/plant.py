@@ -1,0 +1,280 @@
+"""The emulated Powerbot: dynamics (2), its 5 ms velocity loop (5)-(7), limits, uncertainties (3).
+
+State is ``xi = (x, y, theta)`` and ``eta = (v, w)``. The true robot obeys
+
+    M0 eta' = -C0 eta + B0 tau - psi                                  (2)
+
+with, for a differential robot whose centre of mass lies ``d`` ahead of the wheel axle
+(Fukao et al. 2000, as used by Elyoussef et al. 2012, the paper's reference for M, C, B):
+
+    M = [[m, 0], [0, I + m d^2]],   C eta = [-m d w^2, m d w v],   B = (1/r) [[1, 1], [L, -L]]
+
+where ``L`` is half the track and ``tau = (tau_r, tau_l)`` the wheel torques. Every 5 ms
+the firmware's velocity loop computes ``u`` with the PD with filtered derivative (7) on
+``eta_c - eta`` and the inverse dynamics (5) ``tau = B^-1 (C eta + M u)`` with the
+*nominal* model (no payload); the difference to the true model, the disturbance, the
+actuator lag and the sensing effects are the uncertainties ``psi`` of (3).
+"""
+
+from __future__ import annotations
+
+import math
+import random
+from collections import deque
+from dataclasses import dataclass, field, fields, replace
+from typing import NamedTuple
+
+from .errors import ConfigError
+from .geometry import Pose, unicycle_step, wrap_angle
+
+
+@dataclass(frozen=True)
+class PowerbotParams:
+    """Physical and firmware parameters, with their sources (DESIGN.md section 2)."""
+
+    mass: float = 120.0          # kg, paper Section 4.1 and the public URDF
+    inertia: float = 3.68        # kg m^2 about z at the centre of mass, public URDF
+    # Wheel radius is not published. 0.1325 m (a 265 mm wheel) is this package's choice;
+    # it only scales the torque limit into a force limit (2 x 20.45 / 0.1325 = 309 N).
+    wheel_radius: float = 0.1325
+    track: float = 0.536         # m, effective track from ARIA powerbot.p DiffConvFactor
+    com_offset: float = 0.0      # m, centre of mass ahead of the axle; unknown, 0 by default
+    torque_max: float = 20.45    # N m per wheel, paper Section 4.1
+    v_max: float = 2.1           # m/s, paper Section 4.1
+    w_max: float = 5.24          # rad/s, paper Section 4.1
+    loop_period: float = 0.005   # s, the internal velocity loop, paper Section 4.1
+    kp_v: float = 40.0           # PD of (7), "as indicated by the factory", Section 4.2
+    kd_v: float = 20.0
+    kp_w: float = 40.0
+    kd_w: float = 20.0
+    # Derivative filter N of (7); the paper leaves it open. With the plant eta' = u of (6)
+    # the loop gain above N is about kp + kd N, so the 5 ms loop is stable only while
+    # (kp + kd N) T stays well below 1: N = 5 rad/s gives 0.7 (N = 100 diverges).
+    n_v: float = 5.0
+    n_w: float = 5.0
+    command_timeout: float = 0.5  # s without a command -> commanded to rest (the firmware's
+    #                               watchdog; ros2aria uses 1 s, RosAria 0.6 s)
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if not math.isfinite(value) or (value <= 0.0 and f.name != "com_offset"):
+                raise ConfigError(f"Powerbot parameter {f.name} must be finite and > 0, got {value!r}")
+
+
+@dataclass(frozen=True)
+class Uncertainty:
+    """The uncertainties of (3) and of sensing, as the simulator injects them."""
+
+    payload: float = 0.0            # kg on top of the nominal mass (Powerbot: up to 100)
+    disturbance_force: float = 0.0  # N opposing motion along x of the robot
+    disturbance_moment: float = 0.0  # N m about z
+    disturbance_freq: float = 0.0   # Hz; 0 = constant, else the disturbance is sinusoidal
+    actuator_lag: float = 0.0       # s, first-order lag from commanded to actual torque
+    command_latency: float = 0.0    # s from a command's issue to the velocity loop
+    odom_period: float = 0.005      # s between odometry samples (Powerbot SIP default 0.1)
+    odom_noise_xy: float = 0.0      # m, standard deviation of odometry position noise
+    odom_noise_theta: float = 0.0   # rad, standard deviation of odometry heading noise
+    odom_quant_xy: float = 0.001    # m; SIP packets carry millimetres
+    odom_quant_theta: float = 2.0 * math.pi / 4096  # rad; SIP heading unit
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name == "seed":
+                continue
+            if not math.isfinite(value) or value < 0.0:
+                if f.name in ("disturbance_force", "disturbance_moment") and math.isfinite(value):
+                    continue
+                raise ConfigError(f"uncertainty {f.name} must be finite and >= 0, got {value!r}")
+        if self.payload > 100.0:
+            raise ConfigError(f"payload {self.payload} kg exceeds the Powerbot's 100 kg")
+        if self.odom_period <= 0.0:
+            raise ConfigError("odom_period must be > 0")
+
+
+# Named profiles. "nominal" is as close to the paper's experiment as known: no payload,
+# odometry read every velocity loop (the paper reports no SIP setting; its 15 ms
+# controller is only meaningful with fresh poses), SIP quantisation, no injected
+# disturbance. "harsh" stacks everything the paper's psi (3) stands for.
+PROFILES: dict[str, Uncertainty] = {
+    "nominal": Uncertainty(),
+    "sip100": Uncertainty(odom_period=0.1),
+    "harsh": Uncertainty(payload=100.0, disturbance_force=30.0, disturbance_moment=5.0,
+                         disturbance_freq=0.2, actuator_lag=0.02, command_latency=0.03,
+                         odom_period=0.1, odom_noise_xy=0.002, odom_noise_theta=0.002, seed=1),
+}
+
+
+def profile(name: str, **overrides) -> Uncertainty:
+    """A named profile of :data:`PROFILES`, with fields overridden by keyword."""
+    try:
+        base = PROFILES[name]
+    except KeyError:
+        raise ConfigError(f"unknown profile {name!r}; known: {', '.join(PROFILES)}") from None
+    try:
+        return replace(base, **overrides)
+    except TypeError as err:
+        raise ConfigError(f"bad profile override: {err}") from err
+
+
+class Odometry(NamedTuple):
+    """One odometry sample as the robot reports it (pose and wheel-derived velocities)."""
+
+    t: float
+    x: float
+    y: float
+    theta: float
+    v: float
+    w: float
+
+
+def nominal_inverse_dynamics(p: PowerbotParams, v: float, w: float, u_v: float, u_w: float):
+    """Inverse dynamics (5) ``tau = B^-1 (C eta + M u)`` with the nominal model; (tau_r, tau_l)."""
+    m, d = p.mass, p.com_offset
+    force = m * u_v - m * d * w * w
+    moment = (p.inertia + m * d * d) * u_w + m * d * w * v
+    half = 0.5 * p.wheel_radius
+    lever = 0.5 * p.track
+    return half * (force + moment / lever), half * (force - moment / lever)
+
+
+def forward_dynamics(m: float, inertia: float, d: float, r: float, lever: float,
+                     v: float, w: float, tau_r: float, tau_l: float,
+                     force_d: float, moment_d: float) -> tuple[float, float]:
+    """Dynamics (2) solved for ``eta'``: ``M^-1 (-C eta + B tau - psi)``."""
+    force = (tau_r + tau_l) / r
+    moment = lever * (tau_r - tau_l) / r
+    return ((force + m * d * w * w - force_d) / m,
+            (moment - m * d * w * v - moment_d) / (inertia + m * d * d))
+
+
+@dataclass
+class _PD:
+    """PD with filtered derivative (7), ``C(s) = kp + kd N s / (s + N)``, backward Euler."""
+
+    kp: float
+    kd: float
+    n: float
+    period: float
+    d: float = 0.0
+    last: float = 0.0  # the robot starts at rest on a zero command
+
+    def __call__(self, err: float) -> float:
+        self.d = (self.d + self.kd * self.n * (err - self.last)) / (1.0 + self.n * self.period)
+        self.last = err
+        return self.kp * err + self.d
+
+
+@dataclass
+class Powerbot:
+    """Stateful wrapper that owns the robot's time and steps its 5 ms loop.
+
+    ``command(t, v, w)`` queues a velocity command issued at ``t``; ``advance(t_end)``
+    runs velocity loops up to ``t_end``; ``take_odometry()`` returns the odometry samples
+    produced since the last call. Non-finite commands are treated as a stop.
+    """
+
+    params: PowerbotParams = field(default_factory=PowerbotParams)
+    uncertainty: Uncertainty = field(default_factory=Uncertainty)
+    pose: Pose = Pose(0.0, 0.0, 0.0)
+    t: float = 0.0
+
+    def __post_init__(self) -> None:
+        p, u = self.params, self.uncertainty
+        self.v = 0.0
+        self.w = 0.0
+        self.tau = [0.0, 0.0]  # actual (lagged, saturated) wheel torques
+        self.cmd = (0.0, 0.0)
+        self.last_command_t = -math.inf
+        self._queue: deque = deque()
+        self._pd_v = _PD(p.kp_v, p.kd_v, p.n_v, p.loop_period)
+        self._pd_w = _PD(p.kp_w, p.kd_w, p.n_w, p.loop_period)
+        self._rng = random.Random(u.seed)
+        self._odom: list[Odometry] = []
+        self._next_odom = self.t
+        self._loops = 0
+        self._t0 = self.t
+        # True model: payload as a 0.90 x 0.66 m box on the centre of mass.
+        self.true_mass = p.mass + u.payload
+        self.true_inertia = p.inertia + u.payload * (0.90 ** 2 + 0.66 ** 2) / 12.0
+        self.true_com = p.com_offset * p.mass / self.true_mass
+        self.saturated_loops = 0
+        self._lag_gain = 1.0 if u.actuator_lag <= 0.0 else 1.0 - math.exp(-p.loop_period / u.actuator_lag)
+
+    def command(self, t: float, v: float, w: float) -> None:
+        """Queue command ``(v, w)`` issued at time ``t``; it acts after the latency."""
+        if not (math.isfinite(v) and math.isfinite(w)):
+            v = w = 0.0
+        self._queue.append((t + self.uncertainty.command_latency, v, w, t))
+
+    def advance(self, t_end: float) -> None:
+        """Run velocity loops while the next loop instant is at or before ``t_end``."""
+        period = self.params.loop_period
+        while self._t0 + (self._loops + 1) * period <= t_end + 1e-9:
+            self._loop()
+
+    def take_odometry(self) -> list[Odometry]:
+        out, self._odom = self._odom, []
+        return out
+
+    def _loop(self) -> None:
+        p, u = self.params, self.uncertainty
+        period = p.loop_period
+        t = self.t
+        while self._queue and self._queue[0][0] <= t + 1e-9:
+            _, v_c, w_c, issued = self._queue.popleft()
+            self.cmd = (v_c, w_c)
+            self.last_command_t = issued
+        if t - self.last_command_t > p.command_timeout:
+            self.cmd = (0.0, 0.0)
+        v_c = max(-p.v_max, min(p.v_max, self.cmd[0]))
+        w_c = max(-p.w_max, min(p.w_max, self.cmd[1]))
+        # Velocity loop: PD (7) on the velocity error, inverse dynamics (5), nominal model.
+        u_v = self._pd_v(v_c - self.v)
+        u_w = self._pd_w(w_c - self.w)
+        tau_r, tau_l = nominal_inverse_dynamics(p, self.v, self.w, u_v, u_w)
+        tmax = p.torque_max
+        if abs(tau_r) > tmax or abs(tau_l) > tmax:
+            self.saturated_loops += 1
+        tau_r = max(-tmax, min(tmax, tau_r))
+        tau_l = max(-tmax, min(tmax, tau_l))
+        g = self._lag_gain
+        self.tau[0] += g * (tau_r - self.tau[0])
+        self.tau[1] += g * (tau_l - self.tau[1])
+        # Disturbance psi (3): opposes motion along x, and a moment about z.
+        scale = 1.0 if u.disturbance_freq <= 0.0 else math.sin(2.0 * math.pi * u.disturbance_freq * t)
+        force_d = u.disturbance_force * scale * (1.0 if self.v >= 0.0 else -1.0)
+        moment_d = u.disturbance_moment * scale
+        dv, dw = forward_dynamics(self.true_mass, self.true_inertia, self.true_com,
+                                  p.wheel_radius, 0.5 * p.track, self.v, self.w,
+                                  self.tau[0], self.tau[1], force_d, moment_d)
+        v0, w0 = self.v, self.w
+        self.v = v0 + dv * period
+        self.w = w0 + dw * period
+        self.pose = unicycle_step(self.pose, 0.5 * (v0 + self.v), 0.5 * (w0 + self.w), period)
+        self._loops += 1
+        self.t = self._t0 + self._loops * period
+        if self.t + 1e-9 >= self._next_odom:
+            self._odom.append(self._measure())
+            self._next_odom += u.odom_period
+            if self._next_odom < self.t:
+                self._next_odom = self.t + u.odom_period
+
+    def _measure(self) -> Odometry:
+        """Odometry as the robot reports it: noisy and quantised pose, wheel velocities."""
+        u = self.uncertainty
+        x, y, th = self.pose
+        if u.odom_noise_xy > 0.0:
+            x += self._rng.gauss(0.0, u.odom_noise_xy)
+            y += self._rng.gauss(0.0, u.odom_noise_xy)
+        if u.odom_noise_theta > 0.0:
+            th += self._rng.gauss(0.0, u.odom_noise_theta)
+        if u.odom_quant_xy > 0.0:
+            q = u.odom_quant_xy
+            x, y = round(x / q) * q, round(y / q) * q
+        if u.odom_quant_theta > 0.0:
+            q = u.odom_quant_theta
+            th = round(th / q) * q
+        return Odometry(self.t, x, y, wrap_angle(th), self.v, self.w)

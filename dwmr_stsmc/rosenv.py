@@ -1,0 +1,64 @@
+"""Keep DDS on this machine: the environment every rclpy process of this package runs in.
+
+Every process that starts rclpy (tests, CI, benchmarks, ``dwmr experiment``) gets
+``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and a ``ROS_DOMAIN_ID`` of its own, so runs
+in parallel never see each other and nothing leaves loopback. Imports no ROS.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import os
+import tempfile
+from pathlib import Path
+
+# Fast DDS maps domain ids to UDP ports; 1..101 are safe on Linux. 0 is left to users.
+DOMAIN_IDS = range(1, 102)
+_LOCK_DIR = Path(tempfile.gettempdir()) / "dwmr_stsmc_domains"
+_held: dict[int, object] = {}
+
+
+def claim_domain_id() -> int:
+    """Claim a domain id no other process of this package holds (a lock file per id).
+
+    The lock lives as long as this process (or until :func:`release_domain_id`).
+    """
+    _LOCK_DIR.mkdir(parents=True, exist_ok=True)
+    start = os.getpid() % len(DOMAIN_IDS)
+    for i in range(len(DOMAIN_IDS)):
+        domain = DOMAIN_IDS[(start + i) % len(DOMAIN_IDS)]
+        if domain in _held:
+            continue
+        handle = open(_LOCK_DIR / f"{domain}.lock", "w")  # noqa: SIM115 - held open on purpose
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            handle.close()
+            continue
+        _held[domain] = handle
+        return domain
+    raise RuntimeError("no free ROS_DOMAIN_ID in 1..101: too many runs in parallel")
+
+
+def release_domain_id(domain: int) -> None:
+    handle = _held.pop(domain, None)
+    if handle is not None:
+        handle.close()
+
+
+def isolated_env(domain_id: int | None = None, base: dict | None = None) -> dict:
+    """A copy of the environment with localhost-only discovery and its own domain id."""
+    env = dict(os.environ if base is None else base)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env["ROS_DOMAIN_ID"] = str(claim_domain_id() if domain_id is None else domain_id)
+    env.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+def isolate_this_process(domain_id: int | None = None) -> int:
+    """Apply :func:`isolated_env` to ``os.environ`` (call before ``rclpy.init``)."""
+    env = isolated_env(domain_id)
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = env["ROS_AUTOMATIC_DISCOVERY_RANGE"]
+    os.environ["ROS_DOMAIN_ID"] = env["ROS_DOMAIN_ID"]
+    return int(env["ROS_DOMAIN_ID"])
