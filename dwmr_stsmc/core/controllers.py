@@ -124,6 +124,26 @@ def sliding_surfaces(err: TrackingError, k1: float, k2: float, k3: float) -> tup
     return k1 * err.x_e, k2 * err.y_e + k3 * math.sin(0.5 * err.theta_e)
 
 
+def equivalent_control(err: TrackingError, v_r: float, w_r: float,
+                       k2: float, k3: float) -> tuple[float, float]:
+    """Equivalent control (14) that keeps ``sigma' = 0``, with ``G_w`` of (15)."""
+    half = 0.5 * err.theta_e
+    g_w = k2 * err.x_e + 0.5 * k3 * math.cos(half)
+    w_eq = 0.5 * (k3 * math.cos(half) * w_r + 2.0 * k2 * math.sin(err.theta_e) * v_r) / g_w
+    return w_eq * err.y_e + math.cos(err.theta_e) * v_r, w_eq
+
+
+def sliding_mode_rate(theta_e: float, v_r: float, k2: float, k3: float) -> float:
+    """Sliding-mode dynamics (13): ``theta_e' = -2 k2 sin(theta_e) v_r / (k3 cos(theta_e/2))``.
+
+    At ``theta_e = +-pi`` the limit (18) ``-+4 k2 v_r / k3`` is returned.
+    """
+    c = math.cos(0.5 * theta_e)
+    if abs(c) < 1e-12:
+        return -math.copysign(4.0 * k2 * v_r / k3, theta_e)
+    return -2.0 * k2 * math.sin(theta_e) * v_r / (k3 * c)
+
+
 def super_twisting(sigma: float, a: float) -> float:
     """The continuous term of (25): ``a |sigma|^(1/2) sign(sigma)``."""
     return a * math.sqrt(abs(sigma)) * sign(sigma)
@@ -137,9 +157,14 @@ def boundary_layer(sigma: float, rho: float, eps: float) -> float:
 def kanayama_law(err: TrackingError, v_r: float, w_r: float,
                  kx: float, ky: float, ktheta: float) -> tuple[float, float]:
     """Kanayama et al. 1990: ``v = v_r cos theta_e + kx x_e``,
-    ``w = w_r + v_r (ky y_e + ktheta sin theta_e)``."""
+    ``w = w_r + v_r ky y_e + |v_r| ktheta sin theta_e``.
+
+    The paper prints ``v_r ktheta``; its Lyapunov function
+    ``(x_e^2 + y_e^2)/2 + (1 - cos theta_e)/ky`` decreases for either direction only with
+    ``|v_r|`` there, this package's counterpart of Theorem 2's sign rule.
+    """
     return (v_r * math.cos(err.theta_e) + kx * err.x_e,
-            w_r + v_r * (ky * err.y_e + ktheta * math.sin(err.theta_e)))
+            w_r + v_r * ky * err.y_e + abs(v_r) * ktheta * math.sin(err.theta_e))
 
 
 def _clip(value: float, limit: float) -> float:

@@ -55,7 +55,7 @@ def wrap_angles(angles: np.ndarray) -> np.ndarray:
 
 def sign(value: float) -> float:
     """``sign(x)`` with ``sign(0) = 0`` (DESIGN.md, discretisation)."""
-    return (value > 0.0) - (value < 0.0)
+    return 1.0 if value > 0.0 else (-1.0 if value < 0.0 else 0.0)
 
 
 def require_finite(*values: float, what: str = "input") -> None:

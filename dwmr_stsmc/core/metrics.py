@@ -39,13 +39,26 @@ def reversals_per_second(t, u, deadband: float = CHATTER_DEADBAND) -> float:
     return flips / float(t[-1] - t[0])
 
 
+def total_variation_rate(t, u) -> float:
+    """Chattering index: total variation of a command per second, ``sum |du| / T``.
+
+    It grows as a boundary layer shrinks (the paper's trade-off between robustness and
+    chattering, Section 1) and is blind to slow, smooth motion.
+    """
+    t = np.asarray(t, dtype=float)
+    if t.size < 2 or t[-1] <= t[0]:
+        return 0.0
+    return float(np.sum(np.abs(np.diff(np.asarray(u, dtype=float)))) / (t[-1] - t[0]))
+
+
 def summarize(t, e, theta_e, v_cmd=None, w_cmd=None, *,
               steady_window: float = STEADY_WINDOW_S) -> dict:
     """The figures of one run: Table 1's RMS, steady-state RMS, maxima, chattering.
 
     ``t`` in seconds, ``e`` in metres, ``theta_e`` in radians (wrapped), commands in m/s and
     rad/s. Keys: ``e_rms``, ``theta_rms``, ``e_ss``, ``theta_ss``, ``e_max``, ``theta_max``,
-    ``chatter_v_hz``, ``chatter_w_hz``, ``duration_s``, ``samples``.
+    ``duration_s``, ``samples`` and, with commands, the chattering indices ``tv_v``, ``tv_w``
+    (:func:`total_variation_rate`) and ``chatter_v_hz``, ``chatter_w_hz`` (reversals).
     """
     t = np.asarray(t, dtype=float)
     e = np.asarray(e, dtype=float)
@@ -61,7 +74,9 @@ def summarize(t, e, theta_e, v_cmd=None, w_cmd=None, *,
                    duration_s=0.0)
     out["samples"] = int(t.size)
     if v_cmd is not None:
+        out["tv_v"] = total_variation_rate(t, v_cmd)
         out["chatter_v_hz"] = reversals_per_second(t, v_cmd)
     if w_cmd is not None:
+        out["tv_w"] = total_variation_rate(t, w_cmd)
         out["chatter_w_hz"] = reversals_per_second(t, w_cmd)
     return out

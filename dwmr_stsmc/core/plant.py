@@ -193,7 +193,7 @@ class Powerbot:
         self._pd_w = _PD(p.kp_w, p.kd_w, p.n_w, p.loop_period)
         self._rng = random.Random(u.seed)
         self._odom: list[Odometry] = []
-        self._next_odom = self.t
+        self._next_odom = self.t + u.odom_period
         self._loops = 0
         self._t0 = self.t
         # True model: payload as a 0.90 x 0.66 m box on the centre of mass.
@@ -202,6 +202,7 @@ class Powerbot:
         self.true_com = p.com_offset * p.mass / self.true_mass
         self.saturated_loops = 0
         self._lag_gain = 1.0 if u.actuator_lag <= 0.0 else 1.0 - math.exp(-p.loop_period / u.actuator_lag)
+        self._odom.append(self._measure())  # the first SIP packet: the pose at start
 
     def command(self, t: float, v: float, w: float) -> None:
         """Queue command ``(v, w)`` issued at time ``t``; it acts after the latency."""
@@ -259,7 +260,7 @@ class Powerbot:
         if self.t + 1e-9 >= self._next_odom:
             self._odom.append(self._measure())
             self._next_odom += u.odom_period
-            if self._next_odom < self.t:
+            if self._next_odom < self.t + 1e-9:  # period shorter than the loop
                 self._next_odom = self.t + u.odom_period
 
     def _measure(self) -> Odometry:

@@ -53,9 +53,9 @@ class TimeWarp:
     def __call__(self, t: float) -> tuple[float, float, float, float]:
         """Return ``(tau, tau', tau'', tau''')`` at time ``t``."""
         s = t - self.start
-        if s <= 0.0:
-            return 0.0, 0.0, 0.0, 0.0
         r = self.ramp
+        if s < 0.0 or (s == 0.0 and r > 0.0):
+            return 0.0, 0.0, 0.0, 0.0
         if r <= 0.0 or s >= r:
             return s - 0.5 * r, 1.0, 0.0, 0.0
         k = math.pi / r

@@ -1,0 +1,89 @@
+"""``dwmr table``: the paper's Table 1 reproduced with the offline closed loop.
+
+Runs C1 and C2 with FOSMC-BL and STSMC at the paper's gains under a profile (nominal and
+harsh by default), prints them beside the paper's values with ratio columns, and reports
+STSMC in the textbook form (the printed law (25) without this package's options) too.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+
+from dwmr_stsmc.core import paper
+from dwmr_stsmc.core.closed_loop import Experiment
+from dwmr_stsmc.core.controllers import PARAMETERS, TEXTBOOK_OPTIONS
+from dwmr_stsmc.core.plant import PROFILES
+
+VARIABLES = (("e_rms", "e (m)"), ("theta_rms", "theta_e (rad)"))
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument("--duration", type=float, default=60.0, help="seconds per run (60)")
+    parser.add_argument("--profile", action="append", choices=sorted(PROFILES),
+                        help="uncertainty profile(s); default: nominal and harsh")
+
+
+def table1(profile: str = "nominal", duration: float = 60.0) -> dict:
+    """``{"C1": {"fosmc_bl": metrics, "stsmc": metrics, "stsmc_textbook": metrics}, "C2": ...}``."""
+    out = {}
+    for traj in paper.TRAJECTORIES:
+        row = {kind: Experiment(traj, kind, profile, duration).run().metrics
+               for kind in paper.CONTROLLERS}
+        row["stsmc_textbook"] = Experiment(traj, "stsmc", profile, duration, ramp_in=False,
+                                           controller_params=tuple(TEXTBOOK_OPTIONS.items())
+                                           ).run().metrics
+        out[traj] = row
+    return out
+
+
+def format_table(result: dict, title: str) -> str:
+    head = (f"{'traj':4} {'variable':13} {'paper BL':>9} {'sim BL':>9} {'ratio':>6} "
+            f"{'paper ST':>9} {'sim ST':>9} {'ratio':>6} {'BL/ST':>7} {'textbook ST':>11}")
+    lines = [title, head, "-" * len(head)]
+    for traj in paper.TRAJECTORIES:
+        for key, label in VARIABLES:
+            pb = paper.TABLE1[traj]["fosmc_bl"][key]
+            ps = paper.TABLE1[traj]["stsmc"][key]
+            sb = result[traj]["fosmc_bl"][key]
+            ss = result[traj]["stsmc"][key]
+            st = result[traj]["stsmc_textbook"][key]
+            lines.append(f"{traj:4} {label:13} {pb:9.4g} {sb:9.4g} {sb / pb:6.2f} "
+                         f"{ps:9.3g} {ss:9.3g} {ss / ps:6.3f} {_ratio(sb, ss):7.0f} {st:11.3g}")
+    return "\n".join(lines)
+
+
+def _ratio(a: float, b: float) -> float:
+    return a / b if b > 0 else math.inf
+
+
+def options_note() -> str:
+    ff = PARAMETERS["feedforward"].default
+    init = PARAMETERS["integral_init"].default
+    return (f"STSMC options (package defaults): feedforward={ff}, integral_init={init}, "
+            "reference ramp-in on (0.5 m/s^2); textbook ST: feedforward=none, "
+            "integral_init=zero, no ramp-in. Ratios: sim / paper; BL/ST: FOSMC-BL / STSMC.")
+
+
+def run(args: argparse.Namespace) -> int:
+    profiles = args.profile or ["nominal", "harsh"]
+    results = {name: table1(name, args.duration) for name in profiles}
+    if args.json:
+        first = results[profiles[0]]
+        payload = {traj: first[traj] for traj in paper.TRAJECTORIES}
+        payload["profile"] = profiles[0]
+        payload["profiles"] = results
+        payload["paper"] = paper.TABLE1
+        payload["options"] = {"feedforward": PARAMETERS["feedforward"].default,
+                              "integral_init": PARAMETERS["integral_init"].default,
+                              "ramp_in": True, "duration_s": args.duration}
+        print(json.dumps(payload, indent=2))
+        return 0
+    for name in profiles:
+        print(format_table(results[name], f"Table 1, simulated Powerbot, profile '{name}', "
+                                          f"{args.duration:g} s per run"))
+        print()
+    print(options_note())
+    return 0
