@@ -59,3 +59,13 @@ def test_unknown_profile_is_a_one_line_error():
     out = run_dwmr("table", "--profile", "gentle")
     assert out.returncode != 0
     assert "Traceback" not in out.stderr
+
+
+def test_gains_reports_26_and_exit_code():
+    steady = run_dwmr("gains", "--trajectory", "C2", "--no-ramp-in", "--x-e", "0.005",
+                      "--y-e", "0.005", "--theta-e", "0.01", "--wc-dot", "0.02", "--json")
+    assert steady.returncode == 0, steady.stderr
+    assert json.loads(steady.stdout)["v"]["ok"] is True
+    ramp = run_dwmr("gains", "--trajectory", "C2")
+    assert ramp.returncode == 3
+    assert "does NOT satisfy (26)" in ramp.stdout

@@ -17,6 +17,7 @@ from dwmr_stsmc.core.errors import DwmrError
 # (subcommand, module, one-line help)
 SUBCOMMANDS = (
     ("table", "table", "reproduce the paper's Table 1 with the offline closed loop"),
+    ("gains", "gains", "check STSMC gains against condition (26) on a trajectory"),
     ("experiment", "experiment", "run the paper's experiments through ROS, record, evaluate"),
     ("eval", "evaluate", "RMS table and plots from recorded bags"),
     ("replay", "replay", "feed a bag's odometry and reference through a controller offline"),
