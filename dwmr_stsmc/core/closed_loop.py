@@ -17,7 +17,7 @@ import numpy as np
 from .controllers import Controller, check_k2_direction, make_controller
 from .geometry import Pose, tracking_error, unicycle_step
 from .metrics import summarize
-from .plant import Odometry, Powerbot, PowerbotParams, Uncertainty, profile
+from .plant import Odometry, Powerbot, PowerbotParams, profile
 from .trajectories import make_trajectory
 
 CONTROL_PERIOD = 0.015  # s, paper Section 4.1
@@ -55,8 +55,7 @@ def run_closed_loop(trajectory, controller: Controller, plant: Powerbot, *,
     check_k2_direction(controller.p["k2"], trajectory.direction, controller.p["k2_sign_rule"])
     steps = int(round(duration / period))
     rows = np.empty((steps + 1, len(COLUMNS)))
-    plant.advance(plant.t)
-    odom = None
+    odom = None  # the plant emits its first odometry sample at its start time
     t0 = plant.t
     last_t = None
     for k in range(steps + 1):
@@ -64,8 +63,6 @@ def run_closed_loop(trajectory, controller: Controller, plant: Powerbot, *,
         samples = plant.take_odometry()
         if samples:
             odom = samples[-1]
-        if odom is None:
-            odom = Odometry(t, *plant.pose, plant.v, plant.w)
         measured = predict_pose(odom, t) if predict else Pose(odom.x, odom.y, odom.theta)
         ref = trajectory.sample(t)
         err = tracking_error(measured, ref.pose)
@@ -123,4 +120,4 @@ def simulate(trajectory: str = "C1", controller: str = "stsmc", profile_name: st
 
 
 __all__ = ["COLUMNS", "CONTROL_PERIOD", "ClosedLoopResult", "Experiment", "predict_pose",
-           "run_closed_loop", "simulate", "Uncertainty"]
+           "run_closed_loop", "simulate"]
