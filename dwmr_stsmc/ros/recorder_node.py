@@ -1,0 +1,315 @@
+"""Recorder node: record topics of any type to a rosbag2 MCAP bag, crash-safe to 1 s.
+
+Parameters (all read-only after start; see ``config/recorder.yaml``):
+
+- ``output`` (string): bag directory to create (default ``rosbag2_<date>-<time>``).
+- ``topics`` (string array): topics to record, relative names resolved and remapped as
+  usual; ``["*"]`` records every topic. Default: what the controller, simulator and
+  reference publish plus ``cmd_vel``, ``odom``, ``/tf``, ``/diagnostics``, ``/clock``.
+- ``flush_period`` (s, in (0, 1], default 0.5): the open chunk is written and fsynced at
+  least this often, so a SIGKILL or power loss loses at most the last second
+  (``dwmr repair BAG`` then rebuilds the index and ``metadata.yaml``).
+- ``max_duration_s``, ``max_size_mb`` (0 = never): split into ``<name>_<i>.mcap`` files.
+- ``discovery_period`` (s, default 0.5): how often the graph is polled for the topics;
+  types come from the graph, subscriptions are raw (CDR bytes stored as received) with
+  the publishers' reliability and durability (so a transient-local ``reference`` published
+  before the recorder started is recorded too).
+- ``compression`` (``none``, ``zstd``, ``lz4``), ``fsync`` (bool), ``queue_depth``,
+  ``diagnostics_period`` (s).
+
+Log times are the node's clock: sim time under ``use_sim_time`` (so they line up with the
+header stamps of a simulated run), otherwise the DDS reception time. ``dropped`` counts
+gaps in the publishers' sequence numbers on topics with one publisher (messages DDS lost
+before the recorder saw them); the writer itself never drops. Counts and drops go to
+``/diagnostics`` every ``diagnostics_period`` and to the log and ``metadata.yaml``
+(``custom_data``) at the end. SIGINT and SIGTERM finish the file and its metadata.
+"""
+
+from __future__ import annotations
+
+import importlib
+import signal
+import sys
+import time
+from datetime import datetime
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+
+from dwmr_stsmc.core.errors import ConfigError, DwmrError
+from dwmr_stsmc.tools.bagio import McapBagWriter, qos_dict
+
+BATCH_PAUSE_S = 0.005
+DEFAULT_TOPICS = ["cmd_vel", "odom", "ground_truth", "reference", "reference_sample",
+                  "controller_state", "/diagnostics", "/tf", "/clock"]
+
+
+def import_message_type(msgtype: str):
+    """The Python class of ``pkg/msg/Name`` (needed for the type support of a raw subscription)."""
+    pkg, _, name = msgtype.partition("/msg/")
+    if not name:
+        raise ConfigError(f"not a message type: {msgtype!r}")
+    try:
+        return getattr(importlib.import_module(f"{pkg}.msg"), name)
+    except (ImportError, AttributeError) as err:
+        raise ConfigError(f"message type {msgtype} is not installed: {err}") from err
+
+
+def offered_qos(profile) -> dict:
+    """A publisher's QoS as rosbag2 writes it into ``metadata.yaml``."""
+    def ns(duration) -> int:
+        return int(min(duration.nanoseconds, 2 ** 63 - 1))
+
+    return qos_dict(reliability=profile.reliability.name.lower(),
+                    durability=profile.durability.name.lower(),
+                    history=profile.history.name.lower(), depth=profile.depth,
+                    deadline_ns=ns(profile.deadline), lifespan_ns=ns(profile.lifespan),
+                    liveliness=profile.liveliness.name.lower(),
+                    lease_ns=ns(profile.liveliness_lease_duration),
+                    avoid_ros_namespace_conventions=profile.avoid_ros_namespace_conventions)
+
+
+def subscription_qos(profiles, depth: int) -> QoSProfile:
+    """Match the publishers (as rosbag2 does): reliable / transient-local only if all offer it."""
+    reliable = bool(profiles) and all(p.reliability == ReliabilityPolicy.RELIABLE for p in profiles)
+    latched = bool(profiles) and all(p.durability == DurabilityPolicy.TRANSIENT_LOCAL
+                                     for p in profiles)
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
+                      reliability=ReliabilityPolicy.RELIABLE if reliable
+                      else ReliabilityPolicy.BEST_EFFORT,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL if latched
+                      else DurabilityPolicy.VOLATILE)
+
+
+class TopicStats:
+    """What the recorder saw on one topic."""
+
+    __slots__ = ("name", "msgtype", "count", "dropped", "last_seq", "single_publisher")
+
+    def __init__(self, name: str, msgtype: str) -> None:
+        self.name = name
+        self.msgtype = msgtype
+        self.count = 0
+        self.dropped = 0
+        self.last_seq = None
+        self.single_publisher = True
+
+
+class Recorder(Node):
+    def __init__(self, **kwargs) -> None:
+        super().__init__("recorder", **kwargs)
+        ro = ParameterDescriptor(read_only=True)
+        stamp = datetime.now().strftime("%Y_%m_%d-%H_%M_%S")
+        output = self.declare_parameter("output", f"rosbag2_{stamp}", ro).value
+        topics = self.declare_parameter("topics", DEFAULT_TOPICS, ro).value
+        self.flush_period = float(self.declare_parameter("flush_period", 0.5, ro).value)
+        max_duration = float(self.declare_parameter("max_duration_s", 0.0, ro).value)
+        max_size = float(self.declare_parameter("max_size_mb", 0.0, ro).value)
+        discovery = float(self.declare_parameter("discovery_period", 0.5, ro).value)
+        compression = self.declare_parameter("compression", "none", ro).value
+        fsync = bool(self.declare_parameter("fsync", True, ro).value)
+        self.depth = int(self.declare_parameter("queue_depth", 1000, ro).value)
+        diag_period = float(self.declare_parameter("diagnostics_period", 1.0, ro).value)
+        if not 0.0 < self.flush_period <= 1.0:
+            raise ConfigError(f"flush_period must be in (0, 1] s, got {self.flush_period}")
+        for label, value in (("max_duration_s", max_duration), ("max_size_mb", max_size)):
+            if value < 0.0:
+                raise ConfigError(f"{label} must be >= 0, got {value}")
+        if discovery <= 0.0 or diag_period <= 0.0:
+            raise ConfigError("discovery_period and diagnostics_period must be > 0")
+        if self.depth < 1:
+            raise ConfigError(f"queue_depth must be >= 1, got {self.depth}")
+        if not output:
+            raise ConfigError("output must name the bag directory to create")
+        self.record_all = "*" in topics
+        self.wanted = sorted({self.resolve_topic_name(t) for t in topics if t != "*"})
+        self.sim_time = bool(self.get_parameter("use_sim_time").value)
+        self.writer = McapBagWriter(output, max_duration_ns=int(max_duration * 1e9),
+                                    max_size_bytes=int(max_size * 1e6), compression=compression,
+                                    fsync=fsync, library="dwmr_stsmc recorder (mcap-python)")
+        self.stats: dict[str, TopicStats] = {}
+        self._subs = {}
+        self._warned: set[str] = set()
+        self._last_flush = time.monotonic()
+        self.finished = False
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(discovery, self.discover, clock=steady)
+        self.create_timer(self.flush_period, self.flush, clock=steady)
+        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.create_timer(diag_period, self.publish_diagnostics, clock=steady)
+        self.get_logger().info(f"recording to {self.writer.path} "
+                               f"({'every topic' if self.record_all else ', '.join(self.wanted)})")
+        self.discover()
+
+    # -- discovery
+    def discover(self) -> None:
+        for name, types in self.get_topic_names_and_types():
+            if not (self.record_all or name in self.wanted):
+                continue
+            pubs = self.get_publishers_info_by_topic(name)
+            if name in self.stats:
+                self.stats[name].single_publisher = len(pubs) <= 1
+                continue
+            if not pubs:
+                continue  # only subscribers so far: the offered QoS is not known yet
+            if len(types) > 1 and name not in self._warned:
+                self._warned.add(name)
+                self.get_logger().warning(f"{name} has several types {types}; recording {types[0]}")
+            self._subscribe(name, types[0], pubs)
+
+    def _subscribe(self, name: str, msgtype: str, pubs) -> None:
+        try:
+            cls = import_message_type(msgtype)
+            self.writer.add_topic(name, msgtype, qos=[offered_qos(p.qos_profile) for p in pubs])
+        except DwmrError as err:
+            if name not in self._warned:
+                self._warned.add(name)
+                self.get_logger().error(f"cannot record {name}: {err}")
+            return
+        digest = self.writer.topics[-1].digest
+        graph_hash = str(pubs[0].topic_type_hash)
+        if digest and graph_hash.startswith("RIHS01_") and graph_hash != digest:
+            self.get_logger().warning(f"{name}: publisher type hash {graph_hash} differs from "
+                                      f"the recorded definition's {digest}")
+        stats = TopicStats(name, msgtype)
+        stats.single_publisher = len(pubs) <= 1
+        self.stats[name] = stats
+        qos = subscription_qos([p.qos_profile for p in pubs], self.depth)
+
+        def callback(data, info, stats=stats):
+            self.on_message(stats, data, info)
+            self._drain(stats, self._subs[stats.name], cls)
+
+        self._subs[name] = self.create_subscription(cls, name, callback, qos, raw=True)
+        self.get_logger().info(f"recording {name} [{msgtype}]")
+
+    # -- data path
+    def on_message(self, stats: TopicStats, data: bytes, info: dict) -> None:
+        if self.finished:
+            return
+        log_ns = self.get_clock().now().nanoseconds if self.sim_time else info["received_timestamp"]
+        seq = info.get("publication_sequence_number") or 0
+        if stats.single_publisher and stats.last_seq is not None and seq > stats.last_seq + 1:
+            stats.dropped += seq - stats.last_seq - 1
+        stats.last_seq = seq
+        self.writer.write(stats.name, log_ns, data, publish_ns=info["source_timestamp"],
+                          sequence=seq)
+        stats.count += 1
+        now = time.monotonic()
+        if now - self._last_flush >= self.flush_period:
+            self.flush(now)
+
+    def _drain(self, stats: TopicStats, sub, cls, limit: int = 1000) -> None:
+        """Take what else is queued on ``sub`` right away.
+
+        The executor rebuilds its wait set for every message it hands over, which at
+        1000 msg/s costs more than the recording itself; taking the queue in one go with
+        the subscription's own ``take_message`` (what the executor calls) keeps the
+        recorder well under 20 % of a core.
+        """
+        with sub.handle:
+            for _ in range(limit):
+                taken = sub.handle.take_message(cls, True)
+                if taken is None:
+                    return
+                self.on_message(stats, *taken)
+
+    def flush(self, now: float | None = None) -> None:
+        if not self.finished:
+            self.writer.flush()
+            self._last_flush = time.monotonic() if now is None else now
+
+    # -- reporting
+    def summary(self) -> dict:
+        return {name: (s.count, s.dropped) for name, s in sorted(self.stats.items())}
+
+    @property
+    def dropped(self) -> int:
+        return sum(s.dropped for s in self.stats.values())
+
+    def publish_diagnostics(self) -> None:
+        status = DiagnosticStatus(name=f"{self.get_name()}: recorder",
+                                  hardware_id=str(self.writer.path))
+        status.level = DiagnosticStatus.WARN if self.dropped else DiagnosticStatus.OK
+        status.message = (f"{self.writer.message_count} messages, {self.dropped} dropped, "
+                          f"{len(self.writer.files)} file(s)")
+        status.values = [KeyValue(key="bag", value=str(self.writer.path)),
+                         KeyValue(key="messages", value=str(self.writer.message_count)),
+                         KeyValue(key="dropped", value=str(self.dropped))]
+        for name, (count, dropped) in self.summary().items():
+            status.values.append(KeyValue(key=f"{name} count", value=str(count)))
+            status.values.append(KeyValue(key=f"{name} dropped", value=str(dropped)))
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self.diag_pub.publish(msg)
+
+    def finish(self) -> None:
+        """Close the bag (summary, index, ``metadata.yaml``) and log what was recorded."""
+        if self.finished:
+            return
+        # What DDS delivered before the signal but the executor had not handed over yet.
+        for name, sub in list(self._subs.items()):
+            try:
+                self._drain(self.stats[name], sub, sub.msg_type, limit=1_000_000)
+            except Exception as err:  # noqa: BLE001 - a destroyed context must not lose the bag
+                self.get_logger().warning(f"could not take the last messages of {name}: {err}")
+        self.finished = True
+        self.writer.custom_data.update({"dwmr_recorder_dropped": str(self.dropped),
+                                        **{f"dwmr_recorder_dropped{n}": str(d)
+                                           for n, (_, d) in self.summary().items() if d}})
+        self.writer.close()
+        if rclpy.ok():
+            self.publish_diagnostics()
+        lines = [f"  {name}: {count} messages, {dropped} dropped"
+                 for name, (count, dropped) in self.summary().items()]
+        missing = [t for t in self.wanted if t not in self.stats]
+        self.get_logger().info(f"closed {self.writer.path}: {self.writer.message_count} messages "
+                               f"in {len(self.writer.files)} file(s), {self.dropped} dropped\n"
+                               + "\n".join(lines)
+                               + (f"\n  never seen: {', '.join(missing)}" if missing else ""))
+
+
+def main(args=None) -> int:
+    # SIGINT/SIGTERM only set a flag (rclpy's own handler would shut the context down
+    # before the bag is finished, and an exception thrown into a write could corrupt it):
+    # the loop below then finishes the bag, reports on /diagnostics and the log, and exits.
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop: list[int] = []
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda sig, frame: stop.append(sig))
+    node = None
+    code = 0
+    try:
+        node = Recorder()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        while not stop and rclpy.ok():
+            executor.spin_once(timeout_sec=0.25)
+            # Let messages queue for a moment (queue_depth deep): each callback then takes
+            # a batch (Recorder._drain), which is what keeps the CPU load low.
+            time.sleep(BATCH_PAUSE_S)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except DwmrError as err:
+        rclpy.logging.get_logger("recorder").fatal(str(err))
+        code = 1
+    finally:
+        if node is not None:
+            try:
+                node.finish()
+            except (DwmrError, OSError) as err:
+                node.get_logger().fatal(f"could not finish the bag: {err}")
+                code = 1
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

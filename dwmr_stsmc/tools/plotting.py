@@ -1,0 +1,110 @@
+"""PNG figures of recorded runs, as a reader of the paper expects them (Figures 4-7).
+
+For each run: ``<label>_errors.png`` -- (a) ``e(x_e, y_e)`` and (b) ``theta_e`` over time,
+the panels of the paper's Figures 4-7; ``<label>_path.png`` -- the robot's path beside
+the reference in the plane; ``<label>_commands.png`` -- ``v_c`` and ``w_c`` over time.
+For several runs also ``comparison_errors.png``. matplotlib is imported inside the
+functions, with the Agg backend, so nothing else of the package ever loads it.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig, path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+    return path
+
+
+def plot_errors(run, path: Path, *, title: str) -> Path:
+    plt = _pyplot()
+    fig, (ax_e, ax_t) = plt.subplots(2, 1, figsize=(8, 6), sharex=True, constrained_layout=True)
+    ax_e.plot(run.t, run.e, color="tab:blue", lw=1.2)
+    ax_e.set_ylabel(r"$e(x_e, y_e)$ (m)")
+    ax_e.set_title("(a) position error", loc="left", fontsize=10)
+    ax_t.plot(run.t, run.theta_e, color="tab:red", lw=1.2)
+    ax_t.axhline(0.0, color="0.6", lw=0.8)
+    ax_t.set_ylabel(r"$\theta_e$ (rad)")
+    ax_t.set_xlabel("time (s)")
+    ax_t.set_title(r"(b) heading error", loc="left", fontsize=10)
+    for ax in (ax_e, ax_t):
+        ax.grid(True, alpha=0.3)
+    fig.suptitle(title)
+    return _save(fig, path)
+
+
+def plot_path(run, path: Path, *, title: str) -> Path:
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6.5, 6.5), constrained_layout=True)
+    ax.plot(run.x_r, run.y_r, "--", color="0.35", lw=1.4, label="reference")
+    ax.plot(run.x, run.y, color="tab:blue", lw=1.2, label="robot (odometry)")
+    ax.plot(run.x_r[:1], run.y_r[:1], "o", color="0.35", ms=6, label="reference start")
+    ax.plot(run.x[:1], run.y[:1], "s", color="tab:blue", ms=6, label="robot start")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", fontsize=9)
+    ax.set_title(title)
+    return _save(fig, path)
+
+
+def plot_commands(run, path: Path, *, title: str) -> Path:
+    plt = _pyplot()
+    fig, (ax_v, ax_w) = plt.subplots(2, 1, figsize=(8, 6), sharex=True, constrained_layout=True)
+    if run.cmd_t.size:
+        ax_v.step(run.cmd_t, run.v_cmd, where="post", color="tab:green", lw=1.0)
+        ax_w.step(run.cmd_t, run.w_cmd, where="post", color="tab:purple", lw=1.0)
+    else:
+        for ax in (ax_v, ax_w):
+            ax.text(0.5, 0.5, "no commands recorded", ha="center", va="center",
+                    transform=ax.transAxes, color="0.4")
+    ax_v.set_ylabel(r"$v_c$ (m/s)")
+    ax_w.set_ylabel(r"$w_c$ (rad/s)")
+    ax_w.set_xlabel("time (s)")
+    for ax in (ax_v, ax_w):
+        ax.grid(True, alpha=0.3)
+    fig.suptitle(title)
+    return _save(fig, path)
+
+
+def plot_run(run, out_dir: str | Path, *, label: str | None = None) -> list[Path]:
+    """The three figures of one run under ``out_dir``; returns their paths."""
+    out = Path(out_dir)
+    label = label or run.label
+    what = f"{label} ({run.reference})"
+    return [plot_errors(run, out / f"{label}_errors.png", title=f"Tracking errors - {what}"),
+            plot_path(run, out / f"{label}_path.png", title=f"Path - {label}"),
+            plot_commands(run, out / f"{label}_commands.png", title=f"Commands - {label}")]
+
+
+def plot_comparison(runs, out_dir: str | Path, *, labels=None) -> Path:
+    """``e(t)`` and ``theta_e(t)`` of several runs on shared axes."""
+    plt = _pyplot()
+    labels = labels or [r.label for r in runs]
+    fig, (ax_e, ax_t) = plt.subplots(2, 1, figsize=(8, 6), sharex=True, constrained_layout=True)
+    for run, label in zip(runs, labels):
+        ax_e.plot(run.t, run.e, lw=1.1, label=label)
+        ax_t.plot(run.t, run.theta_e, lw=1.1, label=label)
+    ax_e.set_ylabel(r"$e(x_e, y_e)$ (m)")
+    ax_t.set_ylabel(r"$\theta_e$ (rad)")
+    ax_t.set_xlabel("time (s)")
+    for ax in (ax_e, ax_t):
+        ax.grid(True, alpha=0.3)
+    ax_e.legend(loc="best", fontsize=9)
+    fig.suptitle("Tracking errors")
+    return _save(fig, Path(out_dir) / "comparison_errors.png")

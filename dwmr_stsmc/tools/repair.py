@@ -1,0 +1,162 @@
+"""``dwmr repair BAG``: make a bag whole again after its recorder was killed.
+
+A recorder killed by SIGKILL or a power loss leaves MCAP files without summary, index
+and footer (and a ``metadata.yaml`` that predates the data). Each such file is read record
+by record with the ``mcap`` library as far as it goes, rewritten with ``mcap.writer.Writer``
+(schemas, channels, every complete message, metadata records) into a temporary file that
+then replaces it; ``metadata.yaml`` is rebuilt from all files of the bag. Complete files
+are left untouched. The result opens in rosbags' ``AnyReader``, the mcap tools and
+``ros2 bag info``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import yaml
+
+from .bagio import BagError, FileStats, TopicMeta, _bag_files, scan_mcap, write_metadata
+
+
+@dataclass
+class FileRepair:
+    """What repair found and did for one MCAP file."""
+
+    file: str
+    was_complete: bool
+    messages: int
+    rewritten: bool
+    stopped_at: str = ""
+
+
+def _qos_from_channel(metadata: dict) -> list:
+    text = metadata.get("offered_qos_profiles", "")
+    if not text:
+        return []
+    try:
+        value = yaml.safe_load(text)
+    except yaml.YAMLError:
+        return []
+    return value if isinstance(value, list) else []
+
+
+def _rewrite(file: Path, records, *, backup: bool) -> None:
+    from mcap.records import Channel, Header, Message, Metadata, Schema
+    from mcap.writer import CompressionType, Writer
+
+    tmp = file.with_name(file.name + ".repair")
+    header = records[0]
+    assert isinstance(header, Header)
+    schema_ids: dict[int, int] = {}
+    channel_ids: dict[int, int] = {}
+    with open(tmp, "wb") as stream:
+        writer = Writer(stream, compression=CompressionType.NONE)
+        writer.start(profile=header.profile, library=header.library or "dwmr repair")
+        for rec in records[1:]:
+            if isinstance(rec, Schema):
+                if rec.id not in schema_ids:
+                    schema_ids[rec.id] = writer.register_schema(rec.name, rec.encoding, rec.data)
+            elif isinstance(rec, Channel):
+                if rec.id not in channel_ids:
+                    channel_ids[rec.id] = writer.register_channel(
+                        rec.topic, rec.message_encoding, schema_ids.get(rec.schema_id, 0),
+                        dict(rec.metadata))
+            elif isinstance(rec, Message):
+                if rec.channel_id in channel_ids:
+                    writer.add_message(channel_ids[rec.channel_id], rec.log_time, rec.data,
+                                       rec.publish_time, rec.sequence)
+            elif isinstance(rec, Metadata):
+                writer.add_metadata(rec.name, dict(rec.metadata))
+        writer.finish()
+        stream.flush()
+        os.fsync(stream.fileno())
+    if backup:
+        os.replace(file, file.with_name(file.name + ".orig"))
+    os.replace(tmp, file)
+
+
+def _stats(file: Path, records) -> tuple[FileStats, list[TopicMeta]]:
+    from mcap.records import Channel, Message, Schema
+
+    stats = FileStats(file.name)
+    schemas: dict[int, Schema] = {}
+    topics: dict[int, TopicMeta] = {}
+    for rec in records:
+        if isinstance(rec, Schema):
+            schemas[rec.id] = rec
+        elif isinstance(rec, Channel):
+            schema = schemas.get(rec.schema_id)
+            topics[rec.id] = TopicMeta(rec.topic, schema.name if schema else "",
+                                       _qos_from_channel(rec.metadata),
+                                       rec.metadata.get("topic_type_hash", ""),
+                                       rec.message_encoding)
+        elif isinstance(rec, Message) and rec.channel_id in topics:
+            stats.add(topics[rec.channel_id].name, rec.log_time)
+    for topic in topics.values():
+        stats.counts.setdefault(topic.name, 0)
+    return stats, list(topics.values())
+
+
+def repair_bag(path: str | Path, *, backup: bool = False) -> list[FileRepair]:
+    """Repair a bag directory or a single ``.mcap`` file in place; return what was done."""
+    path = Path(path)
+    if not path.exists():
+        raise BagError(f"{path}: no such file or directory")
+    files = _bag_files(path) if path.is_dir() else [path]
+    files = [f for f in files if f.suffix == ".mcap"]
+    if not files:
+        raise BagError(f"{path}: no MCAP file to repair (only MCAP bags can be repaired)")
+    report: list[FileRepair] = []
+    all_stats: list[FileStats] = []
+    all_topics: dict[str, TopicMeta] = {}
+    for file in files:
+        if file.stat().st_size == 0:
+            raise BagError(f"{file}: empty file, nothing to recover")
+        records, complete, error = scan_mcap(file)
+        stats, topics = _stats(file, records)
+        if not complete:
+            _rewrite(file, records, backup=backup)
+        report.append(FileRepair(file.name, complete, stats.count, not complete, error))
+        all_stats.append(stats)
+        for topic in topics:
+            all_topics.setdefault(topic.name, topic)
+    if path.is_dir():
+        custom = None
+        meta = path / "metadata.yaml"
+        if meta.is_file():
+            try:
+                custom = yaml.safe_load(meta.read_text(encoding="utf-8"))[
+                    "rosbag2_bagfile_information"].get("custom_data")
+            except (yaml.YAMLError, KeyError, TypeError, AttributeError):
+                custom = None
+        custom = dict(custom or {})
+        if any(r.rewritten for r in report):
+            custom["dwmr_repaired"] = ",".join(r.file for r in report if r.rewritten)
+        write_metadata(path, all_stats, list(all_topics.values()), custom_data=custom)
+    return report
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("bag", help="bag directory or .mcap file whose recorder was killed")
+    parser.add_argument("--backup", action="store_true",
+                        help="keep each rewritten file's original as <file>.orig")
+    parser.add_argument("--json", action="store_true", help="print the report as JSON")
+
+
+def run(args) -> int:
+    report = repair_bag(args.bag, backup=args.backup)
+    if args.json:
+        print(json.dumps({"bag": str(args.bag), "files": [asdict(r) for r in report]}, indent=2))
+        return 0
+    for r in report:
+        if r.rewritten:
+            print(f"{r.file}: truncated ({r.stopped_at or 'no footer'}); "
+                  f"rewrote {r.messages} messages with summary and index")
+        else:
+            print(f"{r.file}: complete, {r.messages} messages, left as is")
+    if Path(args.bag).is_dir():
+        print(f"{Path(args.bag) / 'metadata.yaml'}: rebuilt")
+    return 0
