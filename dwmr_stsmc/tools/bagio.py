@@ -44,7 +44,13 @@ ROS_DISTRO = "jazzy"
 
 
 class BagError(DwmrError):
-    """A bag cannot be written, opened or read (missing, empty, corrupt, no such topic)."""
+    """A bag cannot be written, opened or read (missing, empty, corrupt, no such topic).
+
+    The message is always one line (lower layers' multi-line messages are folded).
+    """
+
+    def __init__(self, msg: str) -> None:
+        super().__init__(" ".join(str(msg).split()))
 
 
 # --------------------------------------------------------------------------- definitions
@@ -270,16 +276,16 @@ class McapBagWriter:
         from mcap.writer import CompressionType
 
         self.path = Path(path)
+        kinds = {"none": CompressionType.NONE, "zstd": CompressionType.ZSTD,
+                 "lz4": CompressionType.LZ4}
+        if compression not in kinds:
+            raise BagError(f"compression must be one of {', '.join(kinds)}, got {compression!r}")
         try:
             self.path.mkdir(parents=True, exist_ok=False)
         except FileExistsError as err:
             raise BagError(f"{self.path} exists already; not overwriting a bag") from err
         except OSError as err:
             raise BagError(f"cannot create bag directory {self.path}: {err}") from err
-        kinds = {"none": CompressionType.NONE, "zstd": CompressionType.ZSTD,
-                 "lz4": CompressionType.LZ4}
-        if compression not in kinds:
-            raise BagError(f"compression must be one of {', '.join(kinds)}, got {compression!r}")
         self._compression = kinds[compression]
         self._chunk_size = int(chunk_size)
         self._fsync = fsync

@@ -127,6 +127,7 @@ def synthesize_run(path: str | Path, *, duration: float = 60.0, period: float = 
     def stamp(k):
         return int(t_ns[k]) if stamped else 0
 
+    path.parent.mkdir(parents=True, exist_ok=True)
     if ros1:
         from rosbags.rosbag1 import Writer as Writer1
 
@@ -174,6 +175,71 @@ def synthesize_run(path: str | Path, *, duration: float = 60.0, period: float = 
             "samples": n, "messages": messages + (reference == "path"),
             "duration_s": float(t_rel[-1]), "t0_ns": t0_ns, "x": x, "y": y, "theta": theta,
             "v_cmd": v_cmd, "w_cmd": w_cmd, "t_ns": t_ns}
+
+
+def synthesize_closed_loop(path: str | Path, *, trajectory: str = "C1",
+                           controller: str = "stsmc", profile: str = "nominal",
+                           duration: float = 30.0, predict: bool = True,
+                           controller_params: dict | None = None, cmd_delay: float = 3e-4,
+                           reference: bool = True, t0_ns: int = T0_NS) -> dict:
+    """Record the core's closed loop (:func:`control_step` around the Powerbot plant, as
+    :func:`run_closed_loop` runs it) as the ROS nodes would publish it: every odometry
+    sample on ``/odom`` (stamped at its time), the reference of each tick on
+    ``/reference_sample`` (``nav_msgs/Odometry``, twist = ``v_r``, ``w_r``), the command on
+    ``/cmd_vel`` logged ``cmd_delay`` after the tick, the true pose on ``/ground_truth``.
+    Written with rosbags (rosbag2, MCAP). Returns the core's metrics and the commands.
+    """
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    from dwmr_stsmc.core.closed_loop import CONTROL_PERIOD, Experiment, control_step
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    build = _builders(store)
+    ser = store.serialize_cdr
+    exp = Experiment(trajectory, controller, profile, duration,
+                     controller_params=tuple(sorted((controller_params or {}).items())))
+    traj, ctrl, plant = exp.build()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+
+    def ns(t: float) -> int:
+        return t0_ns + int(round(t * 1e9))
+
+    steps = int(round(duration / CONTROL_PERIOD))
+    cmds, odom = [], None
+    t_start = plant.t
+    with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        c_odom = writer.add_connection("/odom", "nav_msgs/msg/Odometry", typestore=store)
+        c_truth = writer.add_connection("/ground_truth", "nav_msgs/msg/Odometry", typestore=store)
+        c_ref = (writer.add_connection("/reference_sample", "nav_msgs/msg/Odometry",
+                                       typestore=store) if reference else None)
+        c_cmd = writer.add_connection("/cmd_vel", "geometry_msgs/msg/Twist", typestore=store)
+        last_t = None
+        for k in range(steps + 1):
+            t = t_start + k * CONTROL_PERIOD
+            for sample in plant.take_odometry():
+                odom = sample
+                writer.write(c_odom, ns(sample.t - t_start), bytes(ser(build["odometry"](
+                    ns(sample.t - t_start), sample.x, sample.y, sample.theta, sample.v, sample.w),
+                    "nav_msgs/msg/Odometry")))
+            ref = traj.sample(t)
+            _, out = control_step(ctrl, ref, odom, t, 0.0 if last_t is None else t - last_t,
+                                  predict=predict)
+            last_t = t
+            plant.command(t, out.v, out.w)
+            tick = ns(t - t_start)
+            if c_ref is not None:
+                writer.write(c_ref, tick, bytes(ser(build["odometry"](
+                    tick, ref.x, ref.y, ref.theta, ref.v, ref.w), "nav_msgs/msg/Odometry")))
+            writer.write(c_truth, tick, bytes(ser(build["odometry"](
+                tick, *plant.pose, plant.v, plant.w), "nav_msgs/msg/Odometry")))
+            writer.write(c_cmd, tick + int(round(cmd_delay * 1e9)),
+                         bytes(ser(build["twist"](out.v, out.w), "geometry_msgs/msg/Twist")))
+            cmds.append((t - t_start, out.v, out.w))
+            plant.advance(t + CONTROL_PERIOD)
+    return {"path": str(path), "t0_ns": t0_ns, "commands": np.array(cmds),
+            "trajectory": trajectory, "controller": controller}
 
 
 # --------------------------------------------------------------------- publisher process

@@ -282,17 +282,20 @@ def _json_safe(value):
 
 
 def _labels(runs_paths: list[str]) -> list[str]:
-    labels, seen = [], {}
-    for p in runs_paths:
-        path = Path(p)
-        base = path.stem if path.suffix in (".mcap", ".db3", ".bag") else path.name
-        if base in seen:
-            seen[base] += 1
-            base = f"{base}#{seen[base]}"
-        else:
-            seen[base] = 1
-        labels.append(base)
-    return labels
+    """Short column names: the bag's name, with its folder when names repeat."""
+    def base(path: Path) -> str:
+        return path.stem if path.suffix in (".mcap", ".db3", ".bag") else path.name
+
+    paths = [Path(p) for p in runs_paths]
+    bases = [base(p) for p in paths]
+    labels = [f"{p.resolve().parent.name}_{b}" if bases.count(b) > 1 else b
+              for p, b in zip(paths, bases)]
+    seen: dict[str, int] = {}
+    out = []
+    for label in labels:
+        seen[label] = seen.get(label, 0) + 1
+        out.append(label if seen[label] == 1 else f"{label}_{seen[label]}")
+    return out
 
 
 def _origin(text: str) -> tuple[float, float, float]:

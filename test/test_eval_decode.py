@@ -1,0 +1,114 @@
+"""The numpy CDR decoder of evaluation gives what rosbags' deserializer gives, field by field.
+
+Messages are serialized by rosbags (ROS 2 Jazzy types) with random values and frame ids
+of varying length (so string padding and 8-byte alignment move from message to message).
+"""
+
+import math
+
+import numpy as np
+import pytest
+from rosbags.typesys import Stores, get_typestore
+
+from dwmr_stsmc.tools.bagio import (Bag, RawTopic, decode_poses, decode_twists,
+                                    yaw_from_quaternion)
+from dwmr_stsmc.tools.bench_eval import _builders
+
+STORE = get_typestore(Stores.ROS2_JAZZY)
+B = _builders(STORE)
+
+
+def bag_for_deserializing():
+    return Bag(path="mem", kind="mcap", topics={}, counts={}, _typestore=STORE, _salvaged={})
+
+
+def random_messages(kind: str, n: int, seed: int, little_endian: bool = True):
+    rng = np.random.default_rng(seed)
+    frames = ["", "o", "od", "odo", "odom", "map_frame_long_name"]
+    out = []
+    for k in range(n):
+        t_ns = int(rng.integers(0, 2 ** 31 * 10 ** 9))  # sec fits int32
+        x, y, th, v, w = rng.normal(size=5) * [10, 10, 3, 1, 1]
+        frame = frames[k % len(frames)]
+        if kind == "nav_msgs/msg/Odometry":
+            msg = B["odometry"](t_ns, x, y, th, v, w, frame=frame,
+                                child=frames[(k * 7) % len(frames)])
+        elif kind == "geometry_msgs/msg/PoseStamped":
+            msg = B["pose_stamped"](t_ns, x, y, th, frame=frame)
+        elif kind == "geometry_msgs/msg/PoseWithCovarianceStamped":
+            T = STORE.types
+            ps = B["pose_stamped"](t_ns, x, y, th, frame=frame)
+            msg = T[kind](header=ps.header, pose=T["geometry_msgs/msg/PoseWithCovariance"](
+                pose=ps.pose, covariance=rng.normal(size=36)))
+        elif kind == "geometry_msgs/msg/Twist":
+            msg = B["twist"](v, w)
+        else:  # TwistStamped
+            ps = B["pose_stamped"](t_ns, 0, 0, 0, frame=frame)
+            msg = STORE.types[kind](header=ps.header, twist=B["twist"](v, w))
+        out.append(bytes(STORE.serialize_cdr(msg, kind, little_endian=little_endian)))
+    return out
+
+
+def raw_topic(kind, data):
+    log = np.arange(len(data), dtype=np.int64) * 15_000_000 + 1
+    return RawTopic("/t", kind, log, data, True)
+
+
+POSE_KINDS = ["nav_msgs/msg/Odometry", "geometry_msgs/msg/PoseStamped",
+              "geometry_msgs/msg/PoseWithCovarianceStamped"]
+TWIST_KINDS = ["geometry_msgs/msg/Twist", "geometry_msgs/msg/TwistStamped"]
+
+
+@pytest.mark.parametrize("kind", POSE_KINDS, ids=lambda k: k.split("/")[-1])
+def test_fast_pose_decoding_equals_rosbags_deserializer(kind):
+    raw = raw_topic(kind, random_messages(kind, 200, seed=1))
+    bag = bag_for_deserializing()
+    fast, slow = decode_poses(raw, bag, fast=True), decode_poses(raw, bag, fast=False)
+    for name in ("t_ns", "x", "y", "theta", "v", "w"):
+        a, b = getattr(fast, name), getattr(slow, name)
+        if a is None or b is None:
+            assert a is b, name
+        else:
+            np.testing.assert_array_equal(a, b, err_msg=name)
+
+
+@pytest.mark.parametrize("kind", TWIST_KINDS, ids=lambda k: k.split("/")[-1])
+def test_fast_twist_decoding_equals_rosbags_deserializer(kind):
+    raw = raw_topic(kind, random_messages(kind, 200, seed=2))
+    bag = bag_for_deserializing()
+    fast, slow = decode_twists(raw, bag, fast=True), decode_twists(raw, bag, fast=False)
+    for name in ("t_ns", "v", "w"):
+        np.testing.assert_array_equal(getattr(fast, name), getattr(slow, name), err_msg=name)
+
+
+def test_decoded_values_are_the_serialized_ones():
+    data = [bytes(STORE.serialize_cdr(B["odometry"](123_456_789_012, 1.5, -2.5, 0.75, 0.3, -0.2),
+                                      "nav_msgs/msg/Odometry"))]
+    s = decode_poses(raw_topic("nav_msgs/msg/Odometry", data), bag_for_deserializing())
+    assert (int(s.t_ns[0]), s.x[0], s.y[0], s.v[0], s.w[0]) == (123_456_789_012, 1.5, -2.5, 0.3, -0.2)
+    assert s.theta[0] == pytest.approx(0.75, abs=1e-12)
+
+
+def test_big_endian_cdr_falls_back_to_rosbags():
+    kind = "nav_msgs/msg/Odometry"
+    little = decode_poses(raw_topic(kind, random_messages(kind, 20, seed=3)), bag_for_deserializing())
+    big = decode_poses(raw_topic(kind, random_messages(kind, 20, seed=3, little_endian=False)),
+                       bag_for_deserializing())
+    np.testing.assert_array_equal(little.x, big.x)
+    np.testing.assert_array_equal(little.t_ns, big.t_ns)
+
+
+def test_unstamped_messages_use_log_times():
+    kind = "nav_msgs/msg/Odometry"
+    data = [bytes(STORE.serialize_cdr(B["odometry"](0, k, 0, 0, 0, 0), kind)) for k in range(5)]
+    raw = raw_topic(kind, data)
+    s = decode_poses(raw, bag_for_deserializing())
+    assert not s.stamped
+    np.testing.assert_array_equal(s.t_ns, raw.log_ns)
+
+
+@pytest.mark.parametrize("theta", [0.0, 1.0, -2.0, math.pi - 1e-9, -math.pi + 1e-9],
+                         ids=["zero", "one", "minus-two", "near-pi", "near-minus-pi"])
+def test_yaw_from_quaternion_inverts_the_half_angle_quaternion(theta):
+    yaw = yaw_from_quaternion(0.0, 0.0, math.sin(theta / 2), math.cos(theta / 2))
+    assert math.remainder(float(yaw) - theta, 2 * math.pi) == pytest.approx(0.0, abs=1e-12)

@@ -1,0 +1,164 @@
+"""The recorder node as a real process over DDS on loopback, read back by independent readers.
+
+A publisher process sends ``odom`` (``pose.position.x = k``) and ``cmd_vel``
+(``linear.x = k``) once the recorder subscribes, plus a transient-local ``reference`` it
+published before the recorder started. Each recording gets its own ROS_DOMAIN_ID.
+"""
+
+import signal
+
+import pytest
+import yaml
+from pathlib import Path
+
+from dwmr_stsmc.rosenv import isolated_env
+from dwmr_stsmc.tools.bagio import open_bag
+from dwmr_stsmc.tools.bench_eval import RecorderProcess, start_publisher
+
+TOPICS = ["odom", "cmd_vel", "reference", "/diagnostics"]
+
+
+def record(tmp: Path, *, sig=signal.SIGINT, rate=200.0, duration=1.5, **params):
+    """Record a publisher run, stop the recorder with ``sig``; return (bag, events, recorder)."""
+    env = isolated_env()
+    rec = RecorderProcess(tmp / "bag", env=env, topics=TOPICS, **params)
+    pub = start_publisher(env, rate=rate, duration=duration, wait_s=30.0)
+    try:
+        assert pub.wait_for(r'"event": "done"', timeout=60.0, stream="out"), pub.err[-5:]
+        pub.finish()
+    finally:
+        rc = rec.stop(sig)
+        if pub.proc.poll() is None:
+            pub.proc.kill()
+    start, done = pub.json_events()[0], pub.json_events()[-1]
+    assert start["subscribed"], "the recorder never subscribed: " + " | ".join(rec.err[-5:])
+    return rec.output, done, rec, rc
+
+
+@pytest.fixture(scope="module")
+def sigint_run(tmp_path_factory):
+    return record(tmp_path_factory.mktemp("sigint"))
+
+
+def anyreader_values(bag, topic, field):
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([bag]) as reader:
+        conns = [c for c in reader.connections if c.topic == topic]
+        return [field(reader.deserialize(raw, c.msgtype))
+                for c, _, raw in reader.messages(connections=conns)]
+
+
+def test_recorder_exits_zero_on_sigint(sigint_run):
+    _, _, rec, rc = sigint_run
+    assert rc == 0, rec.err[-10:]
+
+
+def test_rosbags_anyreader_reads_every_published_odometry_message(sigint_run):
+    bag, done, _, _ = sigint_run
+    xs = anyreader_values(bag, "/odom", lambda m: m.pose.pose.position.x)
+    assert xs == [float(k) for k in range(done["count"])]
+
+
+def test_rosbags_anyreader_reads_every_published_command(sigint_run):
+    bag, done, _, _ = sigint_run
+    vs = anyreader_values(bag, "/cmd_vel", lambda m: m.linear.x)
+    assert vs == [float(k) for k in range(done["count"])]
+
+
+def test_mcap_reader_decodes_the_file_independently(sigint_run):
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    bag, done, _, _ = sigint_run
+    files = sorted(bag.glob("*.mcap"))
+    xs = []
+    with open(files[0], "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        assert reader.get_header().profile == "ros2"
+        for schema, channel, _, msg in reader.iter_decoded_messages(topics=["/odom"]):
+            assert schema.encoding == "ros2msg" and channel.message_encoding == "cdr"
+            xs.append(msg.pose.pose.position.x)
+    assert xs == [float(k) for k in range(done["count"])]
+
+
+def test_metadata_yaml_counts_match_the_messages(sigint_run):
+    bag, done, _, _ = sigint_run
+    info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    counts = {t["topic_metadata"]["name"]: t["message_count"]
+              for t in info["topics_with_message_count"]}
+    assert (info["version"], info["storage_identifier"]) == (9, "mcap")
+    assert counts["/odom"] == counts["/cmd_vel"] == done["count"]
+    assert info["message_count"] == sum(counts.values())
+
+
+def test_transient_local_reference_published_before_start_is_recorded(sigint_run):
+    bag, _, _, _ = sigint_run
+    lengths = anyreader_values(bag, "/reference", lambda m: len(m.poses))
+    assert lengths == [3]
+
+
+def test_reference_subscription_is_recorded_as_transient_local(sigint_run):
+    bag, _, _, _ = sigint_run
+    info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    qos = {t["topic_metadata"]["name"]: t["topic_metadata"]["offered_qos_profiles"][0]
+           for t in info["topics_with_message_count"]}
+    assert qos["/reference"]["durability"] == "transient_local"
+    assert qos["/odom"]["durability"] == "volatile"
+
+
+def test_diagnostics_report_the_recorder_counts(sigint_run):
+    bag, done, _, _ = sigint_run
+
+    def recorder_status(msg):
+        for status in msg.status:
+            if status.name.endswith("recorder"):
+                return {kv.key: kv.value for kv in status.values}
+        return None
+
+    reports = [r for r in anyreader_values(bag, "/diagnostics", recorder_status) if r]
+    assert reports, "no recorder status on /diagnostics"
+    assert int(reports[-1]["/odom count"]) <= done["count"]
+    assert reports[-1]["dropped"] == "0"
+
+
+def test_final_log_reports_per_topic_counts_and_drops(sigint_run):
+    _, done, rec, _ = sigint_run
+    text = "\n".join(rec.err)
+    assert f"/odom: {done['count']} messages, 0 dropped" in text
+
+
+def test_sigterm_also_finishes_the_bag(tmp_path):
+    bag, done, rec, rc = record(tmp_path, sig=signal.SIGTERM, duration=1.0)
+    assert rc == 0, rec.err[-10:]
+    with open_bag(bag) as b:
+        assert not b.warnings and b.counts["/odom"] == done["count"]
+
+
+def test_split_by_duration_gives_several_files_rosbags_reads_as_one(tmp_path):
+    bag, done, _, rc = record(tmp_path, duration=2.6, max_duration_s=1.0)
+    files = sorted(bag.glob("*.mcap"))
+    assert len(files) >= 3, files
+    xs = anyreader_values(bag, "/odom", lambda m: m.pose.pose.position.x)
+    assert xs == [float(k) for k in range(done["count"])]
+
+
+@pytest.mark.parametrize("param,value", [("flush_period", 2.0), ("flush_period", 0.0),
+                                         ("max_size_mb", -1.0), ("compression", "brotli")],
+                         ids=["flush-too-long", "flush-zero", "negative-size", "bad-compression"])
+def test_bad_parameter_is_one_line_error_and_exit_1(tmp_path, param, value):
+    rec = RecorderProcess(tmp_path / "bag", env=isolated_env(), **{param: value})
+    rc = rec.finish(timeout=30)
+    text = "\n".join(rec.err)
+    assert rc == 1, text
+    assert "Traceback" not in text
+    assert param in text
+    assert not (tmp_path / "bag").exists()
+
+
+def test_existing_output_is_refused(tmp_path):
+    (tmp_path / "bag").mkdir()
+    rec = RecorderProcess(tmp_path / "bag", env=isolated_env())
+    rc = rec.finish(timeout=30)
+    assert rc == 1 and "exists already" in "\n".join(rec.err)
+    assert "Traceback" not in "\n".join(rec.err)

@@ -1,0 +1,90 @@
+"""SIGKILL the recorder mid-run at 1000 msg/s: what survives, and repair makes it whole.
+
+The publisher stamps each odometry message with the wall time it was sent and numbers it
+(``pose.position.x = k``); the recorder's log times are DDS reception times on the same
+clock. The recorder flushes and fsyncs every 0.5 s (``flush_period``), so at most about
+the last second before the kill may be missing, and nothing before it.
+"""
+
+import signal
+import time
+
+import pytest
+
+from dwmr_stsmc.rosenv import isolated_env
+from dwmr_stsmc.tools.bagio import open_bag
+from dwmr_stsmc.tools.bench_eval import RecorderProcess, start_publisher
+from dwmr_stsmc.tools.repair import repair_bag
+
+RATE = 500.0          # per topic: odom + cmd_vel = 1000 msg/s
+RUN_S = 4.0
+KILL_AFTER_S = 2.5
+
+
+@pytest.fixture(scope="module")
+def killed(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("kill")
+    env = isolated_env()
+    rec = RecorderProcess(tmp / "bag", env=env, topics=["odom", "cmd_vel"])
+    pub = start_publisher(env, rate=RATE, duration=RUN_S, wait_s=30.0, path=False)
+    try:
+        assert pub.wait_for(r'"event": "start"', timeout=40.0, stream="out")
+        time.sleep(KILL_AFTER_S)
+        kill_ns = time.time_ns()
+        rec.proc.send_signal(signal.SIGKILL)
+        rec.finish()
+        assert pub.wait_for(r'"event": "done"', timeout=30.0, stream="out")
+        pub.finish()
+    finally:
+        if pub.proc.poll() is None:
+            pub.proc.kill()
+    done = pub.json_events()[-1]
+    published_before = sum(1 for s in done["stamps"] if s < kill_ns)
+    with open_bag(rec.output) as bag:
+        raw = bag.read(["/odom"])["/odom"]
+        warnings = list(bag.warnings)
+        xs = [bag.deserialize(d, raw.msgtype).pose.pose.position.x for d in raw.data]
+    return {"bag": rec.output, "kill_ns": kill_ns, "published_before": published_before,
+            "xs": xs, "log_ns": raw.log_ns, "warnings": warnings, "done": done}
+
+
+def test_reading_a_killed_bag_warns_that_it_is_truncated(killed):
+    assert any("truncated" in w and "dwmr repair" in w for w in killed["warnings"])
+
+
+def test_survivors_are_every_message_up_to_the_last_flush(killed):
+    xs = killed["xs"]
+    assert xs, "nothing survived"
+    assert xs == [float(k) for k in range(len(xs))]
+
+
+def test_at_most_the_last_second_before_the_kill_is_lost(killed, record_property):
+    lost_s = (killed["kill_ns"] - int(killed["log_ns"].max())) / 1e9
+    fraction = len(killed["xs"]) / killed["published_before"]
+    record_property("lost_s", lost_s)
+    record_property("survived_fraction", fraction)
+    print(f"survived {len(killed['xs'])}/{killed['published_before']} odometry messages "
+          f"({fraction:.1%}); lost the last {lost_s:.3f} s before the kill")
+    assert lost_s <= 1.0
+
+
+def test_repair_makes_the_bag_readable_by_rosbags(killed):
+    from rosbags.highlevel import AnyReader
+
+    report = repair_bag(killed["bag"])
+    assert [r.rewritten for r in report] == [True]
+    with AnyReader([killed["bag"]]) as reader:
+        conns = [c for c in reader.connections if c.topic == "/odom"]
+        xs = [reader.deserialize(raw, c.msgtype).pose.pose.position.x
+              for c, _, raw in reader.messages(connections=conns)]
+    assert xs == killed["xs"]
+
+
+def test_repaired_metadata_counts_what_survived(killed):
+    import yaml
+
+    repair_bag(killed["bag"])   # idempotent: a complete file is left as is
+    info = yaml.safe_load((killed["bag"] / "metadata.yaml").read_text())
+    counts = {t["topic_metadata"]["name"]: t["message_count"]
+              for t in info["rosbag2_bagfile_information"]["topics_with_message_count"]}
+    assert counts["/odom"] == len(killed["xs"])
