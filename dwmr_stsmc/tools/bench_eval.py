@@ -181,13 +181,16 @@ def synthesize_closed_loop(path: str | Path, *, trajectory: str = "C1",
                            controller: str = "stsmc", profile: str = "nominal",
                            duration: float = 30.0, predict: bool = True,
                            controller_params: dict | None = None, cmd_delay: float = 3e-4,
-                           reference: bool = True, t0_ns: int = T0_NS) -> dict:
+                           reference: bool = True, t0_ns: int = T0_NS,
+                           recorded_v_offset: tuple[int, float] | None = None) -> dict:
     """Record the core's closed loop (:func:`control_step` around the Powerbot plant, as
     :func:`run_closed_loop` runs it) as the ROS nodes would publish it: every odometry
     sample on ``/odom`` (stamped at its time), the reference of each tick on
     ``/reference_sample`` (``nav_msgs/Odometry``, twist = ``v_r``, ``w_r``), the command on
     ``/cmd_vel`` logged ``cmd_delay`` after the tick, the true pose on ``/ground_truth``.
-    Written with rosbags (rosbag2, MCAP). Returns the core's metrics and the commands.
+    Written with rosbags (rosbag2, MCAP). ``recorded_v_offset = (k, dv)`` adds ``dv`` to the
+    *recorded* ``v`` of tick ``k`` only (the plant gets the true command), a known
+    difference for replay to find. Returns the commands and where the bag is.
     """
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
@@ -234,8 +237,10 @@ def synthesize_closed_loop(path: str | Path, *, trajectory: str = "C1",
                     tick, ref.x, ref.y, ref.theta, ref.v, ref.w), "nav_msgs/msg/Odometry")))
             writer.write(c_truth, tick, bytes(ser(build["odometry"](
                 tick, *plant.pose, plant.v, plant.w), "nav_msgs/msg/Odometry")))
+            v_rec = out.v + (recorded_v_offset[1] if recorded_v_offset
+                             and recorded_v_offset[0] == k else 0.0)
             writer.write(c_cmd, tick + int(round(cmd_delay * 1e9)),
-                         bytes(ser(build["twist"](out.v, out.w), "geometry_msgs/msg/Twist")))
+                         bytes(ser(build["twist"](v_rec, out.w), "geometry_msgs/msg/Twist")))
             cmds.append((t - t_start, out.v, out.w))
             plant.advance(t + CONTROL_PERIOD)
     return {"path": str(path), "t0_ns": t0_ns, "commands": np.array(cmds),

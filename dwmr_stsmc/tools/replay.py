@@ -1,0 +1,192 @@
+"""``dwmr replay BAG --controller KIND``: a core controller fed with a recording, offline.
+
+Checks a new controller version (or other gains) against field recordings: at every
+control tick of the recording the controller of :mod:`dwmr_stsmc.core.controllers` gets
+what the recorded controller got -- the newest odometry sample stamped at or before the
+tick (optionally predicted to the tick, :func:`dwmr_stsmc.core.closed_loop.control_step`,
+as the controller node does) and the reference at the tick -- and its command is
+compared with the recorded one: maximum and RMS difference per channel and the time of
+the largest.
+
+Ticks are the stamps of the sampled-reference stream (``reference_sample``, which the
+controller publishes once per tick, twist = ``v_r``, ``w_r``); without it, the times of
+the recorded commands, with the reference from a ``nav_msgs/Path`` or ``--trajectory``.
+Each tick is paired with the first command recorded at or after it and before the next
+tick. The replayed controller starts from rest (zero integral terms) at the first tick.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+
+from dwmr_stsmc.core.closed_loop import control_step
+from dwmr_stsmc.core.controllers import CONTROLLER_KINDS, make_controller
+from dwmr_stsmc.core.errors import DwmrError
+from dwmr_stsmc.core.plant import Odometry
+from dwmr_stsmc.core.trajectories import RefSample, make_trajectory
+
+from .bagio import (POSE_TYPES, TWIST_TYPES, BagError, decode_path, decode_poses, decode_twists,
+                    open_bag)
+from .evaluate import CMD_ALIASES, ODOM_ALIASES, REFERENCE_ALIASES, _describe, _param, find_topic
+
+
+def _diff_rates(t, x, y, theta):
+    """``v``, ``w`` of a pose sequence by finite differences (signed along the heading)."""
+    dt = np.gradient(t)
+    dx, dy = np.gradient(x), np.gradient(y)
+    v = (np.cos(theta) * dx + np.sin(theta) * dy) / dt
+    w = np.gradient(np.unwrap(theta)) / dt
+    return v, w
+
+
+def replay_bag(path, *, controller: str = "stsmc", params: dict | None = None,
+               odom_topic: str = "odom", reference_topic: str = "reference_sample",
+               cmd_topic: str = "cmd_vel", trajectory: str | None = None,
+               start: float | None = None, predict: bool = True) -> dict:
+    """Replay a bag through ``make_controller(controller, **params)``; see the module doc.
+
+    Returns ``ticks`` (compared), ``v_max_diff``, ``v_rms_diff``, ``v_max_diff_t`` (s since
+    the first tick), the same for ``w``, and ``skipped`` (ticks without odometry or command).
+    """
+    ctrl = make_controller(controller, **dict(params or {}))
+    with open_bag(path) as bag:
+        warnings = list(bag.warnings)
+        odom_name = find_topic(bag, odom_topic, ODOM_ALIASES, POSE_TYPES)
+        cmd_name = find_topic(bag, cmd_topic, CMD_ALIASES, TWIST_TYPES)
+        ref_name = None if trajectory else find_topic(
+            bag, reference_topic, REFERENCE_ALIASES, (*POSE_TYPES, "nav_msgs/msg/Path"))
+        missing = [what for what, name in (("odometry", odom_name), ("commands", cmd_name))
+                   if name is None]
+        if trajectory is None and ref_name is None:
+            missing.append("a reference (or give --trajectory)")
+        if missing:
+            raise BagError(f"{path}: cannot replay without {', '.join(missing)}; "
+                           f"the bag has: {_describe(bag)}")
+        raw = bag.read([n for n in (odom_name, cmd_name, ref_name) if n])
+        odom = decode_poses(raw[odom_name], bag)
+        cmds = decode_twists(raw[cmd_name], bag)
+        ref_is_path = ref_name is not None and bag.topics[ref_name] == "nav_msgs/msg/Path"
+        ref = None
+        if ref_name is not None:
+            ref = decode_path(raw[ref_name], bag) if ref_is_path else decode_poses(raw[ref_name], bag)
+    if odom.t_ns.size == 0 or cmds.t_ns.size == 0:
+        raise BagError(f"{path}: no odometry or no commands recorded")
+    order = np.argsort(odom.t_ns, kind="stable")
+    o_t = odom.t_ns[order]
+    o_x, o_y, o_th = odom.x[order], odom.y[order], odom.theta[order]
+    o_v = odom.v[order] if odom.v is not None else np.zeros(o_t.size)
+    o_w = odom.w[order] if odom.w is not None else np.zeros(o_t.size)
+    c_order = np.argsort(cmds.t_ns, kind="stable")
+    c_t, c_v, c_w = cmds.t_ns[c_order], cmds.v[c_order], cmds.w[c_order]
+
+    stream = ref is not None and not ref_is_path
+    if stream:
+        r_order = np.argsort(ref.t_ns, kind="stable")
+        ticks = ref.t_ns[r_order]
+        r_x, r_y, r_th = ref.x[r_order], ref.y[r_order], ref.theta[r_order]
+        if ref.v is not None:
+            r_v, r_w = ref.v[r_order], ref.w[r_order]
+        else:
+            r_v, r_w = _diff_rates(ticks / 1e9, r_x, r_y, r_th)
+    else:
+        ticks = c_t
+    t0 = int(ticks[0])
+    ts = (ticks - t0) / 1e9
+    if not stream:
+        if ref_is_path:
+            rt = (ref.t_ns - t0) / 1e9
+            th_u = np.unwrap(ref.theta)
+            r_x, r_y = np.interp(ts, rt, ref.x), np.interp(ts, rt, ref.y)
+            r_th = np.interp(ts, rt, th_u)
+            pv, pw = _diff_rates(rt, ref.x, ref.y, th_u)
+            r_v, r_w = np.interp(ts, rt, pv), np.interp(ts, rt, pw)
+        else:
+            t_start = (t0 / 1e9 if start is None else float(start)) - t0 / 1e9
+            samples = make_trajectory(trajectory, start=t_start).sample_many(ts)
+            r_x, r_y, r_th, r_v, r_w = (samples[:, i] for i in (1, 2, 3, 4, 5))
+    # Pair every tick with the first command at or after it (and before the next tick).
+    nxt = np.append(ticks[1:], np.iinfo(np.int64).max)
+    ci = np.searchsorted(c_t, ticks, side="left")
+    has_cmd = (ci < c_t.size) & (c_t[np.minimum(ci, c_t.size - 1)] < nxt)
+    oi = np.searchsorted(o_t, ticks, side="right") - 1
+    has_odom = oi >= 0
+    rows = []
+    last = None
+    for k in range(ticks.size):
+        if not has_odom[k]:
+            continue
+        j = oi[k]
+        sample = Odometry((o_t[j] - t0) / 1e9, o_x[j], o_y[j], o_th[j], o_v[j], o_w[j])
+        r = RefSample(ts[k], r_x[k], r_y[k], float(r_th[k]), r_v[k], r_w[k], 0.0, 0.0)
+        _, out = control_step(ctrl, r, sample, ts[k], 0.0 if last is None else ts[k] - last,
+                              predict=predict)
+        last = ts[k]
+        if has_cmd[k]:
+            rows.append((ts[k], out.v, out.w, c_v[ci[k]], c_w[ci[k]]))
+    if not rows:
+        raise BagError(f"{path}: no tick has both odometry before it and a command after it")
+    a = np.array(rows)
+    dv, dw = a[:, 1] - a[:, 3], a[:, 2] - a[:, 4]
+    iv, iw = int(np.argmax(np.abs(dv))), int(np.argmax(np.abs(dw)))
+    return {"bag": str(path), "controller": ctrl.kind, "ticks": int(a.shape[0]),
+            "skipped": int(ticks.size - a.shape[0]),
+            "v_max_diff": float(abs(dv[iv])), "v_rms_diff": float(np.sqrt(np.mean(dv * dv))),
+            "v_max_diff_t": float(a[iv, 0]),
+            "w_max_diff": float(abs(dw[iw])), "w_rms_diff": float(np.sqrt(np.mean(dw * dw))),
+            "w_max_diff_t": float(a[iw, 0]),
+            "ticks_from": "reference stream" if stream else "commands",
+            "reference": ref_name or f"trajectory {trajectory}", "odom_topic": odom_name,
+            "cmd_topic": cmd_name, "predict": predict, "warnings": warnings,
+            "_series": a}
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("bag", help="recorded run (any bag `dwmr eval` reads)")
+    parser.add_argument("--controller", required=True, choices=CONTROLLER_KINDS,
+                        help="controller of the core to replay")
+    parser.add_argument("--param", type=_param, action="append", default=[], metavar="NAME=VALUE",
+                        help="controller parameter, e.g. a_v=0.8 (repeatable)")
+    parser.add_argument("--odom-topic", default="odom")
+    parser.add_argument("--reference-topic", default="reference_sample")
+    parser.add_argument("--cmd-topic", default="cmd_vel")
+    parser.add_argument("--trajectory", help="reference from the core instead of the bag")
+    parser.add_argument("--start", type=float, default=None,
+                        help="bag time (s) at which --trajectory starts (default: first tick)")
+    parser.add_argument("--no-predict", dest="predict", action="store_false",
+                        help="use the odometry pose as is (no prediction to the tick)")
+    parser.add_argument("--tolerance", type=float, default=None,
+                        help="exit 2 if a command differs by more than this (m/s or rad/s)")
+    parser.add_argument("--json", action="store_true", help="print the comparison as JSON")
+
+
+def run(args) -> int:
+    import sys
+
+    params = {}
+    for key, value in args.param:
+        params[key] = value
+    res = replay_bag(args.bag, controller=args.controller, params=params,
+                     odom_topic=args.odom_topic, reference_topic=args.reference_topic,
+                     cmd_topic=args.cmd_topic, trajectory=args.trajectory, start=args.start,
+                     predict=args.predict)
+    res.pop("_series")
+    for w in res["warnings"]:
+        print(f"dwmr replay: warning: {w}", file=sys.stderr)
+    if args.json:
+        print(json.dumps({k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+                          for k, v in res.items()}, indent=2))
+    else:
+        print(f"{res['bag']}: {res['controller']} replayed over {res['ticks']} ticks "
+              f"({res['skipped']} skipped), reference {res['reference']}")
+        for ch, unit in (("v", "m/s"), ("w", "rad/s")):
+            print(f"  {ch}: max |diff| {res[f'{ch}_max_diff']:.3g} {unit} at "
+                  f"t = {res[f'{ch}_max_diff_t']:.3f} s, RMS {res[f'{ch}_rms_diff']:.3g} {unit}")
+    if args.tolerance is not None:
+        if not args.tolerance >= 0:
+            raise DwmrError(f"--tolerance must be >= 0, got {args.tolerance}")
+        if max(res["v_max_diff"], res["w_max_diff"]) > args.tolerance:
+            return 2
+    return 0
