@@ -14,8 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .controllers import Controller, check_k2_direction, make_controller
-from .geometry import Pose, tracking_error, unicycle_step
+from .controllers import ControlOutput, Controller, check_k2_direction, make_controller
+from .geometry import Pose, TrackingError, tracking_error, unicycle_step
 from .metrics import summarize
 from .plant import Odometry, Powerbot, PowerbotParams, profile
 from .trajectories import make_trajectory
@@ -46,6 +46,17 @@ def predict_pose(odom: Odometry, t: float) -> Pose:
     return unicycle_step(pose, odom.v, odom.w, dt) if dt > 0.0 else pose
 
 
+def control_step(controller: Controller, ref, odom: Odometry, t: float, dt: float, *,
+                 predict: bool = True) -> tuple[TrackingError, ControlOutput]:
+    """One control instant ``t``: the pose the controller believes (the odometry sample,
+    predicted to ``t`` when ``predict``), the tracking error (10) against the reference
+    sample ``ref`` and the controller's step over ``dt``. Shared by :func:`run_closed_loop`
+    and the controller node, so both run the same sequence."""
+    measured = predict_pose(odom, t) if predict else Pose(odom.x, odom.y, odom.theta)
+    err = tracking_error(measured, ref.pose)
+    return err, controller.step(err, ref, dt)
+
+
 def run_closed_loop(trajectory, controller: Controller, plant: Powerbot, *,
                     duration: float, period: float = CONTROL_PERIOD,
                     predict: bool = True) -> ClosedLoopResult:
@@ -63,10 +74,9 @@ def run_closed_loop(trajectory, controller: Controller, plant: Powerbot, *,
         samples = plant.take_odometry()
         if samples:
             odom = samples[-1]
-        measured = predict_pose(odom, t) if predict else Pose(odom.x, odom.y, odom.theta)
         ref = trajectory.sample(t)
-        err = tracking_error(measured, ref.pose)
-        out = controller.step(err, ref, 0.0 if last_t is None else t - last_t)
+        _, out = control_step(controller, ref, odom, t, 0.0 if last_t is None else t - last_t,
+                              predict=predict)
         last_t = t
         plant.command(t, out.v, out.w)
         true_err = tracking_error(plant.pose, ref.pose)
@@ -119,5 +129,5 @@ def simulate(trajectory: str = "C1", controller: str = "stsmc", profile_name: st
     return Experiment(trajectory, controller, profile_name, duration, **options).run()
 
 
-__all__ = ["COLUMNS", "CONTROL_PERIOD", "ClosedLoopResult", "Experiment", "predict_pose",
+__all__ = ["COLUMNS", "CONTROL_PERIOD", "ClosedLoopResult", "Experiment", "control_step", "predict_pose",
            "run_closed_loop", "simulate"]

@@ -1,0 +1,257 @@
+"""Messages <-> core types: the only place that knows both (no node, no rclpy.init).
+
+Conventions: SI units, REP 103 (x forward, z up, yaw counter-clockwise), REP 105 frames
+``odom`` and ``base_link``; time as integer nanoseconds. A message that cannot be used
+raises :class:`BadMessage` with the reason, which nodes log and count.
+
+``controller_state`` (std_msgs/Float64MultiArray): one dimension whose label is the
+comma-separated field names :data:`STATE_FIELDS`, in this order:
+
+==========  ===========================================================================
+t           control instant, s on the controller's clock
+x_e y_e     tracking error (10) in the robot frame, m (from the pose the controller used)
+theta_e     heading error (10), rad
+e           sqrt(x_e^2 + y_e^2), m
+sigma_v/w   sliding surfaces (12)
+int_v/w     the STSMC integral terms v_2, w_2 of (25) (0 for the other controllers)
+v_raw w_raw the command before the limits, m/s, rad/s
+v_cmd w_cmd the command published, m/s, rad/s
+period      measured time since the previous tick, s
+odom_age    control instant minus the stamp of the odometry used, s
+==========  ===========================================================================
+
+Fields that do not exist at a tick (no reference, stale odometry) are NaN; the published
+command never is.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import PoseStamped, Twist, TwistStamped
+from nav_msgs.msg import Odometry as OdometryMsg
+from nav_msgs.msg import Path
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+from dwmr_stsmc.core.errors import DwmrError
+
+from .timed_path import PathError, TimedPath
+
+STATE_FIELDS = ("t", "x_e", "y_e", "theta_e", "e", "sigma_v", "sigma_w", "int_v", "int_w",
+                "v_raw", "w_raw", "v_cmd", "w_cmd", "period", "odom_age")
+STATE_LABEL = ",".join(STATE_FIELDS)
+QUATERNION_TOLERANCE = 1e-3  # |q| may differ from 1 by this much (float32 round trips)
+
+
+class BadMessage(DwmrError, ValueError):
+    """A message with content the nodes refuse (non-finite, non-unit quaternion, ...)."""
+
+
+class OdomSample(NamedTuple):
+    """Odometry as the controller uses it: stamp (ns), pose, body-frame twist."""
+
+    t_ns: int
+    x: float
+    y: float
+    theta: float
+    v: float
+    w: float
+
+
+# --- time -----------------------------------------------------------------------------
+
+def time_to_ns(stamp) -> int:
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def ns_to_time(t_ns: int) -> Time:
+    sec, nsec = divmod(int(t_ns), 1_000_000_000)
+    return Time(sec=sec, nanosec=nsec)
+
+
+# --- orientation ----------------------------------------------------------------------
+
+def yaw_to_quaternion(yaw: float) -> tuple[float, float, float, float]:
+    """``(x, y, z, w)`` of a rotation by ``yaw`` about z."""
+    return 0.0, 0.0, math.sin(0.5 * yaw), math.cos(0.5 * yaw)
+
+
+def quaternion_to_yaw(q) -> float:
+    """Yaw of a quaternion message; :class:`BadMessage` if it is not finite or not unit."""
+    x, y, z, w = q.x, q.y, q.z, q.w
+    if not all(math.isfinite(c) for c in (x, y, z, w)):
+        raise BadMessage(f"non-finite quaternion {(x, y, z, w)!r}")
+    norm = math.sqrt(x * x + y * y + z * z + w * w)
+    if abs(norm - 1.0) > QUATERNION_TOLERANCE:
+        raise BadMessage(f"quaternion of norm {norm:.6g} is not a rotation")
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def _set_orientation(msg_q, yaw: float) -> None:
+    msg_q.x, msg_q.y, msg_q.z, msg_q.w = yaw_to_quaternion(yaw)
+
+
+# --- odometry -------------------------------------------------------------------------
+
+def odometry_from_msg(msg: OdometryMsg) -> OdomSample:
+    """The pose and body-frame twist of an odometry message, checked."""
+    p = msg.pose.pose.position
+    tw = msg.twist.twist
+    values = (p.x, p.y, tw.linear.x, tw.angular.z)
+    if not all(math.isfinite(v) for v in values):
+        raise BadMessage(f"non-finite odometry {values!r}")
+    theta = quaternion_to_yaw(msg.pose.pose.orientation)
+    return OdomSample(time_to_ns(msg.header.stamp), float(p.x), float(p.y), theta,
+                      float(tw.linear.x), float(tw.angular.z))
+
+
+def odometry_msg(t_ns: int, x: float, y: float, theta: float, v: float, w: float, *,
+                 frame_id: str = "odom", child_frame_id: str = "base_link") -> OdometryMsg:
+    """nav_msgs/Odometry: pose in ``frame_id``, twist in ``child_frame_id`` (REP 105)."""
+    msg = OdometryMsg()
+    msg.header.stamp = ns_to_time(t_ns)
+    msg.header.frame_id = frame_id
+    msg.child_frame_id = child_frame_id
+    msg.pose.pose.position.x = float(x)
+    msg.pose.pose.position.y = float(y)
+    _set_orientation(msg.pose.pose.orientation, theta)
+    msg.twist.twist.linear.x = float(v)
+    msg.twist.twist.angular.z = float(w)
+    return msg
+
+
+def reference_sample_msg(t_ns: int, ref, *, frame_id: str = "odom",
+                         child_frame_id: str = "reference") -> OdometryMsg:
+    """The sampled reference robot (a :class:`RefSample`) as nav_msgs/Odometry."""
+    return odometry_msg(t_ns, ref.x, ref.y, ref.theta, ref.v, ref.w, frame_id=frame_id,
+                        child_frame_id=child_frame_id)
+
+
+# --- commands -------------------------------------------------------------------------
+
+def twist_msg(v: float, w: float, *, stamped: bool = False, stamp_ns: int = 0,
+              frame_id: str = "base_link"):
+    """geometry_msgs/Twist, or TwistStamped with ``stamp_ns`` and ``frame_id``."""
+    twist = Twist()
+    twist.linear.x = float(v)
+    twist.angular.z = float(w)
+    if not stamped:
+        return twist
+    msg = TwistStamped()
+    msg.header.stamp = ns_to_time(stamp_ns)
+    msg.header.frame_id = frame_id
+    msg.twist = twist
+    return msg
+
+
+def twist_from_msg(msg) -> tuple[float, float, int | None]:
+    """``(v, w, stamp_ns or None)`` of a Twist or TwistStamped (values unchecked)."""
+    if isinstance(msg, TwistStamped):
+        return float(msg.twist.linear.x), float(msg.twist.angular.z), time_to_ns(msg.header.stamp)
+    return float(msg.linear.x), float(msg.angular.z), None
+
+
+# --- the reference path ---------------------------------------------------------------
+
+def path_msg(stamps_ns, x, y, yaw, *, frame_id: str = "odom", stamp_ns: int = 0) -> Path:
+    """nav_msgs/Path whose poses carry their due times in ``header.stamp``."""
+    msg = Path()
+    msg.header.frame_id = frame_id
+    msg.header.stamp = ns_to_time(stamp_ns)
+    poses = []
+    for t, px, py, th in zip(np.asarray(stamps_ns).tolist(), np.asarray(x).tolist(),
+                             np.asarray(y).tolist(), np.asarray(yaw).tolist()):
+        pose = PoseStamped()
+        pose.header.frame_id = frame_id
+        pose.header.stamp = ns_to_time(t)
+        pose.pose.position.x = px
+        pose.pose.position.y = py
+        pose.pose.orientation.z = math.sin(0.5 * th)
+        pose.pose.orientation.w = math.cos(0.5 * th)
+        poses.append(pose)
+    msg.poses = poses
+    return msg
+
+
+def path_from_msg(msg: Path, received_ns: int) -> TimedPath:
+    """A :class:`TimedPath` from a Path; a first stamp of zero means "from reception"."""
+    if not msg.poses:
+        raise BadMessage("the reference path is empty")
+    stamps = np.fromiter((time_to_ns(p.header.stamp) for p in msg.poses), dtype=np.int64,
+                         count=len(msg.poses))
+    xs = np.fromiter((p.pose.position.x for p in msg.poses), dtype=float, count=len(msg.poses))
+    ys = np.fromiter((p.pose.position.y for p in msg.poses), dtype=float, count=len(msg.poses))
+    yaws = np.empty(len(msg.poses))
+    for i, p in enumerate(msg.poses):
+        try:
+            yaws[i] = quaternion_to_yaw(p.pose.orientation)
+        except BadMessage as err:
+            raise BadMessage(f"pose {i} of the reference path: {err}") from err
+    if stamps[0] == 0:
+        stamps = stamps + int(received_ns)
+    try:
+        return TimedPath(stamps, xs, ys, yaws)
+    except PathError as err:
+        raise BadMessage(str(err)) from err
+
+
+# --- controller internals and diagnostics ---------------------------------------------
+
+def controller_state_msg(values) -> Float64MultiArray:
+    """std_msgs/Float64MultiArray with :data:`STATE_FIELDS` (see the module docstring)."""
+    msg = Float64MultiArray()
+    msg.layout.dim = [MultiArrayDimension(label=STATE_LABEL, size=len(STATE_FIELDS),
+                                          stride=len(STATE_FIELDS))]
+    msg.data = [float(v) for v in values]
+    return msg
+
+
+def controller_state_from_msg(msg: Float64MultiArray) -> dict:
+    """The fields of a controller_state message by name (labels read from the layout)."""
+    if not msg.layout.dim:
+        raise BadMessage("controller_state without a layout")
+    names = msg.layout.dim[0].label.split(",")
+    if len(names) != len(msg.data):
+        raise BadMessage(f"controller_state has {len(msg.data)} values for {len(names)} labels")
+    return dict(zip(names, msg.data))
+
+
+LEVELS = {"OK": DiagnosticStatus.OK, "WARN": DiagnosticStatus.WARN,
+          "ERROR": DiagnosticStatus.ERROR, "STALE": DiagnosticStatus.STALE}
+
+
+def _fmt(value) -> str:
+    if isinstance(value, float):
+        return repr(round(value, 9)) if math.isfinite(value) else str(value)
+    return str(value)
+
+
+def diagnostics_msg(stamp_ns: int, name: str, level: str, message: str, values: dict, *,
+                    hardware_id: str = "powerbot") -> DiagnosticArray:
+    """A DiagnosticArray with one status; ``values`` become key/value strings."""
+    status = DiagnosticStatus(level=LEVELS[level], name=name, message=message,
+                              hardware_id=hardware_id,
+                              values=[KeyValue(key=k, value=_fmt(v)) for k, v in values.items()])
+    msg = DiagnosticArray()
+    msg.header.stamp = ns_to_time(stamp_ns)
+    msg.status = [status]
+    return msg
+
+
+def diagnostics_values(msg: DiagnosticArray, name_contains: str) -> dict | None:
+    """The key/values (floats where they parse) of the first status whose name matches."""
+    for status in msg.status:
+        if name_contains in status.name:
+            out = {"_level": int.from_bytes(status.level, "little") if isinstance(status.level, bytes)
+                   else int(status.level), "_message": status.message}
+            for kv in status.values:
+                try:
+                    out[kv.key] = float(kv.value)
+                except ValueError:
+                    out[kv.key] = kv.value
+            return out
+    return None

@@ -1,0 +1,288 @@
+"""The controller node: the kinematic controller at 15 ms on the node clock (wall or sim).
+
+Subscribes ``odom`` (nav_msgs/Odometry, best-effort so that reliable and best-effort
+publishers both match) and ``reference`` (nav_msgs/Path, transient-local; each pose's
+``header.stamp`` is when it is due, a first stamp of zero means "from reception").
+Publishes each tick ``cmd_vel`` (geometry_msgs/Twist, or TwistStamped with ``use_stamped``),
+``reference_sample`` (nav_msgs/Odometry of the reference robot), ``controller_state``
+(std_msgs/Float64MultiArray, fields in :mod:`dwmr_stsmc.ros.adapters`) and ``/diagnostics``.
+
+Parameters: every gain, limit and option of ``core.controllers.PARAMETERS`` and the node's
+own (:data:`dwmr_stsmc.ros.params.CONTROLLER_NODE_PARAMETERS`). A set is checked in one
+callback and applied at the next tick, or refused with the reason and the old values kept.
+Safety decisions live in :class:`dwmr_stsmc.ros.control_loop.ControlLoop`. SIGINT, SIGTERM
+and destruction publish a zero command first.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import Twist, TwistStamped
+from nav_msgs.msg import Odometry, Path
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.clock import Clock, ClockType
+from rclpy.duration import Duration
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Float64MultiArray
+
+from dwmr_stsmc.core.controllers import PARAMETERS
+from dwmr_stsmc.core.errors import ConfigError
+
+from . import adapters
+from .control_loop import ControlLoop
+from .params import CONTROLLER_NODE_PARAMETERS, controller_config, declare
+from .runtime import run_node
+
+REFERENCE_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                           durability=DurabilityPolicy.TRANSIENT_LOCAL)
+# Best effort matches reliable and best-effort publishers alike (drivers use either).
+ODOM_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
+STATS_WINDOW = 16384      # ticks kept for the timing percentiles (4 min at 15 ms)
+STATS_EVERY_NS = 1_000_000_000
+HEARTBEAT_S = 1.0         # /diagnostics at least this often in wall time, even if time stands
+DRAIN_LIMIT = 1000
+
+
+def drain(subscription, callback) -> int:
+    """Run ``callback`` on every message already queued for ``subscription``; their number.
+
+    The executor takes one message per subscription per wait and serves timers first,
+    so a tick could otherwise act on the first of several odometry samples that arrived
+    together (three per control period at 5 ms odometry). Mirrors the executor's
+    ``_take_subscription``.
+    """
+    for count in range(DRAIN_LIMIT):
+        with subscription.handle:
+            taken = subscription.handle.take_message(subscription.msg_type, subscription.raw)
+        if taken is None:
+            return count
+        callback(taken[0])
+    return DRAIN_LIMIT
+
+
+class LoopTiming:
+    """Period deviation and tick-to-publish times of the last :data:`STATS_WINDOW` ticks."""
+
+    def __init__(self) -> None:
+        self.dev = np.full(STATS_WINDOW, np.nan)
+        self.lat = np.full(STATS_WINDOW, np.nan)
+        self.count = 0
+        self.summary: dict = {}
+
+    def add(self, period_dev_s: float, tick_to_publish_s: float) -> None:
+        i = self.count % STATS_WINDOW
+        self.dev[i] = abs(period_dev_s)
+        self.lat[i] = tick_to_publish_s
+        self.count += 1
+
+    def summarize(self) -> dict:
+        out = {"timing_ticks": min(self.count, STATS_WINDOW)}
+        for key, arr in (("period_dev", self.dev), ("tick_to_publish", self.lat)):
+            a = arr[np.isfinite(arr)]
+            if a.size:
+                p50, p99 = np.percentile(a, (50, 99))
+                out.update({f"{key}_p50_ms": p50 * 1e3, f"{key}_p99_ms": p99 * 1e3,
+                            f"{key}_max_ms": float(a.max()) * 1e3})
+        self.summary = out
+        return out
+
+
+class ControllerNode(Node):
+    """Thin node around :class:`ControlLoop` (see the module docstring)."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__("controller", **kwargs)
+        values = declare(self, CONTROLLER_NODE_PARAMETERS)
+        values.update(declare(self, PARAMETERS))
+        self.config = controller_config(values)
+        self.loop = ControlLoop(self.config)
+        self._pending = None
+        self._stopped = False
+        self._last_diag_ns = None
+        self.timing = LoopTiming()
+        self._last_stats_ns = 0
+        self._last_status = None
+        self._odom_received = 0
+        self._reference_poses = 0
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+        self._cmd_pub = self._make_cmd_publisher(self.config.use_stamped)
+        self._ref_pub = self.create_publisher(Odometry, "reference_sample", 100)
+        self._state_pub = self.create_publisher(Float64MultiArray, "controller_state", 100)
+        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self._odom_sub = self.create_subscription(Odometry, "odom", self._on_odom, ODOM_QOS)
+        self.create_subscription(Path, "reference", self._on_reference, REFERENCE_QOS)
+        self._timer = self.create_timer(self.config.period, self._tick)
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._last_diag_wall = 0
+        self.create_timer(HEARTBEAT_S, self._heartbeat, clock=self._steady)
+        self.get_logger().info(
+            f"ready: {self.config.controller} every {self.config.period * 1e3:.1f} ms, "
+            f"odom_timeout {self.config.odom_timeout} s, predict_odometry "
+            f"{self.config.predict_odometry}, cmd_vel as "
+            f"{'TwistStamped' if self.config.use_stamped else 'Twist'}")
+
+    def _make_cmd_publisher(self, stamped: bool):
+        return self.create_publisher(TwistStamped if stamped else Twist, "cmd_vel", 10)
+
+    # --- parameters -----------------------------------------------------------------
+    def _on_set_parameters(self, params) -> SetParametersResult:
+        changes = {p.name: p.value for p in params
+                   if p.name in CONTROLLER_NODE_PARAMETERS or p.name in PARAMETERS}
+        if not changes:
+            return SetParametersResult(successful=True)
+        base = self._pending or self.config
+        try:
+            candidate = base.with_values(changes, direction=self.loop.direction)
+        except ConfigError as err:
+            self.get_logger().warning(f"parameter change refused: {err}")
+            return SetParametersResult(successful=False, reason=str(err))
+        self._pending = candidate
+        return SetParametersResult(successful=True)
+
+    def _apply_pending(self) -> None:
+        new, self._pending = self._pending, None
+        old = self.config
+        rebuilt = self.loop.configure(new)
+        if new.period != old.period:
+            self._timer.timer_period_ns = int(round(new.period * 1e9))
+        if new.use_stamped != old.use_stamped:
+            self.destroy_publisher(self._cmd_pub)
+            self._cmd_pub = self._make_cmd_publisher(new.use_stamped)
+        self.config = new
+        what = f"controller {new.controller} (state reset)" if rebuilt else "new parameters"
+        self.get_logger().info(f"applied {what}")
+
+    # --- inputs ---------------------------------------------------------------------
+    def _on_odom(self, msg: Odometry) -> None:
+        try:
+            sample = adapters.odometry_from_msg(msg)
+        except adapters.BadMessage as err:
+            self.loop.reject_odometry()
+            self.get_logger().warning(f"odometry ignored: {err}", throttle_duration_sec=1.0)
+            return
+        self.loop.on_odometry(sample)
+        self._odom_received += 1
+        if self._odom_received == 1:
+            self.get_logger().info("first odometry received")
+            self._publish_diagnostics(self.get_clock().now().nanoseconds, force=True)
+
+    def _on_reference(self, msg: Path) -> None:
+        now = self.get_clock().now().nanoseconds
+        try:
+            path = adapters.path_from_msg(msg, now)
+        except adapters.BadMessage as err:
+            self.loop.set_reference(None)
+            self._reference_poses = 0
+            self.get_logger().error(f"reference refused, holding still: {err}")
+            self._publish_diagnostics(now, force=True)
+            return
+        p = self.loop.controller.p
+        if not p["k2_sign_rule"] and p["k2"] * path.direction < 0:
+            self.get_logger().error("reference drives "
+                                    f"{'backward' if path.direction < 0 else 'forward'} but "
+                                    f"k2 = {p['k2']}: holding still (Theorem 2)")
+        self.loop.set_reference(path)
+        self._reference_poses = path.size
+        self.get_logger().info(
+            f"reference: {path.size} poses from {path.start_ns * 1e-9:.3f} s to "
+            f"{path.end_ns * 1e-9:.3f} s, {'backward' if path.direction < 0 else 'forward'}")
+        self._publish_diagnostics(now, force=True)
+
+    # --- the tick -------------------------------------------------------------------
+    def _tick(self) -> None:
+        clock = self.get_clock()
+        now_ns = clock.now().nanoseconds
+        # rcl has already moved the timer on by one period: its due instant is one
+        # period before the next call.
+        due_ns = now_ns + self._timer.time_until_next_call() - self._timer.timer_period_ns
+        if self._pending is not None:
+            self._apply_pending()
+        drain(self._odom_sub, self._on_odom)
+        tick = self.loop.tick(now_ns)
+        cfg = self.config
+        self._cmd_pub.publish(adapters.twist_msg(tick.v, tick.w, stamped=cfg.use_stamped,
+                                                 stamp_ns=clock.now().nanoseconds,
+                                                 frame_id=cfg.base_frame_id))
+        published_ns = clock.now().nanoseconds
+        if not math.isnan(tick.period):
+            self.timing.add(tick.period - cfg.period, (published_ns - due_ns) * 1e-9)
+        if tick.ref is not None:
+            self._ref_pub.publish(adapters.reference_sample_msg(now_ns, tick.ref,
+                                                                frame_id=cfg.frame_id))
+        self._state_pub.publish(adapters.controller_state_msg(self.loop.state_values(tick)))
+        if tick.status is not self._last_status:
+            text = f"{tick.status.name.lower()}: {tick.status.message}"
+            # (rclpy wants one severity per call site)
+            if tick.status.level == "OK":
+                self.get_logger().info(text)
+            else:
+                self.get_logger().warning(text)
+            self._last_status = tick.status
+        if now_ns - self._last_stats_ns >= STATS_EVERY_NS or self._last_stats_ns > now_ns:
+            self._last_stats_ns = now_ns
+            self.timing.summarize()
+        self._publish_diagnostics(now_ns, tick=tick)
+
+    def _heartbeat(self) -> None:
+        """Diagnostics while the node clock stands still (sim time paused, no ticks)."""
+        if self._steady.now().nanoseconds - self._last_diag_wall >= HEARTBEAT_S * 1e9:
+            self._publish_diagnostics(self.get_clock().now().nanoseconds, force=True)
+
+    def _publish_diagnostics(self, now_ns: int, *, tick=None, force: bool = False) -> None:
+        period_ns = int(self.config.diagnostics_period * 1e9)
+        last = self._last_diag_ns
+        if not force and last is not None and 0 <= now_ns - last < period_ns:
+            return
+        self._last_diag_ns = now_ns
+        self._last_diag_wall = self._steady.now().nanoseconds
+        status = self.loop.status if tick is None else tick.status
+        values = {"controller": self.config.controller, "status": status.name,
+                  "period_s": self.config.period,
+                  "measured_period_s": math.nan if tick is None else tick.period,
+                  "odom_age_s": math.nan if tick is None else tick.odom_age,
+                  "odom_received": self._odom_received,
+                  "odom_rejected": self.loop.rejected_odometry,
+                  "reference_poses": self._reference_poses,
+                  "predict_odometry": self.config.predict_odometry}
+        values.update({f"count_{s.name.lower()}": n for s, n in self.loop.counts.items() if n})
+        values.update(self.timing.summary)
+        self._diag_pub.publish(adapters.diagnostics_msg(
+            now_ns, f"{self.get_name()}: trajectory tracking", status.level, status.message,
+            values))
+
+    # --- stopping -------------------------------------------------------------------
+    def publish_zero(self) -> None:
+        """Publish a zero command and wait (at most 0.2 s) until it is acknowledged."""
+        if self._stopped:
+            return
+        self._stopped = True
+        try:
+            self._cmd_pub.publish(adapters.twist_msg(
+                0.0, 0.0, stamped=self.config.use_stamped,
+                stamp_ns=self.get_clock().now().nanoseconds, frame_id=self.config.base_frame_id))
+            self._cmd_pub.wait_for_all_acked(Duration(seconds=0.2))
+        except Exception as err:  # noqa: BLE001 - the context may already be gone
+            self.get_logger().error(f"could not publish the final zero command: {err}")
+
+    def on_shutdown(self, reason: str) -> None:
+        self.publish_zero()
+        self.get_logger().info(f"stopped ({reason}): zero command published")
+
+    def destroy_node(self):
+        self.publish_zero()
+        return super().destroy_node()
+
+
+def main(args=None) -> int:
+    return run_node(ControllerNode, args)
+
+
+if __name__ == "__main__":
+    import sys
+
+    sys.exit(main())

@@ -1,0 +1,164 @@
+"""An rclpy node inside a test or tool process, on a context of its own in a given domain.
+
+Collects messages (deserialized or raw CDR with their reception time), publishes, spins
+until a condition holds, and sets or gets the parameters of other nodes through their
+parameter services. Pair it with :class:`dwmr_stsmc.ros.procs.NodeGroup` on the same
+domain id. Call :func:`dwmr_stsmc.rosenv.isolate_this_process` (or rely on :class:`Probe`,
+which sets localhost discovery) before creating one.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass, field
+
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.parameter_client import AsyncParameterClient
+from rclpy.qos import QoSProfile
+from rclpy.signals import SignalHandlerOptions
+
+from dwmr_stsmc.core.errors import DwmrError
+
+
+class ProbeError(DwmrError, RuntimeError):
+    """A remote call of the probe failed or timed out."""
+
+
+@dataclass
+class Inbox:
+    """Messages of one subscription: ``items`` of ``(received_ns, message_or_bytes)``."""
+
+    topic: str
+    items: list = field(default_factory=list)
+
+    @property
+    def messages(self) -> list:
+        return [m for _, m in self.items]
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    @property
+    def last(self):
+        return self.items[-1][1] if self.items else None
+
+
+class Probe:
+    """See the module docstring. Use as a context manager or call :meth:`close`."""
+
+    def __init__(self, domain_id: int, *, name: str = "probe", use_sim_time: bool = False) -> None:
+        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+        self.domain_id = domain_id
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=domain_id,
+                   signal_handler_options=SignalHandlerOptions.NO)
+        overrides = [Parameter("use_sim_time", value=True)] if use_sim_time else []
+        self.node = Node(name, context=self.context, parameter_overrides=overrides,
+                         start_parameter_services=False)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self._param_clients: dict[str, AsyncParameterClient] = {}
+
+    # --- topics ---------------------------------------------------------------------
+    def subscribe(self, topic: str, msg_type, qos: QoSProfile | int = 1000, *,
+                  raw: bool = False) -> Inbox:
+        inbox = Inbox(topic)
+        clock = time.time_ns
+
+        def callback(msg):
+            inbox.items.append((clock(), msg))
+
+        self.node.create_subscription(msg_type, topic, callback, qos, raw=raw)
+        return inbox
+
+    def publisher(self, topic: str, msg_type, qos: QoSProfile | int = 10):
+        return self.node.create_publisher(msg_type, topic, qos)
+
+    def count_publishers(self, topic: str) -> int:
+        return self.node.count_publishers(topic)
+
+    def count_subscribers(self, topic: str) -> int:
+        return self.node.count_subscribers(topic)
+
+    # --- spinning -------------------------------------------------------------------
+    def spin_for(self, seconds: float) -> None:
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=min(0.05, max(deadline - time.monotonic(), 0.0)))
+
+    def spin_until(self, predicate, timeout: float, *, check=None) -> bool:
+        """Spin until ``predicate()`` is true (True) or ``timeout`` s pass (False).
+
+        ``check()`` runs every iteration and may raise (e.g. a node process died).
+        """
+        deadline = time.monotonic() + timeout
+        while not predicate():
+            if check is not None:
+                check()
+            if time.monotonic() > deadline:
+                return False
+            self.executor.spin_once(timeout_sec=0.02)
+        return True
+
+    def _complete(self, future, timeout: float, what: str):
+        if not self.spin_until(future.done, timeout):
+            raise ProbeError(f"{what}: no answer within {timeout} s")
+        if future.exception() is not None:
+            raise ProbeError(f"{what}: {future.exception()}")
+        return future.result()
+
+    # --- parameters of other nodes --------------------------------------------------
+    def _client(self, node_name: str, timeout: float) -> AsyncParameterClient:
+        client = self._param_clients.get(node_name)
+        if client is None:
+            client = AsyncParameterClient(self.node, node_name)
+            self._param_clients[node_name] = client
+        if not self.spin_until(client.services_are_ready, timeout):
+            raise ProbeError(f"parameter services of {node_name} not available within {timeout} s")
+        return client
+
+    def set_parameters(self, node_name: str, values: dict, timeout: float = 10.0) -> list:
+        """Set parameters of ``node_name`` one by one; the ``SetParametersResult`` of each."""
+        client = self._client(node_name, timeout)
+        params = [Parameter(k, value=v) for k, v in values.items()]
+        response = self._complete(client.set_parameters(params), timeout,
+                                  f"set parameters of {node_name}")
+        return list(response.results)
+
+    def get_parameters(self, node_name: str, names: list[str], timeout: float = 10.0) -> dict:
+        client = self._client(node_name, timeout)
+        response = self._complete(client.get_parameters(names), timeout,
+                                  f"get parameters of {node_name}")
+        return {name: Parameter.from_parameter_msg(
+                    _named(name, value)).value for name, value in zip(names, response.values)}
+
+    def describe_parameters(self, node_name: str, names: list[str], timeout: float = 10.0) -> dict:
+        client = self._client(node_name, timeout)
+        response = self._complete(client.describe_parameters(names), timeout,
+                                  f"describe parameters of {node_name}")
+        return {d.name: d for d in response.descriptors}
+
+    # --- end ------------------------------------------------------------------------
+    def close(self) -> None:
+        try:
+            self.executor.shutdown(timeout_sec=1.0)
+            self.node.destroy_node()
+        finally:
+            rclpy.try_shutdown(context=self.context)
+
+    def __enter__(self) -> "Probe":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _named(name: str, value):
+    from rcl_interfaces.msg import Parameter as ParameterMsg
+
+    return ParameterMsg(name=name, value=value)

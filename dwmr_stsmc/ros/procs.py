@@ -1,0 +1,229 @@
+"""Node processes for tests and tools: start with parameters and remappings, wait until
+ready, signal, stop, collect the log. Imports no ROS (the nodes run in child processes).
+
+Every process runs in the isolated environment of :mod:`dwmr_stsmc.rosenv` (localhost
+discovery, a domain id of its own run). Output (stdout and stderr, the ROS log lines) goes
+to a file that :meth:`NodeProcess.wait_for_log` polls, so a chatty node can never block on
+a full pipe. Parameters are passed in a YAML file (types exactly as given: write ``1.0``
+for a double), remappings as ``--ros-args -r``.
+
+Typical use::
+
+    with NodeGroup(log_dir, domain_id) as nodes:
+        sim = nodes.start("simulator", params={"publish_clock": True})
+        ctrl = nodes.start("controller", params={"use_sim_time": True})
+        ctrl.wait_ready()
+        ...
+        ctrl.interrupt(); ctrl.wait(5.0)
+    # leaving the block stops what still runs (SIGINT, then SIGTERM, then SIGKILL)
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import yaml
+
+from dwmr_stsmc.core.errors import DwmrError
+from dwmr_stsmc.rosenv import isolated_env
+
+# Executables of setup.py's entry points, as modules (runnable with ``python -m``).
+NODE_MODULES = {
+    "controller": "dwmr_stsmc.ros.controller_node",
+    "simulator": "dwmr_stsmc.ros.simulator_node",
+    "reference": "dwmr_stsmc.ros.reference_node",
+    "recorder": "dwmr_stsmc.ros.recorder_node",
+}
+READY_PATTERN = r"\]: ready\b"
+STOP_SEQUENCE = ((signal.SIGINT, 5.0), (signal.SIGTERM, 3.0), (signal.SIGKILL, 3.0))
+
+
+class NodeProcessError(DwmrError, RuntimeError):
+    """A node process did not start, did not become ready, or died."""
+
+
+class NodeProcess:
+    """One node as a child process (see the module docstring)."""
+
+    def __init__(self, executable: str, *, name: str | None = None, params: dict | None = None,
+                 remaps: dict | None = None, env: dict | None = None,
+                 log_dir: str | Path = ".", ros_args: list[str] | None = None,
+                 log_level: str | None = None) -> None:
+        self.executable = executable
+        self.name = name or executable
+        self.params = dict(params or {})
+        self.remaps = dict(remaps or {})
+        self.log_dir = Path(log_dir)
+        self.env = dict(os.environ if env is None else env)
+        self.env.setdefault("ROS_LOG_DIR", str(self.log_dir / "ros_log"))
+        self.extra_ros_args = list(ros_args or [])
+        self.log_level = log_level
+        self.log_path = self.log_dir / f"{self.name}.log"
+        self.params_path = self.log_dir / f"{self.name}.params.yaml"
+        self.proc: subprocess.Popen | None = None
+        self._log_file = None
+        self.started_at = None
+
+    # --- start ----------------------------------------------------------------------
+    def command(self) -> list[str]:
+        module = NODE_MODULES.get(self.executable)
+        cmd = [sys.executable, "-m", module] if module else [self.executable]
+        cmd += ["--ros-args", "-r", f"__node:={self.name}"]
+        if self.params:
+            cmd += ["--params-file", str(self.params_path)]
+        for src, dst in self.remaps.items():
+            cmd += ["-r", f"{src}:={dst}"]
+        if self.log_level:
+            cmd += ["--log-level", self.log_level]
+        return cmd + self.extra_ros_args
+
+    def start(self) -> "NodeProcess":
+        if self.proc is not None:
+            raise NodeProcessError(f"{self.name} already started")
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        if self.params:
+            self.params_path.write_text(
+                yaml.safe_dump({self.name: {"ros__parameters": self.params}}, sort_keys=False))
+        self._log_file = open(self.log_path, "wb")  # noqa: SIM115 - closed in wait()
+        self.started_at = time.monotonic()
+        self.proc = subprocess.Popen(self.command(), stdout=self._log_file,
+                                     stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                     env=self.env, start_new_session=True)
+        return self
+
+    # --- state ----------------------------------------------------------------------
+    @property
+    def pid(self) -> int | None:
+        return None if self.proc is None else self.proc.pid
+
+    @property
+    def running(self) -> bool:
+        return self.proc is not None and self.proc.poll() is None
+
+    @property
+    def returncode(self) -> int | None:
+        return None if self.proc is None else self.proc.poll()
+
+    def log_text(self) -> str:
+        try:
+            return self.log_path.read_text(errors="replace")
+        except FileNotFoundError:
+            return ""
+
+    def log_tail(self, lines: int = 30) -> str:
+        return "\n".join(self.log_text().splitlines()[-lines:])
+
+    # --- waiting --------------------------------------------------------------------
+    def wait_for_log(self, pattern: str, timeout: float = 20.0, *, since: int = 0) -> re.Match:
+        """Wait until a log line matches ``pattern`` (a regex) after offset ``since``."""
+        regex = re.compile(pattern)
+        deadline = time.monotonic() + timeout
+        while True:
+            text = self.log_text()
+            match = regex.search(text, since)
+            if match:
+                return match
+            if not self.running:
+                raise NodeProcessError(f"{self.name} exited with {self.returncode} before "
+                                       f"logging {pattern!r}:\n{self.log_tail()}")
+            if time.monotonic() > deadline:
+                raise NodeProcessError(f"{self.name} did not log {pattern!r} within "
+                                       f"{timeout} s:\n{self.log_tail()}")
+            time.sleep(0.02)
+
+    def wait_ready(self, timeout: float = 30.0) -> "NodeProcess":
+        """Wait for the node's ``ready`` log line (every node of this package logs one)."""
+        self.wait_for_log(READY_PATTERN, timeout)
+        return self
+
+    def wait(self, timeout: float | None = None) -> int | None:
+        """Wait for the process to exit; its return code, or None on timeout."""
+        if self.proc is None:
+            return None
+        try:
+            code = self.proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            return None
+        if self._log_file is not None:
+            self._log_file.close()
+            self._log_file = None
+        return code
+
+    # --- signals --------------------------------------------------------------------
+    def send(self, sig: int) -> None:
+        if self.running:
+            try:
+                os.kill(self.proc.pid, sig)
+            except ProcessLookupError:
+                pass
+
+    def interrupt(self) -> None:
+        self.send(signal.SIGINT)
+
+    def terminate(self) -> None:
+        self.send(signal.SIGTERM)
+
+    def kill(self) -> None:
+        self.send(signal.SIGKILL)
+
+    def stop(self, sequence=STOP_SEQUENCE) -> int | None:
+        """Stop gracefully: each signal of ``sequence`` in turn until the process exits."""
+        if self.proc is None:
+            return None
+        for sig, grace in sequence:
+            if not self.running:
+                break
+            self.send(sig)
+            if self.wait(grace) is not None:
+                break
+        code = self.wait(1.0)
+        if self.running:  # pragma: no cover - SIGKILL failed
+            raise NodeProcessError(f"{self.name} (pid {self.pid}) would not stop")
+        return code
+
+    def __enter__(self) -> "NodeProcess":
+        return self if self.proc is not None else self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+
+class NodeGroup:
+    """Nodes of one run: one domain, one log directory, stopped together in reverse order."""
+
+    def __init__(self, log_dir: str | Path, domain_id: int, *, env: dict | None = None) -> None:
+        self.log_dir = Path(log_dir)
+        self.domain_id = domain_id
+        self.env = isolated_env(domain_id, base=env)
+        self.nodes: list[NodeProcess] = []
+
+    def start(self, executable: str, *, name: str | None = None, params: dict | None = None,
+              remaps: dict | None = None, **kwargs) -> NodeProcess:
+        node = NodeProcess(executable, name=name, params=params, remaps=remaps, env=self.env,
+                           log_dir=self.log_dir, **kwargs)
+        self.nodes.append(node.start())
+        return node
+
+    def stop(self) -> dict[str, int | None]:
+        codes = {}
+        for node in reversed(self.nodes):
+            codes[node.name] = node.stop()
+        return codes
+
+    def check_alive(self) -> None:
+        for node in self.nodes:
+            if node.proc is not None and not node.running:
+                raise NodeProcessError(f"{node.name} exited with {node.returncode}:\n"
+                                       f"{node.log_tail()}")
+
+    def __enter__(self) -> "NodeGroup":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()

@@ -1,0 +1,358 @@
+"""``dwmr experiment``: the paper's experiments through ROS, in sim time, with figures.
+
+Each run starts the simulator, the reference and the controller as separate processes
+(no ``ros2 launch`` needed) in an isolated environment (localhost discovery, a domain id
+of its own), with the simulator owning the time in lockstep by default, so the figures do
+not depend on how busy the machine is and equal the offline core's
+(``core.closed_loop.Experiment``) to the rounding of the figures. The run:
+
+1. simulator paused one control period before ``START_TIME``, robot on the trajectory's
+   start pose; reference absolute from ``START_TIME``; controller on sim time;
+2. once the controller reports (``/diagnostics``) that it holds the reference and the
+   odometry, the simulator is unpaused, runs ``duration`` seconds and stops;
+3. the nodes are stopped (SIGINT; the controller's last word is a zero command) and the
+   figures computed from ``ground_truth`` (the true pose) against ``reference_sample``
+   at every control instant, with the commands of ``controller_state``:
+   :func:`figures` is the one code path (``tracking_errors`` + ``summarize``).
+
+Output folder: ``OUT/<trajectory>_<controller>[_<profile>]/`` with the node logs and
+``figures.json``. Prints a table, or with ``--json`` the figures (a list for several runs).
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from dwmr_stsmc.core.closed_loop import CONTROL_PERIOD, Experiment
+from dwmr_stsmc.core.controllers import CONTROLLER_KINDS, PARAMETERS
+from dwmr_stsmc.core.errors import ConfigError, DwmrError
+from dwmr_stsmc.core.geometry import tracking_errors
+from dwmr_stsmc.core.metrics import summarize
+from dwmr_stsmc.core.plant import PROFILES
+from dwmr_stsmc.core.trajectories import make_trajectory
+
+START_TIME = 2.0          # s of sim time at which the trajectory and the robot start
+PATH_MARGIN = 1.0         # s of reference published beyond the run
+READY_TIMEOUT = 60.0      # s of wall time for the nodes to come up
+DEFAULT_TRAJECTORIES = ("C1", "C2")
+DEFAULT_CONTROLLERS = ("stsmc", "fosmc_bl")
+
+
+class ExperimentError(DwmrError, RuntimeError):
+    """A run through ROS failed (a node died, did not get ready, data missing)."""
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One run: what ``core.closed_loop.Experiment`` takes, plus how time is kept."""
+
+    trajectory: str = "C1"
+    controller: str = "stsmc"
+    profile: str = "nominal"
+    duration: float = 60.0
+    predict: bool = True
+    period: float = CONTROL_PERIOD
+    lockstep: bool = True
+    real_time_factor: float = 0.0
+    controller_params: tuple[tuple[str, object], ...] = ()
+
+    @property
+    def steps(self) -> int:
+        return int(round(self.duration / self.period))
+
+    @property
+    def name(self) -> str:
+        base = f"{self.trajectory}_{self.controller}"
+        if self.profile != "nominal":
+            base += f"_{self.profile}"
+        if not self.predict:
+            base += "_nopredict"
+        return base
+
+    def offline(self) -> Experiment:
+        """The same configuration for the offline core."""
+        return Experiment(self.trajectory, self.controller, self.profile,
+                          self.steps * self.period, period=self.period, predict=self.predict,
+                          controller_params=self.controller_params)
+
+
+@dataclass
+class RunData:
+    """What the experiment received: arrays of stamps (ns) and values."""
+
+    truth: np.ndarray = field(default_factory=lambda: np.empty((0, 4)))      # t_ns, x, y, theta
+    reference: np.ndarray = field(default_factory=lambda: np.empty((0, 4)))  # t_ns, x, y, theta
+    commands: np.ndarray = field(default_factory=lambda: np.empty((0, 3)))   # t_ns, v, w
+
+
+def figures(data: RunData, start_ns: int, end_ns: int) -> dict:
+    """The figures of a run from the true pose, the sampled reference and the commands.
+
+    Control instants are the reference samples' stamps within ``[start_ns, end_ns]``; the
+    true pose is interpolated to them (exact in lockstep, where the stamps coincide).
+    """
+    ref = data.reference[(data.reference[:, 0] >= start_ns) & (data.reference[:, 0] <= end_ns)]
+    if ref.shape[0] < 2 or data.truth.shape[0] < 2:
+        raise ExperimentError(f"too little data: {ref.shape[0]} reference samples, "
+                              f"{data.truth.shape[0]} poses")
+    t_ns = ref[:, 0]
+    truth = data.truth[np.argsort(data.truth[:, 0])]
+    theta = np.unwrap(truth[:, 3])
+    x = np.interp(t_ns, truth[:, 0], truth[:, 1])
+    y = np.interp(t_ns, truth[:, 0], truth[:, 2])
+    th = np.interp(t_ns, truth[:, 0], theta)
+    x_e, y_e, theta_e = tracking_errors(x, y, th, ref[:, 1], ref[:, 2], ref[:, 3])
+    cmd = data.commands[np.argsort(data.commands[:, 0])] if data.commands.size else None
+    v = w = None
+    if cmd is not None and cmd.shape[0]:
+        idx = np.clip(np.searchsorted(cmd[:, 0], t_ns), 0, cmd.shape[0] - 1)
+        v, w = cmd[idx, 1], cmd[idx, 2]
+    t = (t_ns - start_ns) * 1e-9
+    return summarize(t, np.hypot(x_e, y_e), theta_e, v, w)
+
+
+def _parse_param(text: str) -> tuple[str, object]:
+    name, sep, raw = text.partition("=")
+    if not sep or name not in PARAMETERS:
+        raise ConfigError(f"--param needs NAME=VALUE with NAME one of {', '.join(PARAMETERS)}, "
+                          f"got {text!r}")
+    default = PARAMETERS[name].default
+    if isinstance(default, bool):
+        if raw.lower() not in ("true", "false"):
+            raise ConfigError(f"--param {name} needs true or false, got {raw!r}")
+        return name, raw.lower() == "true"
+    if isinstance(default, str):
+        return name, raw
+    try:
+        return name, float(raw)
+    except ValueError:
+        raise ConfigError(f"--param {name} needs a number, got {raw!r}") from None
+
+
+# --- one run through ROS ---------------------------------------------------------------
+
+class _Collector:
+    """Raw subscriptions of the experiment process; deserialized after the run."""
+
+    def __init__(self, probe) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+        from nav_msgs.msg import Odometry
+        from std_msgs.msg import Float64MultiArray
+
+        self.truth = probe.subscribe("ground_truth", Odometry, 10000, raw=True)
+        self.reference = probe.subscribe("reference_sample", Odometry, 10000, raw=True)
+        self.state = probe.subscribe("controller_state", Float64MultiArray, 10000, raw=True)
+        self.diagnostics = probe.subscribe("/diagnostics", DiagnosticArray, 1000)
+
+    def status(self, name_contains: str, key: str):
+        from dwmr_stsmc.ros.adapters import diagnostics_values
+
+        for msg in reversed(self.diagnostics.messages):
+            values = diagnostics_values(msg, name_contains)
+            if values is not None and key in values:
+                return values[key]
+        return None
+
+    def data(self) -> RunData:
+        from nav_msgs.msg import Odometry
+        from rclpy.serialization import deserialize_message
+        from std_msgs.msg import Float64MultiArray
+
+        from dwmr_stsmc.ros.adapters import controller_state_from_msg, quaternion_to_yaw, time_to_ns
+
+        def poses(inbox):
+            rows = []
+            for _, raw in inbox.items:
+                m = deserialize_message(raw, Odometry)
+                p = m.pose.pose
+                rows.append((time_to_ns(m.header.stamp), p.position.x, p.position.y,
+                             quaternion_to_yaw(p.orientation)))
+            return np.array(rows, dtype=float).reshape(-1, 4)
+
+        cmds = []
+        for _, raw in self.state.items:
+            s = controller_state_from_msg(deserialize_message(raw, Float64MultiArray))
+            cmds.append((round(s["t"] * 1e9), s["v_cmd"], s["w_cmd"]))
+        return RunData(poses(self.truth), poses(self.reference),
+                       np.array(cmds, dtype=float).reshape(-1, 3))
+
+
+def run_experiment(spec: RunSpec, out_dir: str | Path, *, domain_id: int | None = None,
+                   timeout: float | None = None, log=None) -> dict:
+    """Run ``spec`` through ROS; its figures, with ``rtf`` and the run's metadata."""
+    from dwmr_stsmc.ros.probe import Probe
+    from dwmr_stsmc.ros.procs import NodeGroup, NodeProcessError
+    from dwmr_stsmc.rosenv import claim_domain_id, release_domain_id
+
+    log = log or (lambda text: None)
+    out = Path(out_dir) / spec.name
+    out.mkdir(parents=True, exist_ok=True)
+    traj = make_trajectory(spec.trajectory)
+    start = traj.sample(traj.start)
+    period_ns = int(round(spec.period * 1e9))
+    start_ns = int(round(START_TIME * 1e9))
+    end_ns = start_ns + spec.steps * period_ns
+    timeout = timeout if timeout is not None else max(120.0, 5.0 * spec.duration)
+    sim_params = {
+        "profile": spec.profile, "x0": float(start.x), "y0": float(start.y),
+        "theta0": float(start.theta), "publish_clock": True, "lockstep": spec.lockstep,
+        "real_time_factor": float(spec.real_time_factor), "control_period": spec.period,
+        "clock_start": (start_ns - period_ns) * 1e-9, "start_time": START_TIME,
+        "stop_time": end_ns * 1e-9, "paused": True,
+    }
+    ref_params = {"use_sim_time": True, "trajectory": spec.trajectory, "start_time": START_TIME,
+                  "horizon": spec.duration + PATH_MARGIN}
+    ctrl_params = {"use_sim_time": True, "controller": spec.controller, "period": spec.period,
+                   "predict_odometry": spec.predict, "diagnostics_period": 1.0,
+                   **dict(spec.controller_params)}
+    own_domain = domain_id is None
+    domain = claim_domain_id() if own_domain else domain_id
+    try:
+        with NodeGroup(out / "logs", domain) as nodes, Probe(domain, name="experiment") as probe:
+            collect = _Collector(probe)
+            try:
+                sim = nodes.start("simulator", params=sim_params)
+                ref = nodes.start("reference", params=ref_params)
+                ctrl = nodes.start("controller", params=ctrl_params)
+                for node in (sim, ref, ctrl):
+                    node.wait_ready(READY_TIMEOUT)
+
+                def ready():
+                    return ((collect.status("controller", "reference_poses") or 0) > 0
+                            and (collect.status("controller", "odom_received") or 0) > 0)
+
+                if not probe.spin_until(ready, READY_TIMEOUT, check=nodes.check_alive):
+                    raise ExperimentError("the controller did not receive the reference and the "
+                                          f"odometry within {READY_TIMEOUT} s; logs in {out}")
+                log(f"{spec.name}: running {spec.duration} s of sim time")
+                wall0 = time.monotonic()
+                result = probe.set_parameters("simulator", {"paused": False})
+                if not result[0].successful:
+                    raise ExperimentError(f"cannot unpause the simulator: {result[0].reason}")
+                if not probe.spin_until(lambda: collect.status("simulator", "stopped") == "True",
+                                        timeout, check=nodes.check_alive):
+                    raise ExperimentError(f"{spec.name} did not finish within {timeout} s of "
+                                          f"wall time; logs in {out}")
+                wall = time.monotonic() - wall0
+                probe.spin_until(lambda: False, 0.3)  # the last messages in flight
+                codes = nodes.stop()
+                probe.spin_until(lambda: False, 0.1)
+                timeouts = collect.status("simulator", "lockstep_timeouts")
+            except NodeProcessError as err:
+                raise ExperimentError(str(err)) from err
+            data = collect.data()
+    finally:
+        if own_domain:
+            release_domain_id(domain)
+    ticks = int(np.count_nonzero((data.reference[:, 0] >= start_ns)
+                                 & (data.reference[:, 0] <= end_ns)))
+    if ticks < spec.steps + 1:
+        raise ExperimentError(f"{spec.name}: {ticks} of {spec.steps + 1} reference samples "
+                              f"arrived; logs in {out}")
+    result = figures(data, start_ns, end_ns)
+    result.update(trajectory=spec.trajectory, controller=spec.controller, profile=spec.profile,
+                  predict=spec.predict, lockstep=spec.lockstep, wall_s=wall,
+                  rtf=spec.steps * spec.period / wall if wall > 0 else math.nan,
+                  lockstep_timeouts=timeouts, exit_codes=codes, out=str(out))
+    (out / "figures.json").write_text(json.dumps(result, indent=2, default=float))
+    return result
+
+
+# --- the command -----------------------------------------------------------------------
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--trajectory", action="append", metavar="NAME",
+                        help="C1, C2, figure8, ... (repeatable; default: C1 and C2)")
+    parser.add_argument("--controller", action="append", metavar="KIND",
+                        help=f"{', '.join(CONTROLLER_KINDS)} (repeatable; default: stsmc and "
+                             "fosmc_bl)")
+    parser.add_argument("--profile", default="nominal", choices=tuple(PROFILES),
+                        help="uncertainty profile of the simulated Powerbot")
+    parser.add_argument("--duration", type=float, default=60.0, help="s of sim time per run")
+    parser.add_argument("--out", default="out", help="output folder (default: out)")
+    parser.add_argument("--json", action="store_true", help="print the figures as JSON")
+    parser.add_argument("--predict", action=argparse.BooleanOptionalAction, default=True,
+                        help="controller predicts the pose to the control instant")
+    parser.add_argument("--free-run", action="store_true",
+                        help="no lockstep: the clock runs at --rtf regardless of the controller")
+    parser.add_argument("--rtf", type=float, default=None,
+                        help="real-time factor (default: as fast as possible in lockstep, 1 "
+                             "with --free-run)")
+    parser.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                        help="controller parameter (repeatable), e.g. --param k2=5.0")
+    parser.add_argument("--compare", action=argparse.BooleanOptionalAction, default=True,
+                        help="also run the offline core and print its figures beside")
+    parser.add_argument("--timeout", type=float, default=None, help="wall s per run")
+
+
+def specs_from_args(args: argparse.Namespace) -> list[RunSpec]:
+    if not (args.duration > 0 and math.isfinite(args.duration)):
+        raise ConfigError(f"--duration must be > 0, got {args.duration}")
+    kinds = args.controller or list(DEFAULT_CONTROLLERS)
+    for kind in kinds:
+        if kind not in CONTROLLER_KINDS:
+            raise ConfigError(f"unknown controller {kind!r}; known: {', '.join(CONTROLLER_KINDS)}")
+    trajectories = args.trajectory or list(DEFAULT_TRAJECTORIES)
+    for name in trajectories:
+        make_trajectory(name)  # TrajectoryError names the known shapes
+    params = tuple(_parse_param(p) for p in args.param)
+    rtf = args.rtf if args.rtf is not None else (1.0 if args.free_run else 0.0)
+    if args.free_run and rtf <= 0:
+        raise ConfigError("--free-run needs --rtf > 0")
+    return [RunSpec(trajectory=t, controller=c, profile=args.profile, duration=args.duration,
+                    predict=args.predict, lockstep=not args.free_run, real_time_factor=rtf,
+                    controller_params=params)
+            for t, c in itertools.product(trajectories, kinds)]
+
+
+def _table(rows: list[dict]) -> str:
+    head = f"{'trajectory':10s} {'controller':10s} {'profile':8s} {'e_rms m':>10s} " \
+           f"{'theta_rms':>10s} {'e_ss m':>10s} {'theta_ss':>10s} {'rtf':>6s}"
+    lines = [head]
+    for r in rows:
+        lines.append(f"{r['trajectory']:10s} {r['controller']:10s} {r['profile']:8s} "
+                     f"{r['e_rms']:10.4g} {r['theta_rms']:10.4g} {r['e_ss']:10.4g} "
+                     f"{r['theta_ss']:10.4g} {r['rtf']:6.1f}")
+        if "core" in r:
+            c = r["core"]
+            lines.append(f"{'':10s} {'(core)':10s} {'':8s} {c['e_rms']:10.4g} "
+                         f"{c['theta_rms']:10.4g} {c['e_ss']:10.4g} {c['theta_ss']:10.4g}")
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    from dwmr_stsmc.rosenv import isolate_this_process
+
+    specs = specs_from_args(args)
+    isolate_this_process()
+
+    def log(text):
+        print(text, file=sys.stderr, flush=True)
+
+    rows = []
+    for spec in specs:
+        row = run_experiment(spec, args.out, timeout=args.timeout, log=log)
+        if args.compare:
+            core = spec.offline().run().metrics
+            row["core"] = {k: core[k] for k in ("e_rms", "theta_rms", "e_ss", "theta_ss")}
+        log(f"{spec.name}: e_rms {row['e_rms']:.4g} m, theta_rms {row['theta_rms']:.4g} rad, "
+            f"{row['wall_s']:.1f} s wall (rtf {row['rtf']:.1f})")
+        rows.append(row)
+    if args.json:
+        print(json.dumps(rows[0] if len(rows) == 1 else rows, indent=2, default=float))
+    else:
+        print(_table(rows))
+    return 0
+
+
+__all__ = ["RunData", "RunSpec", "add_arguments", "figures", "run", "run_experiment",
+           "specs_from_args", "ExperimentError"]
