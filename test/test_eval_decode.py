@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 from rosbags.typesys import Stores, get_typestore
 
-from dwmr_stsmc.tools.bagio import (Bag, RawTopic, decode_poses, decode_twists,
-                                    yaw_from_quaternion)
+from dwmr_stsmc.tools.bagio import (Bag, RawTopic, _CdrColumns, _columns, _fast_poses,
+                                    _fast_twists, _slow_poses, _slow_twists, _UniformColumns,
+                                    decode_poses, yaw_from_quaternion)
 from dwmr_stsmc.tools.bench_eval import _builders
 
 STORE = get_typestore(Stores.ROS2_JAZZY)
@@ -22,9 +23,11 @@ def bag_for_deserializing():
     return Bag(path="mem", kind="mcap", topics={}, counts={}, _typestore=STORE, _salvaged={})
 
 
-def random_messages(kind: str, n: int, seed: int, little_endian: bool = True):
+def random_messages(kind: str, n: int, seed: int, little_endian: bool = True,
+                    uniform: bool = False):
+    """Random messages; ``uniform``: one frame id for all (one length, the sliced path)."""
     rng = np.random.default_rng(seed)
-    frames = ["", "o", "od", "odo", "odom", "map_frame_long_name"]
+    frames = ["odom"] if uniform else ["", "o", "od", "odo", "odom", "map_frame_long_name"]
     out = []
     for k in range(n):
         t_ns = int(rng.integers(0, 2 ** 31 * 10 ** 9))  # sec fits int32
@@ -59,26 +62,36 @@ POSE_KINDS = ["nav_msgs/msg/Odometry", "geometry_msgs/msg/PoseStamped",
 TWIST_KINDS = ["geometry_msgs/msg/Twist", "geometry_msgs/msg/TwistStamped"]
 
 
+LAYOUTS = [False, True]
+LAYOUT_IDS = ["varying-frame-ids", "one-frame-id"]
+
+
+@pytest.mark.parametrize("uniform", LAYOUTS, ids=LAYOUT_IDS)
 @pytest.mark.parametrize("kind", POSE_KINDS, ids=lambda k: k.split("/")[-1])
-def test_fast_pose_decoding_equals_rosbags_deserializer(kind):
-    raw = raw_topic(kind, random_messages(kind, 200, seed=1))
-    bag = bag_for_deserializing()
-    fast, slow = decode_poses(raw, bag, fast=True), decode_poses(raw, bag, fast=False)
-    for name in ("t_ns", "x", "y", "theta", "v", "w"):
-        a, b = getattr(fast, name), getattr(slow, name)
+def test_numpy_pose_decoding_equals_rosbags_deserializer(kind, uniform):
+    raw = raw_topic(kind, random_messages(kind, 200, seed=1, uniform=uniform))
+    fast, slow = _fast_poses(raw), _slow_poses(raw, bag_for_deserializing())
+    for name, a, b in zip(("t_ns", "pose", "v", "w"), fast, slow):
         if a is None or b is None:
             assert a is b, name
         else:
             np.testing.assert_array_equal(a, b, err_msg=name)
 
 
+@pytest.mark.parametrize("uniform", LAYOUTS, ids=LAYOUT_IDS)
 @pytest.mark.parametrize("kind", TWIST_KINDS, ids=lambda k: k.split("/")[-1])
-def test_fast_twist_decoding_equals_rosbags_deserializer(kind):
-    raw = raw_topic(kind, random_messages(kind, 200, seed=2))
-    bag = bag_for_deserializing()
-    fast, slow = decode_twists(raw, bag, fast=True), decode_twists(raw, bag, fast=False)
-    for name in ("t_ns", "v", "w"):
-        np.testing.assert_array_equal(getattr(fast, name), getattr(slow, name), err_msg=name)
+def test_numpy_twist_decoding_equals_rosbags_deserializer(kind, uniform):
+    raw = raw_topic(kind, random_messages(kind, 200, seed=2, uniform=uniform))
+    fast, slow = _fast_twists(raw), _slow_twists(raw, bag_for_deserializing())
+    for name, a, b in zip(("t_ns", "v", "w"), fast, slow):
+        np.testing.assert_array_equal(a, b, err_msg=name)
+
+
+@pytest.mark.parametrize("uniform,cls", [(False, _CdrColumns), (True, _UniformColumns)],
+                         ids=LAYOUT_IDS)
+def test_one_length_for_all_messages_selects_the_slicing_reader(uniform, cls):
+    kind = "nav_msgs/msg/Odometry"
+    assert type(_columns(random_messages(kind, 20, seed=4, uniform=uniform))) is cls
 
 
 def test_decoded_values_are_the_serialized_ones():

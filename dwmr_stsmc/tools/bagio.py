@@ -442,8 +442,11 @@ class Bag:
         conns = [c for c in reader.connections if c.topic in names]
         times: dict[str, list] = {n: [] for n in names}
         datas: dict[str, list] = {n: [] for n in names}
+        # One storage reader: take its messages without AnyReader's heap merge.
+        source = (reader.readers[0].messages(connections=conns) if len(reader.readers) == 1
+                  else reader.messages(connections=conns))
         try:
-            for conn, ts, raw in reader.messages(connections=conns):
+            for conn, ts, raw in source:
                 times[conn.topic].append(ts)
                 datas[conn.topic].append(raw)
         except Exception as err:  # rosbags raises a few kinds on damaged storage
@@ -704,6 +707,13 @@ class _CdrColumns:
         self.pos = self.pos + size * count
         return values
 
+    def skip(self, size: int, count: int = 1) -> None:
+        """Step over ``count`` primitives of ``size`` bytes without reading them."""
+        self.align(size)
+        self.pos = self.pos + size * count
+        if np.any(self.pos > self.ends):
+            raise ValueError("message too short for its type")
+
     def skip_string(self) -> None:
         n = self.take("<u4", 4)[:, 0].astype(np.int64)
         self.pos = self.pos + n
@@ -718,15 +728,57 @@ class _CdrColumns:
         return sec * 1_000_000_000 + nsec
 
 
+class _UniformColumns(_CdrColumns):
+    """:class:`_CdrColumns` for messages that all have one length, hence one layout.
+
+    For the types decoded here (fixed-size fields after the strings) equal lengths mean
+    equal field offsets: the offsets come from the first message, and each field is cut
+    from every message by slicing -- no copy of the whole data, no index arrays.
+    """
+
+    def __init__(self, data: list) -> None:
+        self.data = data
+        self.first = _CdrColumns(data[:1])
+
+    def align(self, n: int) -> None:
+        self.first.align(n)
+
+    def take(self, dtype: str, size: int, count: int = 1) -> np.ndarray:
+        self.first.align(size)
+        a = int(self.first.pos[0])
+        b = a + size * count
+        if b > int(self.first.ends[0]):
+            raise ValueError("message too short for its type")
+        self.first.pos = self.first.pos + size * count
+        return np.frombuffer(b"".join([d[a:b] for d in self.data]), dtype=dtype).reshape(
+            len(self.data), count)
+
+    def skip(self, size: int, count: int = 1) -> None:
+        self.first.skip(size, count)
+
+    def skip_string(self) -> None:
+        self.first.skip_string()
+
+
+def _columns(data: list) -> _CdrColumns:
+    """A column reader: by slicing when all messages are as long as the first."""
+    n = len(data[0])
+    if all(len(d) == n for d in data):
+        head = bytes(data[0][:2])
+        if head == b"\x00\x01" and all(d[:2] == head for d in data):
+            return _UniformColumns(data)
+    return _CdrColumns(data)
+
+
 def _fast_poses(raw: RawTopic) -> tuple:
-    c = _CdrColumns(raw.data)
+    c = _columns(raw.data)
     kind = raw.msgtype
     v = w = None
     if kind == "nav_msgs/msg/Odometry":
         t = c.stamp()
         c.skip_string()                       # child_frame_id
         pose = c.take("<f8", 8, 7)            # position xyz, orientation xyzw
-        c.take("<f8", 8, 36)                  # covariance
+        c.skip(8, 36)                         # covariance
         twist = c.take("<f8", 8, 6)
         v, w = twist[:, 0].copy(), twist[:, 5].copy()
     elif kind in ("geometry_msgs/msg/PoseStamped",):
@@ -792,31 +844,42 @@ def decode_poses(raw: RawTopic, bag: Bag, *, fast: bool = True) -> PoseSeries:
                       theta, v, w, stamped)
 
 
+def _fast_twists(raw: RawTopic) -> tuple:
+    c = _columns(raw.data)
+    stamped = raw.msgtype.endswith("TwistStamped")
+    t = c.stamp() if stamped else np.zeros(len(raw.data), dtype=np.int64)
+    twist = c.take("<f8", 8, 6)
+    return t, twist[:, 0].copy(), twist[:, 5].copy()
+
+
+def _slow_twists(raw: RawTopic, bag: Bag) -> tuple:
+    n = len(raw.data)
+    stamped = raw.msgtype.endswith("TwistStamped")
+    t = np.zeros(n, dtype=np.int64)
+    v, w = np.zeros(n), np.zeros(n)
+    for i, data in enumerate(raw.data):
+        msg = bag.deserialize(data, raw.msgtype, raw.cdr)
+        if stamped:
+            t[i] = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+            msg = msg.twist
+        v[i], w[i] = msg.linear.x, msg.angular.z
+    return t, v, w
+
+
 def decode_twists(raw: RawTopic, bag: Bag, *, fast: bool = True) -> CmdSeries:
     """Commands of a Twist (log times) or TwistStamped (header stamps) topic."""
     if raw.msgtype not in TWIST_TYPES:
         raise BagError(f"topic {raw.name} has type {raw.msgtype}; expected geometry_msgs/Twist "
                        "or TwistStamped")
     stamped_type = raw.msgtype.endswith("TwistStamped")
-    n = len(raw.data)
-    if not n:
+    if not raw.data:
         return CmdSeries(np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0), False)
     try:
         if not (fast and raw.cdr):
             raise ValueError("slow path requested")
-        c = _CdrColumns(raw.data)
-        t = c.stamp() if stamped_type else np.zeros(n, dtype=np.int64)
-        twist = c.take("<f8", 8, 6)
-        v, w = twist[:, 0].copy(), twist[:, 5].copy()
+        t, v, w = _fast_twists(raw)
     except ValueError:
-        t = np.zeros(n, dtype=np.int64)
-        v, w = np.zeros(n), np.zeros(n)
-        for i, data in enumerate(raw.data):
-            msg = bag.deserialize(data, raw.msgtype, raw.cdr)
-            if stamped_type:
-                t[i] = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-                msg = msg.twist
-            v[i], w[i] = msg.linear.x, msg.angular.z
+        t, v, w = _slow_twists(raw, bag)
     stamped = stamped_type and bool(np.any(t != 0))
     return CmdSeries(t if stamped else raw.log_ns.copy(), v, w, stamped)
 

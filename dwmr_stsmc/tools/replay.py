@@ -30,7 +30,8 @@ from dwmr_stsmc.core.trajectories import RefSample, make_trajectory
 
 from .bagio import (POSE_TYPES, TWIST_TYPES, BagError, decode_path, decode_poses, decode_twists,
                     open_bag)
-from .evaluate import CMD_ALIASES, ODOM_ALIASES, REFERENCE_ALIASES, _describe, _param, find_topic
+from .evaluate import (CMD_ALIASES, ODOM_ALIASES, REFERENCE_ALIASES, _describe, _param,
+                       find_topic, sample_trajectory)
 
 
 def _diff_rates(t, x, y, theta):
@@ -105,7 +106,7 @@ def replay_bag(path, *, controller: str = "stsmc", params: dict | None = None,
             r_v, r_w = np.interp(ts, rt, pv), np.interp(ts, rt, pw)
         else:
             t_start = (t0 / 1e9 if start is None else float(start)) - t0 / 1e9
-            samples = make_trajectory(trajectory, start=t_start).sample_many(ts)
+            samples = sample_trajectory(make_trajectory(trajectory, start=t_start), ts)
             r_x, r_y, r_th, r_v, r_w = (samples[:, i] for i in (1, 2, 3, 4, 5))
     # Pair every tick with the first command at or after it (and before the next tick).
     nxt = np.append(ticks[1:], np.iinfo(np.int64).max)
