@@ -98,13 +98,15 @@ def test_decoded_values_are_the_serialized_ones():
     data = [bytes(STORE.serialize_cdr(B["odometry"](123_456_789_012, 1.5, -2.5, 0.75, 0.3, -0.2),
                                       "nav_msgs/msg/Odometry"))]
     s = decode_poses(raw_topic("nav_msgs/msg/Odometry", data), bag_for_deserializing())
-    assert (int(s.t_ns[0]), s.x[0], s.y[0], s.v[0], s.w[0]) == (123_456_789_012, 1.5, -2.5, 0.3, -0.2)
+    got = (int(s.t_ns[0]), s.x[0], s.y[0], s.v[0], s.w[0])
+    assert got == (123_456_789_012, 1.5, -2.5, 0.3, -0.2)
     assert s.theta[0] == pytest.approx(0.75, abs=1e-12)
 
 
 def test_big_endian_cdr_falls_back_to_rosbags():
     kind = "nav_msgs/msg/Odometry"
-    little = decode_poses(raw_topic(kind, random_messages(kind, 20, seed=3)), bag_for_deserializing())
+    little = decode_poses(raw_topic(kind, random_messages(kind, 20, seed=3)),
+                          bag_for_deserializing())
     big = decode_poses(raw_topic(kind, random_messages(kind, 20, seed=3, little_endian=False)),
                        bag_for_deserializing())
     np.testing.assert_array_equal(little.x, big.x)

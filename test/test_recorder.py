@@ -135,6 +135,29 @@ def test_sigterm_also_finishes_the_bag(tmp_path):
         assert not b.warnings and b.counts["/odom"] == done["count"]
 
 
+def test_under_sim_time_log_times_are_the_simulated_clock(tmp_path):
+    env = isolated_env()
+    rec = RecorderProcess(tmp_path / "bag", env=env, topics=["odom", "cmd_vel", "/clock"],
+                          use_sim_time=True)
+    pub = start_publisher(env, rate=200.0, duration=1.0, wait_s=30.0, clock=True,
+                          sim_t0_s=1000.0, path=False)
+    try:
+        assert pub.wait_for(r'"event": "done"', timeout=60.0, stream="out")
+        pub.finish()
+    finally:
+        rec.stop()
+    with open_bag(tmp_path / "bag") as bag:
+        raw = bag.read(["/odom"])["/odom"]
+        stamps = [bag.deserialize(d, raw.msgtype).header.stamp for d in raw.data]
+    sim = [s.sec * 10 ** 9 + s.nanosec for s in stamps]
+    assert 1000e9 <= min(raw.log_ns) and max(raw.log_ns) < 1002e9   # sim time, not wall time
+    # /clock goes out just before each odometry message; the recorder may take a batch of
+    # odometry before the clock update, so its log time trails by at most a few ticks.
+    lag = [(s - log) / 1e9 for s, log in zip(sim, raw.log_ns.tolist())]
+    print(f"sim-time lag of log times: max {max(lag):.4f} s, min {min(lag):.4f} s")
+    assert max(abs(x) for x in lag) <= 0.1
+
+
 def test_split_by_duration_gives_several_files_rosbags_reads_as_one(tmp_path):
     bag, done, _, rc = record(tmp_path, duration=2.6, max_duration_s=1.0)
     files = sorted(bag.glob("*.mcap"))

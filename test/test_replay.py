@@ -79,3 +79,27 @@ def test_cli_rejects_an_out_of_range_gain_in_one_line(recorded, capsys):
                  "--param", "k1=-1"]) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "k1" in err[0]
+
+
+@pytest.fixture(scope="module")
+def jittered(tmp_path_factory):
+    """Commands logged up to 50 ms off their tick (a recorder on sim time), with the
+    controller's ``controller_state`` recorded beside them."""
+    return synthesize_closed_loop(tmp_path_factory.mktemp("jitter") / "bag", duration=8.0,
+                                  state=True, cmd_log_jitter=0.05, seed=7)
+
+
+def test_controller_state_gives_exact_ticks_whatever_the_log_times(jittered):
+    res = replay_bag(jittered["path"], controller="stsmc")
+    assert res["ticks_from"] == "controller_state" and res["skipped"] == 0
+    assert res["v_max_diff"] < 1e-9 and res["w_max_diff"] < 1e-9
+
+
+def test_pairing_cmd_vel_by_log_time_cannot_undo_such_jitter(jittered):
+    res = replay_bag(jittered["path"], controller="stsmc", cmd_source="cmd_vel")
+    assert res["skipped"] > 0 or res["v_max_diff"] > 1e-6
+
+
+def test_asking_for_controller_state_in_a_bag_without_it_names_the_topics(recorded):
+    with pytest.raises(BagError, match="controller_state.*/cmd_vel"):
+        replay_bag(recorded["stsmc"]["path"], controller="stsmc", cmd_source="controller_state")

@@ -18,7 +18,9 @@ Parameters (all read-only after start; see ``config/recorder.yaml``):
   ``diagnostics_period`` (s).
 
 Log times are the node's clock: sim time under ``use_sim_time`` (so they line up with the
-header stamps of a simulated run), otherwise the DDS reception time. ``dropped`` counts
+header stamps of a simulated run; messages are taken in batches, so a log time may be a
+few ``/clock`` updates off its message -- header stamps, and ``controller_state``'s ``t``
+for ``dwmr replay``, are exact), otherwise the DDS reception time. ``dropped`` counts
 gaps in the publishers' sequence numbers on topics with one publisher (messages DDS lost
 before the recorder saw them); the writer itself never drops. Counts and drops go to
 ``/diagnostics`` every ``diagnostics_period`` and to the log and ``metadata.yaml``

@@ -122,8 +122,9 @@ def _register_from_share(msgtype: str) -> None:
         seen.add(name)
         path = _find_msg_file(name)
         if path is None:
+            where = ", ".join(map(str, _share_dirs()))
             raise BagError(f"no message definition for {name}: not in rosbags' Jazzy store "
-                           f"and no {name.split('/')[-1]}.msg under {', '.join(map(str, _share_dirs()))}")
+                           f"and no {name.split('/')[-1]}.msg under {where}")
         text = path.read_text(encoding="utf-8")
         types.update(get_types_from_msg(text, name))
         pending.extend(_msg_dependencies(text, name.split("/")[0]))

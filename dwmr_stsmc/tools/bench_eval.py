@@ -182,7 +182,9 @@ def synthesize_closed_loop(path: str | Path, *, trajectory: str = "C1",
                            duration: float = 30.0, predict: bool = True,
                            controller_params: dict | None = None, cmd_delay: float = 3e-4,
                            reference: bool = True, t0_ns: int = T0_NS,
-                           recorded_v_offset: tuple[int, float] | None = None) -> dict:
+                           recorded_v_offset: tuple[int, float] | None = None,
+                           state: bool = False, cmd_log_jitter: float = 0.0,
+                           seed: int = 0) -> dict:
     """Record the core's closed loop (:func:`control_step` around the Powerbot plant, as
     :func:`run_closed_loop` runs it) as the ROS nodes would publish it: every odometry
     sample on ``/odom`` (stamped at its time), the reference of each tick on
@@ -190,7 +192,11 @@ def synthesize_closed_loop(path: str | Path, *, trajectory: str = "C1",
     ``/cmd_vel`` logged ``cmd_delay`` after the tick, the true pose on ``/ground_truth``.
     Written with rosbags (rosbag2, MCAP). ``recorded_v_offset = (k, dv)`` adds ``dv`` to the
     *recorded* ``v`` of tick ``k`` only (the plant gets the true command), a known
-    difference for replay to find. Returns the commands and where the bag is.
+    difference for replay to find. ``state`` also writes ``/controller_state`` (the
+    controller node's layout: ``t``, errors, ..., ``v_cmd``, ``w_cmd``, ``period``,
+    ``odom_age``); ``cmd_log_jitter`` (s) shifts each command's log time by a uniform
+    random amount in ``[-j, j]`` (``seed``), as a recorder on sim time may log them.
+    Returns the commands and where the bag is.
     """
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
@@ -218,6 +224,15 @@ def synthesize_closed_loop(path: str | Path, *, trajectory: str = "C1",
         c_ref = (writer.add_connection("/reference_sample", "nav_msgs/msg/Odometry",
                                        typestore=store) if reference else None)
         c_cmd = writer.add_connection("/cmd_vel", "geometry_msgs/msg/Twist", typestore=store)
+        c_state = (writer.add_connection("/controller_state", "std_msgs/msg/Float64MultiArray",
+                                         typestore=store) if state else None)
+        rng = np.random.default_rng(seed)
+        T = store.types
+        label = ("t,x_e,y_e,theta_e,e,sigma_v,sigma_w,int_v,int_w,v_raw,w_raw,v_cmd,w_cmd,"
+                 "period,odom_age")
+        layout = T["std_msgs/msg/MultiArrayLayout"](
+            dim=[T["std_msgs/msg/MultiArrayDimension"](label=label, size=15, stride=15)],
+            data_offset=0)
         last_t = None
         for k in range(steps + 1):
             t = t_start + k * CONTROL_PERIOD
@@ -227,8 +242,9 @@ def synthesize_closed_loop(path: str | Path, *, trajectory: str = "C1",
                     ns(sample.t - t_start), sample.x, sample.y, sample.theta, sample.v, sample.w),
                     "nav_msgs/msg/Odometry")))
             ref = traj.sample(t)
-            _, out = control_step(ctrl, ref, odom, t, 0.0 if last_t is None else t - last_t,
-                                  predict=predict)
+            period = math.nan if last_t is None else t - last_t
+            err, out = control_step(ctrl, ref, odom, t, 0.0 if last_t is None else t - last_t,
+                                    predict=predict)
             last_t = t
             plant.command(t, out.v, out.w)
             tick = ns(t - t_start)
@@ -239,8 +255,16 @@ def synthesize_closed_loop(path: str | Path, *, trajectory: str = "C1",
                 tick, *plant.pose, plant.v, plant.w), "nav_msgs/msg/Odometry")))
             v_rec = out.v + (recorded_v_offset[1] if recorded_v_offset
                              and recorded_v_offset[0] == k else 0.0)
-            writer.write(c_cmd, tick + int(round(cmd_delay * 1e9)),
+            jitter = rng.uniform(-cmd_log_jitter, cmd_log_jitter) if cmd_log_jitter else 0.0
+            writer.write(c_cmd, tick + int(round((cmd_delay + jitter) * 1e9)),
                          bytes(ser(build["twist"](v_rec, out.w), "geometry_msgs/msg/Twist")))
+            if c_state is not None:
+                values = [tick * 1e-9, *err, err.distance, out.sigma_v, out.sigma_w, out.int_v,
+                          out.int_w, out.v_raw, out.w_raw, v_rec, out.w, period, t - odom.t]
+                msg = T["std_msgs/msg/Float64MultiArray"](layout=layout,
+                                                          data=np.array(values, dtype=float))
+                writer.write(c_state, tick + 2000,
+                             bytes(ser(msg, "std_msgs/msg/Float64MultiArray")))
             cmds.append((t - t_start, out.v, out.w))
             plant.advance(t + CONTROL_PERIOD)
     return {"path": str(path), "t0_ns": t0_ns, "commands": np.array(cmds),
@@ -252,7 +276,9 @@ def synthesize_closed_loop(path: str | Path, *, trajectory: str = "C1",
 def publisher_main(argv: list[str] | None = None) -> int:
     """A test publisher: ``python -c 'from dwmr_stsmc.tools.bench_eval import publisher_main;
     publisher_main()' JSON`` with JSON options ``rate`` (Hz per topic), ``duration`` (s),
-    ``wait_s`` (for subscribers), ``path`` (publish a transient-local reference first).
+    ``wait_s`` (for subscribers), ``path`` (publish a transient-local reference first),
+    ``clock`` (own the time: publish ``/clock`` at ``sim_t0_s + k / rate`` before each
+    odometry message, which is then stamped with that sim time).
 
     Publishes ``odom`` (header stamp = wall time of publishing, ``pose.position.x = k``)
     and ``cmd_vel`` (``linear.x = k``) in step; prints JSON lines ``{"event": "start"}``
@@ -269,9 +295,15 @@ def publisher_main(argv: list[str] | None = None) -> int:
     node = rclpy.create_node("dwmr_test_publisher")
     pubs = [node.create_publisher(Odometry, "odom", 100),
             node.create_publisher(Twist, "cmd_vel", 100)]
+    clock_pub = None
+    if opts.get("clock", False):
+        from rosgraph_msgs.msg import Clock
+
+        clock_pub = node.create_publisher(Clock, "/clock", 10)
+        sim_t0_ns = int(float(opts.get("sim_t0_s", 1000.0)) * 1e9)
     if opts.get("path", True):
-        latched = node.create_publisher(PathMsg, "reference",
-                                        QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+        latched_qos = QoSProfile(depth=1, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        latched = node.create_publisher(PathMsg, "reference", latched_qos)
         msg = PathMsg()
         msg.header.frame_id = "odom"
         for i in range(3):
@@ -290,6 +322,11 @@ def publisher_main(argv: list[str] | None = None) -> int:
     k = 0
     while time.monotonic() - start < duration:
         now = time.time_ns()
+        if clock_pub is not None:
+            now = sim_t0_ns + int(k * 1e9 / rate)
+            tick = Clock()
+            tick.clock.sec, tick.clock.nanosec = divmod(now, 1_000_000_000)
+            clock_pub.publish(tick)
         odom = Odometry()
         odom.header.stamp.sec, odom.header.stamp.nanosec = divmod(now, 1_000_000_000)
         odom.header.frame_id = "odom"
@@ -312,7 +349,8 @@ def publisher_main(argv: list[str] | None = None) -> int:
     return 0
 
 
-PUBLISHER_CODE = "import sys; from dwmr_stsmc.tools.bench_eval import publisher_main; sys.exit(publisher_main())"
+PUBLISHER_CODE = ("import sys; from dwmr_stsmc.tools.bench_eval import publisher_main; "
+                  "sys.exit(publisher_main())")
 
 
 class ProcessLines:

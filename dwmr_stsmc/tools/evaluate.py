@@ -30,7 +30,7 @@ from dwmr_stsmc.core.geometry import tracking_errors
 from dwmr_stsmc.core.metrics import STEADY_WINDOW_S, reversals_per_second, summarize
 from dwmr_stsmc.core.trajectories import make_trajectory
 
-from .bagio import (POSE_TYPES, TWIST_TYPES, Bag, BagError, CmdSeries, PoseSeries, decode_path,
+from .bagio import (POSE_TYPES, TWIST_TYPES, Bag, BagError, PoseSeries, decode_path,
                     decode_poses, decode_twists, open_bag)
 
 # Topics tried after the one asked for, when that one is missing (RosAria, ROS 1).
@@ -87,7 +87,8 @@ def _describe(bag: Bag) -> str:
 
 
 def find_topic(bag: Bag, name: str, aliases=(), types=None) -> str | None:
-    """The bag's topic for ``name``: as given, absolute, namespaced (unique ``*/name``), an alias."""
+    """The bag's topic for ``name``: as given, absolute, namespaced (a unique ``*/name``),
+    else one of ``aliases``; only topics of ``types`` count (all if ``None``)."""
     def ok(topic):
         return topic in bag.topics and (types is None or bag.topics[topic] in types)
 
@@ -349,7 +350,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--trajectory-param", type=_param, action="append", default=[],
                         metavar="NAME=VALUE", help="trajectory option, e.g. v=0.8 (repeatable)")
     parser.add_argument("--steady-window", type=float, default=STEADY_WINDOW_S,
-                        help=f"seconds at the end for the steady-state RMS (default {STEADY_WINDOW_S:g})")
+                        help="seconds at the end for the steady-state RMS "
+                             f"(default {STEADY_WINDOW_S:g})")
     parser.add_argument("--json", action="store_true",
                         help='print {"runs": [{"bag": ..., "e_rms": ..., ...}]}')
     parser.add_argument("--plots", metavar="DIR", help="write PNG figures (errors, path, commands)")

@@ -8,11 +8,19 @@ as the controller node does) and the reference at the tick -- and its command is
 compared with the recorded one: maximum and RMS difference per channel and the time of
 the largest.
 
-Ticks are the stamps of the sampled-reference stream (``reference_sample``, which the
-controller publishes once per tick, twist = ``v_r``, ``w_r``); without it, the times of
-the recorded commands, with the reference from a ``nav_msgs/Path`` or ``--trajectory``.
-Each tick is paired with the first command recorded at or after it and before the next
-tick. The replayed controller starts from rest (zero integral terms) at the first tick.
+Where the recorded commands come from:
+
+- ``controller_state`` (the controller node's internals, when recorded): its ``t`` gives
+  the tick, ``v_cmd``, ``w_cmd`` the command and ``t - odom_age`` the stamp of the
+  odometry sample the controller used -- exact, whatever the recorder's log times;
+- otherwise ``cmd_vel``: ticks are the stamps of the sampled-reference stream
+  (``reference_sample``, published once per tick, twist = ``v_r``, ``w_r``) or, without
+  it, the command times; each tick gets the first command recorded at or after it and
+  before the next tick, and the newest odometry stamped at or before it.
+
+The reference at a tick is the reference stream there (interpolated if need be), a
+``nav_msgs/Path`` interpolated (``v_r``, ``w_r`` by differences), or ``--trajectory``.
+The replayed controller starts from rest (zero integral terms) at the first tick.
 """
 
 from __future__ import annotations
@@ -43,92 +51,159 @@ def _diff_rates(t, x, y, theta):
     return v, w
 
 
+STATE_TYPE = "std_msgs/msg/Float64MultiArray"
+MATCH_NS = 1_000     # a controller_state time (float s) matches a stamp within 1 us
+
+
+def _nearest(sorted_values: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Index of the nearest element of ``sorted_values`` to each of ``x``."""
+    j = np.clip(np.searchsorted(sorted_values, x), 1, max(sorted_values.size - 1, 1))
+    left = sorted_values[j - 1]
+    right = sorted_values[np.minimum(j, sorted_values.size - 1)]
+    last = sorted_values.size - 1
+    return np.where(np.abs(x - left) <= np.abs(right - x), j - 1, np.minimum(j, last))
+
+
+def _state_columns(raw, bag, names=("t", "x_e", "v_cmd", "w_cmd", "odom_age")) -> dict:
+    """Columns of a ``controller_state`` topic by the labels of its layout."""
+    rows = []
+    for data in raw.data:
+        msg = bag.deserialize(data, raw.msgtype, raw.cdr)
+        if not msg.layout.dim:
+            raise BagError(f"{raw.name}: a message without layout labels")
+        labels = msg.layout.dim[0].label.split(",")
+        missing = [n for n in names if n not in labels]
+        if missing or len(labels) != len(msg.data):
+            raise BagError(f"{raw.name}: labels {labels} lack {missing} or do not match the data")
+        rows.append([msg.data[labels.index(n)] for n in names])
+    a = np.array(rows, dtype=float).reshape(-1, len(names))
+    return {n: a[:, i] for i, n in enumerate(names)}
+
+
 def replay_bag(path, *, controller: str = "stsmc", params: dict | None = None,
                odom_topic: str = "odom", reference_topic: str = "reference_sample",
-               cmd_topic: str = "cmd_vel", trajectory: str | None = None,
+               cmd_topic: str = "cmd_vel", state_topic: str = "controller_state",
+               cmd_source: str = "auto", trajectory: str | None = None,
                start: float | None = None, predict: bool = True) -> dict:
     """Replay a bag through ``make_controller(controller, **params)``; see the module doc.
 
+    ``cmd_source``: ``controller_state`` (tick times, commands and the odometry used, from
+    its ``t``, ``v_cmd``, ``w_cmd``, ``odom_age`` columns), ``cmd_vel`` (commands paired
+    with ticks by time), or ``auto`` (the first if the bag has it).
     Returns ``ticks`` (compared), ``v_max_diff``, ``v_rms_diff``, ``v_max_diff_t`` (s since
     the first tick), the same for ``w``, and ``skipped`` (ticks without odometry or command).
     """
+    if cmd_source not in ("auto", "controller_state", "cmd_vel"):
+        raise DwmrError("cmd_source must be auto, controller_state or cmd_vel, "
+                        f"got {cmd_source!r}")
     ctrl = make_controller(controller, **dict(params or {}))
     with open_bag(path) as bag:
         warnings = list(bag.warnings)
         odom_name = find_topic(bag, odom_topic, ODOM_ALIASES, POSE_TYPES)
-        cmd_name = find_topic(bag, cmd_topic, CMD_ALIASES, TWIST_TYPES)
+        state_name = (None if cmd_source == "cmd_vel"
+                      else find_topic(bag, state_topic, (), (STATE_TYPE,)))
+        if cmd_source == "controller_state" and state_name is None:
+            raise BagError(f"{path}: no {STATE_TYPE} topic {state_topic!r}; "
+                           f"the bag has: {_describe(bag)}")
+        cmd_name = None if state_name else find_topic(bag, cmd_topic, CMD_ALIASES, TWIST_TYPES)
         ref_name = None if trajectory else find_topic(
             bag, reference_topic, REFERENCE_ALIASES, (*POSE_TYPES, "nav_msgs/msg/Path"))
-        missing = [what for what, name in (("odometry", odom_name), ("commands", cmd_name))
-                   if name is None]
+        missing = [what for what, ok in (("odometry", odom_name),
+                                         ("commands", state_name or cmd_name)) if not ok]
         if trajectory is None and ref_name is None:
             missing.append("a reference (or give --trajectory)")
         if missing:
             raise BagError(f"{path}: cannot replay without {', '.join(missing)}; "
                            f"the bag has: {_describe(bag)}")
-        raw = bag.read([n for n in (odom_name, cmd_name, ref_name) if n])
+        raw = bag.read([n for n in (odom_name, cmd_name, state_name, ref_name) if n])
         odom = decode_poses(raw[odom_name], bag)
-        cmds = decode_twists(raw[cmd_name], bag)
         ref_is_path = ref_name is not None and bag.topics[ref_name] == "nav_msgs/msg/Path"
         ref = None
         if ref_name is not None:
-            ref = decode_path(raw[ref_name], bag) if ref_is_path else decode_poses(raw[ref_name], bag)
-    if odom.t_ns.size == 0 or cmds.t_ns.size == 0:
-        raise BagError(f"{path}: no odometry or no commands recorded")
+            decode = decode_path if ref_is_path else decode_poses
+            ref = decode(raw[ref_name], bag)
+        if state_name:
+            state = _state_columns(raw[state_name], bag)
+        else:
+            cmds = decode_twists(raw[cmd_name], bag)
+    if odom.t_ns.size == 0:
+        raise BagError(f"{path}: no odometry recorded on {odom_name}")
     order = np.argsort(odom.t_ns, kind="stable")
     o_t = odom.t_ns[order]
     o_x, o_y, o_th = odom.x[order], odom.y[order], odom.theta[order]
     o_v = odom.v[order] if odom.v is not None else np.zeros(o_t.size)
     o_w = odom.w[order] if odom.w is not None else np.zeros(o_t.size)
-    c_order = np.argsort(cmds.t_ns, kind="stable")
-    c_t, c_v, c_w = cmds.t_ns[c_order], cmds.v[c_order], cmds.w[c_order]
-
     stream = ref is not None and not ref_is_path
     if stream:
         r_order = np.argsort(ref.t_ns, kind="stable")
-        ticks = ref.t_ns[r_order]
-        r_x, r_y, r_th = ref.x[r_order], ref.y[r_order], ref.theta[r_order]
+        r_t = ref.t_ns[r_order]
+        r_x, r_y, r_th = ref.x[r_order], ref.y[r_order], np.unwrap(ref.theta[r_order])
         if ref.v is not None:
             r_v, r_w = ref.v[r_order], ref.w[r_order]
         else:
-            r_v, r_w = _diff_rates(ticks / 1e9, r_x, r_y, r_th)
+            r_v, r_w = _diff_rates(r_t / 1e9, r_x, r_y, r_th)
+
+    # Ticks, the command recorded at each, and the odometry sample each used.
+    if state_name:
+        live = np.isfinite(state["x_e"])     # the controller ran its law at this tick
+        ticks = np.round(state["t"][live] * 1e9).astype(np.int64)
+        if stream:                           # snap float-second times to the exact stamps
+            near = r_t[_nearest(r_t, ticks)]
+            ticks = np.where(np.abs(near - ticks) <= MATCH_NS, near, ticks)
+        cmd_v, cmd_w = state["v_cmd"][live], state["w_cmd"][live]
+        has_cmd = np.ones(ticks.size, dtype=bool)
+        age = state["odom_age"][live]
+        used = np.where(np.isfinite(age), ticks - np.round(age * 1e9).astype(np.int64), ticks)
+        oi = np.searchsorted(o_t, used + MATCH_NS, side="right") - 1
+        source = f"{state_name} (t, v_cmd, w_cmd, odom_age)"
     else:
-        ticks = c_t
+        c_order = np.argsort(cmds.t_ns, kind="stable")
+        c_t, c_v, c_w = cmds.t_ns[c_order], cmds.v[c_order], cmds.w[c_order]
+        if c_t.size == 0:
+            raise BagError(f"{path}: no commands recorded on {cmd_name}")
+        ticks = r_t if stream else c_t
+        # Pair each tick with the first command at or after it (and before the next tick).
+        nxt = np.append(ticks[1:], np.iinfo(np.int64).max)
+        ci = np.searchsorted(c_t, ticks - MATCH_NS, side="left")
+        cj = np.minimum(ci, c_t.size - 1)
+        has_cmd = (ci < c_t.size) & (c_t[cj] < nxt)
+        cmd_v, cmd_w = c_v[cj], c_w[cj]
+        oi = np.searchsorted(o_t, ticks, side="right") - 1
+        source = f"{cmd_name} (paired by time)"
+    if ticks.size == 0:
+        raise BagError(f"{path}: no control tick recorded")
     t0 = int(ticks[0])
     ts = (ticks - t0) / 1e9
-    if not stream:
-        if ref_is_path:
-            rt = (ref.t_ns - t0) / 1e9
-            th_u = np.unwrap(ref.theta)
-            r_x, r_y = np.interp(ts, rt, ref.x), np.interp(ts, rt, ref.y)
-            r_th = np.interp(ts, rt, th_u)
-            pv, pw = _diff_rates(rt, ref.x, ref.y, th_u)
-            r_v, r_w = np.interp(ts, rt, pv), np.interp(ts, rt, pw)
-        else:
-            t_start = (t0 / 1e9 if start is None else float(start)) - t0 / 1e9
-            samples = sample_trajectory(make_trajectory(trajectory, start=t_start), ts)
-            r_x, r_y, r_th, r_v, r_w = (samples[:, i] for i in (1, 2, 3, 4, 5))
-    # Pair every tick with the first command at or after it (and before the next tick).
-    nxt = np.append(ticks[1:], np.iinfo(np.int64).max)
-    ci = np.searchsorted(c_t, ticks, side="left")
-    has_cmd = (ci < c_t.size) & (c_t[np.minimum(ci, c_t.size - 1)] < nxt)
-    oi = np.searchsorted(o_t, ticks, side="right") - 1
-    has_odom = oi >= 0
+    if stream:
+        rt = (r_t - t0) / 1e9
+        x_r, y_r, th_r = (np.interp(ts, rt, a) for a in (r_x, r_y, r_th))
+        v_r, w_r = np.interp(ts, rt, r_v), np.interp(ts, rt, r_w)
+    elif ref_is_path:
+        rt = (ref.t_ns - t0) / 1e9
+        th_u = np.unwrap(ref.theta)
+        x_r, y_r, th_r = (np.interp(ts, rt, a) for a in (ref.x, ref.y, th_u))
+        pv, pw = _diff_rates(rt, ref.x, ref.y, th_u)
+        v_r, w_r = np.interp(ts, rt, pv), np.interp(ts, rt, pw)
+    else:
+        t_start = (t0 / 1e9 if start is None else float(start)) - t0 / 1e9
+        samples = sample_trajectory(make_trajectory(trajectory, start=t_start), ts)
+        x_r, y_r, th_r, v_r, w_r = (samples[:, i] for i in (1, 2, 3, 4, 5))
+
     rows = []
     last = None
     for k in range(ticks.size):
-        if not has_odom[k]:
-            continue
         j = oi[k]
+        if j < 0:
+            continue
         sample = Odometry((o_t[j] - t0) / 1e9, o_x[j], o_y[j], o_th[j], o_v[j], o_w[j])
-        r = RefSample(ts[k], r_x[k], r_y[k], float(r_th[k]), r_v[k], r_w[k], 0.0, 0.0)
+        r = RefSample(ts[k], x_r[k], y_r[k], float(th_r[k]), v_r[k], w_r[k], 0.0, 0.0)
         _, out = control_step(ctrl, r, sample, ts[k], 0.0 if last is None else ts[k] - last,
                               predict=predict)
         last = ts[k]
         if has_cmd[k]:
-            rows.append((ts[k], out.v, out.w, c_v[ci[k]], c_w[ci[k]]))
+            rows.append((ts[k], out.v, out.w, cmd_v[k], cmd_w[k]))
     if not rows:
-        raise BagError(f"{path}: no tick has both odometry before it and a command after it")
+        raise BagError(f"{path}: no tick has both odometry before it and a recorded command")
     a = np.array(rows)
     dv, dw = a[:, 1] - a[:, 3], a[:, 2] - a[:, 4]
     iv, iw = int(np.argmax(np.abs(dv))), int(np.argmax(np.abs(dw)))
@@ -138,10 +213,11 @@ def replay_bag(path, *, controller: str = "stsmc", params: dict | None = None,
             "v_max_diff_t": float(a[iv, 0]),
             "w_max_diff": float(abs(dw[iw])), "w_rms_diff": float(np.sqrt(np.mean(dw * dw))),
             "w_max_diff_t": float(a[iw, 0]),
-            "ticks_from": "reference stream" if stream else "commands",
+            "commands_from": source, "ticks_from": ("controller_state" if state_name
+                                                    else "reference stream" if stream
+                                                    else "commands"),
             "reference": ref_name or f"trajectory {trajectory}", "odom_topic": odom_name,
-            "cmd_topic": cmd_name, "predict": predict, "warnings": warnings,
-            "_series": a}
+            "predict": predict, "warnings": warnings, "_series": a}
 
 
 def add_arguments(parser) -> None:
@@ -153,6 +229,11 @@ def add_arguments(parser) -> None:
     parser.add_argument("--odom-topic", default="odom")
     parser.add_argument("--reference-topic", default="reference_sample")
     parser.add_argument("--cmd-topic", default="cmd_vel")
+    parser.add_argument("--state-topic", default="controller_state",
+                        help="the controller's internals (t, v_cmd, w_cmd, odom_age columns)")
+    parser.add_argument("--cmd-source", choices=("auto", "controller_state", "cmd_vel"),
+                        default="auto", help="recorded commands from controller_state (exact "
+                                             "tick times; auto: when present) or cmd_vel")
     parser.add_argument("--trajectory", help="reference from the core instead of the bag")
     parser.add_argument("--start", type=float, default=None,
                         help="bag time (s) at which --trajectory starts (default: first tick)")
@@ -171,7 +252,8 @@ def run(args) -> int:
         params[key] = value
     res = replay_bag(args.bag, controller=args.controller, params=params,
                      odom_topic=args.odom_topic, reference_topic=args.reference_topic,
-                     cmd_topic=args.cmd_topic, trajectory=args.trajectory, start=args.start,
+                     cmd_topic=args.cmd_topic, state_topic=args.state_topic,
+                     cmd_source=args.cmd_source, trajectory=args.trajectory, start=args.start,
                      predict=args.predict)
     res.pop("_series")
     for w in res["warnings"]:
