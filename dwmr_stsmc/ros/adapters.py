@@ -110,41 +110,57 @@ def odometry_from_msg(msg: OdometryMsg) -> OdomSample:
 
 
 def odometry_msg(t_ns: int, x: float, y: float, theta: float, v: float, w: float, *,
-                 frame_id: str = "odom", child_frame_id: str = "base_link") -> OdometryMsg:
-    """nav_msgs/Odometry: pose in ``frame_id``, twist in ``child_frame_id`` (REP 105)."""
-    msg = OdometryMsg()
-    msg.header.stamp = ns_to_time(t_ns)
-    msg.header.frame_id = frame_id
-    msg.child_frame_id = child_frame_id
-    msg.pose.pose.position.x = float(x)
-    msg.pose.pose.position.y = float(y)
-    _set_orientation(msg.pose.pose.orientation, theta)
+                 frame_id: str = "odom", child_frame_id: str = "base_link",
+                 out: OdometryMsg | None = None) -> OdometryMsg:
+    """nav_msgs/Odometry: pose in ``frame_id``, twist in ``child_frame_id`` (REP 105).
+
+    ``out`` is filled in place (publishers reuse one message: building an Odometry
+    with its two covariance arrays costs more than publishing it).
+    """
+    msg = OdometryMsg() if out is None else out
+    sec, nsec = divmod(int(t_ns), 1_000_000_000)
+    msg.header.stamp.sec = sec
+    msg.header.stamp.nanosec = nsec
+    if msg.header.frame_id != frame_id:
+        msg.header.frame_id = frame_id
+    if msg.child_frame_id != child_frame_id:
+        msg.child_frame_id = child_frame_id
+    pose = msg.pose.pose
+    pose.position.x = float(x)
+    pose.position.y = float(y)
+    _set_orientation(pose.orientation, theta)
     msg.twist.twist.linear.x = float(v)
     msg.twist.twist.angular.z = float(w)
     return msg
 
 
 def reference_sample_msg(t_ns: int, ref, *, frame_id: str = "odom",
-                         child_frame_id: str = "reference") -> OdometryMsg:
+                         child_frame_id: str = "reference",
+                         out: OdometryMsg | None = None) -> OdometryMsg:
     """The sampled reference robot (a :class:`RefSample`) as nav_msgs/Odometry."""
     return odometry_msg(t_ns, ref.x, ref.y, ref.theta, ref.v, ref.w, frame_id=frame_id,
-                        child_frame_id=child_frame_id)
+                        child_frame_id=child_frame_id, out=out)
 
 
 # --- commands -------------------------------------------------------------------------
 
 def twist_msg(v: float, w: float, *, stamped: bool = False, stamp_ns: int = 0,
-              frame_id: str = "base_link"):
-    """geometry_msgs/Twist, or TwistStamped with ``stamp_ns`` and ``frame_id``."""
-    twist = Twist()
-    twist.linear.x = float(v)
-    twist.angular.z = float(w)
+              frame_id: str = "base_link", out=None):
+    """geometry_msgs/Twist, or TwistStamped with ``stamp_ns`` and ``frame_id``
+    (``out``: a message of the right type to fill in place)."""
     if not stamped:
+        twist = Twist() if out is None else out
+        twist.linear.x = float(v)
+        twist.angular.z = float(w)
         return twist
-    msg = TwistStamped()
-    msg.header.stamp = ns_to_time(stamp_ns)
-    msg.header.frame_id = frame_id
-    msg.twist = twist
+    msg = TwistStamped() if out is None else out
+    sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
+    msg.header.stamp.sec = sec
+    msg.header.stamp.nanosec = nsec
+    if msg.header.frame_id != frame_id:
+        msg.header.frame_id = frame_id
+    msg.twist.linear.x = float(v)
+    msg.twist.angular.z = float(w)
     return msg
 
 
@@ -201,11 +217,13 @@ def path_from_msg(msg: Path, received_ns: int) -> TimedPath:
 
 # --- controller internals and diagnostics ---------------------------------------------
 
-def controller_state_msg(values) -> Float64MultiArray:
+def controller_state_msg(values, out: Float64MultiArray | None = None) -> Float64MultiArray:
     """std_msgs/Float64MultiArray with :data:`STATE_FIELDS` (see the module docstring)."""
-    msg = Float64MultiArray()
-    msg.layout.dim = [MultiArrayDimension(label=STATE_LABEL, size=len(STATE_FIELDS),
-                                          stride=len(STATE_FIELDS))]
+    msg = out
+    if msg is None:
+        msg = Float64MultiArray()
+        msg.layout.dim = [MultiArrayDimension(label=STATE_LABEL, size=len(STATE_FIELDS),
+                                              stride=len(STATE_FIELDS))]
     msg.data = [float(v) for v in values]
     return msg
 
@@ -225,8 +243,13 @@ LEVELS = {"OK": DiagnosticStatus.OK, "WARN": DiagnosticStatus.WARN,
 
 
 def _fmt(value) -> str:
-    if isinstance(value, float):
+    if isinstance(value, (bool, np.bool_)):
+        return str(bool(value))
+    if isinstance(value, (float, np.floating)):
+        value = float(value)
         return repr(round(value, 9)) if math.isfinite(value) else str(value)
+    if isinstance(value, np.integer):
+        return str(int(value))
     return str(value)
 
 

@@ -16,7 +16,9 @@ and destruction publish a zero command first.
 
 from __future__ import annotations
 
+import gc
 import math
+import os
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
@@ -33,7 +35,7 @@ from dwmr_stsmc.core.controllers import PARAMETERS
 from dwmr_stsmc.core.errors import ConfigError
 
 from . import adapters
-from .control_loop import ControlLoop
+from .control_loop import ControlLoop, Status
 from .params import CONTROLLER_NODE_PARAMETERS, controller_config, declare
 from .runtime import run_node
 
@@ -65,7 +67,8 @@ def drain(subscription, callback) -> int:
 
 
 class LoopTiming:
-    """Period deviation and tick-to-publish times of the last :data:`STATS_WINDOW` ticks."""
+    """Period deviation and tick-to-publish times of the last :data:`STATS_WINDOW` ticks
+    spent tracking (the ticks that move the robot), in ms on /diagnostics."""
 
     def __init__(self) -> None:
         self.dev = np.full(STATS_WINDOW, np.nan)
@@ -106,6 +109,7 @@ class ControllerNode(Node):
         self.timing = LoopTiming()
         self._last_stats_ns = 0
         self._last_status = None
+        self._was_tracking = False
         self._odom_received = 0
         self._reference_poses = 0
         self.add_on_set_parameters_callback(self._on_set_parameters)
@@ -113,6 +117,8 @@ class ControllerNode(Node):
         self._cmd_pub = self._make_cmd_publisher(self.config.use_stamped)
         self._ref_pub = self.create_publisher(Odometry, "reference_sample", 100)
         self._state_pub = self.create_publisher(Float64MultiArray, "controller_state", 100)
+        self._ref_msg = Odometry()
+        self._state_msg = adapters.controller_state_msg([math.nan] * len(adapters.STATE_FIELDS))
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self._odom_sub = self.create_subscription(Odometry, "odom", self._on_odom, ODOM_QOS)
         self.create_subscription(Path, "reference", self._on_reference, REFERENCE_QOS)
@@ -120,14 +126,33 @@ class ControllerNode(Node):
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._last_diag_wall = 0
         self.create_timer(HEARTBEAT_S, self._heartbeat, clock=self._steady)
+        self._set_priority(self.config.realtime_priority)
+        gc.collect()
+        gc.freeze()  # what exists now is never garbage: keep it out of the collector's way
         self.get_logger().info(
             f"ready: {self.config.controller} every {self.config.period * 1e3:.1f} ms, "
             f"odom_timeout {self.config.odom_timeout} s, predict_odometry "
             f"{self.config.predict_odometry}, cmd_vel as "
             f"{'TwistStamped' if self.config.use_stamped else 'Twist'}")
 
+    def _set_priority(self, priority: int) -> None:
+        """Run the process under SCHED_FIFO (as ros2_control's thread_priority does)."""
+        policy = os.SCHED_FIFO if priority > 0 else os.SCHED_OTHER
+        if priority <= 0 and os.sched_getscheduler(0) == os.SCHED_OTHER:
+            return
+        try:
+            os.sched_setscheduler(0, policy, os.sched_param(priority))
+        except (OSError, AttributeError) as err:
+            self.get_logger().warning(f"realtime_priority {priority} not granted ({err}): "
+                                      "running under the default scheduler")
+        else:
+            self.get_logger().info(f"running with SCHED_FIFO priority {priority}" if priority > 0
+                                   else "running under the default scheduler")
+
     def _make_cmd_publisher(self, stamped: bool):
-        return self.create_publisher(TwistStamped if stamped else Twist, "cmd_vel", 10)
+        msg_type = TwistStamped if stamped else Twist
+        self._cmd_msg = msg_type()  # reused by every tick
+        return self.create_publisher(msg_type, "cmd_vel", 10)
 
     # --- parameters -----------------------------------------------------------------
     def _on_set_parameters(self, params) -> SetParametersResult:
@@ -150,6 +175,8 @@ class ControllerNode(Node):
         rebuilt = self.loop.configure(new)
         if new.period != old.period:
             self._timer.timer_period_ns = int(round(new.period * 1e9))
+        if new.realtime_priority != old.realtime_priority:
+            self._set_priority(new.realtime_priority)
         if new.use_stamped != old.use_stamped:
             self.destroy_publisher(self._cmd_pub)
             self._cmd_pub = self._make_cmd_publisher(new.use_stamped)
@@ -188,6 +215,9 @@ class ControllerNode(Node):
                                     f"k2 = {p['k2']}: holding still (Theorem 2)")
         self.loop.set_reference(path)
         self._reference_poses = path.size
+        del msg
+        gc.collect()  # the message's objects, now, rather than in the middle of a tick
+        gc.freeze()
         self.get_logger().info(
             f"reference: {path.size} poses from {path.start_ns * 1e-9:.3f} s to "
             f"{path.end_ns * 1e-9:.3f} s, {'backward' if path.direction < 0 else 'forward'}")
@@ -207,14 +237,19 @@ class ControllerNode(Node):
         cfg = self.config
         self._cmd_pub.publish(adapters.twist_msg(tick.v, tick.w, stamped=cfg.use_stamped,
                                                  stamp_ns=clock.now().nanoseconds,
-                                                 frame_id=cfg.base_frame_id))
+                                                 frame_id=cfg.base_frame_id,
+                                                 out=self._cmd_msg))
         published_ns = clock.now().nanoseconds
-        if not math.isnan(tick.period):
+        tracking = tick.status is Status.TRACKING
+        if tracking and self._was_tracking:  # loop timing while in control
             self.timing.add(tick.period - cfg.period, (published_ns - due_ns) * 1e-9)
+        self._was_tracking = tracking
         if tick.ref is not None:
             self._ref_pub.publish(adapters.reference_sample_msg(now_ns, tick.ref,
-                                                                frame_id=cfg.frame_id))
-        self._state_pub.publish(adapters.controller_state_msg(self.loop.state_values(tick)))
+                                                                frame_id=cfg.frame_id,
+                                                                out=self._ref_msg))
+        self._state_pub.publish(adapters.controller_state_msg(self.loop.state_values(tick),
+                                                              out=self._state_msg))
         if tick.status is not self._last_status:
             text = f"{tick.status.name.lower()}: {tick.status.message}"
             # (rclpy wants one severity per call site)

@@ -43,6 +43,8 @@ CONTROLLER_NODE_PARAMETERS: dict[str, Param] = {
                                      "(0: every tick)", 0.0, 60.0),
     "frame_id": Param("odom", "frame of the reference and of reference_sample"),
     "base_frame_id": Param("base_link", "frame of the robot (cmd_vel, child of reference_sample)"),
+    "realtime_priority": Param(0, "SCHED_FIFO priority of the node's process, 1-99 (0: the "
+                                  "default scheduler; needs CAP_SYS_NICE or an rtprio limit)", 0, 99),
 }
 
 # --- simulator node -------------------------------------------------------------------
@@ -221,6 +223,7 @@ class ControllerConfig:
     diagnostics_period: float
     frame_id: str
     base_frame_id: str
+    realtime_priority: int
     gains: tuple[tuple[str, object], ...]
 
     @property

@@ -26,6 +26,7 @@ The profile and every uncertainty and physical parameter are read-only parameter
 
 from __future__ import annotations
 
+import gc
 import math
 
 import numpy as np
@@ -75,6 +76,7 @@ class SimulatorNode(Node):
         self.get_logger().info(f"profile {cfg['profile']}: {self.plant.uncertainty}")
 
         self._odom_pub = self.create_publisher(Odometry, "odom", DATA_QOS)
+        self._odom_msg, self._truth_msg, self._clock_msg = Odometry(), Odometry(), ClockMsg()
         self._truth_pub = self.create_publisher(Odometry, "ground_truth", DATA_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self._clock_pub = (self.create_publisher(ClockMsg, "/clock", 10)
@@ -113,6 +115,8 @@ class SimulatorNode(Node):
         self.create_timer(cfg["diagnostics_period"], self._publish_diagnostics, clock=self._steady)
         if self.sim_ns is not None:
             self._publish_instant(self.sim_ns)
+        gc.collect()
+        gc.freeze()  # keep start-up objects out of the collector's way while running
         mode = ("lockstep" if cfg["lockstep"] else f"real-time factor {cfg['real_time_factor']}"
                 ) if cfg["publish_clock"] else "node clock"
         self.get_logger().info(f"ready: {mode}, odometry every {self.plant.uncertainty.odom_period} s"
@@ -222,10 +226,10 @@ class SimulatorNode(Node):
         v, w = (0.0, 0.0) if held else (p.v, p.w)
         self._truth_pub.publish(adapters.odometry_msg(
             t_ns, *p.pose, v, w, frame_id=self.cfg["frame_id"],
-            child_frame_id=self.cfg["base_frame_id"]))
+            child_frame_id=self.cfg["base_frame_id"], out=self._truth_msg))
         if self._clock_pub is not None:
-            msg = ClockMsg()
-            msg.clock = adapters.ns_to_time(t_ns)
+            msg = self._clock_msg
+            msg.clock.sec, msg.clock.nanosec = divmod(t_ns, 1_000_000_000)
             self._clock_pub.publish(msg)
 
     def _publish_odom(self, stamp_ns: int, sample) -> None:
@@ -233,7 +237,7 @@ class SimulatorNode(Node):
         cfg = self.cfg
         self._odom_pub.publish(adapters.odometry_msg(
             stamp_ns, sample.x, sample.y, sample.theta, sample.v, sample.w,
-            frame_id=cfg["frame_id"], child_frame_id=cfg["base_frame_id"]))
+            frame_id=cfg["frame_id"], child_frame_id=cfg["base_frame_id"], out=self._odom_msg))
         if self._tf_pub is not None:
             tf = TransformStamped()
             tf.header.stamp = adapters.ns_to_time(stamp_ns)

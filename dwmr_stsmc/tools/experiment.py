@@ -143,22 +143,32 @@ def _parse_param(text: str) -> tuple[str, object]:
 class _Collector:
     """Raw subscriptions of the experiment process; deserialized after the run."""
 
-    def __init__(self, probe) -> None:
+    def __init__(self, probe, *, data: bool = True) -> None:
         from diagnostic_msgs.msg import DiagnosticArray
         from nav_msgs.msg import Odometry
         from std_msgs.msg import Float64MultiArray
 
-        self.truth = probe.subscribe("ground_truth", Odometry, 10000, raw=True)
-        self.reference = probe.subscribe("reference_sample", Odometry, 10000, raw=True)
-        self.state = probe.subscribe("controller_state", Float64MultiArray, 10000, raw=True)
+        if data:
+            self.truth = probe.subscribe("ground_truth", Odometry, 10000, raw=True)
+            self.reference = probe.subscribe("reference_sample", Odometry, 10000, raw=True)
+            self.state = probe.subscribe("controller_state", Float64MultiArray, 10000, raw=True)
         self.diagnostics = probe.subscribe("/diagnostics", DiagnosticArray, 1000)
+        self._seen = 0
+        self._latest: dict[str, dict] = {}
 
     def status(self, name_contains: str, key: str):
+        """The newest value of ``key`` in a /diagnostics status whose name matches."""
         from dwmr_stsmc.ros.adapters import diagnostics_values
 
-        for msg in reversed(self.diagnostics.messages):
-            values = diagnostics_values(msg, name_contains)
-            if values is not None and key in values:
+        messages = self.diagnostics.items
+        for _, msg in messages[self._seen:]:
+            for status in msg.status:
+                for name in ("controller", "simulator"):
+                    if name in status.name:
+                        self._latest.setdefault(name, {}).update(diagnostics_values(msg, name))
+        self._seen = len(messages)
+        for name, values in self._latest.items():
+            if name_contains in name and key in values:
                 return values[key]
         return None
 
@@ -187,8 +197,12 @@ class _Collector:
 
 
 def run_experiment(spec: RunSpec, out_dir: str | Path, *, domain_id: int | None = None,
-                   timeout: float | None = None, log=None) -> dict:
-    """Run ``spec`` through ROS; its figures, with ``rtf`` and the run's metadata."""
+                   timeout: float | None = None, log=None, collect: bool = True) -> dict:
+    """Run ``spec`` through ROS; its figures, with ``rtf`` and the run's metadata.
+
+    Without ``collect`` the run's data is not received (a benchmark of the nodes alone):
+    the result has ``rtf`` and ``wall_s`` but no figures.
+    """
     from dwmr_stsmc.ros.probe import Probe
     from dwmr_stsmc.ros.procs import NodeGroup, NodeProcessError
     from dwmr_stsmc.rosenv import claim_domain_id, release_domain_id
@@ -218,7 +232,7 @@ def run_experiment(spec: RunSpec, out_dir: str | Path, *, domain_id: int | None 
     domain = claim_domain_id() if own_domain else domain_id
     try:
         with NodeGroup(out / "logs", domain) as nodes, Probe(domain, name="experiment") as probe:
-            collect = _Collector(probe)
+            collector = _Collector(probe, data=collect)
             try:
                 sim = nodes.start("simulator", params=sim_params)
                 ref = nodes.start("reference", params=ref_params)
@@ -227,8 +241,8 @@ def run_experiment(spec: RunSpec, out_dir: str | Path, *, domain_id: int | None 
                     node.wait_ready(READY_TIMEOUT)
 
                 def ready():
-                    return ((collect.status("controller", "reference_poses") or 0) > 0
-                            and (collect.status("controller", "odom_received") or 0) > 0)
+                    return ((collector.status("controller", "reference_poses") or 0) > 0
+                            and (collector.status("controller", "odom_received") or 0) > 0)
 
                 if not probe.spin_until(ready, READY_TIMEOUT, check=nodes.check_alive):
                     raise ExperimentError("the controller did not receive the reference and the "
@@ -238,7 +252,7 @@ def run_experiment(spec: RunSpec, out_dir: str | Path, *, domain_id: int | None 
                 result = probe.set_parameters("simulator", {"paused": False})
                 if not result[0].successful:
                     raise ExperimentError(f"cannot unpause the simulator: {result[0].reason}")
-                if not probe.spin_until(lambda: collect.status("simulator", "stopped") == "True",
+                if not probe.spin_until(lambda: collector.status("simulator", "stopped") == "True",
                                         timeout, check=nodes.check_alive):
                     raise ExperimentError(f"{spec.name} did not finish within {timeout} s of "
                                           f"wall time; logs in {out}")
@@ -246,23 +260,27 @@ def run_experiment(spec: RunSpec, out_dir: str | Path, *, domain_id: int | None 
                 probe.spin_until(lambda: False, 0.3)  # the last messages in flight
                 codes = nodes.stop()
                 probe.spin_until(lambda: False, 0.1)
-                timeouts = collect.status("simulator", "lockstep_timeouts")
+                timeouts = collector.status("simulator", "lockstep_timeouts")
+                sim_rtf = collector.status("simulator", "real_time_factor")
             except NodeProcessError as err:
                 raise ExperimentError(str(err)) from err
-            data = collect.data()
+            data = collector.data() if collect else None
     finally:
         if own_domain:
             release_domain_id(domain)
+    meta = dict(trajectory=spec.trajectory, controller=spec.controller, profile=spec.profile,
+                predict=spec.predict, lockstep=spec.lockstep, wall_s=wall,
+                rtf=spec.steps * spec.period / wall if wall > 0 else math.nan,
+                sim_rtf=sim_rtf, lockstep_timeouts=timeouts, exit_codes=codes, out=str(out))
+    if data is None:
+        return meta
     ticks = int(np.count_nonzero((data.reference[:, 0] >= start_ns)
                                  & (data.reference[:, 0] <= end_ns)))
     if ticks < spec.steps + 1:
         raise ExperimentError(f"{spec.name}: {ticks} of {spec.steps + 1} reference samples "
                               f"arrived; logs in {out}")
     result = figures(data, start_ns, end_ns)
-    result.update(trajectory=spec.trajectory, controller=spec.controller, profile=spec.profile,
-                  predict=spec.predict, lockstep=spec.lockstep, wall_s=wall,
-                  rtf=spec.steps * spec.period / wall if wall > 0 else math.nan,
-                  lockstep_timeouts=timeouts, exit_codes=codes, out=str(out))
+    result.update(meta)
     (out / "figures.json").write_text(json.dumps(result, indent=2, default=float))
     return result
 
