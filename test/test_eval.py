@@ -240,3 +240,33 @@ def test_one_bad_bag_among_good_ones_still_prints_the_good_and_exits_1(written, 
     doc = json.loads(captured.out)
     assert [r["bag"] for r in doc["runs"]] == [good]
     assert doc["errors"][0]["bag"] == str(bad)
+
+
+@pytest.fixture(scope="module")
+def closed_loop_with_state(tmp_path_factory):
+    """The core's closed loop recorded with ``controller_state`` and commands whose log
+    times are up to 30 ms off (a recorder on sim time takes messages in batches)."""
+    from dwmr_stsmc.tools.bench_eval import synthesize_closed_loop
+
+    return synthesize_closed_loop(tmp_path_factory.mktemp("state") / "bag", duration=10.0,
+                                  state=True, cmd_log_jitter=0.03, seed=3)
+
+
+def test_commands_come_from_controller_state_when_recorded(closed_loop_with_state):
+    from dwmr_stsmc.core.metrics import reversals_per_second
+
+    res = evaluate_bag(closed_loop_with_state["path"], odom_topic="ground_truth")
+    cmds = closed_loop_with_state["commands"]       # t (s), v, w at each control instant
+    assert res["cmd_topic"] == "/controller_state (v_cmd, w_cmd)"
+    assert res["chatter_v_hz"] == pytest.approx(reversals_per_second(cmds[:, 0], cmds[:, 1]),
+                                                rel=1e-9)
+    assert res["chatter_w_hz"] == pytest.approx(reversals_per_second(cmds[:, 0], cmds[:, 2]),
+                                                rel=1e-9)
+
+
+def test_cmd_source_cmd_vel_reads_every_recorded_command(closed_loop_with_state):
+    run = load_run(closed_loop_with_state["path"], odom_topic="ground_truth",
+                   cmd_source="cmd_vel")
+    assert run.cmd_topic == "/cmd_vel"
+    # all commands inside the evaluated window are kept, none merged by equal log times
+    assert run.v_cmd.size >= len(closed_loop_with_state["commands"]) - 3

@@ -14,8 +14,14 @@ Parameters (all read-only after start; see ``config/recorder.yaml``):
   types come from the graph, subscriptions are raw (CDR bytes stored as received) with
   the publishers' reliability and durability (so a transient-local ``reference`` published
   before the recorder started is recorded too).
-- ``compression`` (``none``, ``zstd``, ``lz4``), ``fsync`` (bool), ``queue_depth``,
+- ``compression`` (``none``, ``zstd``, ``lz4``), ``fsync`` (bool; done by a thread of the
+  writer, so the executor never waits for the disk), ``queue_depth`` (default 2000),
   ``diagnostics_period`` (s).
+
+Ready when subscribed: the node logs ``recording <topic> [<type>]`` per topic and reports
+``recording`` / ``waiting_for`` (comma-separated topics) on ``/diagnostics`` at once. A
+tool that runs an experiment should start the recorder first and wait for those before
+it lets time run (a lockstep simulation at 20x real time is over in seconds).
 
 Log times are the node's clock: sim time under ``use_sim_time`` (so they line up with the
 header stamps of a simulated run; messages are taken in batches, so a log time may be a
@@ -45,9 +51,16 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.signals import SignalHandlerOptions
 
 from dwmr_stsmc.core.errors import ConfigError, DwmrError
-from dwmr_stsmc.tools.bagio import McapBagWriter, qos_dict
+from dwmr_stsmc.tools.bagio import McapBagWriter, message_definition, qos_dict
 
-BATCH_PAUSE_S = 0.005
+BATCH_PAUSE_S = 0.005   # pause after a callback that took fewer than BATCH_MIN messages
+BATCH_MIN = 20
+# Types whose definitions are built at start-up, not when their topic first shows up (that
+# first build loads rosbags' type store, long enough to overflow a queue at 10 kHz).
+PRELOAD_TYPES = ("nav_msgs/msg/Odometry", "nav_msgs/msg/Path", "geometry_msgs/msg/Twist",
+                 "geometry_msgs/msg/TwistStamped", "std_msgs/msg/Float64MultiArray",
+                 "diagnostic_msgs/msg/DiagnosticArray", "rosgraph_msgs/msg/Clock",
+                 "tf2_msgs/msg/TFMessage")
 DEFAULT_TOPICS = ["cmd_vel", "odom", "ground_truth", "reference", "reference_sample",
                   "controller_state", "/diagnostics", "/tf", "/clock"]
 
@@ -94,6 +107,9 @@ class TopicStats:
 
     __slots__ = ("name", "msgtype", "count", "dropped", "last_seq", "single_publisher")
 
+    # single_publisher: gaps in sequence numbers mean losses only while one publisher
+    # writes the topic (the numbers are per publisher and rclpy does not say whose).
+
     def __init__(self, name: str, msgtype: str) -> None:
         self.name = name
         self.msgtype = msgtype
@@ -116,7 +132,7 @@ class Recorder(Node):
         discovery = float(self.declare_parameter("discovery_period", 0.5, ro).value)
         compression = self.declare_parameter("compression", "none", ro).value
         fsync = bool(self.declare_parameter("fsync", True, ro).value)
-        self.depth = int(self.declare_parameter("queue_depth", 1000, ro).value)
+        self.depth = int(self.declare_parameter("queue_depth", 2000, ro).value)
         diag_period = float(self.declare_parameter("diagnostics_period", 1.0, ro).value)
         if not 0.0 < self.flush_period <= 1.0:
             raise ConfigError(f"flush_period must be in (0, 1] s, got {self.flush_period}")
@@ -134,7 +150,14 @@ class Recorder(Node):
         self.sim_time = bool(self.get_parameter("use_sim_time").value)
         self.writer = McapBagWriter(output, max_duration_ns=int(max_duration * 1e9),
                                     max_size_bytes=int(max_size * 1e6), compression=compression,
-                                    fsync=fsync, library="dwmr_stsmc recorder (mcap-python)")
+                                    fsync="background" if fsync else False,
+                                    library="dwmr_stsmc recorder (mcap-python)")
+        for msgtype in PRELOAD_TYPES:
+            try:
+                message_definition(msgtype)
+            except DwmrError:
+                pass  # not installed here; found (or reported) when a topic uses it
+        self.taken = 0
         self.stats: dict[str, TopicStats] = {}
         self._subs = {}
         self._warned: set[str] = set()
@@ -156,7 +179,8 @@ class Recorder(Node):
                 continue
             pubs = self.get_publishers_info_by_topic(name)
             if name in self.stats:
-                self.stats[name].single_publisher = len(pubs) <= 1
+                if len(pubs) > 1:
+                    self.stats[name].single_publisher = False   # for good: see TopicStats
                 continue
             if not pubs:
                 continue  # only subscribers so far: the offered QoS is not known yet
@@ -190,6 +214,7 @@ class Recorder(Node):
 
         self._subs[name] = self.create_subscription(cls, name, callback, qos, raw=True)
         self.get_logger().info(f"recording {name} [{msgtype}]")
+        self.publish_diagnostics()   # tell whoever waits for the recorder at once
 
     # -- data path
     def on_message(self, stats: TopicStats, data: bytes, info: dict) -> None:
@@ -197,12 +222,16 @@ class Recorder(Node):
             return
         log_ns = self.get_clock().now().nanoseconds if self.sim_time else info["received_timestamp"]
         seq = info.get("publication_sequence_number") or 0
-        if stats.single_publisher and stats.last_seq is not None and seq > stats.last_seq + 1:
-            stats.dropped += seq - stats.last_seq - 1
+        if stats.single_publisher and stats.last_seq is not None:
+            if seq > stats.last_seq + 1:
+                stats.dropped += seq - stats.last_seq - 1
+            elif seq <= stats.last_seq:          # another publisher (or a restart)
+                stats.single_publisher = False
         stats.last_seq = seq
         self.writer.write(stats.name, log_ns, data, publish_ns=info["source_timestamp"],
                           sequence=seq)
         stats.count += 1
+        self.taken += 1
         now = time.monotonic()
         if now - self._last_flush >= self.flush_period:
             self.flush(now)
@@ -243,7 +272,10 @@ class Recorder(Node):
                           f"{len(self.writer.files)} file(s)")
         status.values = [KeyValue(key="bag", value=str(self.writer.path)),
                          KeyValue(key="messages", value=str(self.writer.message_count)),
-                         KeyValue(key="dropped", value=str(self.dropped))]
+                         KeyValue(key="dropped", value=str(self.dropped)),
+                         KeyValue(key="recording", value=",".join(sorted(self.stats))),
+                         KeyValue(key="waiting_for", value=",".join(
+                             t for t in self.wanted if t not in self.stats))]
         for name, (count, dropped) in self.summary().items():
             status.values.append(KeyValue(key=f"{name} count", value=str(count)))
             status.values.append(KeyValue(key=f"{name} dropped", value=str(dropped)))
@@ -292,10 +324,13 @@ def main(args=None) -> int:
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         while not stop and rclpy.ok():
+            before = node.taken
             executor.spin_once(timeout_sec=0.25)
-            # Let messages queue for a moment (queue_depth deep): each callback then takes
-            # a batch (Recorder._drain), which is what keeps the CPU load low.
-            time.sleep(BATCH_PAUSE_S)
+            # After a trickle, let messages queue for a moment (queue_depth deep): the next
+            # callback then takes a batch (Recorder._drain), which keeps the CPU load low.
+            # Under a flood every callback takes a batch anyway, and no time is lost.
+            if node.taken - before < BATCH_MIN:
+                time.sleep(BATCH_PAUSE_S)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except DwmrError as err:

@@ -3,8 +3,8 @@
 Writing (:class:`McapBagWriter`): a rosbag2 bag directory (``metadata.yaml`` beside
 ``<name>_0.mcap``, ``<name>_1.mcap`` ... when split) whose MCAP files use the ``ros2``
 profile, ``ros2msg`` schemas and CDR messages, written with the ``mcap`` library's
-``Writer``. Every :meth:`McapBagWriter.flush` closes the chunk in progress and fsyncs the
-file, so a SIGKILL or a power loss loses only what came after the last flush; messages
+``Writer``. Every :meth:`McapBagWriter.flush` closes the chunk in progress, writes it and
+fsyncs the file, so a SIGKILL or a power loss loses only what came after; messages
 are stored as the CDR bytes received (no serializer of this package). Message
 definitions and RIHS01 hashes come from rosbags' type store (ROS 2 Jazzy), or from the
 ``.msg`` files of an installed ROS for types it lacks.
@@ -27,6 +27,7 @@ import functools
 import os
 import re
 import sys
+import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import NamedTuple
@@ -268,6 +269,11 @@ class McapBagWriter:
     least once a second bounds what a crash loses; ``close()`` writes each file's summary
     and ``metadata.yaml``. ``max_duration_ns`` / ``max_size_bytes`` (0: never) start a new
     file ``<name>_<i>.mcap`` when exceeded, as ``ros2 bag record`` splits.
+
+    ``fsync``: ``True`` fsyncs in ``flush()``; ``"background"`` hands the fsync to a thread
+    of the writer, so a slow disk never stalls the caller (the data is in the kernel when
+    ``flush()`` returns, safe from a SIGKILL; on disk once the thread's fsync is done);
+    ``False`` never fsyncs (files are still fsynced when they are closed).
     """
 
     def __init__(self, path: str | Path, *, max_duration_ns: int = 0, max_size_bytes: int = 0,
@@ -289,7 +295,15 @@ class McapBagWriter:
             raise BagError(f"cannot create bag directory {self.path}: {err}") from err
         self._compression = kinds[compression]
         self._chunk_size = int(chunk_size)
+        if fsync not in (True, False, "background"):
+            raise BagError(f"fsync must be true, false or 'background', got {fsync!r}")
         self._fsync = fsync
+        self._sync_lock = threading.Lock()
+        self._sync_wanted = threading.Event()
+        self._syncer = None
+        if fsync == "background":
+            self._syncer = threading.Thread(target=self._sync_loop, name="bag-fsync",
+                                            daemon=True)
         self._library = library
         self.max_duration_ns = int(max_duration_ns)
         self.max_size_bytes = int(max_size_bytes)
@@ -303,6 +317,8 @@ class McapBagWriter:
         self._schema_ids: dict[str, int] = {}
         self.closed = False
         self._open_file()
+        if self._syncer is not None:
+            self._syncer.start()
 
     # -- files
     def _open_file(self) -> None:
@@ -328,10 +344,10 @@ class McapBagWriter:
             info, default_flow_style=False, sort_keys=False)})
         self._writer.finish()
         self._stream.flush()
-        if self._fsync:
+        with self._sync_lock:
             os.fsync(self._stream.fileno())
-        self._stream.close()
-        self._writer = self._stream = None
+            self._stream.close()
+            self._writer = self._stream = None
 
     def _register(self, topic: TopicMeta) -> None:
         if topic.msgtype not in self._schema_ids:
@@ -380,8 +396,22 @@ class McapBagWriter:
 
     def _sync(self) -> None:
         self._writer.flush()
-        if self._fsync:
+        if self._fsync == "background":
+            self._sync_wanted.set()
+        elif self._fsync:
             os.fsync(self._stream.fileno())
+
+    def _sync_loop(self) -> None:
+        while not self.closed:
+            if not self._sync_wanted.wait(0.5):
+                continue
+            self._sync_wanted.clear()
+            with self._sync_lock:
+                if self._stream is not None:
+                    try:
+                        os.fsync(self._stream.fileno())
+                    except (OSError, ValueError):
+                        pass  # closed meanwhile: closing fsyncs itself
 
     def flush(self) -> None:
         """Write the chunk in progress and fsync: a crash after this loses nothing before it."""
@@ -395,6 +425,9 @@ class McapBagWriter:
         self.closed = True
         self._close_file()
         write_metadata(self.path, self.files, self.topics, custom_data=self.custom_data)
+        if self._syncer is not None:
+            self._sync_wanted.set()
+            self._syncer.join(2.0)
 
     @property
     def message_count(self) -> int:
@@ -910,7 +943,31 @@ def decode_path(raw: RawTopic, bag: Bag, *, index: int = -1) -> PoseSeries:
     return PoseSeries(t, pose[:, 0], pose[:, 1], theta, None, None, True)
 
 
+STATE_TYPE = "std_msgs/msg/Float64MultiArray"
+STATE_COLUMNS = ("t", "x_e", "v_cmd", "w_cmd", "odom_age")
+
+
+def decode_controller_state(raw: RawTopic, bag: Bag, names=STATE_COLUMNS) -> dict:
+    """Columns of the controller node's ``controller_state`` (``Float64MultiArray`` whose
+    one dimension's label lists the field names), by name, as float arrays."""
+    if raw.msgtype != STATE_TYPE:
+        raise BagError(f"topic {raw.name} has type {raw.msgtype}; expected {STATE_TYPE}")
+    rows = []
+    for data in raw.data:
+        msg = bag.deserialize(data, raw.msgtype, raw.cdr)
+        if not msg.layout.dim:
+            raise BagError(f"{raw.name}: a message without layout labels")
+        labels = msg.layout.dim[0].label.split(",")
+        missing = [n for n in names if n not in labels]
+        if missing or len(labels) != len(msg.data):
+            raise BagError(f"{raw.name}: labels {labels} lack {missing} or do not match the data")
+        rows.append([msg.data[labels.index(n)] for n in names])
+    a = np.array(rows, dtype=float).reshape(-1, len(names))
+    return {n: a[:, i] for i, n in enumerate(names)}
+
+
 __all__ = ["Bag", "BagError", "CmdSeries", "FileStats", "McapBagWriter", "MessageDefinition",
-           "PoseSeries", "RawTopic", "TopicMeta", "bag_metadata", "decode_path", "decode_poses",
+           "PoseSeries", "RawTopic", "TopicMeta", "bag_metadata", "decode_controller_state",
+           "decode_path", "decode_poses",
            "decode_twists", "message_definition", "open_bag", "qos_dict", "scan_mcap",
            "write_metadata", "yaw_from_quaternion"]

@@ -5,8 +5,9 @@ For each bag: the odometry (``nav_msgs/Odometry``, e.g. ``odom`` or RosAria's
 ``nav_msgs/Odometry`` or ``geometry_msgs/PoseStamped``), a time-parameterised
 ``nav_msgs/Path`` (``reference``; each pose due at its ``header.stamp``, stamps relative to
 reception when the first is zero), or a core trajectory named on the command line
-(``--trajectory C2 --start T``) -- and the commands (``cmd_vel``, for the chattering index
-and the plots). The reference is interpolated linearly (heading unwrapped) at each
+(``--trajectory C2 --start T``) -- and the commands, for the chattering index and the
+plots: the controller node's ``controller_state`` (``t``, ``v_cmd``, ``w_cmd``: exact
+control instants) when recorded, else ``cmd_vel``. The reference is interpolated linearly (heading unwrapped) at each
 odometry stamp inside its time span; the tracking error (10) follows from
 :func:`dwmr_stsmc.core.geometry.tracking_errors` and the metrics from
 :func:`dwmr_stsmc.core.metrics.summarize`, the same code the offline closed loop uses.
@@ -30,8 +31,8 @@ from dwmr_stsmc.core.geometry import tracking_errors
 from dwmr_stsmc.core.metrics import STEADY_WINDOW_S, reversals_per_second, summarize
 from dwmr_stsmc.core.trajectories import make_trajectory
 
-from .bagio import (POSE_TYPES, TWIST_TYPES, Bag, BagError, PoseSeries, decode_path,
-                    decode_poses, decode_twists, open_bag)
+from .bagio import (POSE_TYPES, STATE_TYPE, TWIST_TYPES, Bag, BagError, CmdSeries, PoseSeries,
+                    decode_controller_state, decode_path, decode_poses, decode_twists, open_bag)
 
 # Topics tried after the one asked for, when that one is missing (RosAria, ROS 1).
 ODOM_ALIASES = ("/RosAria/pose",)
@@ -107,6 +108,20 @@ def find_topic(bag: Bag, name: str, aliases=(), types=None) -> str | None:
     return None
 
 
+MATCH_NS = 1_000   # controller_state's t (float s, 0.2 us steps at epoch times) vs stamps
+
+
+def snap_times(t_ns: np.ndarray, stamps: np.ndarray, tol_ns: int = MATCH_NS) -> np.ndarray:
+    """Each of ``t_ns`` replaced by the nearest of the sorted ``stamps`` within ``tol_ns``."""
+    if stamps.size == 0:
+        return t_ns
+    j = np.clip(np.searchsorted(stamps, t_ns), 1, max(stamps.size - 1, 1))
+    last = stamps.size - 1
+    left, right = stamps[j - 1], stamps[np.minimum(j, last)]
+    near = np.where(np.abs(t_ns - left) <= np.abs(right - t_ns), left, right)
+    return np.where(np.abs(near - t_ns) <= tol_ns, near, t_ns)
+
+
 def sample_trajectory(traj, times: np.ndarray) -> np.ndarray:
     """``traj.sample`` at each time as an ``(n, 8)`` array (the columns of ``RefSample``).
 
@@ -142,8 +157,17 @@ def load_run(path: str | Path, *, odom_topic: str = "odom",
              reference_topic: str = "reference_sample", cmd_topic: str | None = "cmd_vel",
              trajectory: str | None = None, start: float | None = None,
              origin: tuple[float, float, float] = (0.0, 0.0, 0.0),
-             trajectory_params: dict | None = None) -> Run:
-    """Read a bag and line odometry, reference and commands up (see the module doc)."""
+             trajectory_params: dict | None = None, state_topic: str = "controller_state",
+             cmd_source: str = "auto") -> Run:
+    """Read a bag and line odometry, reference and commands up (see the module doc).
+
+    Commands (``cmd_source``): ``controller_state`` -- its ``t``, ``v_cmd``, ``w_cmd``, exact
+    control instants whatever the recorder's log times; ``cmd_vel`` -- ``cmd_topic``;
+    ``auto`` -- the first when the bag has it. ``cmd_topic=None`` reads no commands.
+    """
+    if cmd_source not in ("auto", "controller_state", "cmd_vel"):
+        raise DwmrError("cmd_source must be auto, controller_state or cmd_vel, "
+                        f"got {cmd_source!r}")
     warnings: list[str] = []
     with open_bag(path) as bag:
         warnings.extend(bag.warnings)
@@ -158,12 +182,17 @@ def load_run(path: str | Path, *, odom_topic: str = "odom",
             if ref_name is None:
                 raise BagError(f"{path}: no reference topic {reference_topic!r} (nor 'reference'); "
                                f"give --trajectory NAME --start T; the bag has: {_describe(bag)}")
-        cmd_name = None
-        if cmd_topic:
+        cmd_name = state_name = None
+        if cmd_topic and cmd_source != "cmd_vel":
+            state_name = find_topic(bag, state_topic, (), (STATE_TYPE,))
+            if state_name is None and cmd_source == "controller_state":
+                raise BagError(f"{path}: no {STATE_TYPE} topic {state_topic!r}; "
+                               f"the bag has: {_describe(bag)}")
+        if cmd_topic and state_name is None:
             cmd_name = find_topic(bag, cmd_topic, CMD_ALIASES, TWIST_TYPES)
             if cmd_name is None:
                 warnings.append(f"{path}: no command topic {cmd_topic!r}; no chattering index")
-        raw = bag.read([n for n in (odom_name, ref_name, cmd_name) if n])
+        raw = bag.read([n for n in (odom_name, ref_name, cmd_name, state_name) if n])
         odom = decode_poses(raw[odom_name], bag)
         if ref_name is None:
             ref = None
@@ -175,6 +204,13 @@ def load_run(path: str | Path, *, odom_topic: str = "odom",
         else:
             ref = decode_poses(raw[ref_name], bag)
         cmds = decode_twists(raw[cmd_name], bag) if cmd_name else None
+        if state_name:
+            cols = decode_controller_state(raw[state_name], bag, ("t", "v_cmd", "w_cmd"))
+            ct = np.round(cols["t"] * 1e9).astype(np.int64)
+            if ref is not None:                   # the ticks' exact stamps, if there
+                ct = snap_times(ct, np.sort(ref.t_ns))
+            cmds = CmdSeries(ct, cols["v_cmd"], cols["w_cmd"], True)
+            cmd_name = f"{state_name} (v_cmd, w_cmd)"
         truncated = bag.truncated
     if odom.t_ns.size < 2:
         raise BagError(f"{path}: {odom_name} has {odom.t_ns.size} message(s); need at least two")
@@ -209,8 +245,12 @@ def load_run(path: str | Path, *, odom_topic: str = "odom",
     cmd_t = np.zeros(0)
     v_cmd = w_cmd = np.zeros(0)
     if cmds is not None and cmds.t_ns.size:
-        ct, v_cmd, w_cmd = _sorted_unique(cmds.t_ns, cmds.v, cmds.w)
-        window = (ct >= t0) & (ct <= t_ns[-1])
+        # Sorted, but every command kept: under sim time a recorder may log several
+        # commands at one instant, and the chattering index counts them all.
+        order = np.argsort(cmds.t_ns, kind="stable")
+        ct, v_cmd, w_cmd = cmds.t_ns[order], cmds.v[order], cmds.w[order]
+        # 1 us of slack: controller_state's t is float seconds (0.2 us steps at epoch times)
+        window = (ct >= t0 - MATCH_NS) & (ct <= t_ns[-1] + MATCH_NS)
         if np.any(window):
             ct, v_cmd, w_cmd = ct[window], v_cmd[window], w_cmd[window]
             cmd_t = (ct - t0) / 1e9
@@ -238,7 +278,8 @@ def evaluate_bag(path, *, odom_topic: str = "odom", reference_topic: str = "refe
                  cmd_topic: str | None = "cmd_vel", trajectory: str | None = None,
                  start: float | None = None, steady_window: float = STEADY_WINDOW_S,
                  origin: tuple[float, float, float] = (0.0, 0.0, 0.0),
-                 trajectory_params: dict | None = None) -> dict:
+                 trajectory_params: dict | None = None, state_topic: str = "controller_state",
+                 cmd_source: str = "auto") -> dict:
     """Figures of one bag: the keys of :func:`summarize` plus where they came from.
 
     Extra keys: ``bag``, ``odom_topic``, ``reference``, ``cmd_topic``, ``start_ns`` (bag
@@ -247,7 +288,8 @@ def evaluate_bag(path, *, odom_topic: str = "odom", reference_topic: str = "refe
     """
     run = load_run(path, odom_topic=odom_topic, reference_topic=reference_topic,
                    cmd_topic=cmd_topic, trajectory=trajectory, start=start, origin=origin,
-                   trajectory_params=trajectory_params)
+                   trajectory_params=trajectory_params, state_topic=state_topic,
+                   cmd_source=cmd_source)
     out = {"bag": str(path), **metrics_of(run, steady_window=steady_window)}
     out.update(odom_topic=run.odom_topic, reference=run.reference, cmd_topic=run.cmd_topic,
                start_ns=run.t0_ns, truncated=run.truncated, warnings=list(run.warnings))
@@ -341,6 +383,11 @@ def add_arguments(parser) -> None:
                         help="reference: sampled stream (Odometry/PoseStamped) or nav_msgs/Path "
                              "(default reference_sample, then reference)")
     parser.add_argument("--cmd-topic", default="cmd_vel", help="command topic (default cmd_vel)")
+    parser.add_argument("--state-topic", default="controller_state",
+                        help="the controller's internals (t, v_cmd, w_cmd columns)")
+    parser.add_argument("--cmd-source", choices=("auto", "controller_state", "cmd_vel"),
+                        default="auto", help="commands from controller_state (exact control "
+                                             "instants; auto: when present) or --cmd-topic")
     parser.add_argument("--trajectory", help="reference from the core instead of the bag "
                                              "(C1, C2, circle, figure8, line, or a .csv)")
     parser.add_argument("--start", type=float, default=None,
@@ -365,7 +412,8 @@ def run(args) -> int:
         try:
             r = load_run(path, odom_topic=args.odom_topic, reference_topic=args.reference_topic,
                          cmd_topic=args.cmd_topic, trajectory=args.trajectory, start=args.start,
-                         origin=args.origin, trajectory_params=dict(args.trajectory_param))
+                         origin=args.origin, trajectory_params=dict(args.trajectory_param),
+                         state_topic=args.state_topic, cmd_source=args.cmd_source)
         except DwmrError as err:
             errors.append({"bag": path, "error": str(err)})
             print(f"dwmr eval: error: {err}", file=sys.stderr)

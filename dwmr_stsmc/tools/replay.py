@@ -36,10 +36,10 @@ from dwmr_stsmc.core.errors import DwmrError
 from dwmr_stsmc.core.plant import Odometry
 from dwmr_stsmc.core.trajectories import RefSample, make_trajectory
 
-from .bagio import (POSE_TYPES, TWIST_TYPES, BagError, decode_path, decode_poses, decode_twists,
-                    open_bag)
-from .evaluate import (CMD_ALIASES, ODOM_ALIASES, REFERENCE_ALIASES, _describe, _param,
-                       find_topic, sample_trajectory)
+from .bagio import (POSE_TYPES, STATE_TYPE, TWIST_TYPES, BagError, decode_controller_state,
+                    decode_path, decode_poses, decode_twists, open_bag)
+from .evaluate import (CMD_ALIASES, MATCH_NS, ODOM_ALIASES, REFERENCE_ALIASES, _describe,
+                       _param, find_topic, sample_trajectory, snap_times)
 
 
 def _diff_rates(t, x, y, theta):
@@ -49,35 +49,6 @@ def _diff_rates(t, x, y, theta):
     v = (np.cos(theta) * dx + np.sin(theta) * dy) / dt
     w = np.gradient(np.unwrap(theta)) / dt
     return v, w
-
-
-STATE_TYPE = "std_msgs/msg/Float64MultiArray"
-MATCH_NS = 1_000     # a controller_state time (float s) matches a stamp within 1 us
-
-
-def _nearest(sorted_values: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """Index of the nearest element of ``sorted_values`` to each of ``x``."""
-    j = np.clip(np.searchsorted(sorted_values, x), 1, max(sorted_values.size - 1, 1))
-    left = sorted_values[j - 1]
-    right = sorted_values[np.minimum(j, sorted_values.size - 1)]
-    last = sorted_values.size - 1
-    return np.where(np.abs(x - left) <= np.abs(right - x), j - 1, np.minimum(j, last))
-
-
-def _state_columns(raw, bag, names=("t", "x_e", "v_cmd", "w_cmd", "odom_age")) -> dict:
-    """Columns of a ``controller_state`` topic by the labels of its layout."""
-    rows = []
-    for data in raw.data:
-        msg = bag.deserialize(data, raw.msgtype, raw.cdr)
-        if not msg.layout.dim:
-            raise BagError(f"{raw.name}: a message without layout labels")
-        labels = msg.layout.dim[0].label.split(",")
-        missing = [n for n in names if n not in labels]
-        if missing or len(labels) != len(msg.data):
-            raise BagError(f"{raw.name}: labels {labels} lack {missing} or do not match the data")
-        rows.append([msg.data[labels.index(n)] for n in names])
-    a = np.array(rows, dtype=float).reshape(-1, len(names))
-    return {n: a[:, i] for i, n in enumerate(names)}
 
 
 def replay_bag(path, *, controller: str = "stsmc", params: dict | None = None,
@@ -123,7 +94,7 @@ def replay_bag(path, *, controller: str = "stsmc", params: dict | None = None,
             decode = decode_path if ref_is_path else decode_poses
             ref = decode(raw[ref_name], bag)
         if state_name:
-            state = _state_columns(raw[state_name], bag)
+            state = decode_controller_state(raw[state_name], bag)
         else:
             cmds = decode_twists(raw[cmd_name], bag)
     if odom.t_ns.size == 0:
@@ -148,8 +119,7 @@ def replay_bag(path, *, controller: str = "stsmc", params: dict | None = None,
         live = np.isfinite(state["x_e"])     # the controller ran its law at this tick
         ticks = np.round(state["t"][live] * 1e9).astype(np.int64)
         if stream:                           # snap float-second times to the exact stamps
-            near = r_t[_nearest(r_t, ticks)]
-            ticks = np.where(np.abs(near - ticks) <= MATCH_NS, near, ticks)
+            ticks = snap_times(ticks, r_t)
         cmd_v, cmd_w = state["v_cmd"][live], state["w_cmd"][live]
         has_cmd = np.ones(ticks.size, dtype=bool)
         age = state["odom_age"][live]
