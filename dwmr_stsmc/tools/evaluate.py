@@ -7,8 +7,9 @@ For each bag: the odometry (``nav_msgs/Odometry``, e.g. ``odom`` or RosAria's
 reception when the first is zero), or a core trajectory named on the command line
 (``--trajectory C2 --start T``) -- and the commands, for the chattering index and the
 plots: the controller node's ``controller_state`` (``t``, ``v_cmd``, ``w_cmd``: exact
-control instants) when recorded, else ``cmd_vel``. The reference is interpolated linearly (heading unwrapped) at each
-odometry stamp inside its time span; the tracking error (10) follows from
+control instants) when recorded, else ``cmd_vel``. The reference is interpolated
+linearly (heading unwrapped) at each odometry stamp inside its time span; the tracking
+error (10) follows from
 :func:`dwmr_stsmc.core.geometry.tracking_errors` and the metrics from
 :func:`dwmr_stsmc.core.metrics.summarize`, the same code the offline closed loop uses.
 Times are header stamps (sim time in simulation) when messages carry them, log times
