@@ -11,11 +11,19 @@ import pytest
 import yaml
 from pathlib import Path
 
-from dwmr_stsmc.rosenv import isolated_env
+from dwmr_stsmc.rosenv import isolated_env, release_domain_id
 from dwmr_stsmc.tools.bagio import open_bag
 from dwmr_stsmc.tools.bench_eval import RecorderProcess, start_publisher
 
 TOPICS = ["odom", "cmd_vel", "reference", "/diagnostics"]
+
+
+@pytest.fixture
+def env():
+    """An environment with a domain id of its own, released after the test."""
+    e = isolated_env()
+    yield e
+    release_domain_id(int(e["ROS_DOMAIN_ID"]))
 
 
 def record(tmp: Path, *, sig=signal.SIGINT, rate=200.0, duration=1.5, **params):
@@ -30,6 +38,7 @@ def record(tmp: Path, *, sig=signal.SIGINT, rate=200.0, duration=1.5, **params):
         rc = rec.stop(sig)
         if pub.proc.poll() is None:
             pub.proc.kill()
+        release_domain_id(int(env["ROS_DOMAIN_ID"]))
     start, done = pub.json_events()[0], pub.json_events()[-1]
     assert start["subscribed"], "the recorder never subscribed: " + " | ".join(rec.err[-5:])
     return rec.output, done, rec, rc
@@ -135,8 +144,7 @@ def test_sigterm_also_finishes_the_bag(tmp_path):
         assert not b.warnings and b.counts["/odom"] == done["count"]
 
 
-def test_under_sim_time_log_times_are_the_simulated_clock(tmp_path):
-    env = isolated_env()
+def test_under_sim_time_log_times_are_the_simulated_clock(tmp_path, env):
     rec = RecorderProcess(tmp_path / "bag", env=env, topics=["odom", "cmd_vel", "/clock"],
                           use_sim_time=True)
     pub = start_publisher(env, rate=200.0, duration=1.0, wait_s=30.0, clock=True,
@@ -169,8 +177,8 @@ def test_split_by_duration_gives_several_files_rosbags_reads_as_one(tmp_path):
 @pytest.mark.parametrize("param,value", [("flush_period", 2.0), ("flush_period", 0.0),
                                          ("max_size_mb", -1.0), ("compression", "brotli")],
                          ids=["flush-too-long", "flush-zero", "negative-size", "bad-compression"])
-def test_bad_parameter_is_one_line_error_and_exit_1(tmp_path, param, value):
-    rec = RecorderProcess(tmp_path / "bag", env=isolated_env(), **{param: value})
+def test_bad_parameter_is_one_line_error_and_exit_1(tmp_path, env, param, value):
+    rec = RecorderProcess(tmp_path / "bag", env=env, **{param: value})
     rc = rec.finish(timeout=30)
     text = "\n".join(rec.err)
     assert rc == 1, text
@@ -179,9 +187,9 @@ def test_bad_parameter_is_one_line_error_and_exit_1(tmp_path, param, value):
     assert not (tmp_path / "bag").exists()
 
 
-def test_existing_output_is_refused(tmp_path):
+def test_existing_output_is_refused(tmp_path, env):
     (tmp_path / "bag").mkdir()
-    rec = RecorderProcess(tmp_path / "bag", env=isolated_env())
+    rec = RecorderProcess(tmp_path / "bag", env=env)
     rc = rec.finish(timeout=30)
     assert rc == 1 and "exists already" in "\n".join(rec.err)
     assert "Traceback" not in "\n".join(rec.err)

@@ -11,7 +11,7 @@ import time
 
 import pytest
 
-from dwmr_stsmc.rosenv import isolated_env
+from dwmr_stsmc.rosenv import isolated_env, release_domain_id
 from dwmr_stsmc.tools.bagio import open_bag
 from dwmr_stsmc.tools.bench_eval import RecorderProcess, start_publisher
 from dwmr_stsmc.tools.repair import repair_bag
@@ -38,6 +38,7 @@ def killed(tmp_path_factory):
     finally:
         if pub.proc.poll() is None:
             pub.proc.kill()
+        release_domain_id(int(env["ROS_DOMAIN_ID"]))
     done = pub.json_events()[-1]
     published_before = sum(1 for s in done["stamps"] if s < kill_ns)
     with open_bag(rec.output) as bag:

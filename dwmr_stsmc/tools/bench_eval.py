@@ -493,7 +493,8 @@ def bench_recorder(seconds: float, rate: float, workdir: Path) -> dict:
     """Record ``rate`` msg/s for ``seconds``; CPU of the recorder process and drops."""
     import psutil
 
-    from dwmr_stsmc.rosenv import isolated_env
+    from dwmr_stsmc.rosenv import isolated_env, release_domain_id
+
     from .bagio import open_bag
 
     env = isolated_env()
@@ -515,6 +516,7 @@ def bench_recorder(seconds: float, rate: float, workdir: Path) -> dict:
         rc = rec.stop()
         if pub is not None and pub.proc.poll() is None:
             pub.proc.kill()
+        release_domain_id(int(env["ROS_DOMAIN_ID"]))
     done = next((e for e in pub.json_events() if e.get("event") == "done"), {})
     published = 2 * int(done.get("count", 0))
     with open_bag(out) as bag:
