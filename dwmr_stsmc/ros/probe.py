@@ -122,10 +122,16 @@ class Probe:
             raise ProbeError(f"parameter services of {node_name} not available within {timeout} s")
         return client
 
-    def set_parameters(self, node_name: str, values: dict, timeout: float = 10.0) -> list:
-        """Set parameters of ``node_name`` one by one; the ``SetParametersResult`` of each."""
+    def set_parameters(self, node_name: str, values: dict, timeout: float = 10.0, *,
+                       atomic: bool = False) -> list:
+        """Set parameters of ``node_name``: one by one, the ``SetParametersResult`` of each,
+        or ``atomic`` (all or none), a list of the one result."""
         client = self._client(node_name, timeout)
         params = [Parameter(k, value=v) for k, v in values.items()]
+        if atomic:
+            response = self._complete(client.set_parameters_atomically(params), timeout,
+                                      f"set parameters of {node_name}")
+            return [response.result]
         response = self._complete(client.set_parameters(params), timeout,
                                   f"set parameters of {node_name}")
         return list(response.results)

@@ -1,0 +1,41 @@
+# Controller node: ros2 run dwmr_stsmc controller --ros-args --params-file controller.yaml
+# Every gain, limit and option, with the values of the paper's experiments (Section 4.2).
+# Ranges and descriptions: ros2 param describe /controller <name>. A change at run time is
+# checked and applied at the next tick, or refused with the reason (old value kept).
+controller:
+  ros__parameters:
+    controller: "stsmc"        # stsmc | fosmc_bl | kanayama; a change resets its state
+    period: 0.015              # s, the kinematic controller's period (paper: 15 ms)
+    odom_timeout: 0.2          # s: older odometry -> zero command (SIP packets come every 0.1 s)
+    dist_stop: 1.0             # m: farther from the reference -> zero command (0: off)
+    use_stamped: false         # cmd_vel as TwistStamped (ros2aria wants Twist)
+    predict_odometry: true     # predict the pose from the odometry stamp to the tick
+    diagnostics_period: 0.0    # s between /diagnostics (0: every tick)
+    frame_id: "odom"
+    base_frame_id: "base_link"
+    realtime_priority: 0       # SCHED_FIFO priority (0: default scheduler)
+    # sliding surfaces (12)
+    k1: 1.0
+    k2: 5.0
+    k3: 2.0
+    k2_sign_rule: true         # k2 takes the sign of v_r (Theorem 2)
+    # STSMC (25)
+    a_v: 0.7
+    b_v: 0.1
+    a_w: 0.5
+    b_w: 0.1
+    feedforward: "reference"   # none: the printed law; reference: + (v_r cos theta_e, w_r)
+    integral_init: "zero"
+    # FOSMC-BL (27)
+    rho_v: 1.0
+    rho_w: 1.0
+    eps_v: 0.1
+    eps_w: 0.1
+    # Kanayama 1990
+    kx: 2.0
+    ky: 4.0
+    ktheta: 4.0
+    # Powerbot limits (paper Section 4.1)
+    v_max: 2.1
+    w_max: 5.24
+    use_sim_time: false
