@@ -31,6 +31,15 @@ from .params import ControllerConfig
 from .timed_path import TimedPath
 
 
+# Why odometry is dropped (counted per reason on /diagnostics as odom_rejected_<reason>).
+REJECT_REASONS = {
+    "invalid": "unusable content (non-finite, not a rotation)",
+    "not_newer": "stamp not newer than the odometry held (backwards or duplicate)",
+    "late": "stamped more than odom_timeout before its arrival",
+    "future": "stamped more than odom_timeout after its arrival (a clock jump)",
+}
+
+
 class Status(enum.Enum):
     """Why the controller commands what it does; value = (diagnostic level, message)."""
 
@@ -82,6 +91,8 @@ class ControlLoop:
         self._prev_tick_ns: int | None = None   # last tick of any kind
         self.counts = {status: 0 for status in Status}
         self.rejected_odometry = 0
+        self.rejected_by_reason = {reason: 0 for reason in REJECT_REASONS}
+        self.last_rejection: str | None = None
         self.status = Status.NO_REFERENCE
 
     # --- inputs ---------------------------------------------------------------------
@@ -104,16 +115,33 @@ class ControlLoop:
         republished), and is reset by the stop that an unusable one causes."""
         self.path = path
 
-    def on_odometry(self, odom: OdomSample) -> bool:
-        """Keep ``odom`` if it is newer than the one held; count and drop it otherwise."""
+    def on_odometry(self, odom: OdomSample, now_ns: int | None = None) -> bool:
+        """Keep ``odom`` if it is newer than the one held; count and drop it otherwise.
+
+        With the reception time ``now_ns``, odometry stamped more than ``odom_timeout``
+        before it (very late) or after it (a clock that jumped ahead) is dropped too: held,
+        a sample from the future would make every good one after it look old, and the
+        robot would stay stopped until the clock caught up with the bad stamp.
+        """
+        if now_ns is not None:
+            age = (now_ns - odom.t_ns) * 1e-9
+            if age > self.config.odom_timeout:
+                self.reject_odometry("late")
+                return False
+            if age < -self.config.odom_timeout:
+                self.reject_odometry("future")
+                return False
         if self.odom is not None and odom.t_ns <= self.odom.t_ns:
-            self.rejected_odometry += 1
+            self.reject_odometry("not_newer")
             return False
         self.odom = odom
         return True
 
-    def reject_odometry(self) -> None:
+    def reject_odometry(self, reason: str = "invalid") -> None:
+        """Count a dropped odometry message; ``reason`` one of :data:`REJECT_REASONS`."""
         self.rejected_odometry += 1
+        self.rejected_by_reason[reason] += 1
+        self.last_rejection = reason
 
     @property
     def direction(self) -> int | None:

@@ -35,7 +35,7 @@ from dwmr_stsmc.core.controllers import PARAMETERS
 from dwmr_stsmc.core.errors import ConfigError
 
 from . import adapters
-from .control_loop import ControlLoop, Status
+from .control_loop import REJECT_REASONS, ControlLoop, Status
 from .params import CONTROLLER_NODE_PARAMETERS, controller_config, declare
 from .runtime import run_node
 
@@ -192,7 +192,10 @@ class ControllerNode(Node):
             self.loop.reject_odometry()
             self.get_logger().warning(f"odometry ignored: {err}", throttle_duration_sec=1.0)
             return
-        self.loop.on_odometry(sample)
+        if not self.loop.on_odometry(sample, self.get_clock().now().nanoseconds):
+            reason = REJECT_REASONS[self.loop.last_rejection]
+            self.get_logger().warning(f"odometry ignored: {reason} (stamp "
+                                      f"{sample.t_ns * 1e-9:.3f} s)", throttle_duration_sec=1.0)
         self._odom_received += 1
         if self._odom_received == 1:
             self.get_logger().info("first odometry received")
@@ -282,6 +285,8 @@ class ControllerNode(Node):
                   "odom_age_s": math.nan if tick is None else tick.odom_age,
                   "odom_received": self._odom_received,
                   "odom_rejected": self.loop.rejected_odometry,
+                  **{f"odom_rejected_{reason}": n
+                     for reason, n in self.loop.rejected_by_reason.items()},
                   "reference_poses": self._reference_poses,
                   "predict_odometry": self.config.predict_odometry}
         values.update({f"count_{s.name.lower()}": n for s, n in self.loop.counts.items() if n})
