@@ -36,6 +36,7 @@ from dwmr_stsmc.core.trajectories import RefSample
 # Defaults of the reference node (seconds): outside the ramp, during the ramp.
 SAMPLE_PERIOD = 0.02
 RAMP_SAMPLE_PERIOD = 0.001
+REST_SPEED = 1e-9  # m/s and rad/s below which the reference is at rest
 RAMP_MARGIN = 4   # fine poses kept past the ramp's end
 MAX_POSES = 200_000  # about 16 MB as a Path message; more is refused
 
@@ -152,6 +153,12 @@ class TimedPath:
         pos = unicycle_step(start, moved, float(self.kappa[i]) * moved, 1.0)
         if s >= self.tau[-1]:  # past its last pose the reference rests there, as the core's
             v = w = dv = dw = 0.0
+        # A reference at rest (the start of a ramp-in) must read as exactly at rest: the
+        # sign of v_r picks the sign of k2 (Theorem 2's rule), and round-off is not motion.
+        if abs(v) < REST_SPEED:
+            v = 0.0
+        if abs(w) < REST_SPEED:
+            w = 0.0
         return RefSample(label, pos.x, pos.y, wrap_angle(th_t), v, w, dv, dw)
 
 

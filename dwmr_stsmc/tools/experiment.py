@@ -7,7 +7,8 @@ not depend on how busy the machine is and equal the offline core's
 (``core.closed_loop.Experiment``) to the rounding of the figures. The run:
 
 1. simulator paused one control period before ``START_TIME``, robot on the trajectory's
-   start pose; reference absolute from ``START_TIME``; controller on sim time;
+   start pose; reference absolute from ``START_TIME``; controller on sim time, with its
+   ``dist_stop`` off (``--dist-stop`` sets it) since the offline core has none;
 2. once the controller reports (``/diagnostics``) that it holds the reference and the
    odometry, the simulator is unpaused, runs ``duration`` seconds and stops;
 3. the nodes are stopped (SIGINT; the controller's last word is a zero command) and the
@@ -64,6 +65,7 @@ class RunSpec:
     lockstep: bool = True
     real_time_factor: float = 0.0
     controller_params: tuple[tuple[str, object], ...] = ()
+    dist_stop: float = 0.0  # the controller's safety stop, off as in the offline core
 
     @property
     def steps(self) -> int:
@@ -227,7 +229,7 @@ def run_experiment(spec: RunSpec, out_dir: str | Path, *, domain_id: int | None 
                   "horizon": spec.duration + PATH_MARGIN}
     ctrl_params = {"use_sim_time": True, "controller": spec.controller, "period": spec.period,
                    "predict_odometry": spec.predict, "diagnostics_period": 1.0,
-                   **dict(spec.controller_params)}
+                   "dist_stop": float(spec.dist_stop), **dict(spec.controller_params)}
     own_domain = domain_id is None
     domain = claim_domain_id() if own_domain else domain_id
     try:
@@ -307,6 +309,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "with --free-run)")
     parser.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                         help="controller parameter (repeatable), e.g. --param k2=5.0")
+    parser.add_argument("--dist-stop", type=float, default=0.0, metavar="M",
+                        help="controller's safety stop distance, m (default 0: off, as in the "
+                             "offline core, so a diverging run is measured, not stopped)")
     parser.add_argument("--compare", action=argparse.BooleanOptionalAction, default=True,
                         help="also run the offline core and print its figures beside")
     parser.add_argument("--timeout", type=float, default=None, help="wall s per run")
@@ -326,9 +331,11 @@ def specs_from_args(args: argparse.Namespace) -> list[RunSpec]:
     rtf = args.rtf if args.rtf is not None else (1.0 if args.free_run else 0.0)
     if args.free_run and rtf <= 0:
         raise ConfigError("--free-run needs --rtf > 0")
+    if not (args.dist_stop >= 0 and math.isfinite(args.dist_stop)):
+        raise ConfigError(f"--dist-stop must be >= 0, got {args.dist_stop}")
     return [RunSpec(trajectory=t, controller=c, profile=args.profile, duration=args.duration,
                     predict=args.predict, lockstep=not args.free_run, real_time_factor=rtf,
-                    controller_params=params)
+                    controller_params=params, dist_stop=args.dist_stop)
             for t, c in itertools.product(trajectories, kinds)]
 
 
