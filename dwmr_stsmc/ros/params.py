@@ -110,6 +110,8 @@ SIMULATOR_NODE_PARAMETERS: dict[str, Param] = {
     "stop_time": Param(0.0, "stop advancing at this sim time, s (0: never)", 0.0, 1e10),
     "paused": Param(False, "hold the simulation (the clock and the robot)"),
     "diagnostics_period": Param(1.0, "wall time between /diagnostics, s", 0.01, 60.0),
+    "realtime_priority": Param(0, "SCHED_FIFO priority of the node's process, 1-99 (0: the "
+                                  "default scheduler)", 0, 99),
 }
 SIMULATOR_DYNAMIC = ("paused", "real_time_factor", "lockstep_timeout", "stop_time",
                      "diagnostics_period")

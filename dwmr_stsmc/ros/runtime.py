@@ -10,6 +10,7 @@ destroyed. A node that fails to configure logs one line and exits with status 2.
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
 
@@ -17,6 +18,23 @@ from dwmr_stsmc.core.errors import DwmrError
 
 EXIT_CONFIG = 2
 SPIN_TIMEOUT_S = 0.05  # how long a signal can wait for the spin loop to notice it
+
+
+def set_realtime_priority(logger, priority: int) -> bool:
+    """Run this process under SCHED_FIFO at ``priority`` (1-99), or back under the default
+    scheduler for 0, as ros2_control's ``thread_priority`` does; False if not permitted."""
+    policy = os.SCHED_FIFO if priority > 0 else os.SCHED_OTHER
+    if priority <= 0 and os.sched_getscheduler(0) == os.SCHED_OTHER:
+        return True
+    try:
+        os.sched_setscheduler(0, policy, os.sched_param(priority))
+    except (OSError, AttributeError) as err:
+        logger.warning(f"realtime_priority {priority} not granted ({err}): running under the "
+                       "default scheduler")
+        return False
+    logger.info(f"running with SCHED_FIFO priority {priority}" if priority > 0
+                else "running under the default scheduler")
+    return True
 
 
 def run_node(factory, args: list[str] | None = None) -> int:

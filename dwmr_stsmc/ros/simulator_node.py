@@ -45,14 +45,14 @@ from dwmr_stsmc.core.plant import Powerbot, PowerbotParams, Uncertainty
 
 from . import adapters
 from .params import SIMULATOR_DYNAMIC, SIMULATOR_NODE_PARAMETERS, coerce, declare, simulator_tables
-from .runtime import run_node
+from .runtime import run_node, set_realtime_priority
 
 try:  # on a robot with ROS from apt; not on PyPI
     from tf2_msgs.msg import TFMessage
 except ImportError:  # pragma: no cover - depends on the install
     TFMessage = None
 
-LATENCY_WINDOW = 16384
+LATENCY_WINDOW = 4000  # commands in the latency percentiles: the last minute at 15 ms
 HOLD_REPUBLISH_S = 0.2
 DATA_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 
@@ -115,6 +115,7 @@ class SimulatorNode(Node):
         self.create_timer(cfg["diagnostics_period"], self._publish_diagnostics, clock=self._steady)
         if self.sim_ns is not None:
             self._publish_instant(self.sim_ns)
+        set_realtime_priority(self.get_logger(), cfg["realtime_priority"])
         gc.collect()
         gc.freeze()  # keep start-up objects out of the collector's way while running
         mode = ("lockstep" if cfg["lockstep"] else f"real-time factor {cfg['real_time_factor']}"

@@ -40,7 +40,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--lockstep-duration", type=float, default=60.0,
                         help="s of sim time for the lockstep speed")
     parser.add_argument("--realtime-priority", type=int, default=0,
-                        help="the controller's realtime_priority (SCHED_FIFO; 0: default scheduler)")
+                        help="realtime_priority of the controller and the simulator (SCHED_FIFO; "
+                             "0: default scheduler)")
     parser.add_argument("--out", default=None, help="folder for the node logs (default: temp)")
 
 
@@ -69,7 +70,8 @@ def _wall_phase(duration: float, out: str, priority: int = 0) -> dict:
                             latest[name] = values
 
             nodes.start("simulator", params={"use_stamped": True, "x0": float(start.x),
-                                             "y0": float(start.y), "theta0": float(start.theta)})
+                                             "y0": float(start.y), "theta0": float(start.theta),
+                                             "realtime_priority": priority})
             nodes.start("reference", params={"trajectory": "C1", "start_delay": WARMUP_S,
                                              "horizon": duration + 3 * WARMUP_S})
             ctrl = nodes.start("controller", params={"use_stamped": True,
