@@ -18,6 +18,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry, Path
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import serialize_message
 from std_msgs.msg import Float64MultiArray
 
 from dwmr_stsmc.core.trajectories import make_trajectory
@@ -69,15 +70,30 @@ class ScriptedRobot:
         self.timer = probe.node.create_timer(1.0 / rate, self._publish)
 
     def replace_reference(self, trajectory: str = "C1", *, delay: float = 0.0,
-                          follow: bool = True, horizon: float = 60.0, **kwargs) -> int:
-        """Publish a new reference starting ``delay`` s from now; with ``follow`` the
-        odometry follows it from then on. Returns the wall time it was published."""
-        start_ns = time.time_ns() + int(delay * 1e9)
-        traj, self.path = path_message(trajectory, start_ns=start_ns, horizon=horizon, **kwargs)
+                          follow: bool = True, here: bool = False, shift: float = 0.0,
+                          horizon: float = 60.0, lead: float = 0.4, **kwargs) -> int:
+        """Publish a new reference, due from ``delay`` s after its publication; with
+        ``follow`` the odometry follows it from then on; with ``here`` it starts where the
+        robot is at that moment (``shift`` m to its left). Returns the publication's wall
+        time. The message is built and serialized ``lead`` s ahead, while the probe spins,
+        so that neither the building nor the serializing holds the scripted robot or
+        delays the publication."""
+        planned_ns = time.time_ns() + int(lead * 1e9)
+        if here:
+            odom = self.good_message(planned_ns).pose.pose
+            theta = adapters.quaternion_to_yaw(odom.orientation)
+            kwargs.update(x0=odom.position.x - shift * math.sin(theta),
+                          y0=odom.position.y + shift * math.cos(theta), theta0=theta)
+        start_ns = planned_ns + int(delay * 1e9)
+        traj, path = path_message(trajectory, start_ns=start_ns, horizon=horizon, **kwargs)
+        data = serialize_message(path)
+        if not self.probe.spin_until(lambda: time.time_ns() >= planned_ns, lead + 5.0):
+            raise AssertionError("the probe could not keep time")
+        published_ns = time.time_ns()
+        self.path_pub.publish(data)
+        self.path = path
         if follow:
             self.traj, self.start_ns = traj, start_ns
-        published_ns = time.time_ns()
-        self.path_pub.publish(self.path)
         return published_ns
 
     def good_message(self, now_ns: int) -> Odometry:
@@ -136,6 +152,11 @@ class Watch:
             if t > t_ns and adapters.twist_from_msg(m)[:2] == (0.0, 0.0):
                 return t
         return None
+
+    def longest_gap(self, since_ns: int, until_ns: int) -> float:
+        """Longest time between two commands received in ``[since_ns, until_ns]``, s."""
+        t = np.array([t for t, _ in self.cmds.items if since_ns <= t <= until_ns], dtype=np.int64)
+        return float(np.diff(t).max()) * 1e-9 if t.size > 1 else math.inf
 
     def first_moving_after(self, t_ns: int):
         """Reception time of the first non-zero command received after ``t_ns`` (or None)."""

@@ -27,6 +27,7 @@ command never is.
 from __future__ import annotations
 
 import math
+import struct
 from typing import NamedTuple
 
 import numpy as np
@@ -213,6 +214,94 @@ def path_from_msg(msg: Path, received_ns: int) -> TimedPath:
         return TimedPath(stamps, xs, ys, yaws)
     except PathError as err:
         raise BadMessage(str(err)) from err
+
+
+_U32 = struct.Struct("<I")
+_POSE_HEAD = struct.Struct("<iII")   # PoseStamped: stamp sec, nanosec, frame_id length
+_POSE_DOUBLES = struct.Struct("<7d")  # position x, y, z; orientation x, y, z, w
+
+
+def _align(pos: int, size: int) -> int:
+    return (pos + size - 1) // size * size
+
+
+def _path_columns(data: bytes):
+    """Stamps (ns), x, y and quaternion columns of a serialized Path, read in place; or
+    None when its layout is not the common one (see :func:`path_from_cdr`)."""
+    if len(data) < 12 or data[0] != 0 or data[1] != 1:   # not little-endian plain CDR
+        return None
+    body = memoryview(data)[4:]    # CDR alignment counts from the end of the 4-byte header
+    end = len(body)
+    try:
+        (length,) = _U32.unpack_from(body, 8)            # after the Path header's stamp
+        pos = _align(8 + 4 + length, 4)
+        (count,) = _U32.unpack_from(body, pos)
+        if count == 0:
+            return None
+        first = pos + 4
+        sec, nsec, length = _POSE_HEAD.unpack_from(body, first)
+        doubles = _align(first + 12 + length, 8)
+        first_values = _POSE_DOUBLES.unpack_from(body, doubles)
+        rest = doubles + 56            # 8-aligned: every later pose has the same padding
+        if count == 1:
+            if rest != end:
+                return None
+            rows = None
+        else:
+            (length,) = _U32.unpack_from(body, rest + 8)
+    except struct.error:
+        return None
+    stamps = np.empty(count, dtype=np.int64)
+    cols = np.empty((7, count))
+    stamps[0] = sec * 1_000_000_000 + nsec
+    cols[:, 0] = first_values
+    if count > 1:
+        offset = _align(12 + length, 8)
+        stride = offset + 56
+        if rest + (count - 1) * stride != end:
+            return None
+        dtype = np.dtype({"names": ["sec", "nsec", "len", "d"],
+                          "formats": ["<i4", "<u4", "<u4", ("<f8", 7)],
+                          "offsets": [0, 4, 8, offset], "itemsize": stride})
+        rows = np.ndarray((count - 1,), dtype=dtype, buffer=body, offset=rest)
+        if np.any(rows["len"] != length):    # frame ids of different lengths
+            return None
+        stamps[1:] = rows["sec"].astype(np.int64) * 1_000_000_000 + rows["nsec"]
+        cols[:, 1:] = rows["d"].T
+    return stamps, cols
+
+
+def path_from_cdr(data: bytes, received_ns: int) -> TimedPath:
+    """:func:`path_from_msg` of a serialized ``nav_msgs/Path`` (a raw subscription's bytes).
+
+    Turning a long Path into Python message objects takes about 15 us a pose (65 ms for a
+    60 s reference at 20 ms, 0.2 s at the reference node's 300 s horizon), during which
+    the controller's executor runs no tick. When every pose's frame id has the same length
+    -- as in any Path this package or a planner publishes -- the poses lie at a fixed stride
+    in the CDR (little endian, XCDR1) and numpy reads them where they are. Anything else,
+    and any pose that is not finite or not a rotation, takes the slow way
+    (``deserialize_message`` and :func:`path_from_msg`, which names the bad pose).
+    """
+    columns = _path_columns(data)
+    if columns is not None:
+        stamps, (x, y, _, qx, qy, qz, qw) = columns
+        norm = np.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+        if (np.all(np.isfinite(x)) and np.all(np.isfinite(y))
+                and np.all(np.abs(norm - 1.0) <= QUATERNION_TOLERANCE)):
+            yaw = np.arctan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+            if stamps[0] == 0:
+                stamps = stamps + int(received_ns)
+            try:
+                return TimedPath(stamps, x, y, yaw)
+            except PathError as err:
+                raise BadMessage(str(err)) from err
+    from rclpy.serialization import deserialize_message
+
+    try:
+        msg = deserialize_message(data, Path)
+    except Exception as err:  # noqa: BLE001 - rclpy raises bare exceptions for bad CDR
+        raise BadMessage(f"the reference is not a valid nav_msgs/Path: {err}") from err
+    return path_from_msg(msg, received_ns)
 
 
 # --- controller internals and diagnostics ---------------------------------------------

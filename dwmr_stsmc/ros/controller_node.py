@@ -121,7 +121,9 @@ class ControllerNode(Node):
         self._state_msg = adapters.controller_state_msg([math.nan] * len(adapters.STATE_FIELDS))
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self._odom_sub = self.create_subscription(Odometry, "odom", self._on_odom, ODOM_QOS)
-        self.create_subscription(Path, "reference", self._on_reference, REFERENCE_QOS)
+        # Raw: the CDR is read in place (adapters.path_from_cdr); a long Path turned into
+        # Python objects would hold the executor, and every tick, for tenths of a second.
+        self.create_subscription(Path, "reference", self._on_reference, REFERENCE_QOS, raw=True)
         self._timer = self.create_timer(self.config.period, self._tick)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._last_diag_wall = 0
@@ -201,10 +203,10 @@ class ControllerNode(Node):
             self.get_logger().info("first odometry received")
             self._publish_diagnostics(self.get_clock().now().nanoseconds, force=True)
 
-    def _on_reference(self, msg: Path) -> None:
+    def _on_reference(self, data: bytes) -> None:
         now = self.get_clock().now().nanoseconds
         try:
-            path = adapters.path_from_msg(msg, now)
+            path = adapters.path_from_cdr(data, now)
         except adapters.BadMessage as err:
             self.loop.set_reference(None)
             self._reference_poses = 0
@@ -218,7 +220,7 @@ class ControllerNode(Node):
                                     f"k2 = {p['k2']}: holding still (Theorem 2)")
         self.loop.set_reference(path)
         self._reference_poses = path.size
-        del msg
+        del data
         gc.collect()  # the message's objects, now, rather than in the middle of a tick
         gc.freeze()
         self.get_logger().info(

@@ -1,0 +1,211 @@
+"""Faults of the reference, and a robot far from it, injected into a running controller node.
+
+The test process is the robot (odometry at 50 Hz on the reference, 2 cm behind) and the
+reference's publisher (a transient-local ``nav_msgs/Path``, each pose due at its stamp).
+Where the reference cannot be followed the controller must not move the robot, say why in
+one log line and on ``/diagnostics``, and take a good new reference over at its next tick.
+"""
+
+import math
+import time
+
+import numpy as np
+import pytest
+from nav_msgs.msg import Path
+from rosproc import RosRun, ros_run  # noqa: F401 - fixture
+
+from dwmr_stsmc.ros import adapters
+from faults_support import PERIOD, ScriptedRobot, Watch, finite_and_limited, wait_log
+
+TRANSPORT_SLACK_S = 0.02   # a short message, and a tick's jitter, on a shared 2-core machine
+# A 300 s reference (15,000 poses, 1.2 MB): DDS delivers it in 15-25 ms on loopback here.
+LARGE_PATH_SLACK_S = 0.05
+TICK_SLACK_S = 0.01        # a tick's lateness on a shared 2-core machine
+
+
+def _wait_tracking(run, watch):
+    assert run.spin_until(watch.moving, 20.0), run.logs()
+
+
+def _follow_new(run, ctrl, robot, trajectory="C1", **kwargs):
+    """Publish a new reference for the robot to follow; wait until the controller has it."""
+    log_at = len(ctrl.log_text())
+    sent_ns = robot.replace_reference(trajectory, **kwargs)
+    wait_log(run, ctrl, rf"reference: \d+ poses from {robot.start_ns * 1e-9:.3f} s", 5.0,
+             since=log_at)
+    return sent_ns
+
+
+def _held_still(watch, since_ns, *, settle_s=PERIOD + 0.005):
+    """Every command received from one tick after ``since_ns`` is zero (and some arrived)."""
+    cmds = watch.commands(since_ns + int(settle_s * 1e9))
+    return cmds.shape[0] > 5 and not np.any(cmds[:, 1:])
+
+
+def test_no_reference_no_motion(ros_run):
+    ctrl = ros_run.start("controller")
+    watch = Watch(ros_run.probe)
+    ScriptedRobot(ros_run.probe, publish_path=False)
+    t0 = time.time_ns()
+    ros_run.probe.spin_for(0.8)
+    diag = watch.last_diagnostics()
+    print(f"no reference: {watch.commands(t0).shape[0]} commands, all zero; status "
+          f"{diag['status']}: {diag['_message']}")
+    assert _held_still(watch, t0, settle_s=0.0)
+    assert diag["status"] == "NO_REFERENCE" and diag["odom_received"] > 0
+    assert "no reference yet: holding still" in ctrl.log_text()
+
+
+@pytest.fixture(scope="module")
+def rig(tmp_path_factory):
+    run = RosRun(tmp_path_factory.mktemp("faults_reference"))
+    ctrl = run.start("controller")
+    watch = Watch(run.probe)
+    robot = ScriptedRobot(run.probe)
+    _wait_tracking(run, watch)
+    yield run, ctrl, watch, robot
+    print(run.logs())
+    run.close()
+
+
+def _bad_path(kind, robot):
+    """A Path the controller must refuse, built from the robot's current one."""
+    good = robot.path
+    msg = Path()
+    msg.header = good.header
+    if kind == "empty":
+        return msg
+    msg.poses = list(good.poses[:200])
+    if kind == "non-monotonic":
+        msg.poses[100].header.stamp = msg.poses[50].header.stamp
+    elif kind == "non-finite":
+        msg.poses[100].pose.position.y = math.nan
+    elif kind == "non-unit-quaternion":
+        msg.poses[100].pose.orientation.w = 3.0
+    return msg
+
+
+REFUSED = {"empty": "the reference path is empty",
+           "non-monotonic": "do not increase at pose 100",
+           "non-finite": "pose 100 of the reference path is not finite",
+           "non-unit-quaternion": "pose 100 of the reference path: quaternion of norm"}
+
+
+@pytest.mark.parametrize("kind", list(REFUSED), ids=list(REFUSED))
+def test_unusable_reference_mid_run_holds_still_and_says_why(rig, kind):
+    run, ctrl, watch, robot = rig
+    _follow_new(run, ctrl, robot)          # a good one first, followed by the robot
+    _wait_tracking(run, watch)
+    log_at = len(ctrl.log_text())
+    sent_ns = time.time_ns()
+    robot.path_pub.publish(_bad_path(kind, robot))
+    line = wait_log(run, ctrl, r"reference refused, holding still: [^\n]*", 5.0, since=log_at)
+    run.probe.spin_for(0.5)
+    diag = watch.last_diagnostics()
+    stop_s = (watch.first_zero_after(sent_ns) - sent_ns) * 1e-9
+    print(f"{kind}: zero command {stop_s * 1e3:.1f} ms after publication; log: {line.group(0)}")
+    assert REFUSED[kind] in line.group(0)
+    assert _held_still(watch, sent_ns, settle_s=stop_s)
+    assert stop_s <= PERIOD + TRANSPORT_SLACK_S
+    assert diag["status"] == "NO_REFERENCE" and diag["reference_poses"] == 0
+
+
+def test_reference_that_ends_holds_still_after_its_end(rig):
+    run, ctrl, watch, robot = rig
+    _follow_new(run, ctrl, robot)
+    _wait_tracking(run, watch)
+    log_at = len(ctrl.log_text())
+    robot.replace_reference("line", duration=0.6, ramp_in=False, here=True)  # lasts 0.6 s
+    end_ns = robot.start_ns + int(0.6 * 1e9)
+    wait_log(run, ctrl, r"ended: reference ended: holding still", 5.0, since=log_at)
+    run.probe.spin_for(0.4)
+    before_end = watch.commands(end_ns - int(0.3 * 1e9))
+    before_end = before_end[before_end[:, 0] < end_ns]
+    print(f"reference ended: {before_end.shape[0]} moving commands in its last 0.3 s, zero "
+          f"from {(watch.first_zero_after(end_ns) - end_ns) * 1e-6:.1f} ms after its end")
+    assert before_end.shape[0] > 5 and np.all(before_end[:, 1] != 0.0)
+    assert _held_still(watch, end_ns)
+    assert watch.last_diagnostics()["status"] == "ENDED"
+
+
+def test_reference_not_started_yet_holds_still(rig):
+    run, ctrl, watch, robot = rig
+    sent_ns = robot.replace_reference("C1", delay=0.8, here=True)
+    run.probe.spin_for(0.5)
+    assert _held_still(watch, sent_ns, settle_s=0.05)
+    assert watch.last_diagnostics()["status"] == "NOT_STARTED"
+    _wait_tracking(run, watch)       # and it starts on time
+    started = watch.first_moving_after(sent_ns)
+    print(f"a reference due 0.8 s after publication: first motion "
+          f"{(started - robot.start_ns) * 1e-6:.1f} ms after its start")
+    assert 0 <= started - robot.start_ns <= (PERIOD + 0.03) * 1e9
+
+
+def test_replaced_reference_is_taken_over_at_the_next_tick(rig):
+    run, ctrl, watch, robot = rig
+    _follow_new(run, ctrl, robot)
+    _wait_tracking(run, watch)
+    run.probe.spin_for(0.3)
+    sent_ns = robot.replace_reference("line", ramp_in=False, horizon=300.0, here=True)
+    run.probe.spin_for(0.6)
+    new_path = adapters.path_from_msg(robot.path, 0)
+    # Tick times as the controller stamps them (reference_sample's header), so that the
+    # figures do not depend on when this process got round to reading its messages.
+    ticks = [(adapters.time_to_ns(m.header.stamp), m) for _, m in watch.refs.items]
+    after = [(t, m) for t, m in ticks if t > sent_ns]
+
+    def on_new(msg):
+        ref = new_path.sample(adapters.time_to_ns(msg.header.stamp))
+        p = msg.pose.pose.position
+        return math.hypot(p.x - ref.x, p.y - ref.y) < 1e-9
+
+    first = next(i for i, (_, m) in enumerate(after) if on_new(m))
+    takeover_s = (after[first][0] - sent_ns) * 1e-9
+    window = np.array([t for t, _ in ticks if sent_ns - 1e8 <= t <= sent_ns + 5e8])
+    gap = float(np.diff(window).max()) * 1e-9
+    statuses = watch.statuses(sent_ns)
+    print(f"new reference ({len(robot.path.poses)} poses, 300 s) taken over at the tick "
+          f"{takeover_s * 1e3:.1f} ms after its publication ({first} tick(s) on the old one "
+          f"in between); longest time between two ticks meanwhile {gap * 1e3:.1f} ms; "
+          f"statuses {sorted(statuses)}")
+    assert all(on_new(m) for _, m in after[first:])
+    assert takeover_s <= PERIOD + LARGE_PATH_SLACK_S
+    assert gap <= PERIOD + TICK_SLACK_S          # the control loop is not held meanwhile
+    assert statuses == {"TRACKING"}
+    assert finite_and_limited(watch.commands(sent_ns))
+
+
+def test_replaced_reference_out_of_reach_stops_and_reports(rig):
+    run, ctrl, watch, robot = rig
+    _follow_new(run, ctrl, robot)
+    _wait_tracking(run, watch)
+    log_at = len(ctrl.log_text())
+    sent_ns = robot.replace_reference("line", ramp_in=False, follow=False, here=True,
+                                      shift=3.0)    # 3 m away, dist_stop is 1 m
+    wait_log(run, ctrl, r"too_far: robot farther than dist_stop", 5.0, since=log_at)
+    run.probe.spin_for(0.4)
+    stop_s = (watch.first_zero_after(sent_ns) - sent_ns) * 1e-9
+    diag = watch.last_diagnostics()
+    print(f"reference 3 m away: zero command {stop_s * 1e3:.1f} ms after publication; "
+          f"status {diag['status']} (level {diag['_level']}): {diag['_message']}")
+    assert _held_still(watch, sent_ns, settle_s=stop_s)
+    assert diag["status"] == "TOO_FAR" and diag["_level"] == 2
+
+
+def test_robot_drifting_away_is_stopped_at_dist_stop(ros_run):
+    ctrl = ros_run.start("controller", params={"dist_stop": 0.5})
+    watch = Watch(ros_run.probe)
+    ScriptedRobot(ros_run.probe, lateral_speed=0.5)   # 0.5 m/s to the reference's left
+    wait_log(ros_run, ctrl, r"too_far: robot farther than dist_stop", 10.0)
+    ros_run.probe.spin_for(0.3)
+    rows = watch.state_rows()
+    moving = [r for r in rows if r["v_cmd"] != 0.0 or r["w_cmd"] != 0.0]
+    far = [r for r in rows if r["e"] > 0.5]
+    diag = watch.last_diagnostics()
+    print(f"drifting at 0.5 m/s: last moving tick at e = {moving[-1]['e']:.3f} m, stopped at "
+          f"e = {far[0]['e']:.3f} m (dist_stop 0.5 m); {len(far)} ticks beyond, all zero; "
+          f"status {diag['status']}: {diag['_message']}")
+    assert moving and far
+    assert all(r["v_cmd"] == 0.0 and r["w_cmd"] == 0.0 for r in far)
+    assert max(r["e"] for r in moving) <= 0.5
+    assert diag["status"] == "TOO_FAR" and diag["_level"] == 2
