@@ -11,6 +11,10 @@ over DDS on loopback, commands as TwistStamped. Figures, from the nodes' own
 * ``transport_*_ms``: ``cmd_vel`` stamp (set just before publishing) to its reception in
   the simulator's callback (simulator).
 
+Both run with ``realtime_priority`` (SCHED_FIFO, ``--realtime-priority``, default 20) as
+control processes on a robot do; where that is not permitted the nodes say so and run under
+the default scheduler (``realtime_granted`` in the result).
+
 Phase 2 (``--lockstep-duration`` of sim time): the same nodes in lockstep, as fast as they
 go; ``lockstep_rtf`` is sim time over wall time. Targets (issue 3): p99 period deviation
 <= 0.5 ms, p99 tick-to-publish <= 1 ms, p99 transport <= 2 ms, lockstep >= 10x.
@@ -27,6 +31,7 @@ from dwmr_stsmc.core.errors import DwmrError
 TARGETS = {"period_dev_p99_ms": 0.5, "tick_to_publish_p99_ms": 1.0, "transport_p99_ms": 2.0}
 TARGET_LOCKSTEP_RTF = 10.0
 WARMUP_S = 3.0        # reference delay before tracking starts
+DEFAULT_PRIORITY = 20  # SCHED_FIFO, as a robot's control processes run (nodes fall back if denied)
 READY_TIMEOUT = 60.0
 
 
@@ -39,9 +44,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="s of wall-clock tracking (>= 60 for the reported figures)")
     parser.add_argument("--lockstep-duration", type=float, default=60.0,
                         help="s of sim time for the lockstep speed")
-    parser.add_argument("--realtime-priority", type=int, default=0,
-                        help="realtime_priority of the controller and the simulator (SCHED_FIFO; "
-                             "0: default scheduler)")
+    parser.add_argument("--realtime-priority", type=int, default=DEFAULT_PRIORITY,
+                        help="realtime_priority of the controller and the simulator (SCHED_FIFO "
+                             f"as on a robot; default {DEFAULT_PRIORITY}; 0: default scheduler)")
     parser.add_argument("--out", default=None, help="folder for the node logs (default: temp)")
 
 
@@ -86,6 +91,7 @@ def _wall_phase(duration: float, out: str, priority: int = 0) -> dict:
                 nodes.check_alive()
             probe.spin_for(1.5)  # the statistics are refreshed every second
             update()
+            granted = "running with SCHED_FIFO" in ctrl.log_text()
     finally:
         release_domain_id(domain)
     ctrl_d, sim_d = latest.get("controller", {}), latest.get("simulator", {})
@@ -98,6 +104,7 @@ def _wall_phase(duration: float, out: str, priority: int = 0) -> dict:
     for stat in ("p50", "p99", "max"):
         result[f"transport_{stat}_ms"] = float(sim_d[f"cmd_latency_{stat}_ms"])
     result["ticks"] = int(ctrl_d.get("timing_ticks", 0))
+    result["realtime_granted"] = granted
     result["wall_duration_s"] = duration
     result["stops_while_tracking"] = {k: v for k, v in ctrl_d.items()
                                       if k.startswith("count_") and k != "count_tracking"}
