@@ -1,0 +1,170 @@
+"""Processes that stop: the controller on SIGINT, SIGTERM and SIGKILL; the simulator restarting.
+
+SIGINT and SIGTERM: the controller's last word is a zero command. SIGKILL leaves no last
+word: the simulator's watchdog (the Powerbot firmware's, 0.5 s without a command) must
+bring the robot to rest. A simulator (the robot's driver) that dies and comes back: the
+controller stops on stale odometry and resumes on the new one, without a restart.
+"""
+
+import signal
+import time
+
+import numpy as np
+import pytest
+from geometry_msgs.msg import Twist
+from nav_msgs.msg import Odometry
+from rosproc import RosRun, start_pose
+
+from dwmr_stsmc.core.plant import PowerbotParams
+from dwmr_stsmc.ros import adapters
+from faults_support import (ODOM_TIMEOUT, PERIOD, WATCHDOGS_S, ScriptedRobot, Watch,
+                            median_max, wait_log)
+
+REPEATS = 3
+SIGNAL_BOUND_S = 0.1   # runtime's spin loop notices a signal within 50 ms, then one publish
+WATCHDOG_S = PowerbotParams().command_timeout
+_P = PowerbotParams()
+A_MAX = 2.0 * _P.torque_max / (_P.wheel_radius * _P.mass)   # m/s^2 at the torque limit
+LOG_TIME = r"\[(\d+)\.(\d+)\]"
+DISCOVERY_BOUND_S = 10.0  # a restarted participant is discovered in 1-3 s here (Fast DDS)
+
+
+@pytest.fixture(scope="module")
+def signalled(tmp_path_factory):
+    """For each signal, REPEATS controllers driving, signalled: (delay to the zero command,
+    whether it was the last command, exit code, log)."""
+    out = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        runs = []
+        for k in range(REPEATS):
+            run = RosRun(tmp_path_factory.mktemp(f"{sig.name}{k}"))
+            try:
+                ctrl = run.start("controller")
+                watch = Watch(run.probe)
+                ScriptedRobot(run.probe)
+                assert run.spin_until(watch.moving, 20.0), run.logs()
+                run.probe.spin_for(0.2)
+                sent_ns = time.time_ns()
+                ctrl.send(sig)
+                run.probe.spin_until(lambda: not ctrl.running, 10.0)
+                code = ctrl.wait(5.0)
+                run.probe.spin_for(0.3)
+                zero_ns = watch.first_zero_after(sent_ns)
+                last = adapters.twist_from_msg(watch.cmds.last)[:2]
+                runs.append({"delay": (zero_ns - sent_ns) * 1e-9 if zero_ns else np.inf,
+                             "last_is_zero": last == (0.0, 0.0), "code": code,
+                             "log": ctrl.log_text()})
+            finally:
+                run.close()
+        out[sig.name] = runs
+    return out
+
+
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
+def test_signal_publishes_a_zero_command_before_exit(signalled, sig):
+    runs = signalled[sig]
+    med, worst = median_max([r["delay"] for r in runs])
+    print(f"{sig} while driving, {len(runs)} runs: zero command received median "
+          f"{med * 1e3:.1f} ms, max {worst * 1e3:.1f} ms after the signal; exit codes "
+          f"{[r['code'] for r in runs]}")
+    assert all(r["last_is_zero"] for r in runs)
+    assert worst <= SIGNAL_BOUND_S
+    assert all(r["code"] == 0 and f"stopped ({sig}): zero command published" in r["log"]
+               for r in runs)
+
+
+def _log_ns(match) -> int:
+    return int(match.group(1)) * 1_000_000_000 + int(match.group(2).ljust(9, "0")[:9])
+
+
+@pytest.fixture
+def closed_loop(tmp_path, request):
+    """Simulator (node clock = wall), reference C1 and controller as processes, tracking;
+    ``request.param``: the controller's parameters."""
+    run = RosRun(tmp_path)
+    sim = run.start("simulator", params=start_pose("C1"))
+    run.start("reference", params={"trajectory": "C1", "start_delay": 1.0, "horizon": 120.0})
+    ctrl = run.start("controller", params=getattr(request, "param", None) or {})
+    watch = Watch(run.probe)
+    truth = run.probe.subscribe("ground_truth", Odometry, 100000)
+    wait_log(run, ctrl, r"tracking: tracking the reference", 30.0)
+    yield run, sim, ctrl, watch, truth
+    print(run.logs())
+    run.close()
+
+
+def test_sigkill_of_the_controller_leaves_the_watchdog_to_stop_the_robot(closed_loop):
+    run, sim, ctrl, watch, truth = closed_loop
+    run.probe.spin_for(2.5)           # past the ramp-in: 0.5 m/s, pi/10 rad/s
+    log_at = len(sim.log_text())
+    ctrl.kill()
+    assert ctrl.wait(5.0) == -signal.SIGKILL
+    match = wait_log(run, sim, LOG_TIME + r"[^\n]*robot commanded to rest \(watchdog\)", 3.0,
+                     since=log_at)
+    run.probe.spin_for(1.2)
+    last_cmd_ns = watch.cmds.items[-1][0]
+    engaged_s = (_log_ns(match) - last_cmd_ns) * 1e-9
+    t = np.array([adapters.time_to_ns(m.header.stamp) for m in truth.messages])
+    v = np.array([m.twist.twist.linear.x for m in truth.messages])
+    w = np.array([m.twist.twist.angular.z for m in truth.messages])
+    xy = np.array([(m.pose.pose.position.x, m.pose.pose.position.y) for m in truth.messages])
+    before = v[(t > last_cmd_ns - 0.3e9) & (t <= last_cmd_ns)].mean()
+    after = t > last_cmd_ns
+    falling = after & (t >= _log_ns(match))
+    slow = t[after & (np.abs(v) < 0.2 * before)]
+    to_20pct_s = (slow[0] - last_cmd_ns) * 1e-9
+    travelled = float(np.sum(np.hypot(*np.diff(xy[after], axis=0).T)))
+    at_one_s = float(np.abs(v[after & (t > last_cmd_ns + 1.0e9)]).max())
+    print(f"controller SIGKILLed at {before:.2f} m/s: watchdog commanded rest "
+          f"{engaged_s * 1e3:.1f} ms after the last command (timeout {WATCHDOG_S} s; ros2aria "
+          f"{WATCHDOGS_S['ros2aria']} s, RosAria {WATCHDOGS_S['RosAria']} s, diff_drive_controller "
+          f"{WATCHDOGS_S['diff_drive_controller']} s); speed below 20 % after {to_20pct_s:.3f} s, "
+          f"{at_one_s:.3f} m/s 1 s after; {travelled:.2f} m driven after the last command")
+    assert WATCHDOG_S < engaged_s <= WATCHDOG_S + PERIOD
+    # From the watchdog on, the robot only slows down (the velocity loop of (7) drives it
+    # to the zero command; its slow pole at 1.4 rad/s leaves a tail).
+    assert np.all(np.diff(np.abs(v[falling])) <= 1e-9) and np.all(np.diff(np.abs(w[falling])) <= 1e-9)
+    # Braking from v0 to 0.2 v0 at the torque limit takes 0.8 v0 / a_max; the velocity loop
+    # gets there within a quarter more (the turn shares the torque) and a 50 ms margin.
+    assert to_20pct_s <= WATCHDOG_S + PERIOD + 1.25 * 0.8 * before / A_MAX + 0.05
+
+
+# The new simulator's odometry reaches the controller once DDS discovery is done (0.5-3 s
+# on this shared machine), the reference moving on meanwhile: a dist_stop of 5 m lets the
+# controller resume from where the robot is, which is the behaviour under test.
+@pytest.mark.parametrize("closed_loop", [{"dist_stop": 5.0}], indirect=True, ids=["dist_stop-5m"])
+def test_controller_recovers_from_a_simulator_restart_without_a_restart(closed_loop):
+    run, sim, ctrl, watch, truth = closed_loop
+    run.probe.spin_for(0.5)
+    pid = ctrl.pid
+    sim.kill()
+    assert sim.wait(5.0) == -signal.SIGKILL
+    killed_ns = time.time_ns()
+    assert run.spin_until(lambda: watch.first_zero_after(killed_ns) is not None, 3.0)
+    # The simulator publishes odometry (nominal profile: every 5 ms) with the ground truth.
+    last_odom_ns = max(adapters.time_to_ns(m.header.stamp) for m in truth.messages)
+    stop_s = (watch.first_zero_after(killed_ns) - last_odom_ns) * 1e-9
+    ref = watch.refs.last                      # where the reference is now: the robot restarts
+    p = ref.pose.pose                          # there (as a driver restarts at its odometry)
+    log_at = len(ctrl.log_text())
+    sim2 = run.start("simulator", name="simulator2", params={
+        "x0": p.position.x, "y0": p.position.y,
+        "theta0": adapters.quaternion_to_yaw(p.orientation)})
+    ready_ns = time.time_ns()
+    n_truth = len(truth)
+    assert run.spin_until(lambda: len(truth) > n_truth, 10.0)
+    heard_s = (truth.items[n_truth][0] - ready_ns) * 1e-9
+    wait_log(run, ctrl, r"tracking: tracking the reference", 10.0, since=log_at)
+    assert run.spin_until(lambda: watch.first_moving_after(ready_ns) is not None, 5.0)
+    resume_s = (watch.first_moving_after(ready_ns) - ready_ns) * 1e-9
+    run.probe.spin_for(1.0)
+    e = watch.state_rows(watch.first_moving_after(ready_ns))[0]["e"]
+    print(f"simulator SIGKILLed: controller at zero {stop_s * 1e3:.1f} ms after its last "
+          f"odometry (timeout {ODOM_TIMEOUT} s); a new simulator ready: "
+          f"driving again {resume_s * 1e3:.0f} ms later (e = {e:.2f} m; this process heard "
+          f"its first ground truth {heard_s * 1e3:.0f} ms after ready), same controller process")
+    assert ctrl.pid == pid and ctrl.running and sim2.running
+    assert ODOM_TIMEOUT < stop_s <= ODOM_TIMEOUT + PERIOD + 0.01
+    assert resume_s <= DISCOVERY_BOUND_S
+    assert watch.last_diagnostics()["status"] == "TRACKING"
+    assert watch.moving()
