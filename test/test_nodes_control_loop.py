@@ -68,7 +68,8 @@ def test_zero_command_when_tracking_is_impossible(case, status):
         t = end + T_NS
     if case != "no-odometry":
         age = 300_000_000 if case == "stale-odometry" else 0
-        loop.on_odometry(_odom_on(traj, min(t, end) - age, behind=2.0 if case == "far-away" else 0.0))
+        behind = 2.0 if case == "far-away" else 0.0
+        loop.on_odometry(_odom_on(traj, min(t, end) - age, behind=behind))
     tick = loop.tick(t)
     assert tick.status is status
     assert (tick.v, tick.w) == (0.0, 0.0)

@@ -75,3 +75,15 @@ def test_bad_configuration_at_start_is_a_one_line_error(ros_run):
     assert node.wait(30.0) == 2
     text = node.log_text()
     assert "cannot start" in text and "unknown trajectory" in text and "Traceback" not in text
+
+
+def test_csv_waypoints_are_published(ros_run, tmp_path):
+    csv = tmp_path / "square.csv"
+    csv.write_text("t,x,y\n0,0,0\n4,2,0\n8,2,2\n12,0,2\n")
+    ros_run.start("reference", params={"trajectory": "csv", "file": str(csv),
+                                       "start_time": 50.0})
+    inbox = ros_run.probe.subscribe("reference", Path, LATCHED)
+    path = _received(ros_run, inbox)
+    assert (path.start_ns, path.end_ns) == (50_000_000_000, 62_000_000_000)
+    corner = path.sample(58_000_000_000)
+    assert (corner.x, corner.y) == pytest.approx((2.0, 2.0), abs=1e-9)

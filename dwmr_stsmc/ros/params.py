@@ -44,7 +44,8 @@ CONTROLLER_NODE_PARAMETERS: dict[str, Param] = {
     "frame_id": Param("odom", "frame of the reference and of reference_sample"),
     "base_frame_id": Param("base_link", "frame of the robot (cmd_vel, child of reference_sample)"),
     "realtime_priority": Param(0, "SCHED_FIFO priority of the node's process, 1-99 (0: the "
-                                  "default scheduler; needs CAP_SYS_NICE or an rtprio limit)", 0, 99),
+                                  "default scheduler; needs CAP_SYS_NICE or an rtprio limit)",
+                               0, 99),
 }
 
 # --- simulator node -------------------------------------------------------------------
@@ -158,7 +159,8 @@ def descriptor(name: str, spec: Param, *, read_only: bool = False) -> ParameterD
     elif isinstance(default, bool) or isinstance(default, str):
         pass
     elif isinstance(default, int):
-        desc.integer_range = [IntegerRange(from_value=int(spec.low), to_value=int(spec.high), step=1)]
+        desc.integer_range = [IntegerRange(from_value=int(spec.low), to_value=int(spec.high),
+                                           step=1)]
     elif spec.low is not None and spec.high is not None:
         desc.floating_point_range = [FloatingPointRange(from_value=float(spec.low),
                                                         to_value=float(spec.high), step=0.0)]
@@ -258,8 +260,8 @@ class ControllerConfig:
 
 def controller_config(values: dict, *, direction: int | None = None) -> ControllerConfig:
     """Build a :class:`ControllerConfig` from parameter values (defaults for the missing)."""
-    base = ControllerConfig(**{name: spec.default for name, spec in CONTROLLER_NODE_PARAMETERS.items()},
-                            gains=tuple(validate_params({}).items()))
+    defaults = {name: spec.default for name, spec in CONTROLLER_NODE_PARAMETERS.items()}
+    base = ControllerConfig(**defaults, gains=tuple(validate_params({}).items()))
     return base.with_values(values, direction=direction)
 
 

@@ -120,7 +120,8 @@ class SimulatorNode(Node):
         gc.freeze()  # keep start-up objects out of the collector's way while running
         mode = ("lockstep" if cfg["lockstep"] else f"real-time factor {cfg['real_time_factor']}"
                 ) if cfg["publish_clock"] else "node clock"
-        self.get_logger().info(f"ready: {mode}, odometry every {self.plant.uncertainty.odom_period} s"
+        self.get_logger().info(f"ready: {mode}, odometry every "
+                               f"{self.plant.uncertainty.odom_period} s"
                                + (", paused" if cfg["paused"] else ""))
 
     # --- timers ---------------------------------------------------------------------
@@ -154,7 +155,8 @@ class SimulatorNode(Node):
         old_rtf = self.cfg["real_time_factor"]
         self.cfg = {**self.cfg, **changes}
         if "stop_time" in changes:
-            self.stop_ns = int(round(changes["stop_time"] * 1e9)) if changes["stop_time"] > 0 else None
+            stop = changes["stop_time"]
+            self.stop_ns = int(round(stop * 1e9)) if stop > 0 else None
             self._stop_logged = False
         if "paused" in changes:
             self._anchor = None

@@ -170,8 +170,8 @@ def sample_times(trajectory, *, horizon: float, sample_period: float = SAMPLE_PE
     ``ramp_sample_period`` during the ramp-in with a pose exactly at its end, and the
     knots of a waypoint trajectory.
     """
-    for label, value in (("sample_period", sample_period), ("ramp_sample_period", ramp_sample_period),
-                         ("horizon", horizon)):
+    for label, value in (("sample_period", sample_period), ("horizon", horizon),
+                         ("ramp_sample_period", ramp_sample_period)):
         if not (math.isfinite(value) and value > 0.0):
             raise PathError(f"{label} must be finite and > 0, got {value!r}")
     length = min(float(trajectory.duration), float(horizon))
@@ -200,7 +200,8 @@ def sample_times(trajectory, *, horizon: float, sample_period: float = SAMPLE_PE
     return times
 
 
-def sample_trajectory(trajectory, times_ns: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def sample_trajectory(trajectory, times_ns: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Positions and headings of ``trajectory`` at ``trajectory.start + times_ns``."""
     start = float(trajectory.start)
     rows = np.array([trajectory.sample(start + float(t) * 1e-9)[1:4] for t in times_ns])

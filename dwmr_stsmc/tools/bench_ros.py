@@ -119,8 +119,8 @@ def run_bench(args: argparse.Namespace) -> dict:
     out = args.out or tempfile.mkdtemp(prefix="dwmr_bench_ros_")
     result = _wall_phase(args.duration, f"{out}/wall", args.realtime_priority)
     result["realtime_priority"] = args.realtime_priority
-    lock = run_experiment(RunSpec("C1", "stsmc", duration=args.lockstep_duration), f"{out}/lockstep",
-                          collect=False)
+    lock = run_experiment(RunSpec("C1", "stsmc", duration=args.lockstep_duration),
+                          f"{out}/lockstep", collect=False)
     result["lockstep_rtf"] = float(lock["rtf"])
     result["lockstep_sim_s"] = args.lockstep_duration
     result["lockstep_timeouts"] = lock["lockstep_timeouts"]
