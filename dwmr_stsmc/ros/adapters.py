@@ -358,8 +358,9 @@ def diagnostics_values(msg: DiagnosticArray, name_contains: str) -> dict | None:
     """The key/values (floats where they parse) of the first status whose name matches."""
     for status in msg.status:
         if name_contains in status.name:
-            out = {"_level": int.from_bytes(status.level, "little") if isinstance(status.level, bytes)
-                   else int(status.level), "_message": status.message}
+            level = status.level
+            level = int.from_bytes(level, "little") if isinstance(level, bytes) else int(level)
+            out = {"_level": level, "_message": status.message}
             for kv in status.values:
                 try:
                     out[kv.key] = float(kv.value)

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import gc
 import math
-import os
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
@@ -37,7 +36,7 @@ from dwmr_stsmc.core.errors import ConfigError
 from . import adapters
 from .control_loop import REJECT_REASONS, ControlLoop, Status
 from .params import CONTROLLER_NODE_PARAMETERS, controller_config, declare
-from .runtime import run_node
+from .runtime import run_node, set_realtime_priority
 
 REFERENCE_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                            durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -138,18 +137,7 @@ class ControllerNode(Node):
             f"{'TwistStamped' if self.config.use_stamped else 'Twist'}")
 
     def _set_priority(self, priority: int) -> None:
-        """Run the process under SCHED_FIFO (as ros2_control's thread_priority does)."""
-        policy = os.SCHED_FIFO if priority > 0 else os.SCHED_OTHER
-        if priority <= 0 and os.sched_getscheduler(0) == os.SCHED_OTHER:
-            return
-        try:
-            os.sched_setscheduler(0, policy, os.sched_param(priority))
-        except (OSError, AttributeError) as err:
-            self.get_logger().warning(f"realtime_priority {priority} not granted ({err}): "
-                                      "running under the default scheduler")
-        else:
-            self.get_logger().info(f"running with SCHED_FIFO priority {priority}" if priority > 0
-                                   else "running under the default scheduler")
+        set_realtime_priority(self.get_logger(), priority)
 
     def _make_cmd_publisher(self, stamped: bool):
         msg_type = TwistStamped if stamped else Twist
