@@ -278,11 +278,14 @@ def run_experiment(spec: RunSpec, out_dir: str | Path, *, domain_id: int | None 
         return meta
     ticks = int(np.count_nonzero((data.reference[:, 0] >= start_ns)
                                  & (data.reference[:, 0] <= end_ns)))
-    if ticks < spec.steps + 1:
+    if spec.lockstep and ticks < spec.steps + 1:
         raise ExperimentError(f"{spec.name}: {ticks} of {spec.steps + 1} reference samples "
                               f"arrived; logs in {out}")
     result = figures(data, start_ns, end_ns)
     result.update(meta)
+    # Free-running, the controller's ticks fall where its timer meets the clock's steps,
+    # and a busy machine makes it miss some: say how many.
+    result["missed_ticks"] = max(spec.steps + 1 - ticks, 0)
     (out / "figures.json").write_text(json.dumps(result, indent=2, default=float))
     return result
 
