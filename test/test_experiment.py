@@ -8,7 +8,7 @@ import pytest
 
 from dwmr_stsmc.rosenv import isolate_this_process
 from dwmr_stsmc.tools import cli
-from dwmr_stsmc.tools.experiment import RunData, RunSpec, figures, run_experiment
+from dwmr_stsmc.tools.experiment import RunSpec, run_experiment
 
 DURATION = 20.0  # s of sim time per run: short for CI, long enough for the steady state
 TOLERANCE = 0.02  # issue 3: within 2 % of the offline core
@@ -32,7 +32,8 @@ def test_ros_run_matches_the_offline_core(tmp_path, trajectory, controller):
         assert rel < TOLERANCE, (key, ros[key], core[key])
     assert ros["samples"] == core["samples"] == spec.steps + 1
     assert ros["lockstep_timeouts"] == 0
-    assert ros["exit_codes"] == {"controller": 0, "reference": 0, "simulator": 0}
+    assert ros["exit_codes"] == {"controller": 0, "reference": 0, "simulator": 0,
+                                 "recorder": 0}
     print(f"real-time factor {ros['rtf']:.1f}")
 
 
@@ -44,6 +45,8 @@ def test_command_prints_json_figures(tmp_path, capsys):
     assert out["trajectory"] == "C2" and out["controller"] == "kanayama"
     assert out["e_rms"] > 0 and out["theta_rms"] > 0 and out["core"]["e_rms"] > 0
     assert (tmp_path / "C2_kanayama" / "figures.json").is_file()
+    assert (tmp_path / "C2_kanayama" / "bag" / "metadata.yaml").is_file()
+    assert (tmp_path / "plots" / "C2_kanayama_errors.png").is_file()
     assert (tmp_path / "C2_kanayama" / "logs" / "controller.log").is_file()
 
 
@@ -58,13 +61,3 @@ def test_bad_arguments_are_one_line_errors(tmp_path, capsys, argv, message):
     err = capsys.readouterr().err
     assert code == 1
     assert message in err and len(err.strip().splitlines()) == 1 and "Traceback" not in err
-
-
-def test_figures_pair_the_true_pose_with_the_reference_at_each_instant():
-    t = np.arange(0, 101) * 15_000_000 + 2_000_000_000
-    ref = np.column_stack([t, np.zeros(101), np.zeros(101), np.zeros(101)])
-    truth = np.column_stack([t, np.full(101, -0.1), np.full(101, 0.05), np.zeros(101)])
-    cmd = np.column_stack([t, np.full(101, 0.2), np.zeros(101)])
-    out = figures(RunData(truth, ref, cmd), int(t[0]), int(t[-1]))
-    assert out["e_rms"] == pytest.approx(np.hypot(0.1, 0.05))
-    assert out["theta_rms"] == 0.0 and out["samples"] == 101

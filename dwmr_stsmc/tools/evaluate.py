@@ -29,7 +29,8 @@ import numpy as np
 
 from dwmr_stsmc.core.errors import DwmrError
 from dwmr_stsmc.core.geometry import tracking_errors
-from dwmr_stsmc.core.metrics import STEADY_WINDOW_S, reversals_per_second, summarize
+from dwmr_stsmc.core.metrics import (STEADY_WINDOW_S, reversals_per_second, summarize,
+                                     total_variation_rate)
 from dwmr_stsmc.core.trajectories import make_trajectory
 
 from .bagio import (POSE_TYPES, STATE_TYPE, TWIST_TYPES, Bag, BagError, CmdSeries, PoseSeries,
@@ -268,10 +269,12 @@ def metrics_of(run: Run, *, steady_window: float = STEADY_WINDOW_S) -> dict:
     """:func:`summarize` of a run, chattering from the commands on their own sample times."""
     out = summarize(run.t, run.e, run.theta_e, steady_window=steady_window)
     if run.cmd_t.size >= 2:
+        out["tv_v"] = total_variation_rate(run.cmd_t, run.v_cmd)
+        out["tv_w"] = total_variation_rate(run.cmd_t, run.w_cmd)
         out["chatter_v_hz"] = reversals_per_second(run.cmd_t, run.v_cmd)
         out["chatter_w_hz"] = reversals_per_second(run.cmd_t, run.w_cmd)
     else:
-        out["chatter_v_hz"] = out["chatter_w_hz"] = math.nan
+        out["tv_v"] = out["tv_w"] = out["chatter_v_hz"] = out["chatter_w_hz"] = math.nan
     return out
 
 
@@ -302,6 +305,7 @@ def evaluate_bag(path, *, odom_topic: str = "odom", reference_topic: str = "refe
 ROWS = (("e_rms", "e RMS (m)"), ("theta_rms", "theta_e RMS (rad)"),
         ("e_ss", "e steady (m)"), ("theta_ss", "theta_e steady (rad)"),
         ("e_max", "e max (m)"), ("theta_max", "theta_e max (rad)"),
+        ("tv_v", "chatter TV v (m/s^2)"), ("tv_w", "chatter TV w (rad/s^2)"),
         ("chatter_v_hz", "chatter v (Hz)"), ("chatter_w_hz", "chatter w (Hz)"),
         ("duration_s", "duration (s)"), ("samples", "samples"))
 

@@ -11,13 +11,16 @@ not depend on how busy the machine is and equal the offline core's
    ``dist_stop`` off (``--dist-stop`` sets it) since the offline core has none;
 2. once the controller reports (``/diagnostics``) that it holds the reference and the
    odometry, the simulator is unpaused, runs ``duration`` seconds and stops;
-3. the nodes are stopped (SIGINT; the controller's last word is a zero command) and the
-   figures computed from ``ground_truth`` (the true pose) against ``reference_sample``
-   at every control instant, with the commands of ``controller_state``:
-   :func:`figures` is the one code path (``tracking_errors`` + ``summarize``).
+3. the recorder (started first, and waited for until it records every topic the
+   evaluation needs) writes the run to ``OUT/<run>/bag`` (rosbag2, MCAP); the nodes are
+   stopped (SIGINT; the controller's last word is a zero command, the recorder closes the
+   bag last) and the figures are computed *from the bag* by ``dwmr eval``'s code
+   (:func:`dwmr_stsmc.tools.evaluate.load_run`): ``ground_truth`` (the true pose) against
+   ``reference_sample`` at every control instant, commands from ``controller_state``.
 
-Output folder: ``OUT/<trajectory>_<controller>[_<profile>]/`` with the node logs and
-``figures.json``. Prints a table, or with ``--json`` the figures (a list for several runs).
+Output folder: ``OUT/<trajectory>_<controller>[_<profile>]/`` with the bag, the node logs
+and ``figures.json``; ``OUT/plots/`` with the plots. Prints Table 1 beside the paper and
+the offline core, or with ``--json`` the figures (a list for several runs).
 """
 
 from __future__ import annotations
@@ -26,26 +29,28 @@ import argparse
 import itertools
 import json
 import math
+import shutil
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
-
-import numpy as np
 
 from dwmr_stsmc.core.closed_loop import CONTROL_PERIOD, Experiment
 from dwmr_stsmc.core.controllers import CONTROLLER_KINDS, PARAMETERS
 from dwmr_stsmc.core.errors import ConfigError, DwmrError
-from dwmr_stsmc.core.geometry import tracking_errors
-from dwmr_stsmc.core.metrics import summarize
+from dwmr_stsmc.core import paper
 from dwmr_stsmc.core.plant import PROFILES
 from dwmr_stsmc.core.trajectories import make_trajectory
 
 START_TIME = 2.0          # s of sim time at which the trajectory and the robot start
 PATH_MARGIN = 1.0         # s of reference published beyond the run
 READY_TIMEOUT = 60.0      # s of wall time for the nodes to come up
-DEFAULT_TRAJECTORIES = ("C1", "C2")
-DEFAULT_CONTROLLERS = ("stsmc", "fosmc_bl")
+DEFAULT_TRAJECTORIES = paper.TRAJECTORIES
+DEFAULT_CONTROLLERS = paper.CONTROLLERS
+# What the evaluation reads from the bag; the run starts once the recorder records them.
+EVALUATED_TOPICS = ("/ground_truth", "/reference_sample", "/controller_state")
+RECORDED_TOPICS = ["cmd_vel", "odom", "ground_truth", "reference", "reference_sample",
+                   "controller_state", "/diagnostics", "/tf"]
 
 
 class ExperimentError(DwmrError, RuntimeError):
@@ -87,41 +92,6 @@ class RunSpec:
                           controller_params=self.controller_params)
 
 
-@dataclass
-class RunData:
-    """What the experiment received: arrays of stamps (ns) and values."""
-
-    truth: np.ndarray = field(default_factory=lambda: np.empty((0, 4)))      # t_ns, x, y, theta
-    reference: np.ndarray = field(default_factory=lambda: np.empty((0, 4)))  # t_ns, x, y, theta
-    commands: np.ndarray = field(default_factory=lambda: np.empty((0, 3)))   # t_ns, v, w
-
-
-def figures(data: RunData, start_ns: int, end_ns: int) -> dict:
-    """The figures of a run from the true pose, the sampled reference and the commands.
-
-    Control instants are the reference samples' stamps within ``[start_ns, end_ns]``; the
-    true pose is interpolated to them (exact in lockstep, where the stamps coincide).
-    """
-    ref = data.reference[(data.reference[:, 0] >= start_ns) & (data.reference[:, 0] <= end_ns)]
-    if ref.shape[0] < 2 or data.truth.shape[0] < 2:
-        raise ExperimentError(f"too little data: {ref.shape[0]} reference samples, "
-                              f"{data.truth.shape[0]} poses")
-    t_ns = ref[:, 0]
-    truth = data.truth[np.argsort(data.truth[:, 0])]
-    theta = np.unwrap(truth[:, 3])
-    x = np.interp(t_ns, truth[:, 0], truth[:, 1])
-    y = np.interp(t_ns, truth[:, 0], truth[:, 2])
-    th = np.interp(t_ns, truth[:, 0], theta)
-    x_e, y_e, theta_e = tracking_errors(x, y, th, ref[:, 1], ref[:, 2], ref[:, 3])
-    cmd = data.commands[np.argsort(data.commands[:, 0])] if data.commands.size else None
-    v = w = None
-    if cmd is not None and cmd.shape[0]:
-        idx = np.clip(np.searchsorted(cmd[:, 0], t_ns), 0, cmd.shape[0] - 1)
-        v, w = cmd[idx, 1], cmd[idx, 2]
-    t = (t_ns - start_ns) * 1e-9
-    return summarize(t, np.hypot(x_e, y_e), theta_e, v, w)
-
-
 def _parse_param(text: str) -> tuple[str, object]:
     name, sep, raw = text.partition("=")
     if not sep or name not in PARAMETERS:
@@ -142,19 +112,13 @@ def _parse_param(text: str) -> tuple[str, object]:
 
 # --- one run through ROS ---------------------------------------------------------------
 
-class _Collector:
-    """Raw subscriptions of the experiment process; deserialized after the run."""
+class _Diagnostics:
+    """The nodes' ``/diagnostics``, received by the experiment process: readiness, progress."""
 
-    def __init__(self, probe, *, data: bool = True) -> None:
+    def __init__(self, probe) -> None:
         from diagnostic_msgs.msg import DiagnosticArray
-        from nav_msgs.msg import Odometry
-        from std_msgs.msg import Float64MultiArray
 
-        if data:
-            self.truth = probe.subscribe("ground_truth", Odometry, 10000, raw=True)
-            self.reference = probe.subscribe("reference_sample", Odometry, 10000, raw=True)
-            self.state = probe.subscribe("controller_state", Float64MultiArray, 10000, raw=True)
-        self.diagnostics = probe.subscribe("/diagnostics", DiagnosticArray, 1000)
+        self.inbox = probe.subscribe("/diagnostics", DiagnosticArray, 1000)
         self._seen = 0
         self._latest: dict[str, dict] = {}
 
@@ -162,7 +126,7 @@ class _Collector:
         """The newest value of ``key`` in a /diagnostics status whose name matches."""
         from dwmr_stsmc.ros.adapters import diagnostics_values
 
-        messages = self.diagnostics.items
+        messages = self.inbox.items
         for _, msg in messages[self._seen:]:
             for status in msg.status:
                 for name in ("controller", "simulator"):
@@ -174,36 +138,15 @@ class _Collector:
                 return values[key]
         return None
 
-    def data(self) -> RunData:
-        from nav_msgs.msg import Odometry
-        from rclpy.serialization import deserialize_message
-        from std_msgs.msg import Float64MultiArray
-
-        from dwmr_stsmc.ros.adapters import controller_state_from_msg, quaternion_to_yaw, time_to_ns
-
-        def poses(inbox):
-            rows = []
-            for _, raw in inbox.items:
-                m = deserialize_message(raw, Odometry)
-                p = m.pose.pose
-                rows.append((time_to_ns(m.header.stamp), p.position.x, p.position.y,
-                             quaternion_to_yaw(p.orientation)))
-            return np.array(rows, dtype=float).reshape(-1, 4)
-
-        cmds = []
-        for _, raw in self.state.items:
-            s = controller_state_from_msg(deserialize_message(raw, Float64MultiArray))
-            cmds.append((round(s["t"] * 1e9), s["v_cmd"], s["w_cmd"]))
-        return RunData(poses(self.truth), poses(self.reference),
-                       np.array(cmds, dtype=float).reshape(-1, 3))
-
 
 def run_experiment(spec: RunSpec, out_dir: str | Path, *, domain_id: int | None = None,
-                   timeout: float | None = None, log=None, collect: bool = True) -> dict:
-    """Run ``spec`` through ROS; its figures, with ``rtf`` and the run's metadata.
+                   timeout: float | None = None, log=None, collect: bool = True,
+                   plots: bool = False) -> dict:
+    """Run ``spec`` through ROS, record it, and return its figures evaluated from the bag,
+    with ``rtf``, ``bag`` and the run's metadata; with ``plots`` also write them.
 
-    Without ``collect`` the run's data is not received (a benchmark of the nodes alone):
-    the result has ``rtf`` and ``wall_s`` but no figures.
+    Without ``collect`` nothing is recorded (a benchmark of the nodes alone): the result
+    has ``rtf`` and ``wall_s`` but no figures.
     """
     from dwmr_stsmc.ros.probe import Probe
     from dwmr_stsmc.ros.procs import NodeGroup, NodeProcessError
@@ -212,6 +155,9 @@ def run_experiment(spec: RunSpec, out_dir: str | Path, *, domain_id: int | None 
     log = log or (lambda text: None)
     out = Path(out_dir) / spec.name
     out.mkdir(parents=True, exist_ok=True)
+    bag = out / "bag"
+    if bag.exists():  # a new run of the same name replaces the old recording
+        shutil.rmtree(bag)
     traj = make_trajectory(spec.trajectory)
     start = traj.sample(traj.start)
     period_ns = int(round(spec.period * 1e9))
@@ -234,13 +180,19 @@ def run_experiment(spec: RunSpec, out_dir: str | Path, *, domain_id: int | None 
     domain = claim_domain_id() if own_domain else domain_id
     try:
         with NodeGroup(out / "logs", domain) as nodes, Probe(domain, name="experiment") as probe:
-            collector = _Collector(probe, data=collect)
+            collector = _Diagnostics(probe)
             try:
+                # Started first so it is stopped last: it closes the bag after the others.
+                recorder = nodes.start("recorder", params={
+                    "use_sim_time": True, "output": str(bag), "topics": RECORDED_TOPICS,
+                }) if collect else None
                 sim = nodes.start("simulator", params=sim_params)
                 ref = nodes.start("reference", params=ref_params)
                 ctrl = nodes.start("controller", params=ctrl_params)
                 for node in (sim, ref, ctrl):
                     node.wait_ready(READY_TIMEOUT)
+                for topic in EVALUATED_TOPICS if collect else ():
+                    recorder.wait_for_log(rf"recording {topic} \[", READY_TIMEOUT)
 
                 def ready():
                     return ((collector.status("controller", "reference_poses") or 0) > 0
@@ -249,13 +201,13 @@ def run_experiment(spec: RunSpec, out_dir: str | Path, *, domain_id: int | None 
                 if not probe.spin_until(ready, READY_TIMEOUT, check=nodes.check_alive):
                     raise ExperimentError("the controller did not receive the reference and the "
                                           f"odometry within {READY_TIMEOUT} s; logs in {out}")
-                log(f"{spec.name}: running {spec.duration} s of sim time")
                 wall0 = time.monotonic()
                 result = probe.set_parameters("simulator", {"paused": False})
                 if not result[0].successful:
                     raise ExperimentError(f"cannot unpause the simulator: {result[0].reason}")
-                if not probe.spin_until(lambda: collector.status("simulator", "stopped") == "True",
-                                        timeout, check=nodes.check_alive):
+                progress = _Progress(log, spec, collector, start_ns)
+                if not probe.spin_until(lambda: progress() and collector.status(
+                        "simulator", "stopped") == "True", timeout, check=nodes.check_alive):
                     raise ExperimentError(f"{spec.name} did not finish within {timeout} s of "
                                           f"wall time; logs in {out}")
                 wall = time.monotonic() - wall0
@@ -266,7 +218,6 @@ def run_experiment(spec: RunSpec, out_dir: str | Path, *, domain_id: int | None 
                 sim_rtf = collector.status("simulator", "real_time_factor")
             except NodeProcessError as err:
                 raise ExperimentError(str(err)) from err
-            data = collector.data() if collect else None
     finally:
         if own_domain:
             release_domain_id(domain)
@@ -274,19 +225,56 @@ def run_experiment(spec: RunSpec, out_dir: str | Path, *, domain_id: int | None 
                 predict=spec.predict, lockstep=spec.lockstep, wall_s=wall,
                 rtf=spec.steps * spec.period / wall if wall > 0 else math.nan,
                 sim_rtf=sim_rtf, lockstep_timeouts=timeouts, exit_codes=codes, out=str(out))
-    if data is None:
+    if not collect:
         return meta
-    ticks = int(np.count_nonzero((data.reference[:, 0] >= start_ns)
-                                 & (data.reference[:, 0] <= end_ns)))
+    result = evaluate_recording(bag, spec, start_ns, end_ns,
+                                plots=out.parent / "plots" if plots else None)
+    result.update(meta, bag=str(bag))
+    (out / "figures.json").write_text(json.dumps(result, indent=2, default=float))
+    return result
+
+
+class _Progress:
+    """Progress of a run on stderr: sim time every few seconds of wall time."""
+
+    def __init__(self, log, spec: RunSpec, collector: _Diagnostics, start_ns: int) -> None:
+        self.log, self.spec, self.collector, self.start_ns = log, spec, collector, start_ns
+        self.next = time.monotonic() + 2.0
+
+    def __call__(self) -> bool:
+        now = time.monotonic()
+        if now >= self.next:
+            self.next = now + 2.0
+            t = self.collector.status("simulator", "sim_time_s")
+            if t is not None:
+                done = max(0.0, float(t) - self.start_ns * 1e-9)
+                self.log(f"  {self.spec.name}: {min(done, self.spec.duration):5.1f} / "
+                         f"{self.spec.duration:g} s of sim time")
+        return True
+
+
+def evaluate_recording(bag: Path, spec: RunSpec, start_ns: int, end_ns: int, *,
+                       plots: Path | None = None) -> dict:
+    """The figures of a recorded run, by ``dwmr eval``'s code: the true pose
+    (``ground_truth``) against ``reference_sample`` at the control instants of
+    ``[start_ns, end_ns]``, commands from ``controller_state``."""
+    from dwmr_stsmc.tools.evaluate import load_run, metrics_of
+
+    run = load_run(bag, odom_topic="ground_truth", reference_topic="reference_sample",
+                   cmd_source="controller_state")
+    stamps = run.t0_ns + run.t * 1e9
+    ticks = int(((stamps >= start_ns - 1e3) & (stamps <= end_ns + 1e3)).sum())
     if spec.lockstep and ticks < spec.steps + 1:
-        raise ExperimentError(f"{spec.name}: {ticks} of {spec.steps + 1} reference samples "
-                              f"arrived; logs in {out}")
-    result = figures(data, start_ns, end_ns)
-    result.update(meta)
+        raise ExperimentError(f"{spec.name}: the bag {bag} holds {ticks} of {spec.steps + 1} "
+                              "control instants")
+    result = metrics_of(run)
     # Free-running, the controller's ticks fall where its timer meets the clock's steps,
     # and a busy machine makes it miss some: say how many.
     result["missed_ticks"] = max(spec.steps + 1 - ticks, 0)
-    (out / "figures.json").write_text(json.dumps(result, indent=2, default=float))
+    if plots is not None:
+        from dwmr_stsmc.tools.plotting import plot_run
+
+        result["plots"] = [str(p) for p in plot_run(run, plots, label=spec.name)]
     return result
 
 
@@ -318,6 +306,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--compare", action=argparse.BooleanOptionalAction, default=True,
                         help="also run the offline core and print its figures beside")
     parser.add_argument("--timeout", type=float, default=None, help="wall s per run")
+    parser.add_argument("--plots", action=argparse.BooleanOptionalAction, default=True,
+                        help="write e(t), theta_e(t), path and command plots to OUT/plots")
 
 
 def specs_from_args(args: argparse.Namespace) -> list[RunSpec]:
@@ -357,6 +347,30 @@ def _table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def _table1(rows: list[dict]) -> str | None:
+    """Table 1's layout, ROS (from the bags) beside the paper and the offline core, when the
+    rows hold the paper's cells."""
+    cells = {(r["trajectory"], r["controller"]): r for r in rows}
+    trajs = [t for t in paper.TRAJECTORIES if any((t, c) in cells for c in paper.CONTROLLERS)]
+    if not trajs:
+        return None
+    head = (f"{'traj':4} {'variable':13} " + " ".join(
+        f"{'paper ' + tag:>10} {'ROS ' + tag:>10} {'core ' + tag:>10}"
+        for tag in ("BL", "ST")))
+    lines = ["Table 1: paper (real Powerbot) / ROS run from the bag / offline core",
+             head, "-" * len(head)]
+    for traj in trajs:
+        for key, label in (("e_rms", "e (m)"), ("theta_rms", "theta_e (rad)")):
+            parts = []
+            for kind in paper.CONTROLLERS:
+                row = cells.get((traj, kind))
+                ros = f"{row[key]:10.4g}" if row else f"{'-':>10}"
+                core = f"{row['core'][key]:10.4g}" if row and "core" in row else f"{'-':>10}"
+                parts.append(f"{paper.TABLE1[traj][kind][key]:10.4g} {ros} {core}")
+            lines.append(f"{traj:4} {label:13} " + " ".join(parts))
+    return "\n".join(lines)
+
+
 def run(args: argparse.Namespace) -> int:
     from dwmr_stsmc.rosenv import isolate_this_process
 
@@ -367,20 +381,31 @@ def run(args: argparse.Namespace) -> int:
         print(text, file=sys.stderr, flush=True)
 
     rows = []
-    for spec in specs:
-        row = run_experiment(spec, args.out, timeout=args.timeout, log=log)
+    for i, spec in enumerate(specs, start=1):
+        log(f"[{i}/{len(specs)}] {spec.name}: {spec.duration:g} s of sim time "
+            f"({'lockstep' if spec.lockstep else f'rtf {spec.real_time_factor:g}'}, "
+            f"profile {spec.profile})")
+        row = run_experiment(spec, args.out, timeout=args.timeout, log=log, plots=args.plots)
         if args.compare:
             core = spec.offline().run().metrics
             row["core"] = {k: core[k] for k in ("e_rms", "theta_rms", "e_ss", "theta_ss")}
-        log(f"{spec.name}: e_rms {row['e_rms']:.4g} m, theta_rms {row['theta_rms']:.4g} rad, "
-            f"{row['wall_s']:.1f} s wall (rtf {row['rtf']:.1f})")
+        log(f"[{i}/{len(specs)}] {spec.name}: e_rms {row['e_rms']:.4g} m, theta_rms "
+            f"{row['theta_rms']:.4g} rad, {row['wall_s']:.1f} s wall (rtf {row['rtf']:.1f}), "
+            f"bag {row['bag']}")
         rows.append(row)
     if args.json:
         print(json.dumps(rows[0] if len(rows) == 1 else rows, indent=2, default=float))
-    else:
-        print(_table(rows))
+        return 0
+    print(_table(rows))
+    table1 = _table1(rows) if args.profile == "nominal" else None
+    if table1:
+        print()
+        print(table1)
+    if args.plots:
+        print(f"\nplots in {Path(args.out) / 'plots'}; bags under {args.out}/<run>/bag "
+              "(dwmr eval reads them)")
     return 0
 
 
-__all__ = ["RunData", "RunSpec", "add_arguments", "figures", "run", "run_experiment",
+__all__ = ["RunSpec", "add_arguments", "evaluate_recording", "run", "run_experiment",
            "specs_from_args", "ExperimentError"]
