@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .controllers import ControlOutput, Controller, check_k2_direction, make_controller
+from .errors import ConfigError
 from .geometry import Pose, TrackingError, tracking_error, unicycle_step
 from .metrics import summarize
 from .plant import Odometry, Powerbot, PowerbotParams, profile
@@ -62,7 +63,9 @@ def run_closed_loop(trajectory, controller: Controller, plant: Powerbot, *,
                     predict: bool = True) -> ClosedLoopResult:
     """Run ``duration`` seconds and return the time series and :func:`summarize` metrics."""
     if not (period > 0.0 and math.isfinite(period)):
-        raise ValueError(f"control period must be > 0, got {period!r}")
+        raise ConfigError(f"control period must be > 0, got {period!r}")
+    if not (duration > 0.0 and math.isfinite(duration)):
+        raise ConfigError(f"duration must be finite and > 0, got {duration!r}")
     check_k2_direction(controller.p["k2"], trajectory.direction, controller.p["k2_sign_rule"])
     steps = int(round(duration / period))
     rows = np.empty((steps + 1, len(COLUMNS)))

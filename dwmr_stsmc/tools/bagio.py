@@ -54,6 +54,12 @@ class BagError(DwmrError):
         super().__init__(" ".join(str(msg).split()))
 
 
+def one_line(err) -> str:
+    """An error's text on one line (YAML errors span several), for warnings: the CLI
+    prints each on one line, as it does errors (:class:`BagError` folds its own)."""
+    return " ".join(str(err).split())
+
+
 # --------------------------------------------------------------------------- definitions
 
 class MessageDefinition(NamedTuple):
@@ -583,7 +589,7 @@ def open_bag(path: str | Path) -> Bag:
     except Exception as err:  # noqa: BLE001 - rosbags raises several kinds
         mcaps = [f for f in files if f.suffix == ".mcap"]
         if mcaps and len(mcaps) == len(files):
-            return _salvage(path, mcaps, reason=f"rosbags refused it ({err})")
+            return _salvage(path, mcaps, reason=f"rosbags refused it ({one_line(err)})")
         raise BagError(f"{path}: cannot open bag: {err}") from err
     topics, counts = {}, {}
     for conn in reader.connections:
@@ -613,7 +619,7 @@ def scan_mcap(file: Path):
                     records.append(record)
             complete = True
         except Exception as err:  # noqa: BLE001 - truncation shows up as several kinds
-            error = f"{type(err).__name__}: {err}" if str(err) else type(err).__name__
+            error = f"{type(err).__name__}: {one_line(err)}" if str(err) else type(err).__name__
     if not records or not isinstance(records[0], Header):
         raise BagError(f"{file}: not a readable MCAP file ({error or 'no header'})")
     return records, complete, error
@@ -643,7 +649,7 @@ def _salvage(path: Path, files: list[Path], *, reason: str) -> Bag:
                     try:
                         types.update(get_types_from_msg(rec.data.decode(), rec.name))
                     except (TypesysError, UnicodeDecodeError) as err:
-                        warnings.append(f"{file.name}: bad schema {rec.name}: {err}")
+                        warnings.append(f"{file.name}: bad schema {rec.name}: {one_line(err)}")
             elif isinstance(rec, Channel):
                 channels[rec.id] = rec
                 schema = schemas.get(rec.schema_id)
@@ -666,7 +672,7 @@ def _salvage(path: Path, files: list[Path], *, reason: str) -> Bag:
     try:
         store.register(types)
     except TypesysError as err:
-        warnings.append(f"{path}: message definitions do not register: {err}")
+        warnings.append(f"{path}: message definitions do not register: {one_line(err)}")
     salvaged = {}
     for name, msgtype in topics.items():
         t = np.asarray(times.get(name, []), dtype=np.int64)

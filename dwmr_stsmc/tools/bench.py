@@ -24,6 +24,17 @@ class BenchError(DwmrError, RuntimeError):
     """A benchmark is missing or failed."""
 
 
+def check_options(*, positive: dict | None = None, non_negative: dict | None = None) -> None:
+    """:class:`BenchError` (one line) unless each value of ``positive`` is a finite number
+    > 0 and each of ``non_negative`` one >= 0; keys are the options' names."""
+    for values, low, word in ((positive or {}, 0.0, ">"), (non_negative or {}, 0.0, ">=")):
+        for name, value in values.items():
+            ok = math.isfinite(value) and (value > low if word == ">" else value >= low)
+            if not ok:
+                raise BenchError(f"--{name.replace('_', '-')} must be finite and {word} 0, "
+                                 f"got {value}")
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("bench", choices=tuple(BENCHES), help="which benchmark")
     parser.add_argument("options", nargs=argparse.REMAINDER,

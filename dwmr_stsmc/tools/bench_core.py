@@ -42,6 +42,9 @@ def _step_times_us(kind: str, steps: int) -> np.ndarray:
 
 
 def run_bench(args: argparse.Namespace) -> dict:
+    from .bench import check_options
+
+    check_options(positive={"steps": args.steps, "runs": args.runs})
     result: dict = {}
     per_kind = {kind: _step_times_us(kind, args.steps) for kind in CONTROLLER_KINDS}
     stsmc = per_kind["stsmc"]

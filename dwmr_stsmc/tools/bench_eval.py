@@ -538,7 +538,11 @@ def bench_recorder(seconds: float, rate: float, workdir: Path) -> dict:
 
 def run_bench(args) -> dict:
     """All figures of ``dwmr bench eval`` (see the module doc)."""
+    from .bench import check_options
     from .evaluate import evaluate_bag
+
+    check_options(positive={"hours": args.hours, "rate": args.rate},
+                  non_negative={"recorder_seconds": args.recorder_seconds})
 
     cache = Path(args.cache)
     bag, info, synth_s = _cached_bag(cache, args.hours)

@@ -113,7 +113,11 @@ def _wall_phase(duration: float, out: str, priority: int = 0) -> dict:
 
 def run_bench(args: argparse.Namespace) -> dict:
     from dwmr_stsmc.rosenv import isolate_this_process
+    from dwmr_stsmc.tools.bench import check_options
     from dwmr_stsmc.tools.experiment import RunSpec, run_experiment
+
+    check_options(positive={"duration": args.duration,
+                            "lockstep_duration": args.lockstep_duration})
 
     isolate_this_process()
     out = args.out or tempfile.mkdtemp(prefix="dwmr_bench_ros_")

@@ -52,7 +52,8 @@ def main(argv: list[str] | None = None) -> int:
         print("dwmr: interrupted", file=sys.stderr)
         return 130
     except (DwmrError, OSError) as err:
-        print(f"dwmr {args.command}: error: {err}", file=sys.stderr)
+        text = " ".join(str(err).split())   # one line, whatever the layer below wrote
+        print(f"dwmr {args.command}: error: {text}", file=sys.stderr)
         return 1
 
 

@@ -84,7 +84,8 @@ class Run:
 
 def _describe(bag: Bag) -> str:
     if not bag.topics:
-        return "no topics at all"
+        return "no topics at all" + (" (it is cut short before its first complete chunk; "
+                                     "nothing could be read)" if bag.truncated else "")
     return ", ".join(f"{n} [{t.split('/')[-1]}, {bag.counts.get(n, 0)}]"
                      for n, t in sorted(bag.topics.items()))
 

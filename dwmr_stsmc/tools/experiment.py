@@ -36,7 +36,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from dwmr_stsmc.core.closed_loop import CONTROL_PERIOD, Experiment
-from dwmr_stsmc.core.controllers import CONTROLLER_KINDS, PARAMETERS
+from dwmr_stsmc.core.controllers import (CONTROLLER_KINDS, PARAMETERS, check_k2_direction,
+                                         validate_params)
 from dwmr_stsmc.core.errors import ConfigError, DwmrError
 from dwmr_stsmc.core import paper
 from dwmr_stsmc.core.plant import PROFILES
@@ -318,9 +319,12 @@ def specs_from_args(args: argparse.Namespace) -> list[RunSpec]:
         if kind not in CONTROLLER_KINDS:
             raise ConfigError(f"unknown controller {kind!r}; known: {', '.join(CONTROLLER_KINDS)}")
     trajectories = args.trajectory or list(DEFAULT_TRAJECTORIES)
-    for name in trajectories:
-        make_trajectory(name)  # TrajectoryError names the known shapes
     params = tuple(_parse_param(p) for p in args.param)
+    # Refused here, in one line, rather than by a node that then fails to start.
+    gains = validate_params(dict(params))
+    for name in trajectories:
+        traj = make_trajectory(name)  # TrajectoryError names the known shapes
+        check_k2_direction(gains["k2"], traj.direction, gains["k2_sign_rule"])
     rtf = args.rtf if args.rtf is not None else (1.0 if args.free_run else 0.0)
     if args.free_run and rtf <= 0:
         raise ConfigError("--free-run needs --rtf > 0")

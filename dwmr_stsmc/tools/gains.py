@@ -8,10 +8,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 
 import numpy as np
 
-from dwmr_stsmc.core.controllers import PARAMETERS
+from dwmr_stsmc.core.controllers import PARAMETERS, validate_params
+from dwmr_stsmc.core.errors import ConfigError
 from dwmr_stsmc.core.gains import Envelope, check_gains, estimate_bounds
 from dwmr_stsmc.core.trajectories import SHAPES, make_trajectory
 
@@ -32,7 +34,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 
 
+def _check(args: argparse.Namespace) -> None:
+    """One-line errors for values the bounds (24) cannot be estimated from."""
+    if not (math.isfinite(args.t_from) and math.isfinite(args.t_to)
+            and 0.0 <= args.t_from < args.t_to):
+        raise ConfigError(f"--from and --to need 0 <= from < to, got {args.t_from} and "
+                          f"{args.t_to}")
+    validate_params({name: getattr(args, name)
+                     for name in ("k1", "k2", "k3", "a_v", "b_v", "a_w", "b_w")})
+    for field in ("x_e", "y_e", "theta_e", "wc_dot"):
+        value = getattr(args, field)
+        if not (math.isfinite(value) and value >= 0.0):
+            raise ConfigError(f"--{field.replace('_', '-')} must be finite and >= 0, "
+                              f"got {value}")
+
+
 def run(args: argparse.Namespace) -> int:
+    _check(args)
     traj = make_trajectory(args.trajectory, ramp_in=not args.no_ramp_in)
     env = Envelope(x_e=args.x_e, y_e=args.y_e, theta_e=args.theta_e, wc_dot=args.wc_dot)
     vb, wb = estimate_bounds(traj, k1=args.k1, k2=args.k2, k3=args.k3, envelope=env,

@@ -7,6 +7,12 @@ by record with the ``mcap`` library as far as it goes, rewritten with ``mcap.wri
 then replaces it; ``metadata.yaml`` is rebuilt from all files of the bag. Complete files
 are left untouched. The result opens in rosbags' ``AnyReader``, the mcap tools and
 ``ros2 bag info``.
+
+Two cases are not a killed recorder's, and their original is kept as ``<file>.orig``
+beside the rewritten file, ``--backup`` or not: a file that ends in a valid footer but
+cannot be read through (damaged in the middle, not cut short: the rewrite holds only what
+comes before the damage), and a file with no complete message before the damage (the
+rewrite is an empty bag; ``dwmr repair`` then fails, saying so).
 """
 
 from __future__ import annotations
@@ -18,7 +24,8 @@ from pathlib import Path
 
 import yaml
 
-from .bagio import BagError, FileStats, TopicMeta, _bag_files, scan_mcap, write_metadata
+from .bagio import (MCAP_MAGIC, BagError, FileStats, TopicMeta, _bag_files, scan_mcap,
+                    write_metadata)
 
 
 @dataclass
@@ -30,6 +37,7 @@ class FileRepair:
     messages: int
     rewritten: bool
     stopped_at: str = ""
+    original: str = ""          # where the original was kept, if it was
 
 
 def _qos_from_channel(metadata: dict) -> list:
@@ -117,9 +125,13 @@ def repair_bag(path: str | Path, *, backup: bool = False) -> list[FileRepair]:
             raise BagError(f"{file}: empty file, nothing to recover")
         records, complete, error = scan_mcap(file)
         stats, topics = _stats(file, records)
+        original = ""
         if not complete:
-            _rewrite(file, records, backup=backup)
-        report.append(FileRepair(file.name, complete, stats.count, not complete, error))
+            keep = backup or stats.count == 0 or _ends_in_footer(file)
+            _rewrite(file, records, backup=keep)
+            original = file.name + ".orig" if keep else ""
+        report.append(FileRepair(file.name, complete, stats.count, not complete, error,
+                                 original))
         all_stats.append(stats)
         for topic in topics:
             all_topics.setdefault(topic.name, topic)
@@ -135,8 +147,23 @@ def repair_bag(path: str | Path, *, backup: bool = False) -> list[FileRepair]:
         custom = dict(custom or {})
         if any(r.rewritten for r in report):
             custom["dwmr_repaired"] = ",".join(r.file for r in report if r.rewritten)
+        kept = meta.with_name(meta.name + ".orig")
+        if meta.is_file() and any(r.original for r in report) and not kept.exists():
+            os.replace(meta, kept)      # with the originals it describes
         write_metadata(path, all_stats, list(all_topics.values()), custom_data=custom)
     return report
+
+
+def _ends_in_footer(file: Path) -> bool:
+    """Whether ``file`` ends like a finished MCAP file (its closing magic)."""
+    with open(file, "rb") as f:
+        f.seek(max(file.stat().st_size - len(MCAP_MAGIC), 0))
+        return f.read() == MCAP_MAGIC
+
+
+def hopeless(report: list[FileRepair]) -> list[FileRepair]:
+    """The files of a report that were damaged before their first complete message."""
+    return [r for r in report if r.rewritten and r.messages == 0]
 
 
 def add_arguments(parser) -> None:
@@ -148,15 +175,21 @@ def add_arguments(parser) -> None:
 
 def run(args) -> int:
     report = repair_bag(args.bag, backup=args.backup)
+    lost = hopeless(report)
     if args.json:
         print(json.dumps({"bag": str(args.bag), "files": [asdict(r) for r in report]}, indent=2))
-        return 0
-    for r in report:
-        if r.rewritten:
-            print(f"{r.file}: truncated ({r.stopped_at or 'no footer'}); "
-                  f"rewrote {r.messages} messages with summary and index")
-        else:
-            print(f"{r.file}: complete, {r.messages} messages, left as is")
-    if Path(args.bag).is_dir():
-        print(f"{Path(args.bag) / 'metadata.yaml'}: rebuilt")
+    else:
+        for r in report:
+            if r.rewritten:
+                kept = f"; the original is kept as {r.original}" if r.original else ""
+                print(f"{r.file}: truncated or damaged ({r.stopped_at or 'no footer'}); "
+                      f"rewrote {r.messages} messages with summary and index{kept}")
+            else:
+                print(f"{r.file}: complete, {r.messages} messages, left as is")
+        if Path(args.bag).is_dir():
+            print(f"{Path(args.bag) / 'metadata.yaml'}: rebuilt")
+    if lost:
+        r = lost[0]
+        raise BagError(f"{r.file}: nothing recovered, damaged before its first complete "
+                       f"message ({r.stopped_at}); the original is kept as {r.original}")
     return 0
