@@ -151,6 +151,8 @@ def super_twisting(sigma: float, a: float) -> float:
 
 def boundary_layer(sigma: float, rho: float, eps: float) -> float:
     """FOSMC with boundary layer (27): ``rho sigma / (|sigma| + eps)``."""
+    if math.isinf(sigma):  # a surface that overflowed: the law's limit, not inf / inf
+        return rho * sign(sigma)
     return rho * sigma / (abs(sigma) + eps)
 
 
@@ -203,6 +205,10 @@ class Controller:
             raise NonFiniteInputError(f"{self.kind}: negative time step {dt!r}")
         sigma_v, sigma_w = sliding_surfaces(err, self.p["k1"], self.k2_for(ref.v), self.p["k3"])
         v_raw, w_raw = self._law(err, ref, sigma_v, sigma_w, dt)
+        if math.isnan(v_raw) or math.isnan(w_raw):
+            # Terms that overflowed in opposite directions: no command follows from them
+            # (and the limits below would turn NaN into +v_max).
+            raise NonFiniteInputError(f"{self.kind}: no finite command for input {values!r}")
         return ControlOutput(_clip(v_raw, self.p["v_max"]), _clip(w_raw, self.p["w_max"]),
                              v_raw, w_raw, sigma_v, sigma_w, self.int_v, self.int_w)
 

@@ -285,7 +285,8 @@ def path_from_cdr(data: bytes, received_ns: int) -> TimedPath:
     columns = _path_columns(data)
     if columns is not None:
         stamps, (x, y, _, qx, qy, qz, qw) = columns
-        norm = np.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+        with np.errstate(over="ignore", invalid="ignore"):   # huge or NaN: refused below
+            norm = np.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
         if (np.all(np.isfinite(x)) and np.all(np.isfinite(y))
                 and np.all(np.abs(norm - 1.0) <= QUATERNION_TOLERANCE)):
             yaw = np.arctan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
