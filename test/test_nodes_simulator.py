@@ -68,6 +68,7 @@ def test_non_finite_command_counts_as_none(ros_run):
     for _ in range(100):  # 1.5 s of NaN commands: the watchdog must still fire
         cmd.publish(adapters.twist_msg(math.nan, 0.0))
         ros_run.probe.spin_for(0.015)
+    ros_run.probe.spin_for(0.5)  # diagnostics come every 0.2 s: let the last count arrive
     speed = truth.last.twist.twist.linear.x
     values = adapters.diagnostics_values(diags.last, "simulator")
     print(f"after 1.5 s of NaN commands: v = {speed:.4f} m/s, "
