@@ -1,0 +1,172 @@
+"""Both cores kept busy by another process while the closed loop runs on wall-clock time.
+
+Simulator (following the wall clock, odometry every 5 ms), reference C1 and controller run
+as processes; a hog process (two busy workers at the default priority, which stops by
+itself after ``HOG_S``) keeps both cores of this machine busy. Meanwhile the simulator is
+frozen (SIGSTOP) for ``STALL_S`` ``STALLS`` times, a stalled driver: the controller must stop
+on stale odometry each time. Figures from the controller's own tick times
+(``controller_state``) and the simulator's stamps, not from when this process reads them.
+
+The issue asks for 60 s; the suite runs ``RUN_S`` = 20 s (``DWMR_FAULTS_CPU_S=60`` runs the
+full length, ``DWMR_FAULTS_CPU_PRIORITY=50`` gives the controller SCHED_FIFO; the figures
+of those runs are in docs/reliability.md).
+"""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import psutil
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.serialization import deserialize_message
+from std_msgs.msg import Float64MultiArray
+from rosproc import RosRun, start_pose
+
+from dwmr_stsmc.ros import adapters
+from faults_support import ODOM_TIMEOUT, PERIOD, V_MAX, W_MAX, wait_log
+
+RUN_S = float(os.environ.get("DWMR_FAULTS_CPU_S", "20"))
+PRIORITY = int(os.environ.get("DWMR_FAULTS_CPU_PRIORITY", "0"))   # the controller's SCHED_FIFO
+HOG_S = RUN_S + 3.0
+STALLS = max(1, int(RUN_S // 6))
+STALL_S = 0.4
+WORKERS = 2
+# Half a period: measured 2.4 ms with the hog alone on this machine, up to 5.2 ms with other
+# test suites running beside it (idle: 0.57 ms, DESIGN.md).
+PERIOD_DEV_P99_BOUND_S = PERIOD / 2
+STOP_SLACK_S = 2 * PERIOD        # the stopping tick may be late under load (max 14 ms in 20 s)
+
+def start_hog(workers: int, seconds: float) -> subprocess.Popen:
+    """``workers`` busy loops at the default priority, ending by themselves after ``seconds``."""
+    code = ("import os, sys, time\n"
+            "workers, seconds = int(sys.argv[1]), float(sys.argv[2])\n"
+            "end = time.monotonic() + seconds\n"
+            "kids = []\n"
+            "for _ in range(workers - 1):\n"
+            "    pid = os.fork()\n"
+            "    if pid == 0:\n"
+            "        kids = None\n"
+            "        break\n"
+            "    kids.append(pid)\n"
+            "while time.monotonic() < end:\n"
+            "    pass\n"
+            "for pid in kids or ():\n"
+            "    os.waitpid(pid, 0)\n")
+    return subprocess.Popen([sys.executable, "-c", code, str(workers), str(seconds)],
+                            start_new_session=True)
+
+
+@pytest.fixture(scope="module")
+def loaded_run(tmp_path_factory):
+    run = RosRun(tmp_path_factory.mktemp("faults_cpu"))
+    hog = None
+    try:
+        sim = run.start("simulator", params=start_pose("C1"))
+        run.start("reference", params={"trajectory": "C1", "start_delay": 1.0,
+                                       "horizon": RUN_S + 30.0})
+        ctrl = run.start("controller", params={"realtime_priority": PRIORITY})
+        # Raw subscriptions: this process is starved too, and must not fall so far behind
+        # that the publishers' queues (100 deep) drop what it has not taken yet.
+        states = run.probe.subscribe("controller_state", Float64MultiArray, 100_000, raw=True)
+        diags = run.probe.subscribe("/diagnostics", DiagnosticArray, 100_000, raw=True)
+        wait_log(run, ctrl, r"tracking: tracking the reference", 30.0)
+        hog = start_hog(WORKERS, HOG_S)
+        hog_ps = psutil.Process(hog.pid)
+        run.probe.spin_for(1.0)
+        cpu0 = sum(sum(p.cpu_times()[:2]) for p in [hog_ps, *hog_ps.children()])
+        psutil.cpu_percent(None)          # system-wide busy time from here on
+        t0_ns = time.time_ns()
+        wall0 = time.monotonic()
+        stalls = []
+        for k in range(STALLS):
+            run.probe.spin_for(RUN_S / STALLS - STALL_S - 0.6)
+            stall_ns = time.time_ns()
+            sim.send(signal.SIGSTOP)
+            run.probe.spin_for(STALL_S)
+            sim.send(signal.SIGCONT)
+            stalls.append(stall_ns)
+            run.probe.spin_for(0.6)
+        wall = time.monotonic() - wall0
+        procs = [hog_ps, *hog_ps.children()]
+        cpu1 = sum(sum(p.cpu_times()[:2]) for p in procs if p.is_running())
+        busy = psutil.cpu_percent(None) / 100.0
+        end_ns = time.time_ns()
+        assert hog.poll() is None, "the hog ended before the run"
+        run.probe.spin_for(0.5)
+        rows = [adapters.controller_state_from_msg(deserialize_message(raw, Float64MultiArray))
+                for _, raw in states.items]
+        rows = [r for r in rows if t0_ns <= r["t"] * 1e9 <= end_ns]
+        statuses = []                     # (stamp ns, status) of the controller's reports
+        for _, raw in diags.items:
+            msg = deserialize_message(raw, DiagnosticArray)
+            values = adapters.diagnostics_values(msg, "controller")
+            if values:
+                statuses.append((adapters.time_to_ns(msg.header.stamp), values["status"]))
+                diag = values
+        yield {"states": rows, "stalls": stalls, "diag": diag, "statuses": statuses,
+               "hog_cores": (cpu1 - cpu0) / wall, "busy": busy}
+    finally:
+        if hog is not None and hog.poll() is None:
+            os.killpg(hog.pid, signal.SIGKILL)    # our own child's group only
+            hog.wait()
+        print(run.logs())
+        run.close()
+
+
+def test_loop_period_deviation_under_full_cpu_load(loaded_run):
+    t = np.array([s["t"] for s in loaded_run["states"]])
+    dev = np.abs(np.diff(t) - PERIOD)
+    p50, p99 = np.percentile(dev, (50, 99))
+    d = loaded_run["diag"]
+    print(f"{RUN_S:.0f} s with both cores busy (CPU {loaded_run['busy']:.0%} busy, the hog "
+          f"using {loaded_run['hog_cores']:.2f} of {psutil.cpu_count()} cores): "
+          f"{t.size} ticks, |period - 15 ms| p50 {p50 * 1e3:.2f} ms, p99 {p99 * 1e3:.2f} ms, "
+          f"max {dev.max() * 1e3:.2f} ms; the controller's own /diagnostics (ticks while "
+          f"tracking): p99 {d.get('period_dev_p99_ms', float('nan')):.2f} ms, tick-to-publish "
+          f"p99 {d.get('tick_to_publish_p99_ms', float('nan')):.2f} ms")
+    assert loaded_run["busy"] >= 0.95, "the machine was not kept busy"
+    assert t.size >= 0.95 * RUN_S / PERIOD
+    assert p99 <= PERIOD_DEV_P99_BOUND_S
+
+
+def test_no_tick_under_load_moves_the_robot_on_stale_odometry(loaded_run):
+    states = loaded_run["states"]
+    stale = [s for s in states if not s["odom_age"] <= ODOM_TIMEOUT]
+    moving_on_stale = [s for s in stale if s["v_cmd"] != 0.0 or s["w_cmd"] != 0.0]
+    v = np.array([s["v_cmd"] for s in states])
+    w = np.array([s["w_cmd"] for s in states])
+    print(f"{len(stale)} ticks on odometry older than {ODOM_TIMEOUT} s (or none), "
+          f"{len(moving_on_stale)} of them with a non-zero command")
+    assert stale and not moving_on_stale
+    assert np.all(np.isfinite(v)) and np.all(np.abs(v) <= V_MAX)
+    assert np.all(np.isfinite(w)) and np.all(np.abs(w) <= W_MAX)
+
+
+def test_every_stalled_driver_is_stopped_in_time_under_load(loaded_run):
+    """The odometry each tick used was stamped t - odom_age: the last one before a stall,
+    and the first tick after it with a zero command, give the stop's delay."""
+    delays = []
+    states = loaded_run["states"]
+    t = np.array([s["t"] * 1e9 for s in states])
+    used = np.array([(s["t"] - s["odom_age"]) * 1e9 for s in states])
+    zero = np.array([s["v_cmd"] == 0.0 and s["w_cmd"] == 0.0 for s in states])
+    stopped_already = []
+    for stall_ns in loaded_run["stalls"]:
+        before = (t < stall_ns) & np.isfinite(used)
+        last_odom = used[before].max()
+        if zero[t < stall_ns][-1]:        # not driving when the driver stalled: say why
+            stopped_already.append(next(st for ts, st in reversed(loaded_run["statuses"])
+                                        if ts < stall_ns))
+            continue
+        first_zero = t[(t > last_odom) & zero]
+        delays.append((first_zero[0] - last_odom) * 1e-9 if first_zero.size else np.inf)
+    print(f"{len(loaded_run['stalls'])} driver stalls of {STALL_S} s under load: zero command "
+          f"{', '.join(f'{d * 1e3:.1f}' for d in delays)} ms after the last odometry "
+          f"(timeout {ODOM_TIMEOUT} s, bound {(ODOM_TIMEOUT + PERIOD + STOP_SLACK_S) * 1e3:.0f} "
+          f"ms); already stopped at {len(stopped_already)} ({', '.join(stopped_already)})")
+    missed = [d for d in delays if not d <= ODOM_TIMEOUT + PERIOD + STOP_SLACK_S]
+    assert delays and not missed
