@@ -60,8 +60,8 @@ class ScriptedRobot:
         self.traj, self.path = path_message(trajectory, start_ns=self.start_ns, horizon=horizon)
         if publish_path:
             self.path_pub.publish(self.path)
-        self.odom_pub = probe.publisher("odom", Odometry,
-                                        QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+        reliable = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+        self.odom_pub = probe.publisher("odom", Odometry, reliable)
         self.behind = behind
         self.lateral_speed = lateral_speed   # m/s drift to the reference's left (dist_stop)
         self.fault = None

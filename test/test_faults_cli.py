@@ -77,8 +77,9 @@ def _wrong_types(path: Path) -> None:
 
     store = get_typestore(Stores.ROS2_JAZZY)
     T = store.types
-    twist = T["geometry_msgs/msg/Twist"](linear=T["geometry_msgs/msg/Vector3"](x=1.0, y=0.0, z=0.0),
-                                         angular=T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0))
+    vector = T["geometry_msgs/msg/Vector3"]
+    twist = T["geometry_msgs/msg/Twist"](linear=vector(x=1.0, y=0.0, z=0.0),
+                                         angular=vector(x=0.0, y=0.0, z=0.0))
     raw = bytes(store.serialize_cdr(twist, "geometry_msgs/msg/Twist"))
     with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
         odom = writer.add_connection("/odom", "geometry_msgs/msg/Twist", typestore=store)

@@ -11,7 +11,6 @@ import time
 
 import numpy as np
 import pytest
-from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry
 from rosproc import RosRun, start_pose
 
@@ -123,7 +122,8 @@ def test_sigkill_of_the_controller_leaves_the_watchdog_to_stop_the_robot(closed_
     assert WATCHDOG_S < engaged_s <= WATCHDOG_S + PERIOD
     # From the watchdog on, the robot only slows down (the velocity loop of (7) drives it
     # to the zero command; its slow pole at 1.4 rad/s leaves a tail).
-    assert np.all(np.diff(np.abs(v[falling])) <= 1e-9) and np.all(np.diff(np.abs(w[falling])) <= 1e-9)
+    assert np.all(np.diff(np.abs(v[falling])) <= 1e-9)
+    assert np.all(np.diff(np.abs(w[falling])) <= 1e-9)
     # Braking from v0 to 0.2 v0 at the torque limit takes 0.8 v0 / a_max; the velocity loop
     # gets there within a quarter more (the turn shares the torque) and a 50 ms margin.
     assert to_20pct_s <= WATCHDOG_S + PERIOD + 1.25 * 0.8 * before / A_MAX + 0.05
