@@ -137,7 +137,15 @@ class Watch:
         rows = [(t, *adapters.twist_from_msg(m)[:2]) for t, m in self.cmds.items if t >= since_ns]
         return np.array(rows, dtype=float).reshape(-1, 3)
 
+    def ready(self) -> bool:
+        """Every subscription has heard from the controller (discovery of each pair of
+        endpoints is separate, and slow on a loaded machine)."""
+        return all(len(inbox) for inbox in (self.cmds, self.states, self.refs, self.diags))
+
     def moving(self, last: int = 3) -> bool:
+        """Driving (the last ``last`` commands non-zero), and heard on every topic."""
+        if not self.ready():
+            return False
         msgs = self.cmds.messages[-last:]
         return len(msgs) == last and all(abs(adapters.twist_from_msg(m)[0]) > 1e-3 for m in msgs)
 

@@ -74,6 +74,7 @@ def loaded_run(tmp_path_factory):
         states = run.probe.subscribe("controller_state", Float64MultiArray, 100_000, raw=True)
         diags = run.probe.subscribe("/diagnostics", DiagnosticArray, 100_000, raw=True)
         wait_log(run, ctrl, r"tracking: tracking the reference", 30.0)
+        assert run.probe.spin_until(lambda: len(states) and len(diags), 30.0), run.logs()
         hog = start_hog(WORKERS, HOG_S)
         hog_ps = psutil.Process(hog.pid)
         run.probe.spin_for(1.0)
