@@ -82,12 +82,18 @@ def closed_loop(tmp_path, request):
     ``request.param``: the controller's parameters."""
     run = RosRun(tmp_path)
     sim = run.start("simulator", params=start_pose("C1"))
-    run.start("reference", params={"trajectory": "C1", "start_delay": 1.0, "horizon": 120.0})
     ctrl = run.start("controller", params=getattr(request, "param", None) or {})
     watch = Watch(run.probe)
     truth = run.probe.subscribe("ground_truth", Odometry, 100000)
+    # The reference starts its clock when published: publish it only once the controller
+    # hears the robot, or a slow discovery on a loaded machine leaves the robot behind a
+    # moving reference (and dist_stop stops it) before the test begins.
+    wait_log(run, ctrl, r"first odometry received", 30.0)
+    run.start("reference", params={"trajectory": "C1", "start_delay": 1.0, "horizon": 120.0})
     wait_log(run, ctrl, r"tracking: tracking the reference", 30.0)
     assert run.spin_until(lambda: watch.moving() and len(truth) > 0, 30.0), run.logs()
+    run.probe.spin_for(0.3)
+    assert watch.moving() and watch.last_diagnostics().get("status") == "TRACKING", run.logs()
     yield run, sim, ctrl, watch, truth
     print(run.logs())
     run.close()

@@ -15,7 +15,7 @@ from nav_msgs.msg import Path
 from rosproc import RosRun, ros_run  # noqa: F401 - fixture
 
 from dwmr_stsmc.ros import adapters
-from faults_support import ODOM_TIMEOUT, PERIOD, ScriptedRobot, Watch, finite_and_limited, wait_log
+from faults_support import PERIOD, ScriptedRobot, Watch, finite_and_limited, wait_log
 
 TRANSPORT_SLACK_S = 0.02   # a short message, and a tick's jitter, on a shared 2-core machine
 # A 300 s reference (15,000 poses, 1.2 MB): DDS delivers it in 15-25 ms on loopback here.
@@ -164,9 +164,10 @@ def test_replaced_reference_is_taken_over_at_the_next_tick(rig):
     window = np.array([t for t, _ in ticks if sent_ns - 1e8 <= t <= sent_ns + 5e8])
     gap = float(np.diff(window).max()) * 1e-9
     statuses = watch.statuses(sent_ns)
-    # This process plays the robot and serializes the 1.2 MB path on the thread that
-    # publishes the odometry: on a loaded machine that can hold the odometry back longer
-    # than odom_timeout, and then ODOMETRY_STALE is the controller's right answer.
+    # The 1.2 MB path and the odometry leave this process through the same DDS participant:
+    # on a loaded machine the path's fragments can hold the odometry back past
+    # odom_timeout, and then stopping (ODOMETRY_STALE) is the controller's right answer.
+    # What must not happen is any other state, or the loop itself being held (the gap).
     sent = np.array([t for t, kind in robot.published if sent_ns - 1e8 <= t <= sent_ns + 6e8])
     odom_gap = float(np.diff(sent).max()) * 1e-9
     print(f"new reference ({len(robot.path.poses)} poses, 300 s) taken over at the tick "
@@ -176,8 +177,8 @@ def test_replaced_reference_is_taken_over_at_the_next_tick(rig):
     assert all(on_new(m) for _, m in after[first:])
     assert takeover_s <= PERIOD + LARGE_PATH_SLACK_S
     assert gap <= PERIOD + TICK_SLACK_S          # the control loop is not held meanwhile
-    allowed = {"TRACKING"} if odom_gap < ODOM_TIMEOUT - PERIOD else {"TRACKING", "ODOMETRY_STALE"}
-    assert "TRACKING" in statuses and statuses <= allowed
+    assert "TRACKING" in statuses and statuses <= {"TRACKING", "ODOMETRY_STALE"}
+    assert watch.last_diagnostics()["status"] == "TRACKING"  # and tracking resumes
     assert finite_and_limited(watch.commands(sent_ns))
 
 
