@@ -27,16 +27,13 @@ SUBCOMMANDS = (
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="dwmr", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="dwmr", description="STSMC tracking of a Powerbot: the paper's Table 1, "
+        "experiments through ROS 2, evaluation of recorded bags, benchmarks.")
     parser.add_argument("--version", action="version", version=f"dwmr_stsmc {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name, module_name, help_text in SUBCOMMANDS:
-        try:
-            module = importlib.import_module(f"dwmr_stsmc.tools.{module_name}")
-        except ModuleNotFoundError as err:
-            if err.name != f"dwmr_stsmc.tools.{module_name}":
-                raise
-            continue
+        module = importlib.import_module(f"dwmr_stsmc.tools.{module_name}")
         p = sub.add_parser(name, help=help_text, description=help_text)
         module.add_arguments(p)
         p.set_defaults(func=module.run)
