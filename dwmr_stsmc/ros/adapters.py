@@ -74,6 +74,13 @@ def ns_to_time(t_ns: int) -> Time:
     return Time(sec=sec, nanosec=nsec)
 
 
+def fill_header(header, t_ns: int, frame_id: str) -> None:
+    """Stamp a std_msgs/Header in place (a reused message keeps its frame string)."""
+    header.stamp.sec, header.stamp.nanosec = divmod(int(t_ns), 1_000_000_000)
+    if header.frame_id != frame_id:
+        header.frame_id = frame_id
+
+
 # --- orientation ----------------------------------------------------------------------
 
 def yaw_to_quaternion(yaw: float) -> tuple[float, float, float, float]:
@@ -119,11 +126,7 @@ def odometry_msg(t_ns: int, x: float, y: float, theta: float, v: float, w: float
     with its two covariance arrays costs more than publishing it).
     """
     msg = OdometryMsg() if out is None else out
-    sec, nsec = divmod(int(t_ns), 1_000_000_000)
-    msg.header.stamp.sec = sec
-    msg.header.stamp.nanosec = nsec
-    if msg.header.frame_id != frame_id:
-        msg.header.frame_id = frame_id
+    fill_header(msg.header, t_ns, frame_id)
     if msg.child_frame_id != child_frame_id:
         msg.child_frame_id = child_frame_id
     pose = msg.pose.pose
@@ -155,11 +158,7 @@ def twist_msg(v: float, w: float, *, stamped: bool = False, stamp_ns: int = 0,
         twist.angular.z = float(w)
         return twist
     msg = TwistStamped() if out is None else out
-    sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
-    msg.header.stamp.sec = sec
-    msg.header.stamp.nanosec = nsec
-    if msg.header.frame_id != frame_id:
-        msg.header.frame_id = frame_id
+    fill_header(msg.header, stamp_ns, frame_id)
     msg.twist.linear.x = float(v)
     msg.twist.angular.z = float(w)
     return msg
