@@ -153,3 +153,11 @@ def test_reset_clears_integral_state():
     assert ctrl.int_v != 0.0
     ctrl.reset()
     assert (ctrl.int_v, ctrl.int_w) == (0.0, 0.0)
+
+
+def test_integral_init_stays_finite_for_huge_reference_speeds():
+    """v_r - v_r cos(theta_e) overflows for v_r near the float limit and theta_e = pi;
+    the initial integral is clipped like every later one."""
+    ctrl = make_controller("stsmc", integral_init="reference")
+    out = ctrl.step(TrackingError(0.0, 0.0, -math.pi), ref(1.7e308, 0.0), 0.0)
+    assert math.isfinite(out.int_v) and abs(out.int_v) <= POWERBOT_V_MAX

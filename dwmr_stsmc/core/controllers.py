@@ -239,7 +239,10 @@ class Stsmc(Controller):
             self._started = True
             if p["integral_init"] == "reference":
                 ff_v, ff_w = self._feedforward(err, ref)
-                self.int_v, self.int_w = ref.v - ff_v, ref.w - ff_w
+                # Clipped like every later integral state (a huge v_r less a feed-forward
+                # of the other sign would overflow to inf).
+                self.int_v = _clip(ref.v - ff_v, p["v_max"])
+                self.int_w = _clip(ref.w - ff_w, p["w_max"])
         ff_v, ff_w = self._feedforward(err, ref)
         v_raw = ff_v + super_twisting(sigma_v, p["a_v"]) + self.int_v
         w_raw = ff_w + super_twisting(sigma_w, p["a_w"]) + self.int_w
