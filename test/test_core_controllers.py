@@ -126,7 +126,7 @@ finite = st.floats(min_value=-1e6, max_value=1e6, allow_nan=False)
 
 
 @pytest.mark.parametrize("kind", CONTROLLER_KINDS)
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=300, deadline=None, derandomize=True)  # seeded: repeatable runs
 @given(x=finite, y=finite, th=st.floats(-math.pi, math.pi), v=finite, w=finite,
        dt=st.floats(0.0, 1.0), steps=st.integers(1, 5))
 def test_commands_finite_and_within_limits_for_any_finite_input(kind, x, y, th, v, w, dt, steps):
@@ -138,6 +138,7 @@ def test_commands_finite_and_within_limits_for_any_finite_input(kind, x, y, th, 
 
 
 @pytest.mark.parametrize("kind", CONTROLLER_KINDS)
+@settings(derandomize=True)
 @given(bad=st.sampled_from([math.nan, math.inf, -math.inf]), where=st.integers(0, 5))
 def test_non_finite_input_raises_clear_error(kind, bad, where):
     values = [0.1, 0.1, 0.1, 0.5, 0.3, 0.015]

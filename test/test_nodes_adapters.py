@@ -14,7 +14,7 @@ angles = st.floats(-math.pi, math.pi, allow_nan=False)
 coords = st.floats(-1e4, 1e4, allow_nan=False)
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=200, deadline=None, derandomize=True)  # seeded: repeatable runs
 @given(t=st.integers(0, 2 ** 62), x=coords, y=coords, theta=angles, v=coords, w=coords)
 def test_odometry_round_trip(t, x, y, theta, v, w):
     got = adapters.odometry_from_msg(adapters.odometry_msg(t, x, y, theta, v, w))
