@@ -31,7 +31,7 @@ import numpy as np
 
 from dwmr_stsmc.core.errors import DwmrError
 from dwmr_stsmc.core.geometry import Pose, unicycle_step, wrap_angle
-from dwmr_stsmc.core.trajectories import RefSample
+from dwmr_stsmc.core.trajectories import RefSample, sample_many
 
 # Defaults of the reference node (seconds): outside the ramp, during the ramp.
 SAMPLE_PERIOD = 0.02
@@ -203,6 +203,5 @@ def sample_times(trajectory, *, horizon: float, sample_period: float = SAMPLE_PE
 def sample_trajectory(trajectory, times_ns: np.ndarray
                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Positions and headings of ``trajectory`` at ``trajectory.start + times_ns``."""
-    start = float(trajectory.start)
-    rows = np.array([trajectory.sample(start + float(t) * 1e-9)[1:4] for t in times_ns])
-    return rows[:, 0], rows[:, 1], rows[:, 2]
+    rows = sample_many(trajectory, float(trajectory.start) + np.asarray(times_ns) * 1e-9)
+    return rows[:, 1], rows[:, 2], rows[:, 3]

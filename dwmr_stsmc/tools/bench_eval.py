@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from dwmr_stsmc.core.errors import DwmrError
-from dwmr_stsmc.core.trajectories import make_trajectory
+from dwmr_stsmc.core.trajectories import make_trajectory, sample_many
 
 T0_NS = 1_700_000_000_000_000_000   # bag time of the first sample of synthetic runs
 
@@ -106,7 +106,7 @@ def synthesize_run(path: str | Path, *, duration: float = 60.0, period: float = 
     n = int(round(duration / period)) + 1
     t_rel = np.arange(n) * period
     t_ns = t0_ns + np.round(t_rel * 1e9).astype(np.int64)
-    ref = traj.sample_many(t_rel)                     # t, x, y, theta, v, w, dv, dw
+    ref = sample_many(traj, t_rel)                     # t, x, y, theta, v, w, dv, dw
     x_e, y_e, th_e = error
     theta = ref[:, 3] - th_e
     c, s = np.cos(theta), np.sin(theta)

@@ -18,7 +18,6 @@ otherwise.
 
 from __future__ import annotations
 
-import itertools
 import json
 import math
 import sys
@@ -31,7 +30,7 @@ from dwmr_stsmc.core.errors import DwmrError
 from dwmr_stsmc.core.geometry import tracking_errors
 from dwmr_stsmc.core.metrics import (STEADY_WINDOW_S, reversals_per_second, summarize,
                                      total_variation_rate)
-from dwmr_stsmc.core.trajectories import make_trajectory
+from dwmr_stsmc.core.trajectories import make_trajectory, sample_many
 
 from .bagio import (POSE_TYPES, STATE_TYPE, TWIST_TYPES, Bag, BagError, CmdSeries, PoseSeries,
                     decode_controller_state, decode_path, decode_poses, decode_twists, open_bag)
@@ -123,16 +122,6 @@ def snap_times(t_ns: np.ndarray, stamps: np.ndarray, tol_ns: int = MATCH_NS) -> 
     left, right = stamps[j - 1], stamps[np.minimum(j, last)]
     near = np.where(np.abs(t_ns - left) <= np.abs(right - t_ns), left, right)
     return np.where(np.abs(near - t_ns) <= tol_ns, near, t_ns)
-
-
-def sample_trajectory(traj, times: np.ndarray) -> np.ndarray:
-    """``traj.sample`` at each time as an ``(n, 8)`` array (the columns of ``RefSample``).
-
-    Same values as the core's ``sample_many``, built without the per-row tuple handling
-    of ``np.array`` (a third faster over the 240,000 samples of a one-hour run).
-    """
-    flat = itertools.chain.from_iterable(map(traj.sample, np.asarray(times, float).tolist()))
-    return np.fromiter(flat, dtype=float, count=8 * len(times)).reshape(-1, 8)
 
 
 def _sorted_unique(t_ns: np.ndarray, *cols):
@@ -227,7 +216,7 @@ def load_run(path: str | Path, *, odom_topic: str = "odom",
         t_start = t_ns[0] / 1e9 if start is None else float(start)
         traj = make_trajectory(trajectory, start=t_start - t_ns[0] / 1e9, x0=origin[0],
                                y0=origin[1], theta0=origin[2], **dict(trajectory_params or {}))
-        samples = sample_trajectory(traj, (t_ns - t_ns[0]) / 1e9)
+        samples = sample_many(traj, (t_ns - t_ns[0]) / 1e9)
         inside = np.ones(t_ns.size, dtype=bool)
         x_r, y_r, th_r = samples[:, 1], samples[:, 2], samples[:, 3]
         reference = f"trajectory {trajectory} from t={t_start:.3f} s"

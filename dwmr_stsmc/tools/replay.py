@@ -34,12 +34,12 @@ from dwmr_stsmc.core.closed_loop import control_step
 from dwmr_stsmc.core.controllers import CONTROLLER_KINDS, make_controller
 from dwmr_stsmc.core.errors import DwmrError
 from dwmr_stsmc.core.plant import Odometry
-from dwmr_stsmc.core.trajectories import RefSample, make_trajectory
+from dwmr_stsmc.core.trajectories import RefSample, make_trajectory, sample_many
 
 from .bagio import (POSE_TYPES, STATE_TYPE, TWIST_TYPES, BagError, decode_controller_state,
                     decode_path, decode_poses, decode_twists, open_bag)
 from .evaluate import (CMD_ALIASES, MATCH_NS, ODOM_ALIASES, REFERENCE_ALIASES, _describe,
-                       _param, find_topic, sample_trajectory, snap_times)
+                       _param, find_topic, snap_times)
 
 
 def _diff_rates(t, x, y, theta):
@@ -156,7 +156,7 @@ def replay_bag(path, *, controller: str = "stsmc", params: dict | None = None,
         v_r, w_r = np.interp(ts, rt, pv), np.interp(ts, rt, pw)
     else:
         t_start = (t0 / 1e9 if start is None else float(start)) - t0 / 1e9
-        samples = sample_trajectory(make_trajectory(trajectory, start=t_start), ts)
+        samples = sample_many(make_trajectory(trajectory, start=t_start), ts)
         x_r, y_r, th_r, v_r, w_r = (samples[:, i] for i in (1, 2, 3, 4, 5))
 
     rows = []
