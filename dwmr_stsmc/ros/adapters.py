@@ -193,6 +193,16 @@ def path_msg(stamps_ns, x, y, yaw, *, frame_id: str = "odom", stamp_ns: int = 0)
     return msg
 
 
+def _timed_path(stamps, x, y, yaw, received_ns: int) -> TimedPath:
+    """The Path's poses as a :class:`TimedPath`; a first stamp of zero means "from reception"."""
+    if stamps[0] == 0:
+        stamps = stamps + int(received_ns)
+    try:
+        return TimedPath(stamps, x, y, yaw)
+    except PathError as err:
+        raise BadMessage(str(err)) from err
+
+
 def path_from_msg(msg: Path, received_ns: int) -> TimedPath:
     """A :class:`TimedPath` from a Path; a first stamp of zero means "from reception"."""
     if not msg.poses:
@@ -207,12 +217,7 @@ def path_from_msg(msg: Path, received_ns: int) -> TimedPath:
             yaws[i] = quaternion_to_yaw(p.pose.orientation)
         except BadMessage as err:
             raise BadMessage(f"pose {i} of the reference path: {err}") from err
-    if stamps[0] == 0:
-        stamps = stamps + int(received_ns)
-    try:
-        return TimedPath(stamps, xs, ys, yaws)
-    except PathError as err:
-        raise BadMessage(str(err)) from err
+    return _timed_path(stamps, xs, ys, yaws, received_ns)
 
 
 _U32 = struct.Struct("<I")
@@ -289,12 +294,7 @@ def path_from_cdr(data: bytes, received_ns: int) -> TimedPath:
         if (np.all(np.isfinite(x)) and np.all(np.isfinite(y))
                 and np.all(np.abs(norm - 1.0) <= QUATERNION_TOLERANCE)):
             yaw = np.arctan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
-            if stamps[0] == 0:
-                stamps = stamps + int(received_ns)
-            try:
-                return TimedPath(stamps, x, y, yaw)
-            except PathError as err:
-                raise BadMessage(str(err)) from err
+            return _timed_path(stamps, x, y, yaw, received_ns)
     from rclpy.serialization import deserialize_message
 
     try:
