@@ -126,11 +126,5 @@ class Experiment:
                                predict=self.predict)
 
 
-def simulate(trajectory: str = "C1", controller: str = "stsmc", profile_name: str = "nominal",
-             *, duration: float = 60.0, **options) -> ClosedLoopResult:
-    """Convenience: run one :class:`Experiment` given by names."""
-    return Experiment(trajectory, controller, profile_name, duration, **options).run()
-
-
 __all__ = ["COLUMNS", "CONTROL_PERIOD", "ClosedLoopResult", "Experiment", "control_step", "predict_pose",
-           "run_closed_loop", "simulate"]
+           "run_closed_loop"]
