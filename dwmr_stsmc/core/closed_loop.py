@@ -48,14 +48,22 @@ def predict_pose(odom: Odometry, t: float) -> Pose:
 
 
 def control_step(controller: Controller, ref, odom: Odometry, t: float, dt: float, *,
+                 prev: tuple[float, float] | None = None, period: float = CONTROL_PERIOD,
                  predict: bool = True) -> tuple[TrackingError, ControlOutput]:
     """One control instant ``t``: the pose the controller believes (the odometry sample,
     predicted to ``t`` when ``predict``), the tracking error (10) against the reference
     sample ``ref`` and the controller's step over ``dt``. Shared by :func:`run_closed_loop`
-    and the controller node, so both run the same sequence."""
+    and the controller node, so both run the same sequence.
+
+    The command stays within the rate limits of the previous command ``prev`` (the first
+    step after a (re)start has ``dt = 0`` and ``prev`` the robot's measured velocity: the
+    command then ramps from what the robot does, over one ``period``); ``prev=None`` is
+    the odometry's own twist."""
     measured = predict_pose(odom, t) if predict else Pose(odom.x, odom.y, odom.theta)
     err = tracking_error(measured, ref.pose)
-    return err, controller.step(err, ref, dt)
+    prev_v, prev_w = (odom.v, odom.w) if prev is None else prev
+    box = controller.rate_box(prev_v, prev_w, dt if dt > 0.0 else period)
+    return err, controller.step(err, ref, dt, box=box)
 
 
 def run_closed_loop(trajectory, controller: Controller, plant: Powerbot, *,
@@ -72,6 +80,7 @@ def run_closed_loop(trajectory, controller: Controller, plant: Powerbot, *,
     odom = None  # the plant emits its first odometry sample at its start time
     t0 = plant.t
     last_t = None
+    out = None
     for k in range(steps + 1):
         t = t0 + k * period
         samples = plant.take_odometry()
@@ -79,6 +88,7 @@ def run_closed_loop(trajectory, controller: Controller, plant: Powerbot, *,
             odom = samples[-1]
         ref = trajectory.sample(t)
         _, out = control_step(controller, ref, odom, t, 0.0 if last_t is None else t - last_t,
+                              prev=None if out is None else (out.v, out.w), period=period,
                               predict=predict)
         last_t = t
         plant.command(t, out.v, out.w)

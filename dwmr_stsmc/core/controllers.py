@@ -21,6 +21,15 @@ from .geometry import TrackingError, sign
 from .trajectories import RefSample
 
 
+class CommandBox(NamedTuple):
+    """The commands admissible at one step: ``v_lo <= v_c <= v_hi``, ``w_lo <= w_c <= w_hi``."""
+
+    v_lo: float
+    v_hi: float
+    w_lo: float
+    w_hi: float
+
+
 class ControlOutput(NamedTuple):
     """One controller step: limited command, raw command and internal states."""
 
@@ -70,6 +79,14 @@ PARAMETERS: dict[str, Param] = {
     "ktheta": Param(4.0, "Kanayama 1990 gain on sin(theta_e), 1/m", 1e-6, 100.0),
     "v_max": Param(POWERBOT_V_MAX, "linear velocity limit, m/s (Powerbot: 2.1)", 1e-3, 10.0),
     "w_max": Param(POWERBOT_W_MAX, "angular velocity limit, rad/s (Powerbot: 5.24)", 1e-3, 20.0),
+    # Rate limits of the command (a choice of this package; the paper has none). The
+    # defaults lie above what tracking C1 and C2 asks of any controller, nominal or harsh
+    # (at most 7.7 m/s^2 and 21 rad/s^2 measured), so Table 1 is unchanged; they bound a
+    # lurch: after a (re)start the command ramps from the robot's own velocity.
+    "accel_v_max": Param(8.0, "largest rate of change of v_c, m/s^2 (a stop to zero is "
+                              "immediate)", 1e-3, 1e4),
+    "accel_w_max": Param(25.0, "largest rate of change of w_c, rad/s^2 (a stop to zero is "
+                               "immediate)", 1e-3, 1e4),
     "feedforward": Param("reference", "STSMC velocity feed-forward added to (25): none (the "
                          "paper's printed law) or reference (v_r cos theta_e, w_r); FOSMC-BL "
                          "is always the printed law (27)", choices=("none", "reference")),
@@ -173,6 +190,13 @@ def _clip(value: float, limit: float) -> float:
     return max(-limit, min(limit, value))
 
 
+def _window(prev: float, limit: float, accel: float, dt: float) -> tuple[float, float]:
+    """``[-limit, limit]`` intersected with ``prev +- accel dt`` (``prev`` clipped first)."""
+    prev = _clip(prev, limit)
+    step = accel * dt
+    return max(-limit, prev - step), min(limit, prev + step)
+
+
 class Controller:
     """Base of the kinematic controllers: validation, limits, the k2 sign rule.
 
@@ -190,6 +214,18 @@ class Controller:
         self.int_w = 0.0
         self._started = False
 
+    def magnitude_box(self) -> CommandBox:
+        """The platform limits ``|v_c| <= v_max``, ``|w_c| <= w_max``."""
+        p = self.p
+        return CommandBox(-p["v_max"], p["v_max"], -p["w_max"], p["w_max"])
+
+    def rate_box(self, prev_v: float, prev_w: float, dt: float) -> CommandBox:
+        """The limits and the rate limits: within ``accel_*_max dt`` of the previous
+        command ``(prev_v, prev_w)`` (after a (re)start: the robot's measured velocity)."""
+        p = self.p
+        return CommandBox(*_window(prev_v, p["v_max"], p["accel_v_max"], dt),
+                          *_window(prev_w, p["w_max"], p["accel_w_max"], dt))
+
     def k2_for(self, v_r: float) -> float:
         """``k2`` with Theorem 2's sign rule applied (``v_r = 0`` keeps forward sign)."""
         k2 = self.p["k2"]
@@ -197,19 +233,25 @@ class Controller:
             return -abs(k2) if v_r < 0.0 else abs(k2)
         return k2
 
-    def step(self, err: TrackingError, ref: RefSample, dt: float) -> ControlOutput:
+    def step(self, err: TrackingError, ref: RefSample, dt: float, *,
+             box: CommandBox | None = None) -> ControlOutput:
+        """One step over ``dt``; the command is clipped into ``box`` (default: the platform
+        limits, :meth:`magnitude_box`; the closed loops pass :meth:`rate_box`), and the
+        integral terms do not wind up against it."""
         values = (*err, ref.v, ref.w, dt)
         if not all(math.isfinite(x) for x in values):
             raise NonFiniteInputError(f"{self.kind}: non-finite input {values!r}")
         if dt < 0.0:
             raise NonFiniteInputError(f"{self.kind}: negative time step {dt!r}")
+        box = self.magnitude_box() if box is None else box
         sigma_v, sigma_w = sliding_surfaces(err, self.p["k1"], self.k2_for(ref.v), self.p["k3"])
-        v_raw, w_raw = self._law(err, ref, sigma_v, sigma_w, dt)
+        v_raw, w_raw = self._law(err, ref, sigma_v, sigma_w, dt, box)
         if math.isnan(v_raw) or math.isnan(w_raw):
             # Terms that overflowed in opposite directions: no command follows from them
             # (and the limits below would turn NaN into +v_max).
             raise NonFiniteInputError(f"{self.kind}: no finite command for input {values!r}")
-        return ControlOutput(_clip(v_raw, self.p["v_max"]), _clip(w_raw, self.p["w_max"]),
+        return ControlOutput(max(box.v_lo, min(box.v_hi, v_raw)),
+                             max(box.w_lo, min(box.w_hi, w_raw)),
                              v_raw, w_raw, sigma_v, sigma_w, self.int_v, self.int_w)
 
     def _feedforward(self, err: TrackingError, ref: RefSample) -> tuple[float, float]:
@@ -217,7 +259,7 @@ class Controller:
             return ref.v * math.cos(err.theta_e), ref.w
         return 0.0, 0.0
 
-    def _law(self, err, ref, sigma_v, sigma_w, dt):  # pragma: no cover - abstract
+    def _law(self, err, ref, sigma_v, sigma_w, dt, box):  # pragma: no cover - abstract
         raise NotImplementedError
 
 
@@ -228,12 +270,13 @@ class Stsmc(Controller):
     the same for ``w`` with ``sigma_w`` (the paper prints ``v_2 = b_v sign(y_1)``; it is
     the integral term). Options of this package (see :data:`PARAMETERS`): a reference
     feed-forward added to ``v_c``, ``w_c``, and the initial value of ``v_2``, ``w_2``.
-    Anti-wind-up: an integral step that would push a saturated output further out is skipped.
+    Anti-wind-up: an integral step that would push an output held at the edge of the
+    command box (the limits, or the rate limits) further out is skipped.
     """
 
     kind = "stsmc"
 
-    def _law(self, err, ref, sigma_v, sigma_w, dt):
+    def _law(self, err, ref, sigma_v, sigma_w, dt, box):
         p = self.p
         if not self._started:
             self._started = True
@@ -246,14 +289,18 @@ class Stsmc(Controller):
         ff_v, ff_w = self._feedforward(err, ref)
         v_raw = ff_v + super_twisting(sigma_v, p["a_v"]) + self.int_v
         w_raw = ff_w + super_twisting(sigma_w, p["a_w"]) + self.int_w
-        self.int_v = self._integrate(self.int_v, p["b_v"] * sign(sigma_v), dt, v_raw, p["v_max"])
-        self.int_w = self._integrate(self.int_w, p["b_w"] * sign(sigma_w), dt, w_raw, p["w_max"])
+        self.int_v = self._integrate(self.int_v, p["b_v"] * sign(sigma_v), dt, v_raw,
+                                     box.v_lo, box.v_hi, p["v_max"])
+        self.int_w = self._integrate(self.int_w, p["b_w"] * sign(sigma_w), dt, w_raw,
+                                     box.w_lo, box.w_hi, p["w_max"])
         return v_raw, w_raw
 
     @staticmethod
-    def _integrate(state: float, rate: float, dt: float, raw: float, limit: float) -> float:
-        """Euler step of an integral term, frozen while it would deepen saturation."""
-        if abs(raw) >= limit and rate * raw > 0.0:
+    def _integrate(state: float, rate: float, dt: float, raw: float, lo: float, hi: float,
+                   limit: float) -> float:
+        """Euler step of an integral term, frozen while it would deepen saturation
+        (``raw`` at or beyond the edge of ``[lo, hi]`` it pushes towards)."""
+        if (raw >= hi and rate > 0.0) or (raw <= lo and rate < 0.0):
             return state
         return _clip(state + rate * dt, limit)
 
@@ -266,7 +313,7 @@ class FosmcBl(Controller):
 
     kind = "fosmc_bl"
 
-    def _law(self, err, ref, sigma_v, sigma_w, dt):
+    def _law(self, err, ref, sigma_v, sigma_w, dt, box):
         p = self.p
         return (boundary_layer(sigma_v, p["rho_v"], p["eps_v"]),
                 boundary_layer(sigma_w, p["rho_w"], p["eps_w"]))
@@ -277,7 +324,7 @@ class Kanayama(Controller):
 
     kind = "kanayama"
 
-    def _law(self, err, ref, sigma_v, sigma_w, dt):
+    def _law(self, err, ref, sigma_v, sigma_w, dt, box):
         p = self.p
         return kanayama_law(err, ref.v, ref.w, p["kx"], p["ky"], p["ktheta"])
 

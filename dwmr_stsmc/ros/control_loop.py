@@ -88,6 +88,7 @@ class ControlLoop:
         self.path: TimedPath | None = None
         self.odom: OdomSample | None = None
         self._last_tick_ns: int | None = None   # last tick that stepped the controller
+        self._last_cmd = (0.0, 0.0)             # its command
         self._prev_tick_ns: int | None = None   # last tick of any kind
         self.counts = {status: 0 for status in Status}
         self.rejected_odometry = 0
@@ -188,9 +189,12 @@ class ControlLoop:
         dt = 0.0 if self._last_tick_ns is None else (t_ns - self._last_tick_ns) * 1e-9
         core_odom = Odometry((odom.t_ns - epoch) * 1e-9, odom.x, odom.y, odom.theta,
                              odom.v, odom.w)
+        # Rate limits from the last command while tracking; after a (re)start from the
+        # robot's measured velocity (the odometry's twist), so the command ramps from it.
+        prev = None if self._last_tick_ns is None else self._last_cmd
         try:
-            err, out = control_step(self.controller, ref, core_odom, t, dt,
-                                    predict=cfg.predict_odometry)
+            err, out = control_step(self.controller, ref, core_odom, t, dt, prev=prev,
+                                    period=cfg.period, predict=cfg.predict_odometry)
         except (NonFiniteInputError, ConfigError):
             return self._stop(t_ns, Status.NON_FINITE, period, ref=ref, odom_age=age)
         distance = err.distance
@@ -202,6 +206,7 @@ class ControlLoop:
         if not (math.isfinite(v) and math.isfinite(w)):
             return self._stop(t_ns, Status.NON_FINITE, period, ref=ref, err=err, odom_age=age)
         self._last_tick_ns = t_ns
+        self._last_cmd = (v, w)
         return Tick(t_ns, Status.TRACKING, max(-v_max, min(v_max, v)), max(-w_max, min(w_max, w)),
                     ref=ref, err=err, out=out, odom_age=age, period=period, distance=distance)
 

@@ -244,6 +244,7 @@ def synthesize_closed_loop(path: str | Path, *, trajectory: str = "C1",
             ref = traj.sample(t)
             period = math.nan if last_t is None else t - last_t
             err, out = control_step(ctrl, ref, odom, t, 0.0 if last_t is None else t - last_t,
+                                    prev=None if last_t is None else (out.v, out.w),
                                     predict=predict)
             last_t = t
             plant.command(t, out.v, out.w)

@@ -160,7 +160,7 @@ def replay_bag(path, *, controller: str = "stsmc", params: dict | None = None,
         x_r, y_r, th_r, v_r, w_r = (samples[:, i] for i in (1, 2, 3, 4, 5))
 
     rows = []
-    last = None
+    last = out = None
     for k in range(ticks.size):
         j = oi[k]
         if j < 0:
@@ -168,7 +168,7 @@ def replay_bag(path, *, controller: str = "stsmc", params: dict | None = None,
         sample = Odometry((o_t[j] - t0) / 1e9, o_x[j], o_y[j], o_th[j], o_v[j], o_w[j])
         r = RefSample(ts[k], x_r[k], y_r[k], float(th_r[k]), v_r[k], w_r[k], 0.0, 0.0)
         _, out = control_step(ctrl, r, sample, ts[k], 0.0 if last is None else ts[k] - last,
-                              predict=predict)
+                              prev=None if out is None else (out.v, out.w), predict=predict)
         last = ts[k]
         if has_cmd[k]:
             rows.append((ts[k], out.v, out.w, cmd_v[k], cmd_w[k]))
