@@ -14,6 +14,13 @@ controller:
     frame_id: "odom"
     base_frame_id: "base_link"
     realtime_priority: 0       # SCHED_FIFO priority (0: default scheduler)
+    # Safety (docs/reliability.md). A far-away stop (dist_stop) and an odometry jump are
+    # latched: the robot stays stopped until `ros2 service call /controller/reset
+    # std_srvs/srv/Trigger` or a new reference.
+    check_frames: true         # refuse odometry not in frame_id -> base_frame_id
+    odom_jump_xy: 0.15         # m: a pose this far off the previous one's prediction stops
+    odom_jump_theta: 0.3       # rad: likewise for the heading (0: off)
+    clock_timeout: 0.5         # s of wall time: /clock missing (use_sim_time) -> zero command
     # sliding surfaces (12)
     k1: 1.0
     k2: 5.0
@@ -35,7 +42,9 @@ controller:
     kx: 2.0
     ky: 4.0
     ktheta: 4.0
-    # Powerbot limits (paper Section 4.1)
+    # Powerbot limits (paper Section 4.1) and the command's rate limits (a stop is immediate)
     v_max: 2.1
     w_max: 5.24
+    accel_v_max: 8.0           # m/s^2
+    accel_w_max: 25.0          # rad/s^2
     use_sim_time: false

@@ -143,11 +143,11 @@ def _convert(fn, *args):
 
 
 @FUZZ
-@given(msg=paths(), received_ns=st.integers(min_value=0, max_value=2 ** 62))
-def test_path_read_in_place_equals_the_message_route(msg, received_ns):
+@given(msg=paths())
+def test_path_read_in_place_equals_the_message_route(msg):
     data = serialize_message(msg)
-    fast = _convert(adapters.path_from_cdr, data, received_ns)
-    slow = _convert(adapters.path_from_msg, deserialize_message(data, Path), received_ns)
+    fast = _convert(adapters.path_from_cdr, data)
+    slow = _convert(adapters.path_from_msg, deserialize_message(data, Path))
     if isinstance(slow, BadMessage):
         assert isinstance(fast, BadMessage) and str(fast) == str(slow)
         return
@@ -156,12 +156,13 @@ def test_path_read_in_place_equals_the_message_route(msg, received_ns):
     assert fast.x.tolist() == slow.x.tolist() and fast.y.tolist() == slow.y.tolist()
     assert fast.theta == pytest.approx(slow.theta, abs=1e-12)
     assert fast.direction == slow.direction
+    assert (fast.frame_id, fast.relative) == (slow.frame_id, slow.relative)
 
 
 @FUZZ
-@given(data=st.binary(max_size=400), received_ns=st.integers(min_value=0, max_value=2 ** 62))
-def test_arbitrary_bytes_as_a_path_are_refused_or_usable(data, received_ns):
-    result = _convert(adapters.path_from_cdr, data, received_ns)
+@given(data=st.binary(max_size=400))
+def test_arbitrary_bytes_as_a_path_are_refused_or_usable(data):
+    result = _convert(adapters.path_from_cdr, data)
     if isinstance(result, TimedPath):
         assert result.size >= 1 and all(map(math.isfinite, result.x)) \
             and all(map(math.isfinite, result.theta))
@@ -173,7 +174,7 @@ def test_truncated_path_bytes_are_refused_or_usable(msg):
     data = serialize_message(msg)
     for cut in (len(data) - 1, len(data) // 2, 12):
         if 0 < cut < len(data):
-            result = _convert(adapters.path_from_cdr, data[:cut], 0)
+            result = _convert(adapters.path_from_cdr, data[:cut])
             assert isinstance(result, (BadMessage, TimedPath))
 
 
@@ -259,6 +260,10 @@ def test_every_controller_refuses_non_finite_input(kind, err, v_r, w_r, dt):
         ctrl.step(TrackingError(*err), ref, dt)
 
 
+# The configured frames mostly, sometimes others (refused).
+FRAMES = [("odom", "base_link")] * 3 + [("map", "base_link"), ("odom", "")]
+
+
 @FUZZ
 @given(data=st.data(), kind=st.sampled_from(CONTROLLER_KINDS))
 def test_controller_loop_commands_finite_values_within_limits_for_any_odometry(data, kind):
@@ -281,7 +286,8 @@ def test_controller_loop_commands_finite_values_within_limits_for_any_odometry(d
             odom = adapters.OdomSample(t + data.draw(st.integers(-10 ** 9, 10 ** 9)),
                                        data.draw(big), data.draw(big),
                                        data.draw(st.floats(-10.0, 10.0)),
-                                       data.draw(big), data.draw(big))
+                                       data.draw(big), data.draw(big),
+                                       *data.draw(st.sampled_from(FRAMES)))
             loop.on_odometry(odom, t)
         t += data.draw(st.integers(min_value=0, max_value=10 ** 9))
         tick = loop.tick(t)

@@ -59,7 +59,9 @@ def test_no_reference_no_motion(ros_run):
 @pytest.fixture(scope="module")
 def rig(tmp_path_factory):
     run = RosRun(tmp_path_factory.mktemp("faults_reference"))
-    ctrl = run.start("controller")
+    # The scripted robot jumps to the start of each new reference it follows: a jump of
+    # the odometry, which the controller would rightly latch (test_faults_safety.py).
+    ctrl = run.start("controller", params={"odom_jump_xy": 0.0, "odom_jump_theta": 0.0})
     watch = Watch(run.probe)
     robot = ScriptedRobot(run.probe)
     _wait_tracking(run, watch)
@@ -148,7 +150,7 @@ def test_replaced_reference_is_taken_over_at_the_next_tick(rig):
     run.probe.spin_for(0.3)
     sent_ns = robot.replace_reference("line", ramp_in=False, horizon=300.0, here=True)
     run.probe.spin_for(0.6)
-    new_path = adapters.path_from_msg(robot.path, 0)
+    new_path = adapters.path_from_msg(robot.path)
     # Tick times as the controller stamps them (reference_sample's header), so that the
     # figures do not depend on when this process got round to reading its messages.
     ticks = [(adapters.time_to_ns(m.header.stamp), m) for _, m in watch.refs.items]

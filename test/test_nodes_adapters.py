@@ -7,6 +7,7 @@ from geometry_msgs.msg import Twist, TwistStamped
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from nav_msgs.msg import Odometry
+from rclpy.serialization import serialize_message
 
 from dwmr_stsmc.ros import adapters
 
@@ -62,14 +63,16 @@ def test_twist_and_twist_stamped():
 def test_path_round_trip_with_absolute_stamps():
     stamps = [10_000_000_000 + k * 20_000_000 for k in range(5)]
     msg = adapters.path_msg(stamps, [0, 1, 2, 3, 4], [0] * 5, [0.0] * 5)
-    path = adapters.path_from_msg(msg, received_ns=123)
+    path = adapters.path_from_msg(msg)
     assert (path.start_ns, path.end_ns, path.size) == (stamps[0], stamps[-1], 5)
+    assert not path.relative and path.frame_id == "odom"
 
 
-def test_path_from_zero_starts_on_reception():
-    msg = adapters.path_msg([0, 20_000_000], [0, 0.01], [0, 0], [0.0, 0.0])
-    path = adapters.path_from_msg(msg, received_ns=5_000_000_000)
-    assert (path.start_ns, path.end_ns) == (5_000_000_000, 5_020_000_000)
+def test_path_from_zero_is_relative():
+    msg = adapters.path_msg([0, 20_000_000], [0, 0.01], [0, 0], [0.0, 0.0], frame_id="map")
+    for path in (adapters.path_from_msg(msg), adapters.path_from_cdr(serialize_message(msg))):
+        assert (path.start_ns, path.end_ns, path.relative) == (0, 20_000_000, True)
+        assert path.frame_id == "map"
 
 
 @pytest.mark.parametrize("stamps, reason", [([], "empty"), ([5, 5], "do not increase")],
@@ -77,14 +80,14 @@ def test_path_from_zero_starts_on_reception():
 def test_unusable_path_is_refused(stamps, reason):
     msg = adapters.path_msg(stamps, [0.0] * len(stamps), [0.0] * len(stamps), [0.0] * len(stamps))
     with pytest.raises(adapters.BadMessage, match=reason):
-        adapters.path_from_msg(msg, received_ns=0)
+        adapters.path_from_msg(msg)
 
 
 def test_path_with_a_bad_quaternion_names_the_pose():
     msg = adapters.path_msg([1, 2, 3], [0, 1, 2], [0, 0, 0], [0.0, 0.0, 0.0])
     msg.poses[1].pose.orientation.w = 0.0
     with pytest.raises(adapters.BadMessage, match="pose 1"):
-        adapters.path_from_msg(msg, received_ns=0)
+        adapters.path_from_msg(msg)
 
 
 def test_controller_state_is_labelled_with_its_fields():

@@ -8,11 +8,12 @@ import pytest
 from dwmr_stsmc.core.closed_loop import Experiment
 from dwmr_stsmc.core.trajectories import make_trajectory
 from dwmr_stsmc.ros.adapters import OdomSample
-from dwmr_stsmc.ros.control_loop import ControlLoop, Status
+from dwmr_stsmc.ros.control_loop import ClockWatch, ControlLoop, Status
 from dwmr_stsmc.ros.params import controller_config
 from dwmr_stsmc.ros.timed_path import TimedPath, sample_times, sample_trajectory
 
 T_NS = 15_000_000
+FRAMES = ("odom", "base_link")   # the controller's default frame_id, base_frame_id
 START = 10_000_000_000
 
 
@@ -34,7 +35,7 @@ def _odom_on(traj, t_ns, behind=0.0):
     """Odometry on the reference robot at ``t_ns``, ``behind`` metres back along its heading."""
     ref = traj.sample((t_ns - START) * 1e-9)
     return OdomSample(t_ns, ref.x - behind * math.cos(ref.theta),
-                      ref.y - behind * math.sin(ref.theta), ref.theta, ref.v, ref.w)
+                      ref.y - behind * math.sin(ref.theta), ref.theta, ref.v, ref.w, *FRAMES)
 
 
 def test_tracks_with_fresh_odometry_on_the_reference():
@@ -85,7 +86,7 @@ def test_odometry_just_within_the_timeout_is_used():
 def test_non_finite_odometry_stops_instead_of_commanding():
     loop, traj = _loop()
     t = START + 100 * T_NS
-    loop.on_odometry(OdomSample(t, math.nan, 0.0, 0.0, 0.0, 0.0))
+    loop.on_odometry(OdomSample(t, math.nan, 0.0, 0.0, 0.0, 0.0, *FRAMES))
     tick = loop.tick(t)
     assert tick.status is Status.NON_FINITE
     assert (tick.v, tick.w) == (0.0, 0.0)
@@ -175,7 +176,8 @@ def test_loop_fed_like_the_offline_closed_loop_gives_its_commands():
     for k in range(offline.data.shape[0]):
         t_ns = START + k * T_NS
         for o in plant.take_odometry():
-            loop.on_odometry(OdomSample(START + round(o.t * 1e9), o.x, o.y, o.theta, o.v, o.w))
+            loop.on_odometry(OdomSample(START + round(o.t * 1e9), o.x, o.y, o.theta, o.v, o.w,
+                                        *FRAMES))
         tick = loop.tick(t_ns)
         plant.command(k * 0.015, tick.v, tick.w)
         plant.advance((k + 1) * 0.015)
@@ -183,3 +185,176 @@ def test_loop_fed_like_the_offline_closed_loop_gives_its_commands():
     diff = np.max(np.abs(np.array(v_cmd) - offline.column("v_c")))
     print(f"max |v_node - v_core| over 5 s: {diff:.1e} m/s")
     assert diff < 1e-6
+
+
+# --- latched stops (issue 12) ---------------------------------------------------------
+
+def _far_then_back(loop, traj, *, far=2.0, start_k=100, ticks=40):
+    """Ticks with the robot ``far`` m behind the reference, then on it: the statuses."""
+    seen = []
+    for k in range(ticks):
+        t = START + (start_k + k) * T_NS
+        loop.on_odometry(_odom_on(traj, t, behind=far if k < ticks // 2 else 0.0))
+        seen.append(loop.tick(t))
+    return seen
+
+
+def test_too_far_stop_is_latched_when_the_robot_comes_back():
+    loop, traj = _loop(dist_stop=1.0)
+    ticks = _far_then_back(loop, traj)
+    assert {t.status for t in ticks} == {Status.TOO_FAR}
+    assert all((t.v, t.w) == (0.0, 0.0) for t in ticks)
+    assert loop.latch.status is Status.TOO_FAR and "2.000 m" in loop.latch.detail
+
+
+def test_reset_releases_the_latch_and_tracking_resumes():
+    loop, traj = _loop(dist_stop=1.0)
+    _far_then_back(loop, traj)
+    released = loop.release()
+    assert released.status is Status.TOO_FAR and loop.latch is None
+    t = START + 141 * T_NS
+    loop.on_odometry(_odom_on(traj, t, behind=0.01))
+    assert loop.tick(t).status is Status.TRACKING
+
+
+def test_release_while_still_far_latches_again_at_the_next_tick():
+    loop, traj = _loop(dist_stop=1.0)
+    _far_then_back(loop, traj, ticks=10)      # far throughout the first half only
+    loop.on_odometry(_odom_on(traj, START + 111 * T_NS, behind=3.0))
+    loop.release()
+    assert loop.tick(START + 111 * T_NS).status is Status.TOO_FAR
+    assert loop.latch is not None
+
+
+def test_a_new_reference_releases_the_latch():
+    loop, traj = _loop(dist_stop=1.0)
+    _far_then_back(loop, traj)
+    released = loop.set_reference(_path()[1])
+    assert released.status is Status.TOO_FAR and loop.latch is None
+
+
+# --- when a relative reference starts ---------------------------------------------------
+
+def test_relative_reference_starts_at_the_first_tick_with_fresh_odometry():
+    loop = ControlLoop(controller_config({}))
+    traj, path = _path(start=0)                 # stamps from zero: relative
+    assert path.relative
+    loop.set_reference(path)
+    for k in range(50):                         # 0.75 s without odometry: it does not run
+        assert loop.tick(START + k * T_NS).status is Status.NO_ODOMETRY
+    t0 = START + 50 * T_NS
+    ref = traj.sample(0.0)
+    loop.on_odometry(OdomSample(t0, ref.x, ref.y, ref.theta, 0.0, 0.0, *FRAMES))
+    tick = loop.tick(t0)
+    assert tick.status is Status.TRACKING and loop.anchor_ns == t0
+    assert (tick.ref.x, tick.ref.y, tick.ref.theta) == pytest.approx((ref.x, ref.y, ref.theta))
+
+
+# --- odometry from elsewhere --------------------------------------------------------------
+
+def test_odometry_in_another_frame_is_refused_and_counted():
+    loop, traj = _loop()
+    t = START + 100 * T_NS
+    for frames in (("map", "base_link"), ("odom", "base_footprint")):
+        assert not loop.on_odometry(_odom_on(traj, t)._replace(frame_id=frames[0],
+                                                               child_frame_id=frames[1]))
+    assert loop.rejected_by_reason["frame"] == 2 and loop.odom is None
+    assert loop.on_odometry(_odom_on(traj, t)._replace(frame_id="/odom"))   # ROS 1 style
+
+
+def test_a_pose_jump_is_refused_and_latches_a_stop():
+    loop, traj = _loop()
+    t = START + 100 * T_NS
+    loop.on_odometry(_odom_on(traj, t))
+    assert loop.tick(t).status is Status.TRACKING
+    other = _odom_on(traj, t + 20_000_000)
+    jumped = other._replace(x=other.x + 0.3 * math.cos(other.theta + 1.0),
+                            y=other.y + 0.3 * math.sin(other.theta + 1.0),
+                            theta=other.theta + 0.3)
+    assert not loop.on_odometry(jumped)
+    assert loop.rejected_by_reason["jump"] == 1
+    assert loop.latch.status is Status.ODOMETRY_JUMP
+    t2 = t + 2 * T_NS
+    loop.on_odometry(_odom_on(traj, t2))          # the good source goes on
+    assert loop.tick(t2).status is Status.ODOMETRY_JUMP
+
+
+def test_odometry_after_a_gap_is_not_compared_for_a_jump():
+    loop, traj = _loop()
+    t = START + 100 * T_NS
+    loop.on_odometry(_odom_on(traj, t))
+    later = _odom_on(traj, t + 300_000_000)     # 0.3 s later: > odom_timeout
+    assert loop.on_odometry(later._replace(x=later.x + 0.5)) and loop.latch is None
+
+
+def test_publication_numbers_going_back_are_counted():
+    loop, traj = _loop()
+    for k, seq in enumerate([10, 11, 3, 12, 4]):
+        loop.on_odometry(_odom_on(traj, START + k * T_NS), sequence=seq)
+    assert loop.sequence_resets == 2
+
+
+# --- the clock ----------------------------------------------------------------------------
+
+def test_backward_clock_jump_resets_and_tracks_again_at_once():
+    loop, traj = _loop()
+    t = START + 400 * T_NS
+    loop.on_odometry(_odom_on(traj, t), t)
+    assert loop.tick(t).status is Status.TRACKING
+    back = t - 3_000_000_000                     # a bag played in a loop
+    assert loop.on_odometry(_odom_on(traj, back), back)   # not "not newer" than the old one
+    assert loop.clock_jumps == 1 and loop.last_clock_jump == (t, back)
+    tick = loop.tick(back)
+    assert tick.status is Status.TRACKING and tick.out.int_v == 0.0   # state reset
+
+
+def test_backward_clock_jump_restarts_a_relative_reference():
+    loop = ControlLoop(controller_config({}))
+    traj, path = _path(start=0)
+    loop.set_reference(path)
+    t = START + 400 * T_NS
+    loop.on_odometry(_odom_on(traj, t)._replace(t_ns=t), t)
+    loop.tick(t)
+    assert loop.anchor_ns == t
+    back = t - 3_000_000_000
+    loop.tick(back)
+    assert loop.anchor_ns is None      # restarts with the next fresh odometry
+
+
+def test_clock_watch_tells_never_lost_and_ok():
+    watch = ClockWatch(0.5, start_wall_ns=0)
+    assert watch.state(0, 400_000_000) == "ok"            # give /clock its timeout
+    assert watch.state(0, 600_000_000) == "never"
+    assert watch.state(5_000_000_000, 700_000_000) == "ok"
+    assert watch.state(5_000_000_000, 1_100_000_000) == "ok"
+    assert watch.state(5_000_000_000, 1_300_000_000) == "lost"
+    assert watch.state(5_015_000_000, 1_310_000_000) == "ok"
+
+
+def test_hold_reports_the_reason_and_resets_the_controller():
+    loop, traj = _loop()
+    t = START + 100 * T_NS
+    loop.on_odometry(_odom_on(traj, t, behind=0.05))
+    loop.tick(t)
+    loop.tick(t + T_NS)
+    tick = loop.hold(t + T_NS, Status.CLOCK_LOST)
+    assert (tick.v, tick.w, loop.status) == (0.0, 0.0, Status.CLOCK_LOST)
+    assert loop.controller.int_v == 0.0
+
+
+# --- rate limits ----------------------------------------------------------------------------
+
+def test_restart_ramps_from_the_robots_velocity_within_the_rate_limit():
+    """0.6 m behind and at rest: the first command is at most accel_v_max * period."""
+    loop, traj = _loop()
+    p = loop.controller.p
+    t = START + 400 * T_NS
+    v_prev = 0.0
+    for k in range(20):
+        tk = t + k * T_NS
+        loop.on_odometry(_odom_on(traj, tk, behind=0.6)._replace(v=0.0, w=0.0))
+        tick = loop.tick(tk)
+        assert tick.status is Status.TRACKING
+        assert abs(tick.v - v_prev) <= p["accel_v_max"] * 0.015 + 1e-12, (k, tick.v)
+        v_prev = tick.v
+    assert tick.out.v_raw > 0.9 and tick.v == pytest.approx(tick.out.v_raw)  # ramp done

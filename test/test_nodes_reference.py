@@ -15,7 +15,7 @@ LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
 
 def _received(ros_run, inbox, count=1):
     assert ros_run.spin_until(lambda: len(inbox) >= count, 20.0), "no reference path arrived"
-    return adapters.path_from_msg(inbox.messages[count - 1], received_ns=0)
+    return adapters.path_from_msg(inbox.messages[count - 1])
 
 
 def test_late_subscriber_gets_the_path_with_due_times(ros_run):

@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import math
 import struct
-from typing import NamedTuple
 
 import numpy as np
 from builtin_interfaces.msg import Time
@@ -40,6 +39,7 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from dwmr_stsmc.core.errors import DwmrError
 
+from .control_loop import OdomSample
 from .timed_path import PathError, TimedPath
 
 STATE_FIELDS = ("t", "x_e", "y_e", "theta_e", "e", "sigma_v", "sigma_w", "int_v", "int_w",
@@ -50,17 +50,6 @@ QUATERNION_TOLERANCE = 1e-3  # |q| may differ from 1 by this much (float32 round
 
 class BadMessage(DwmrError, ValueError):
     """A message with content the nodes refuse (non-finite, non-unit quaternion, ...)."""
-
-
-class OdomSample(NamedTuple):
-    """Odometry as the controller uses it: stamp (ns), pose, body-frame twist."""
-
-    t_ns: int
-    x: float
-    y: float
-    theta: float
-    v: float
-    w: float
 
 
 # --- time -----------------------------------------------------------------------------
@@ -114,7 +103,8 @@ def odometry_from_msg(msg: OdometryMsg) -> OdomSample:
         raise BadMessage(f"non-finite odometry {values!r}")
     theta = quaternion_to_yaw(msg.pose.pose.orientation)
     return OdomSample(time_to_ns(msg.header.stamp), float(p.x), float(p.y), theta,
-                      float(tw.linear.x), float(tw.angular.z))
+                      float(tw.linear.x), float(tw.angular.z), msg.header.frame_id,
+                      msg.child_frame_id)
 
 
 def odometry_msg(t_ns: int, x: float, y: float, theta: float, v: float, w: float, *,
@@ -193,18 +183,17 @@ def path_msg(stamps_ns, x, y, yaw, *, frame_id: str = "odom", stamp_ns: int = 0)
     return msg
 
 
-def _timed_path(stamps, x, y, yaw, received_ns: int) -> TimedPath:
-    """The Path's poses as a :class:`TimedPath`; a first stamp of zero means "from reception"."""
-    if stamps[0] == 0:
-        stamps = stamps + int(received_ns)
+def _timed_path(stamps, x, y, yaw, frame_id: str) -> TimedPath:
+    """The Path's poses as a :class:`TimedPath` (relative if the first stamp is zero:
+    :func:`dwmr_stsmc.ros.timed_path.stamps_are_relative`)."""
     try:
-        return TimedPath(stamps, x, y, yaw)
+        return TimedPath(stamps, x, y, yaw, frame_id=frame_id)
     except PathError as err:
         raise BadMessage(str(err)) from err
 
 
-def path_from_msg(msg: Path, received_ns: int) -> TimedPath:
-    """A :class:`TimedPath` from a Path; a first stamp of zero means "from reception"."""
+def path_from_msg(msg: Path) -> TimedPath:
+    """A :class:`TimedPath` from a Path (each pose due at its ``header.stamp``)."""
     if not msg.poses:
         raise BadMessage("the reference path is empty")
     stamps = np.fromiter((time_to_ns(p.header.stamp) for p in msg.poses), dtype=np.int64,
@@ -217,7 +206,7 @@ def path_from_msg(msg: Path, received_ns: int) -> TimedPath:
             yaws[i] = quaternion_to_yaw(p.pose.orientation)
         except BadMessage as err:
             raise BadMessage(f"pose {i} of the reference path: {err}") from err
-    return _timed_path(stamps, xs, ys, yaws, received_ns)
+    return _timed_path(stamps, xs, ys, yaws, msg.header.frame_id)
 
 
 _U32 = struct.Struct("<I")
@@ -238,6 +227,7 @@ def _path_columns(data: bytes):
     end = len(body)
     try:
         (length,) = _U32.unpack_from(body, 8)            # after the Path header's stamp
+        frame_id = bytes(body[12:12 + max(length - 1, 0)]).decode("utf-8")
         pos = _align(8 + 4 + length, 4)
         (count,) = _U32.unpack_from(body, pos)
         if count == 0:
@@ -253,7 +243,7 @@ def _path_columns(data: bytes):
             rows = None
         else:
             (length,) = _U32.unpack_from(body, rest + 8)
-    except struct.error:
+    except (struct.error, UnicodeDecodeError):
         return None
     stamps = np.empty(count, dtype=np.int64)
     cols = np.empty((7, count))
@@ -272,10 +262,10 @@ def _path_columns(data: bytes):
             return None
         stamps[1:] = rows["sec"].astype(np.int64) * 1_000_000_000 + rows["nsec"]
         cols[:, 1:] = rows["d"].T
-    return stamps, cols
+    return stamps, cols, frame_id
 
 
-def path_from_cdr(data: bytes, received_ns: int) -> TimedPath:
+def path_from_cdr(data: bytes) -> TimedPath:
     """:func:`path_from_msg` of a serialized ``nav_msgs/Path`` (a raw subscription's bytes).
 
     Turning a long Path into Python message objects takes about 15 us a pose (65 ms for a
@@ -288,20 +278,20 @@ def path_from_cdr(data: bytes, received_ns: int) -> TimedPath:
     """
     columns = _path_columns(data)
     if columns is not None:
-        stamps, (x, y, _, qx, qy, qz, qw) = columns
+        stamps, (x, y, _, qx, qy, qz, qw), frame_id = columns
         with np.errstate(over="ignore", invalid="ignore"):   # huge or NaN: refused below
             norm = np.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
         if (np.all(np.isfinite(x)) and np.all(np.isfinite(y))
                 and np.all(np.abs(norm - 1.0) <= QUATERNION_TOLERANCE)):
             yaw = np.arctan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
-            return _timed_path(stamps, x, y, yaw, received_ns)
+            return _timed_path(stamps, x, y, yaw, frame_id)
     from rclpy.serialization import deserialize_message
 
     try:
         msg = deserialize_message(data, Path)
     except Exception as err:  # noqa: BLE001 - rclpy raises bare exceptions for bad CDR
         raise BadMessage(f"the reference is not a valid nav_msgs/Path: {err}") from err
-    return path_from_msg(msg, received_ns)
+    return path_from_msg(msg)
 
 
 # --- controller internals and diagnostics ---------------------------------------------

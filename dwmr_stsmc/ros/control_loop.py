@@ -7,10 +7,24 @@ converts messages and publishes. Each tick runs the core's
 
 The command is zero, and the controller's state reset, whenever tracking is not possible:
 no reference, a reference not started yet or ended, no odometry or odometry older than
-``odom_timeout``, a non-finite input, the robot farther than ``dist_stop`` from the
-reference, or ``k2`` with the wrong sign for the reference's direction (Theorem 2, when the
-sign rule is off). When tracking resumes the controller starts afresh (``dt = 0``). The
-returned command is always finite and within ``v_max``, ``w_max``.
+``odom_timeout``, a non-finite input, or ``k2`` with the wrong sign for the reference's
+direction (Theorem 2, when the sign rule is off). When tracking resumes the controller
+starts afresh (``dt = 0``) and its command ramps from the robot's measured velocity within
+the rate limits. The returned command is always finite and within ``v_max``, ``w_max``.
+
+Two stops are **latched** (:data:`LATCHING`): the robot farther than ``dist_stop`` from the
+reference (``TOO_FAR``) and odometry that jumps (``ODOMETRY_JUMP``: two sources mixed on
+``odom``, or a driver reset). The robot then stays stopped, whatever the error does
+afterwards, until :meth:`ControlLoop.release` (the node's ``~/reset`` service) or a new
+reference; if the cause persists, the next tick latches again.
+
+Reference timing. A Path stamped absolutely is due at its stamps. A Path whose first stamp
+is zero is *relative*: it starts at the first tick at which the controller holds it and
+fresh odometry, i.e. when it can first be tracked (not on reception, which would let it run
+ahead while the odometry source is still starting). A backward jump of the clock (a bag
+played in a loop, a simulator restarted) drops the odometry held, resets the controller and
+restarts a relative reference at the next trackable tick; absolute references keep their
+stamps.
 """
 
 from __future__ import annotations
@@ -18,26 +32,43 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
-from dwmr_stsmc.core.closed_loop import control_step
+from dwmr_stsmc.core.closed_loop import control_step, predict_pose
 from dwmr_stsmc.core.controllers import ControlOutput, make_controller
 from dwmr_stsmc.core.errors import ConfigError, NonFiniteInputError, TrajectoryError
-from dwmr_stsmc.core.geometry import TrackingError
+from dwmr_stsmc.core.geometry import TrackingError, wrap_angle
 from dwmr_stsmc.core.plant import Odometry
 from dwmr_stsmc.core.trajectories import RefSample
 
-from .adapters import OdomSample
 from .params import ControllerConfig
 from .timed_path import TimedPath
+
+
+class OdomSample(NamedTuple):
+    """Odometry as the controller uses it: stamp (ns), pose, body-frame twist, frames."""
+
+    t_ns: int
+    x: float
+    y: float
+    theta: float
+    v: float
+    w: float
+    frame_id: str = ""
+    child_frame_id: str = ""
 
 
 # Why odometry is dropped (counted per reason on /diagnostics as odom_rejected_<reason>).
 REJECT_REASONS = {
     "invalid": "unusable content (non-finite, not a rotation)",
+    "frame": "frame_id or child_frame_id other than the configured frames",
     "not_newer": "stamp not newer than the odometry held (backwards or duplicate)",
     "late": "stamped more than odom_timeout before its arrival",
     "future": "stamped more than odom_timeout after its arrival (a clock jump)",
+    "jump": "pose jumped away from the previous sample (a second source?)",
 }
+# The clock went back by more than this: a jump, not jitter (sim time never goes back).
+CLOCK_JUMP_NS = 1_000_000
 
 
 class Status(enum.Enum):
@@ -49,10 +80,15 @@ class Status(enum.Enum):
     ENDED = ("OK", "reference ended: holding still")
     NO_ODOMETRY = ("ERROR", "no odometry yet: zero command")
     ODOMETRY_STALE = ("ERROR", "odometry older than odom_timeout: zero command")
-    TOO_FAR = ("ERROR", "robot farther than dist_stop from the reference: zero command")
+    TOO_FAR = ("ERROR", "robot farther than dist_stop from the reference: stopped until "
+                        "~/reset or a new reference")
+    ODOMETRY_JUMP = ("ERROR", "odometry jumped (a second source on odom?): stopped until "
+                              "~/reset or a new reference")
     NON_FINITE = ("ERROR", "non-finite input: zero command")
     K2_SIGN = ("ERROR", "k2 has the wrong sign for the reference's direction (Theorem 2): "
                         "zero command")
+    NO_CLOCK = ("ERROR", "use_sim_time is set but no /clock has arrived: zero command")
+    CLOCK_LOST = ("ERROR", "/clock has stopped (use_sim_time): zero command")
 
     @property
     def level(self) -> str:
@@ -61,6 +97,18 @@ class Status(enum.Enum):
     @property
     def message(self) -> str:
         return self.value[1]
+
+
+LATCHING = frozenset({Status.TOO_FAR, Status.ODOMETRY_JUMP})
+
+
+@dataclass(frozen=True)
+class Latch:
+    """A latched stop: why, when (node time) and what was measured."""
+
+    status: Status
+    t_ns: int
+    detail: str
 
 
 @dataclass(frozen=True)
@@ -79,6 +127,11 @@ class Tick:
     distance: float = math.nan
 
 
+def frame_without_slash(name: str) -> str:
+    """A frame id without the leading slash ROS 1 used (``/odom`` is ``odom``)."""
+    return name[1:] if name.startswith("/") else name
+
+
 class ControlLoop:
     """The controller's decisions, tick by tick (see the module docstring)."""
 
@@ -86,14 +139,21 @@ class ControlLoop:
         self.config = config
         self.controller = make_controller(config.controller, **config.gain_dict)
         self.path: TimedPath | None = None
+        self.anchor_ns: int | None = None       # where a relative path's zero lies
         self.odom: OdomSample | None = None
+        self.latch: Latch | None = None
         self._last_tick_ns: int | None = None   # last tick that stepped the controller
         self._last_cmd = (0.0, 0.0)             # its command
         self._prev_tick_ns: int | None = None   # last tick of any kind
+        self._latest_ns: int | None = None      # latest time seen (ticks and odometry)
+        self._last_seq: int | None = None
         self.counts = {status: 0 for status in Status}
         self.rejected_odometry = 0
         self.rejected_by_reason = {reason: 0 for reason in REJECT_REASONS}
         self.last_rejection: str | None = None
+        self.sequence_resets = 0                # publication numbers that went back
+        self.clock_jumps = 0
+        self.last_clock_jump: tuple[int, int] | None = None   # (from_ns, to_ns)
         self.status = Status.NO_REFERENCE
 
     # --- inputs ---------------------------------------------------------------------
@@ -111,38 +171,105 @@ class ControlLoop:
         self.config = config
         return rebuilt
 
-    def set_reference(self, path: TimedPath | None) -> None:
-        """Replace the reference; the controller's state carries over (same trajectory
-        republished), and is reset by the stop that an unusable one causes."""
+    def set_reference(self, path: TimedPath | None) -> Latch | None:
+        """Replace the reference (``None``: an unusable one, hold still). A new reference
+        releases a latched stop (returned); the controller's state carries over (the same
+        trajectory republished), and is reset by the stop that an unusable one causes."""
         self.path = path
+        self.anchor_ns = None
+        released, self.latch = self.latch, None
+        return released
 
-    def on_odometry(self, odom: OdomSample, now_ns: int | None = None) -> bool:
-        """Keep ``odom`` if it is newer than the one held; count and drop it otherwise.
+    def release(self) -> Latch | None:
+        """Release a latched stop (an operator's or the application's decision); the
+        released latch, or None. If its cause persists the next tick latches again."""
+        released, self.latch = self.latch, None
+        return released
 
-        With the reception time ``now_ns``, odometry stamped more than ``odom_timeout``
-        before it (very late) or after it (a clock that jumped ahead) is dropped too: held,
-        a sample from the future would make every good one after it look old, and the
-        robot would stay stopped until the clock caught up with the bad stamp.
+    def observe_time(self, now_ns: int) -> bool:
+        """Note the node's time; on a backward jump reset the time bookkeeping (odometry
+        held, controller state, a relative reference's start) and return True."""
+        latest = self._latest_ns
+        if latest is not None and now_ns < latest - CLOCK_JUMP_NS:
+            self.clock_jumps += 1
+            self.last_clock_jump = (latest, now_ns)
+            self.odom = None
+            self._last_seq = None
+            self._last_tick_ns = self._prev_tick_ns = None
+            self.controller.reset()
+            if self.path is not None and self.path.relative:
+                self.anchor_ns = None
+            self._latest_ns = now_ns
+            return True
+        if latest is None or now_ns > latest:
+            self._latest_ns = now_ns
+        return False
+
+    def on_odometry(self, odom: OdomSample, now_ns: int | None = None, *,
+                    sequence: int | None = None) -> bool:
+        """Keep ``odom`` if it is usable and newer than the one held; count and drop it
+        otherwise (the reason in :attr:`last_rejection`).
+
+        Dropped: frames other than the configured ones (``check_frames``); with the
+        reception time ``now_ns``, odometry stamped more than ``odom_timeout`` before it
+        (very late) or after it (a clock that jumped ahead: held, a sample from the future
+        would make every good one after it look old); and a pose farther than
+        ``odom_jump_xy`` / ``odom_jump_theta`` from the previous sample's prediction, which
+        also latches a stop (REP 105: odometry is continuous). ``sequence`` is the message's
+        publication sequence number: one going back means a second publisher (or a
+        restarted one), counted in :attr:`sequence_resets`.
         """
+        cfg = self.config
+        if now_ns is not None:
+            self.observe_time(now_ns)
+        if sequence is not None:
+            if self._last_seq is not None and sequence <= self._last_seq:
+                self.sequence_resets += 1
+            self._last_seq = sequence
+        if cfg.check_frames and (
+                frame_without_slash(odom.frame_id) != frame_without_slash(cfg.frame_id)
+                or frame_without_slash(odom.child_frame_id)
+                != frame_without_slash(cfg.base_frame_id)):
+            return self.reject_odometry("frame")
         if now_ns is not None:
             age = (now_ns - odom.t_ns) * 1e-9
-            if age > self.config.odom_timeout:
-                self.reject_odometry("late")
-                return False
-            if age < -self.config.odom_timeout:
-                self.reject_odometry("future")
-                return False
-        if self.odom is not None and odom.t_ns <= self.odom.t_ns:
-            self.reject_odometry("not_newer")
-            return False
+            if age > cfg.odom_timeout:
+                return self.reject_odometry("late")
+            if age < -cfg.odom_timeout:
+                return self.reject_odometry("future")
+        held = self.odom
+        if held is not None and odom.t_ns <= held.t_ns:
+            return self.reject_odometry("not_newer")
+        if held is not None and self._jumped(held, odom):
+            return self.reject_odometry("jump")
         self.odom = odom
         return True
 
-    def reject_odometry(self, reason: str = "invalid") -> None:
+    def _jumped(self, held: OdomSample, odom: OdomSample) -> bool:
+        """Whether ``odom`` lies beyond the jump bounds from ``held`` predicted to its stamp
+        (checked between samples at most ``odom_timeout`` apart); latches the stop."""
+        cfg = self.config
+        dt = (odom.t_ns - held.t_ns) * 1e-9
+        if dt > cfg.odom_timeout:
+            return False        # after a gap the source may have been restarted: no basis
+        guess = predict_pose(Odometry(0.0, held.x, held.y, held.theta, held.v, held.w), dt)
+        dxy = math.hypot(odom.x - guess.x, odom.y - guess.y)
+        dth = abs(wrap_angle(odom.theta - guess.theta))
+        if not ((cfg.odom_jump_xy > 0.0 and dxy > cfg.odom_jump_xy)
+                or (cfg.odom_jump_theta > 0.0 and dth > cfg.odom_jump_theta)):
+            return False
+        if self.latch is None:
+            self.latch = Latch(Status.ODOMETRY_JUMP, odom.t_ns,
+                               f"odometry jumped {dxy:.3f} m / {dth:.3f} rad from the "
+                               f"previous sample's prediction over {dt * 1e3:.0f} ms")
+        return True
+
+    def reject_odometry(self, reason: str = "invalid") -> bool:
         """Count a dropped odometry message; ``reason`` one of :data:`REJECT_REASONS`."""
         self.rejected_odometry += 1
         self.rejected_by_reason[reason] += 1
         self.last_rejection = reason
+        return False
 
     @property
     def direction(self) -> int | None:
@@ -150,9 +277,17 @@ class ControlLoop:
 
     # --- the tick -------------------------------------------------------------------
     def tick(self, t_ns: int) -> Tick:
+        self.observe_time(t_ns)
         period = math.nan if self._prev_tick_ns is None else (t_ns - self._prev_tick_ns) * 1e-9
         self._prev_tick_ns = t_ns
         result = self._decide(t_ns, period)
+        return self._record(result)
+
+    def hold(self, t_ns: int, status: Status) -> Tick:
+        """A zero command for a reason found outside the tick (a lost clock: no ticks)."""
+        return self._record(Tick(t_ns, status, 0.0, 0.0))
+
+    def _record(self, result: Tick) -> Tick:
         self.status = result.status
         self.counts[result.status] += 1
         if result.status is not Status.TRACKING:
@@ -163,22 +298,34 @@ class ControlLoop:
     def _stop(self, t_ns, status, period, **extra) -> Tick:
         return Tick(t_ns, status, 0.0, 0.0, period=period, **extra)
 
+    def _fresh(self, t_ns: int) -> bool:
+        odom = self.odom
+        return odom is not None and abs(t_ns - odom.t_ns) * 1e-9 <= self.config.odom_timeout
+
     def _decide(self, t_ns: int, period: float) -> Tick:
         cfg, path, odom = self.config, self.path, self.odom
         if path is None:
             return self._stop(t_ns, Status.NO_REFERENCE, period)
-        if t_ns < path.start_ns:
-            return self._stop(t_ns, Status.NOT_STARTED, period)
-        if t_ns > path.end_ns:
-            return self._stop(t_ns, Status.ENDED, period)
+        if self.latch is not None:      # the reference is still shown (reference_sample)
+            return self._stop(t_ns, self.latch.status, period, ref=self._sample(t_ns))
         p = self.controller.p
         if not p["k2_sign_rule"] and p["k2"] * path.direction < 0:
             return self._stop(t_ns, Status.K2_SIGN, period)
+        if path.relative and self.anchor_ns is None:
+            if not self._fresh(t_ns):       # it starts when it can first be tracked
+                status = Status.NO_ODOMETRY if odom is None else Status.ODOMETRY_STALE
+                return self._stop(t_ns, status, period)
+            self.anchor_ns = t_ns
+        offset = self.anchor_ns if path.relative else 0
+        start_ns, end_ns = path.start_ns + offset, path.end_ns + offset
+        if t_ns < start_ns:
+            return self._stop(t_ns, Status.NOT_STARTED, period)
+        if t_ns > end_ns:
+            return self._stop(t_ns, Status.ENDED, period)
         # Times relative to the path's start keep the float seconds small and exact.
-        epoch = path.start_ns
-        t = (t_ns - epoch) * 1e-9
+        t = (t_ns - start_ns) * 1e-9
         try:
-            ref = path.sample(t_ns, t)
+            ref = path.sample(t_ns - offset, t)
         except (TrajectoryError, ValueError):
             return self._stop(t_ns, Status.NON_FINITE, period)
         if odom is None:
@@ -187,7 +334,7 @@ class ControlLoop:
         if age > cfg.odom_timeout or age < -cfg.odom_timeout:
             return self._stop(t_ns, Status.ODOMETRY_STALE, period, ref=ref, odom_age=age)
         dt = 0.0 if self._last_tick_ns is None else (t_ns - self._last_tick_ns) * 1e-9
-        core_odom = Odometry((odom.t_ns - epoch) * 1e-9, odom.x, odom.y, odom.theta,
+        core_odom = Odometry((odom.t_ns - start_ns) * 1e-9, odom.x, odom.y, odom.theta,
                              odom.v, odom.w)
         # Rate limits from the last command while tracking; after a (re)start from the
         # robot's measured velocity (the odometry's twist), so the command ramps from it.
@@ -199,6 +346,8 @@ class ControlLoop:
             return self._stop(t_ns, Status.NON_FINITE, period, ref=ref, odom_age=age)
         distance = err.distance
         if cfg.dist_stop > 0.0 and distance > cfg.dist_stop:
+            self.latch = Latch(Status.TOO_FAR, t_ns, f"robot {distance:.3f} m from the "
+                                                     f"reference (dist_stop {cfg.dist_stop} m)")
             return self._stop(t_ns, Status.TOO_FAR, period, ref=ref, err=err, odom_age=age,
                               distance=distance)
         v, w = out.v, out.w
@@ -209,6 +358,31 @@ class ControlLoop:
         self._last_cmd = (v, w)
         return Tick(t_ns, Status.TRACKING, max(-v_max, min(v_max, v)), max(-w_max, min(w_max, w)),
                     ref=ref, err=err, out=out, odom_age=age, period=period, distance=distance)
+
+    def _sample(self, t_ns: int) -> RefSample | None:
+        """The reference at ``t_ns`` if it has started and not ended, else None."""
+        path = self.path
+        if path.relative and self.anchor_ns is None:
+            return None
+        offset = self.anchor_ns if path.relative else 0
+        if not path.start_ns + offset <= t_ns <= path.end_ns + offset:
+            return None
+        try:
+            return path.sample(t_ns - offset, (t_ns - path.start_ns - offset) * 1e-9)
+        except (TrajectoryError, ValueError):
+            return None
+
+    @property
+    def reference_start(self) -> str:
+        """When the reference starts, for ``/diagnostics``."""
+        path = self.path
+        if path is None:
+            return "none"
+        if not path.relative:
+            return f"{path.start_ns * 1e-9:.3f}"
+        if self.anchor_ns is None:
+            return "at the first tick with fresh odometry"
+        return f"{self.anchor_ns * 1e-9:.3f}"
 
     def state_values(self, tick: Tick) -> tuple[float, ...]:
         """The ``controller_state`` fields of a tick (:data:`adapters.STATE_FIELDS`)."""
@@ -223,3 +397,23 @@ class ControlLoop:
                                       out.v_raw, out.w_raw)
         return (tick.t_ns * 1e-9, x_e, y_e, th_e, e, sv, sw, iv, iw, vr, wr, tick.v, tick.w,
                 tick.period, tick.odom_age)
+
+
+class ClockWatch:
+    """A wall-clock watchdog on the node's time source (``use_sim_time``): the clock is
+    ``never`` (still zero, no /clock yet), ``lost`` (not advanced for ``timeout`` s of wall
+    time) or ``ok``. Fed ``(node_ns, wall_ns)`` pairs; pure, so it is tested without ROS."""
+
+    def __init__(self, timeout: float, start_wall_ns: int) -> None:
+        self.timeout_ns = int(round(timeout * 1e9))
+        self._start_wall = start_wall_ns
+        self._last_node: int | None = None
+        self._last_change_wall = start_wall_ns
+
+    def state(self, node_ns: int, wall_ns: int) -> str:
+        if node_ns != self._last_node:
+            self._last_node = node_ns
+            self._last_change_wall = wall_ns
+        if node_ns == 0:
+            return "never" if wall_ns - self._start_wall > self.timeout_ns else "ok"
+        return "lost" if wall_ns - self._last_change_wall > self.timeout_ns else "ok"

@@ -10,8 +10,11 @@ Publishes each tick ``cmd_vel`` (geometry_msgs/Twist, or TwistStamped with ``use
 Parameters: every gain, limit and option of ``core.controllers.PARAMETERS`` and the node's
 own (:data:`dwmr_stsmc.ros.params.CONTROLLER_NODE_PARAMETERS`). A set is checked in one
 callback and applied at the next tick, or refused with the reason and the old values kept.
-Safety decisions live in :class:`dwmr_stsmc.ros.control_loop.ControlLoop`. SIGINT, SIGTERM
-and destruction publish a zero command first.
+Safety decisions live in :class:`dwmr_stsmc.ros.control_loop.ControlLoop` (latched stops,
+when a relative reference starts, clock jumps). Service ``~/reset`` (std_srvs/Trigger)
+releases a latched stop. With ``use_sim_time`` a wall-clock watchdog publishes a zero
+command when ``/clock`` never comes or stops (``clock_timeout``), since no tick runs then.
+SIGINT, SIGTERM and destruction publish a zero command first.
 """
 
 from __future__ import annotations
@@ -29,12 +32,14 @@ from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64MultiArray
+from std_srvs.srv import Trigger
 
 from dwmr_stsmc.core.controllers import PARAMETERS
 from dwmr_stsmc.core.errors import ConfigError
 
 from . import adapters
-from .control_loop import REJECT_REASONS, ControlLoop, Status
+from .control_loop import (REJECT_REASONS, ClockWatch, ControlLoop, Status,
+                           frame_without_slash)
 from .params import CONTROLLER_NODE_PARAMETERS, controller_config, declare
 from .runtime import run_node, set_realtime_priority
 
@@ -45,11 +50,13 @@ ODOM_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
 STATS_WINDOW = 16384      # ticks kept for the timing percentiles (4 min at 15 ms)
 STATS_EVERY_NS = 1_000_000_000
 HEARTBEAT_S = 1.0         # /diagnostics at least this often in wall time, even if time stands
+CLOCK_CHECK_S = 0.05      # wall time between checks of the node's clock (use_sim_time)
 DRAIN_LIMIT = 1000
 
 
 def drain(subscription, callback) -> int:
-    """Run ``callback`` on every message already queued for ``subscription``; their number.
+    """Run ``callback(msg, info)`` on every message already queued for ``subscription``;
+    their number.
 
     The executor takes one message per subscription per wait and serves timers first,
     so a tick could otherwise act on the first of several odometry samples that arrived
@@ -61,7 +68,7 @@ def drain(subscription, callback) -> int:
             taken = subscription.handle.take_message(subscription.msg_type, subscription.raw)
         if taken is None:
             return count
-        callback(taken[0])
+        callback(*taken)
     return DRAIN_LIMIT
 
 
@@ -111,6 +118,9 @@ class ControllerNode(Node):
         self._was_tracking = False
         self._odom_received = 0
         self._reference_poses = 0
+        self._odom_publishers = 0
+        self._clock_jumps_logged = 0
+        self._clock_state = "ok"
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         self._cmd_pub = self._make_cmd_publisher(self.config.use_stamped)
@@ -124,9 +134,16 @@ class ControllerNode(Node):
         # Python objects would hold the executor, and every tick, for tenths of a second.
         self.create_subscription(Path, "reference", self._on_reference, REFERENCE_QOS, raw=True)
         self._timer = self.create_timer(self.config.period, self._tick)
+        self.create_service(Trigger, "~/reset", self._on_reset)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._last_diag_wall = 0
         self.create_timer(HEARTBEAT_S, self._heartbeat, clock=self._steady)
+        self._sim_time = bool(self.get_parameter("use_sim_time").value)
+        self._clock_watch = None
+        if self._sim_time:
+            self._clock_watch = ClockWatch(self.config.clock_timeout,
+                                           self._steady.now().nanoseconds)
+            self.create_timer(CLOCK_CHECK_S, self._watch_clock, clock=self._steady)
         self._set_priority(self.config.realtime_priority)
         gc.collect()
         gc.freeze()  # what exists now is never garbage: keep it out of the collector's way
@@ -170,31 +187,47 @@ class ControllerNode(Node):
         if new.use_stamped != old.use_stamped:
             self.destroy_publisher(self._cmd_pub)
             self._cmd_pub = self._make_cmd_publisher(new.use_stamped)
+        if self._clock_watch is not None and new.clock_timeout != old.clock_timeout:
+            self._clock_watch.timeout_ns = int(round(new.clock_timeout * 1e9))
         self.config = new
         what = f"controller {new.controller} (state reset)" if rebuilt else "new parameters"
         self.get_logger().info(f"applied {what}")
 
     # --- inputs ---------------------------------------------------------------------
-    def _on_odom(self, msg: Odometry) -> None:
+    def _on_odom(self, msg: Odometry, info) -> None:
+        now = self.get_clock().now().nanoseconds
         try:
             sample = adapters.odometry_from_msg(msg)
         except adapters.BadMessage as err:
             self.loop.reject_odometry()
             self.get_logger().warning(f"odometry ignored: {err}", throttle_duration_sec=1.0)
             return
-        if not self.loop.on_odometry(sample, self.get_clock().now().nanoseconds):
-            reason = REJECT_REASONS[self.loop.last_rejection]
-            self.get_logger().warning(f"odometry ignored: {reason} (stamp "
-                                      f"{sample.t_ns * 1e-9:.3f} s)", throttle_duration_sec=1.0)
+        latched = self.loop.latch
+        if not self.loop.on_odometry(sample, now,
+                                     sequence=info.get("publication_sequence_number")):
+            reason = self.loop.last_rejection
+            detail = (f" ('{sample.frame_id}' -> '{sample.child_frame_id}', expected "
+                      f"'{self.config.frame_id}' -> '{self.config.base_frame_id}')"
+                      if reason == "frame" else "")
+            self.get_logger().warning(f"odometry ignored: {REJECT_REASONS[reason]}{detail} "
+                                      f"(stamp {sample.t_ns * 1e-9:.3f} s)",
+                                      throttle_duration_sec=1.0)
+        self._log_clock_jumps()
+        if self.loop.latch is not None and latched is None:
+            self._log_latch()
         self._odom_received += 1
         if self._odom_received == 1:
             self.get_logger().info("first odometry received")
-            self._publish_diagnostics(self.get_clock().now().nanoseconds, force=True)
+            self._publish_diagnostics(now, force=True)
 
     def _on_reference(self, data: bytes) -> None:
         now = self.get_clock().now().nanoseconds
         try:
-            path = adapters.path_from_cdr(data, now)
+            path = adapters.path_from_cdr(data)
+            if self.config.check_frames and (frame_without_slash(path.frame_id)
+                                             != frame_without_slash(self.config.frame_id)):
+                raise adapters.BadMessage(f"the reference is in frame '{path.frame_id}', not "
+                                          f"'{self.config.frame_id}' (frame_id)")
         except adapters.BadMessage as err:
             self.loop.set_reference(None)
             self._reference_poses = 0
@@ -206,15 +239,53 @@ class ControllerNode(Node):
             self.get_logger().error("reference drives "
                                     f"{'backward' if path.direction < 0 else 'forward'} but "
                                     f"k2 = {p['k2']}: holding still (Theorem 2)")
-        self.loop.set_reference(path)
+        released = self.loop.set_reference(path)
         self._reference_poses = path.size
         del data
         gc.collect()  # the message's objects, now, rather than in the middle of a tick
         gc.freeze()
-        self.get_logger().info(
-            f"reference: {path.size} poses from {path.start_ns * 1e-9:.3f} s to "
-            f"{path.end_ns * 1e-9:.3f} s, {'backward' if path.direction < 0 else 'forward'}")
+        way = "backward" if path.direction < 0 else "forward"
+        if path.relative:
+            self.get_logger().info(
+                f"reference: {path.size} poses over {path.end_ns * 1e-9:.3f} s, {way}, "
+                "relative: starting at the first tick with fresh odometry")
+        else:
+            self.get_logger().info(
+                f"reference: {path.size} poses from {path.start_ns * 1e-9:.3f} s to "
+                f"{path.end_ns * 1e-9:.3f} s, {way}")
+        if released is not None:
+            self.get_logger().warning(f"a new reference releases the latched stop "
+                                      f"({released.status.name}: {released.detail})")
         self._publish_diagnostics(now, force=True)
+
+    def _on_reset(self, request, response):
+        """``~/reset``: release a latched stop (the next tick stops again if its cause
+        persists)."""
+        released = self.loop.release()
+        response.success = True
+        if released is None:
+            response.message = f"nothing latched (status {self.loop.status.name})"
+        else:
+            response.message = (f"released the latched stop {released.status.name}: "
+                                 f"{released.detail}")
+            self.get_logger().warning(f"~/reset: {response.message}")
+        self._publish_diagnostics(self.get_clock().now().nanoseconds, force=True)
+        return response
+
+    def _log_clock_jumps(self) -> None:
+        if self.loop.clock_jumps == self._clock_jumps_logged:
+            return
+        self._clock_jumps_logged = self.loop.clock_jumps
+        before, after = self.loop.last_clock_jump
+        self.get_logger().warning(
+            f"clock jumped back from {before * 1e-9:.3f} s to {after * 1e-9:.3f} s: odometry "
+            "held, controller state and a relative reference's start reset")
+        self._publish_diagnostics(after, force=True)
+
+    def _log_latch(self) -> None:
+        latch = self.loop.latch
+        self.get_logger().error(f"{latch.status.name.lower()}: {latch.detail}: stopped until "
+                                "~/reset or a new reference")
 
     # --- the tick -------------------------------------------------------------------
     def _tick(self) -> None:
@@ -226,7 +297,11 @@ class ControllerNode(Node):
         if self._pending is not None:
             self._apply_pending()
         drain(self._odom_sub, self._on_odom)
+        latched = self.loop.latch
         tick = self.loop.tick(now_ns)
+        self._log_clock_jumps()
+        if self.loop.latch is not None and latched is None:
+            self._log_latch()
         cfg = self.config
         self._cmd_pub.publish(adapters.twist_msg(tick.v, tick.w, stamped=cfg.use_stamped,
                                                  stamp_ns=clock.now().nanoseconds,
@@ -257,9 +332,53 @@ class ControllerNode(Node):
         self._publish_diagnostics(now_ns, tick=tick)
 
     def _heartbeat(self) -> None:
-        """Diagnostics while the node clock stands still (sim time paused, no ticks)."""
+        """Diagnostics while the node clock stands still (sim time paused, no ticks), and a
+        zero command again while the clock is missing; who publishes odometry."""
+        publishers = self.count_publishers(self._odom_sub.topic_name)
+        if publishers > 1 and publishers != self._odom_publishers:
+            names = sorted({f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in
+                            self.get_publishers_info_by_topic(self._odom_sub.topic_name)})
+            self.get_logger().warning(
+                f"{publishers} publishers on {self._odom_sub.topic_name} ({', '.join(names)}): "
+                "odometry in other frames is refused, a pose that jumps stops the robot")
+        self._odom_publishers = publishers
+        if self._clock_state != "ok":
+            self._publish_zero_for(self._clock_status())
+            return
         if self._steady.now().nanoseconds - self._last_diag_wall >= HEARTBEAT_S * 1e9:
             self._publish_diagnostics(self.get_clock().now().nanoseconds, force=True)
+
+    def _clock_status(self) -> Status:
+        return Status.NO_CLOCK if self._clock_state == "never" else Status.CLOCK_LOST
+
+    def _watch_clock(self) -> None:
+        """No /clock, or a /clock that stopped: no tick runs, so say so and stop here."""
+        now = self.get_clock().now().nanoseconds
+        state = self._clock_watch.state(now, self._steady.now().nanoseconds)
+        last = self.loop._prev_tick_ns
+        if state == "lost" and (last is None or now - last >= self._timer.timer_period_ns):
+            state = "ok"    # a tick is due at this time: the timer runs it, time is not stuck
+        if state == self._clock_state:
+            return
+        self._clock_state = state
+        if state == "ok":
+            self.get_logger().info(f"/clock is back ({now * 1e-9:.3f} s)")
+            self._publish_diagnostics(now, force=True)
+            return
+        text = (f"no /clock within {self.config.clock_timeout} s (use_sim_time)"
+                if state == "never" else
+                f"/clock stopped at {now * 1e-9:.3f} s for {self.config.clock_timeout} s")
+        self.get_logger().error(f"{self._clock_status().name.lower()}: {text}: zero command")
+        self._publish_zero_for(self._clock_status())
+
+    def _publish_zero_for(self, status: Status) -> None:
+        now = self.get_clock().now().nanoseconds
+        tick = self.loop.hold(now, status)
+        cfg = self.config
+        self._cmd_pub.publish(adapters.twist_msg(0.0, 0.0, stamped=cfg.use_stamped,
+                                                 stamp_ns=now, frame_id=cfg.base_frame_id,
+                                                 out=self._cmd_msg))
+        self._publish_diagnostics(now, tick=tick, force=True)
 
     def _publish_diagnostics(self, now_ns: int, *, tick=None, force: bool = False) -> None:
         period_ns = int(self.config.diagnostics_period * 1e9)
@@ -277,7 +396,15 @@ class ControllerNode(Node):
                   "odom_rejected": self.loop.rejected_odometry,
                   **{f"odom_rejected_{reason}": n
                      for reason, n in self.loop.rejected_by_reason.items()},
+                  "odom_publishers": self._odom_publishers,
+                  "odom_sequence_resets": self.loop.sequence_resets,
                   "reference_poses": self._reference_poses,
+                  "reference_start": self.loop.reference_start,
+                  "latched": self.loop.latch is not None,
+                  "latch": "" if self.loop.latch is None else
+                           f"{self.loop.latch.status.name}: {self.loop.latch.detail}",
+                  "clock": self._clock_state if self._sim_time else "system",
+                  "clock_jumps": self.loop.clock_jumps,
                   "predict_odometry": self.config.predict_odometry}
         values.update({f"count_{s.name.lower()}": n for s, n in self.loop.counts.items() if n})
         values.update(self.timing.summary)

@@ -46,6 +46,15 @@ CONTROLLER_NODE_PARAMETERS: dict[str, Param] = {
     "realtime_priority": Param(0, "SCHED_FIFO priority of the node's process, 1-99 (0: the "
                                   "default scheduler; needs CAP_SYS_NICE or an rtprio limit)",
                                0, 99),
+    "check_frames": Param(True, "refuse odometry whose frame_id / child_frame_id are not "
+                                "frame_id / base_frame_id, and a reference in another frame"),
+    "odom_jump_xy": Param(0.15, "latched stop when an odometry pose lies farther than this "
+                                "from the previous sample's prediction, m (0: off)", 0.0, 100.0),
+    "odom_jump_theta": Param(0.3, "latched stop when an odometry heading lies farther than "
+                                  "this from the previous sample's prediction, rad (0: off)",
+                             0.0, 10.0),
+    "clock_timeout": Param(0.5, "with use_sim_time: zero command when /clock has not advanced "
+                                "for this long of wall time, s", 0.01, 60.0),
 }
 
 # --- simulator node -------------------------------------------------------------------
@@ -228,6 +237,10 @@ class ControllerConfig:
     frame_id: str
     base_frame_id: str
     realtime_priority: int
+    check_frames: bool
+    odom_jump_xy: float
+    odom_jump_theta: float
+    clock_timeout: float
     gains: tuple[tuple[str, object], ...]
 
     @property

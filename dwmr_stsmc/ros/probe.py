@@ -63,6 +63,7 @@ class Probe:
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self._param_clients: dict[str, AsyncParameterClient] = {}
+        self._clients: dict = {}
 
     # --- topics ---------------------------------------------------------------------
     def subscribe(self, topic: str, msg_type, qos: QoSProfile | int = 1000, *,
@@ -111,6 +112,18 @@ class Probe:
         if future.exception() is not None:
             raise ProbeError(f"{what}: {future.exception()}")
         return future.result()
+
+    # --- services -------------------------------------------------------------------
+    def call(self, service: str, srv_type, request=None, timeout: float = 10.0):
+        """Call ``service`` (e.g. ``/controller/reset``) and return its response."""
+        client = self._clients.get(service)
+        if client is None:
+            client = self.node.create_client(srv_type, service)
+            self._clients[service] = client
+        if not self.spin_until(client.service_is_ready, timeout):
+            raise ProbeError(f"service {service} not available within {timeout} s")
+        request = srv_type.Request() if request is None else request
+        return self._complete(client.call_async(request), timeout, f"call {service}")
 
     # --- parameters of other nodes --------------------------------------------------
     def _client(self, node_name: str, timeout: float) -> AsyncParameterClient:

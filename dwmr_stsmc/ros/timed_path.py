@@ -69,15 +69,24 @@ def _interpolate(tn, yn, t: float) -> tuple[float, float, float]:
     return p, dp, d2p
 
 
+def stamps_are_relative(first_stamp_ns: int) -> bool:
+    """The meaning of a zero first stamp (this package's encoding): the poses' stamps are
+    relative, due that long after the reference *starts*; the controller starts such a
+    reference when it can first track it (:mod:`dwmr_stsmc.ros.control_loop`). Any other
+    first stamp is an absolute time on the node clock."""
+    return int(first_stamp_ns) == 0
+
+
 class TimedPath:
     """Timed poses ``(stamp_ns, x, y, yaw)`` as a reference trajectory.
 
     ``stamps_ns`` must increase strictly. :meth:`sample` is defined on
     ``[start_ns, end_ns]``; the caller decides what happens before and after
-    (the controller holds the robot still).
+    (the controller holds the robot still). ``relative``: see :func:`stamps_are_relative`;
+    ``frame_id``: the frame the poses are in (``""``: not given).
     """
 
-    def __init__(self, stamps_ns, x, y, yaw) -> None:
+    def __init__(self, stamps_ns, x, y, yaw, *, frame_id: str = "") -> None:
         stamps = np.asarray(stamps_ns, dtype=np.int64)
         x = np.asarray(x, dtype=float)
         y = np.asarray(y, dtype=float)
@@ -97,6 +106,8 @@ class TimedPath:
             bad = int(np.flatnonzero(steps <= 0)[0]) + 1
             raise PathError(f"stamps of the reference path do not increase at pose {bad}")
         self.stamps_ns = stamps
+        self.frame_id = frame_id
+        self.relative = stamps_are_relative(stamps[0])
         self.start_ns = int(stamps[0])
         self.end_ns = int(stamps[-1])
         self.tau = (stamps - stamps[0]).astype(float) * 1e-9
