@@ -8,16 +8,16 @@ its description and, for numbers, a ``FloatingPointRange``/``IntegerRange``, so
 ``ros2 param describe`` shows what is allowed and rclpy refuses values outside the range
 before the node's own check runs.
 
-Only ``rcl_interfaces`` messages are imported; :func:`coerce` and :func:`controller_config`
-are pure and tested without ``rclpy.init()``.
+Nothing of ROS is imported at module level (``rcl_interfaces`` only inside
+:func:`descriptor`), so the pure counterparts of the nodes (``control_loop``) import this
+module without ROS; :func:`coerce` and :func:`controller_config` are tested without
+``rclpy.init()``.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields, replace
-
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 
 from dwmr_stsmc.core.closed_loop import CONTROL_PERIOD
 from dwmr_stsmc.core.controllers import (CONTROLLER_KINDS, PARAMETERS, Param, check_k2_direction,
@@ -159,8 +159,10 @@ REFERENCE_NODE_PARAMETERS: dict[str, Param] = {
 # --- descriptors ----------------------------------------------------------------------
 
 
-def descriptor(name: str, spec: Param, *, read_only: bool = False) -> ParameterDescriptor:
+def descriptor(name: str, spec: Param, *, read_only: bool = False):
     """The ``ParameterDescriptor`` of one parameter: description and range or choices."""
+    from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+
     desc = ParameterDescriptor(name=name, description=spec.description, read_only=read_only)
     default = spec.default
     if spec.choices:
