@@ -17,16 +17,15 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry, Path
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
 from std_msgs.msg import Float64MultiArray
 
 from dwmr_stsmc.core.trajectories import make_trajectory
-from dwmr_stsmc.ros import adapters
+from dwmr_stsmc.ros import adapters, qos
 from dwmr_stsmc.ros.timed_path import sample_times, sample_trajectory
 
-LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+LATCHED = qos.REFERENCE
 PERIOD = 0.015          # the controller's default period, s
 ODOM_TIMEOUT = 0.2      # the controller's default odom_timeout, s
 V_MAX, W_MAX = 2.1, 5.24  # the controller's default limits (Powerbot)

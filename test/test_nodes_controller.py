@@ -13,16 +13,15 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Twist, TwistStamped
 from nav_msgs.msg import Odometry, Path
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosproc import ros_run  # noqa: F401 - fixture
 from std_msgs.msg import Float64MultiArray
 
 from dwmr_stsmc.core.trajectories import make_trajectory
-from dwmr_stsmc.ros import adapters
+from dwmr_stsmc.ros import adapters, qos
 from dwmr_stsmc.ros.timed_path import sample_times, sample_trajectory
 
-LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+LATCHED = qos.REFERENCE
 
 
 class FakeRobot:

@@ -141,12 +141,25 @@ def sliding_surfaces(err: TrackingError, k1: float, k2: float, k3: float) -> tup
     return k1 * err.x_e, k2 * err.y_e + k3 * math.sin(0.5 * err.theta_e)
 
 
+def g_w(k2: float, k3: float, x_e: float, theta_e: float) -> float:
+    """``G_w`` of (15), ``k2 x_e + (k3/2) cos(theta_e / 2)``: ``d sigma_w / d w_c = -G_w``."""
+    return k2 * x_e + 0.5 * k3 * math.cos(0.5 * theta_e)
+
+
+def k2_for_direction(k2: float, v_r: float, sign_rule: bool = True) -> float:
+    """Theorem 2: ``k2`` must carry the sign of ``v_r``. With ``sign_rule`` it is given that
+    sign (``v_r = 0`` keeps the forward sign); without, ``k2`` is used as it is."""
+    if sign_rule:
+        return -abs(k2) if v_r < 0.0 else abs(k2)
+    return k2
+
+
 def equivalent_control(err: TrackingError, v_r: float, w_r: float,
                        k2: float, k3: float) -> tuple[float, float]:
     """Equivalent control (14) that keeps ``sigma' = 0``, with ``G_w`` of (15)."""
     half = 0.5 * err.theta_e
-    g_w = k2 * err.x_e + 0.5 * k3 * math.cos(half)
-    w_eq = 0.5 * (k3 * math.cos(half) * w_r + 2.0 * k2 * math.sin(err.theta_e) * v_r) / g_w
+    w_eq = (0.5 * (k3 * math.cos(half) * w_r + 2.0 * k2 * math.sin(err.theta_e) * v_r)
+            / g_w(k2, k3, err.x_e, err.theta_e))
     return w_eq * err.y_e + math.cos(err.theta_e) * v_r, w_eq
 
 
@@ -227,11 +240,8 @@ class Controller:
                           *_window(prev_w, p["w_max"], p["accel_w_max"], dt))
 
     def k2_for(self, v_r: float) -> float:
-        """``k2`` with Theorem 2's sign rule applied (``v_r = 0`` keeps forward sign)."""
-        k2 = self.p["k2"]
-        if self.p["k2_sign_rule"]:
-            return -abs(k2) if v_r < 0.0 else abs(k2)
-        return k2
+        """``k2`` with Theorem 2's sign rule applied (:func:`k2_for_direction`)."""
+        return k2_for_direction(self.p["k2"], v_r, self.p["k2_sign_rule"])
 
     def step(self, err: TrackingError, ref: RefSample, dt: float, *,
              box: CommandBox | None = None) -> ControlOutput:

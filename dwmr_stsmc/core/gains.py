@@ -20,6 +20,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .controllers import g_w, k2_for_direction
 from .errors import ConfigError
 
 
@@ -93,11 +94,6 @@ def f_w(k2, k3, y_e, theta_e, v_r, w_r, dv_r, dw_r, v_c, w_c, h_dot_y=0.0, h_dot
             + abs(k2) * h_dot_y + 0.5 * k3 * h_dot_theta)
 
 
-def g_w(k2, k3, x_e, theta_e):
-    """``G_w`` of (15)."""
-    return k2 * x_e + 0.5 * k3 * math.cos(0.5 * theta_e)
-
-
 def estimate_bounds(trajectory, *, k1: float, k2: float, k3: float,
                     envelope: Envelope = Envelope(), times=None) -> tuple[ChannelBounds, ChannelBounds]:
     """Bounds (24) over the trajectory's samples and the corners of ``envelope``.
@@ -114,7 +110,7 @@ def estimate_bounds(trajectory, *, k1: float, k2: float, k3: float,
     gmin, gmax = math.inf, 0.0
     for t in times:
         r = trajectory.sample(float(t))
-        k2s = -abs(k2) if r.v < 0 else abs(k2)
+        k2s = k2_for_direction(k2, r.v)
         for xe, ye, te, dvc, dwc, wcd in corners:
             w_c = r.w + dwc
             v_c = r.v + dvc

@@ -30,23 +30,18 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
 from dwmr_stsmc.core.controllers import PARAMETERS
 from dwmr_stsmc.core.errors import ConfigError
 
-from . import adapters
+from . import adapters, qos
 from .control_loop import (REJECT_REASONS, ClockWatch, ControlLoop, Status,
                            frame_without_slash)
 from .params import CONTROLLER_NODE_PARAMETERS, controller_config, declare
 from .runtime import run_node, set_realtime_priority
 
-REFERENCE_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                           durability=DurabilityPolicy.TRANSIENT_LOCAL)
-# Best effort matches reliable and best-effort publishers alike (drivers use either).
-ODOM_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
 STATS_WINDOW = 16384      # ticks kept for the timing percentiles (4 min at 15 ms)
 STATS_EVERY_NS = 1_000_000_000
 HEARTBEAT_S = 1.0         # /diagnostics at least this often in wall time, even if time stands
@@ -129,10 +124,11 @@ class ControllerNode(Node):
         self._ref_msg = Odometry()
         self._state_msg = adapters.controller_state_msg([math.nan] * len(adapters.STATE_FIELDS))
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self._odom_sub = self.create_subscription(Odometry, "odom", self._on_odom, ODOM_QOS)
+        self._odom_sub = self.create_subscription(Odometry, "odom", self._on_odom, qos.ODOMETRY)
         # Raw: the CDR is read in place (adapters.path_from_cdr); a long Path turned into
         # Python objects would hold the executor, and every tick, for tenths of a second.
-        self.create_subscription(Path, "reference", self._on_reference, REFERENCE_QOS, raw=True)
+        self.create_subscription(Path, "reference", self._on_reference, qos.REFERENCE,
+                                 raw=True)
         self._timer = self.create_timer(self.config.period, self._tick)
         self.create_service(Trigger, "~/reset", self._on_reset)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)

@@ -16,18 +16,15 @@ from nav_msgs.msg import Path
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 from dwmr_stsmc.core.errors import DwmrError
 from dwmr_stsmc.core.trajectories import make_trajectory
 
-from . import adapters
+from . import adapters, qos
 from .params import REFERENCE_NODE_PARAMETERS, coerce, declare
 from .runtime import run_node
 from .timed_path import sample_times, sample_trajectory
 
-REFERENCE_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                           durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 def build_trajectory(values: dict):
@@ -73,7 +70,7 @@ class ReferenceNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__("reference", **kwargs)
         self.values = declare(self, REFERENCE_NODE_PARAMETERS)
-        self._pub = self.create_publisher(Path, "reference", REFERENCE_QOS)
+        self._pub = self.create_publisher(Path, "reference", qos.REFERENCE)
         self._republish = None
         self.publish_reference()  # raises on a bad configuration: the node does not start
         self.add_on_set_parameters_callback(self._on_set_parameters)

@@ -37,14 +37,13 @@ from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock as ClockMsg
 
 from dwmr_stsmc.core.errors import ConfigError
 from dwmr_stsmc.core.geometry import Pose
 from dwmr_stsmc.core.plant import Powerbot, PowerbotParams, Uncertainty
 
-from . import adapters
+from . import adapters, qos
 from .params import SIMULATOR_DYNAMIC, SIMULATOR_NODE_PARAMETERS, coerce, declare, simulator_tables
 from .runtime import run_node, set_realtime_priority
 from .sim_loop import SimLoop, SimTiming
@@ -55,7 +54,6 @@ except ImportError:  # pragma: no cover - depends on the install
     TFMessage = None
 
 LATENCY_WINDOW = 4000  # commands in the latency percentiles: the last minute at 15 ms
-DATA_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
 
 
 class SimulatorNode(Node):
@@ -86,9 +84,9 @@ class SimulatorNode(Node):
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.get_logger().info(f"profile {cfg['profile']}: {plant.uncertainty}")
 
-        self._odom_pub = self.create_publisher(Odometry, "odom", DATA_QOS)
+        self._odom_pub = self.create_publisher(Odometry, "odom", qos.DATA)
         self._odom_msg, self._truth_msg, self._clock_msg = Odometry(), Odometry(), ClockMsg()
-        self._truth_pub = self.create_publisher(Odometry, "ground_truth", DATA_QOS)
+        self._truth_pub = self.create_publisher(Odometry, "ground_truth", qos.DATA)
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self._clock_pub = (self.create_publisher(ClockMsg, "/clock", 10)
                            if cfg["publish_clock"] else None)

@@ -1,0 +1,14 @@
+"""The QoS of this package's topics, in one place: publishers and subscribers agree.
+
+``REFERENCE`` is the latched reference: reliable and transient-local, depth 1, so a late
+subscriber (a restarted controller, the recorder) gets the current Path. ``ODOMETRY`` is how
+the controller listens to a driver: best effort, which matches reliable and best-effort
+publishers alike. ``DATA`` is what the simulator publishes (reliable, 100 deep).
+"""
+
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+REFERENCE = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
+ODOMETRY = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
+DATA = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
