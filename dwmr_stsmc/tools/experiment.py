@@ -354,25 +354,27 @@ def _table(rows: list[dict]) -> str:
 def _table1(rows: list[dict]) -> str | None:
     """Table 1's layout, ROS (from the bags) beside the paper and the offline core, when the
     rows hold the paper's cells."""
+    from dwmr_stsmc.tools.table import format_table1, paper_column
+
     cells = {(r["trajectory"], r["controller"]): r for r in rows}
     trajs = [t for t in paper.TRAJECTORIES if any((t, c) in cells for c in paper.CONTROLLERS)]
     if not trajs:
         return None
-    head = (f"{'traj':4} {'variable':13} " + " ".join(
-        f"{'paper ' + tag:>10} {'ROS ' + tag:>10} {'core ' + tag:>10}"
-        for tag in ("BL", "ST")))
-    lines = ["Table 1: paper (real Powerbot) / ROS run from the bag / offline core",
-             head, "-" * len(head)]
-    for traj in trajs:
-        for key, label in (("e_rms", "e (m)"), ("theta_rms", "theta_e (rad)")):
-            parts = []
-            for kind in paper.CONTROLLERS:
-                row = cells.get((traj, kind))
-                ros = f"{row[key]:10.4g}" if row else f"{'-':>10}"
-                core = f"{row['core'][key]:10.4g}" if row and "core" in row else f"{'-':>10}"
-                parts.append(f"{paper.TABLE1[traj][kind][key]:10.4g} {ros} {core}")
-            lines.append(f"{traj:4} {label:13} " + " ".join(parts))
-    return "\n".join(lines)
+
+    def value(kind, core):
+        def cell(traj, key):
+            row = cells.get((traj, kind))
+            if row is None or (core and "core" not in row):
+                return f"{'-':>10}"
+            return f"{(row['core'] if core else row)[key]:10.4g}"
+        return cell
+
+    columns = []
+    for kind, tag in zip(paper.CONTROLLERS, ("BL", "ST")):
+        columns += [paper_column(kind, tag, 10, ".4g"), (f"ROS {tag}", 10, value(kind, False)),
+                    (f"core {tag}", 10, value(kind, True))]
+    return format_table1("Table 1: paper (real Powerbot) / ROS run from the bag / offline core",
+                         columns, trajectories=trajs)
 
 
 def run(args: argparse.Namespace) -> int:

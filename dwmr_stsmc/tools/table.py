@@ -39,20 +39,47 @@ def table1(profile: str = "nominal", duration: float = 60.0) -> dict:
     return out
 
 
-def format_table(result: dict, title: str) -> str:
-    head = (f"{'traj':4} {'variable':13} {'paper BL':>9} {'sim BL':>9} {'ratio':>6} "
-            f"{'paper ST':>9} {'sim ST':>9} {'ratio':>6} {'BL/ST':>7} {'textbook ST':>11}")
+def format_table1(title: str, columns, *, trajectories=paper.TRAJECTORIES) -> str:
+    """Table 1's layout: a row per trajectory and variable (``e``, ``theta_e``), and
+    ``columns`` of ``(header, width, cell)``, ``cell(traj, key) -> str`` (``key`` one of
+    ``e_rms``, ``theta_rms``). The one printer of the paper's table for every command."""
+    head = f"{'traj':4} {'variable':13} " + " ".join(f"{h:>{w}}" for h, w, _ in columns)
     lines = [title, head, "-" * len(head)]
-    for traj in paper.TRAJECTORIES:
+    for traj in trajectories:
         for key, label in VARIABLES:
-            pb = paper.TABLE1[traj]["fosmc_bl"][key]
-            ps = paper.TABLE1[traj]["stsmc"][key]
-            sb = result[traj]["fosmc_bl"][key]
-            ss = result[traj]["stsmc"][key]
-            st = result[traj]["stsmc_textbook"][key]
-            lines.append(f"{traj:4} {label:13} {pb:9.4g} {sb:9.4g} {sb / pb:6.2f} "
-                         f"{ps:9.3g} {ss:9.3g} {ss / ps:6.3f} {_ratio(sb, ss):7.0f} {st:11.3g}")
+            lines.append(f"{traj:4} {label:13} " + " ".join(cell(traj, key)
+                                                             for _, _, cell in columns))
     return "\n".join(lines)
+
+
+def paper_column(kind: str, tag: str, width: int, fmt: str):
+    """The paper's real-robot figure of ``kind`` as a :func:`format_table1` column."""
+    def cell(traj, key):
+        return f"{paper.TABLE1[traj][kind][key]:{width}{fmt}}"
+
+    return f"paper {tag}", width, cell
+
+
+def format_table(result: dict, title: str) -> str:
+    """``dwmr table``'s columns: paper and simulation per controller, their ratios, the
+    ratio FOSMC-BL / STSMC and the textbook STSMC."""
+    def sim(kind, fmt, width=9):
+        return lambda traj, key: f"{result[traj][kind][key]:{width}{fmt}}"
+
+    def ratio(kind, fmt):
+        return lambda traj, key: f"{result[traj][kind][key] / paper.TABLE1[traj][kind][key]:6{fmt}}"
+
+    def bl_over_st(traj, key):
+        return f"{_ratio(result[traj]['fosmc_bl'][key], result[traj]['stsmc'][key]):7.0f}"
+
+    return format_table1(title, [
+        paper_column("fosmc_bl", "BL", 9, ".4g"), ("sim BL", 9, sim("fosmc_bl", ".4g")),
+        ("ratio", 6, ratio("fosmc_bl", ".2f")),
+        paper_column("stsmc", "ST", 9, ".3g"), ("sim ST", 9, sim("stsmc", ".3g")),
+        ("ratio", 6, ratio("stsmc", ".3f")),
+        ("BL/ST", 7, bl_over_st),
+        ("textbook ST", 11, sim("stsmc_textbook", ".3g", 11)),
+    ])
 
 
 def _ratio(a: float, b: float) -> float:
