@@ -11,6 +11,7 @@ import pytest
 import yaml
 from pathlib import Path
 
+from dwmr_stsmc.ros.runtime import EXIT_CONFIG
 from dwmr_stsmc.rosenv import isolated_env, release_domain_id
 from dwmr_stsmc.tools.bagio import open_bag
 from dwmr_stsmc.tools.bench_eval import RecorderProcess, start_publisher
@@ -177,11 +178,12 @@ def test_split_by_duration_gives_several_files_rosbags_reads_as_one(tmp_path):
 @pytest.mark.parametrize("param,value", [("flush_period", 2.0), ("flush_period", 0.0),
                                          ("max_size_mb", -1.0), ("compression", "brotli")],
                          ids=["flush-too-long", "flush-zero", "negative-size", "bad-compression"])
-def test_bad_parameter_is_one_line_error_and_exit_1(tmp_path, env, param, value):
+def test_bad_parameter_is_one_line_error_and_exit_2(tmp_path, env, param, value):
     rec = RecorderProcess(tmp_path / "bag", env=env, **{param: value})
     rc = rec.finish(timeout=30)
     text = "\n".join(rec.err)
-    assert rc == 1, text
+    assert rc == EXIT_CONFIG, text      # a start-up error, as for every node
+    assert len([ln for ln in rec.err if ln.strip()]) == 1, text
     assert "Traceback" not in text
     assert param in text
     assert not (tmp_path / "bag").exists()
@@ -191,5 +193,5 @@ def test_existing_output_is_refused(tmp_path, env):
     (tmp_path / "bag").mkdir()
     rec = RecorderProcess(tmp_path / "bag", env=env)
     rc = rec.finish(timeout=30)
-    assert rc == 1 and "exists already" in "\n".join(rec.err)
+    assert rc == EXIT_CONFIG and "exists already" in "\n".join(rec.err)
     assert "Traceback" not in "\n".join(rec.err)

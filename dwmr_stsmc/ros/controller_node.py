@@ -36,6 +36,7 @@ from dwmr_stsmc.core.errors import ConfigError
 from . import adapters
 from .control_loop import REJECT_REASONS, ControlLoop, Status
 from .params import CONTROLLER_NODE_PARAMETERS, controller_config, declare
+from .params import check_parameters
 from .runtime import run_node, set_realtime_priority
 
 REFERENCE_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -100,6 +101,7 @@ class ControllerNode(Node):
         super().__init__("controller", **kwargs)
         values = declare(self, CONTROLLER_NODE_PARAMETERS)
         values.update(declare(self, PARAMETERS))
+        check_parameters(self)
         self.config = controller_config(values)
         self.loop = ControlLoop(self.config)
         self._pending = None

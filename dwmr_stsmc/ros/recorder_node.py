@@ -1,6 +1,8 @@
 """Recorder node: record topics of any type to a rosbag2 MCAP bag, crash-safe to 1 s.
 
-Parameters (all read-only after start; see ``config/recorder.yaml``):
+Parameters (all read-only after start; the table is
+:data:`dwmr_stsmc.ros.params.RECORDER_NODE_PARAMETERS`, with descriptions and ranges; see
+``config/recorder.yaml``):
 
 - ``output`` (string): bag directory to create (default ``rosbag2_<date>-<time>``).
 - ``topics`` (string array): topics to record, relative names resolved and remapped as
@@ -16,7 +18,11 @@ Parameters (all read-only after start; see ``config/recorder.yaml``):
   before the recorder started is recorded too).
 - ``compression`` (``none``, ``zstd``, ``lz4``), ``fsync`` (bool; done by a thread of the
   writer, so the executor never waits for the disk), ``queue_depth`` (default 2000),
-  ``diagnostics_period`` (s).
+  ``diagnostics_period`` (s), ``strict_parameters`` (as every node: refuse to start on a
+  parameter or params file that does not apply to it, instead of warning).
+
+Bad values stop the node at start with one line and exit code 2 (as every node; it runs
+through :func:`dwmr_stsmc.ros.runtime.run_node`).
 
 Ready when subscribed: the node logs ``recording <topic> [<type>]`` per topic and reports
 ``recording`` / ``waiting_for`` (comma-separated topics) on ``/diagnostics`` at once. A
@@ -36,22 +42,22 @@ before the recorder saw them); the writer itself never drops. Counts and drops g
 from __future__ import annotations
 
 import importlib
-import signal
 import sys
 import time
 from datetime import datetime
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
 
 from dwmr_stsmc.core.errors import ConfigError, DwmrError
 from dwmr_stsmc.tools.bagio import McapBagWriter, message_definition, qos_dict
+
+from .params import (RECORDER_DEFAULT_TOPICS, RECORDER_NODE_PARAMETERS, check_parameters, coerce,
+                     declare)
+from .runtime import run_node
 
 BATCH_PAUSE_S = 0.005   # pause after a callback that took fewer than BATCH_MIN messages
 BATCH_MIN = 20
@@ -61,8 +67,7 @@ PRELOAD_TYPES = ("nav_msgs/msg/Odometry", "nav_msgs/msg/Path", "geometry_msgs/ms
                  "geometry_msgs/msg/TwistStamped", "std_msgs/msg/Float64MultiArray",
                  "diagnostic_msgs/msg/DiagnosticArray", "rosgraph_msgs/msg/Clock",
                  "tf2_msgs/msg/TFMessage")
-DEFAULT_TOPICS = ["cmd_vel", "odom", "ground_truth", "reference", "reference_sample",
-                  "controller_state", "/diagnostics", "/tf", "/clock"]
+DEFAULT_TOPICS = list(RECORDER_DEFAULT_TOPICS)
 
 
 def import_message_type(msgtype: str):
@@ -122,29 +127,20 @@ class TopicStats:
 class Recorder(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__("recorder", **kwargs)
-        ro = ParameterDescriptor(read_only=True)
+        values = declare(self, RECORDER_NODE_PARAMETERS, read_only=RECORDER_NODE_PARAMETERS)
+        check_parameters(self)
+        for name, spec in RECORDER_NODE_PARAMETERS.items():
+            values[name] = coerce(name, spec, values[name])   # choices, and (0, 1] below
         stamp = datetime.now().strftime("%Y_%m_%d-%H_%M_%S")
-        output = self.declare_parameter("output", f"rosbag2_{stamp}", ro).value
-        topics = self.declare_parameter("topics", DEFAULT_TOPICS, ro).value
-        self.flush_period = float(self.declare_parameter("flush_period", 0.5, ro).value)
-        max_duration = float(self.declare_parameter("max_duration_s", 0.0, ro).value)
-        max_size = float(self.declare_parameter("max_size_mb", 0.0, ro).value)
-        discovery = float(self.declare_parameter("discovery_period", 0.5, ro).value)
-        compression = self.declare_parameter("compression", "none", ro).value
-        fsync = bool(self.declare_parameter("fsync", True, ro).value)
-        self.depth = int(self.declare_parameter("queue_depth", 2000, ro).value)
-        diag_period = float(self.declare_parameter("diagnostics_period", 1.0, ro).value)
+        output = values["output"] or f"rosbag2_{stamp}"
+        topics = values["topics"]
+        self.flush_period = values["flush_period"]
         if not 0.0 < self.flush_period <= 1.0:
             raise ConfigError(f"flush_period must be in (0, 1] s, got {self.flush_period}")
-        for label, value in (("max_duration_s", max_duration), ("max_size_mb", max_size)):
-            if value < 0.0:
-                raise ConfigError(f"{label} must be >= 0, got {value}")
-        if discovery <= 0.0 or diag_period <= 0.0:
-            raise ConfigError("discovery_period and diagnostics_period must be > 0")
-        if self.depth < 1:
-            raise ConfigError(f"queue_depth must be >= 1, got {self.depth}")
-        if not output:
-            raise ConfigError("output must name the bag directory to create")
+        max_duration, max_size = values["max_duration_s"], values["max_size_mb"]
+        compression, fsync = values["compression"], values["fsync"]
+        self.depth = values["queue_depth"]
+        discovery, diag_period = values["discovery_period"], values["diagnostics_period"]
         self.record_all = "*" in topics
         self.wanted = sorted({self.resolve_topic_name(t) for t in topics if t != "*"})
         self.sim_time = bool(self.get_parameter("use_sim_time").value)
@@ -162,6 +158,7 @@ class Recorder(Node):
         self._subs = {}
         self._warned: set[str] = set()
         self._last_flush = time.monotonic()
+        self._taken_before_spin = 0
         self.finished = False
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(discovery, self.discover, clock=steady)
@@ -283,6 +280,31 @@ class Recorder(Node):
         msg.header.stamp = self.get_clock().now().to_msg()
         self.diag_pub.publish(msg)
 
+    # -- the spin loop's hooks (runtime.run_node)
+    def after_spin_once(self) -> None:
+        """After a trickle, let messages queue for a moment (``queue_depth`` deep): the next
+        callback then takes a batch (:meth:`_drain`), which keeps the CPU load low. Under a
+        flood every callback takes a batch anyway, and no time is lost."""
+        if self.taken - self._taken_before_spin < BATCH_MIN:
+            time.sleep(BATCH_PAUSE_S)
+        self._taken_before_spin = self.taken
+
+    def on_shutdown(self, reason: str) -> int:
+        """Finish the bag; the exit status (1 if it could not be finished)."""
+        try:
+            self.finish()
+        except (DwmrError, OSError) as err:
+            self.get_logger().fatal(f"could not finish the bag: {err}")
+            return 1
+        return 0
+
+    def destroy_node(self):
+        # However the node ends (an error in a callback, the context gone), the bag is
+        # finished, as the controller's destroy_node publishes its zero command.
+        if not getattr(self, "finished", True):
+            self.on_shutdown("destroyed")
+        return super().destroy_node()
+
     def finish(self) -> None:
         """Close the bag (summary, index, ``metadata.yaml``) and log what was recorded."""
         if self.finished:
@@ -310,42 +332,11 @@ class Recorder(Node):
 
 
 def main(args=None) -> int:
-    # SIGINT/SIGTERM only set a flag (rclpy's own handler would shut the context down
-    # before the bag is finished, and an exception thrown into a write could corrupt it):
-    # the loop below then finishes the bag, reports on /diagnostics and the log, and exits.
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    stop: list[int] = []
-    for signum in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(signum, lambda sig, frame: stop.append(sig))
-    node = None
-    code = 0
-    try:
-        node = Recorder()
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        while not stop and rclpy.ok():
-            before = node.taken
-            executor.spin_once(timeout_sec=0.25)
-            # After a trickle, let messages queue for a moment (queue_depth deep): the next
-            # callback then takes a batch (Recorder._drain), which keeps the CPU load low.
-            # Under a flood every callback takes a batch anyway, and no time is lost.
-            if node.taken - before < BATCH_MIN:
-                time.sleep(BATCH_PAUSE_S)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except DwmrError as err:
-        rclpy.logging.get_logger("recorder").fatal(str(err))
-        code = 1
-    finally:
-        if node is not None:
-            try:
-                node.finish()
-            except (DwmrError, OSError) as err:
-                node.get_logger().fatal(f"could not finish the bag: {err}")
-                code = 1
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+    # runtime.run_node: SIGINT/SIGTERM only stop the spin loop (rclpy's own handler would
+    # shut the context down before the bag is finished, and an exception thrown into a
+    # write could corrupt it); on_shutdown then finishes the bag, reports on /diagnostics
+    # and the log, and the process exits (1 if the bag could not be finished).
+    return run_node(Recorder, args)
 
 
 if __name__ == "__main__":

@@ -22,7 +22,7 @@ from dwmr_stsmc.core.errors import DwmrError
 from dwmr_stsmc.core.trajectories import make_trajectory
 
 from . import adapters
-from .params import REFERENCE_NODE_PARAMETERS, coerce, declare
+from .params import REFERENCE_NODE_PARAMETERS, check_parameters, coerce, declare
 from .runtime import run_node
 from .timed_path import sample_times, sample_trajectory
 
@@ -73,6 +73,7 @@ class ReferenceNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__("reference", **kwargs)
         self.values = declare(self, REFERENCE_NODE_PARAMETERS)
+        check_parameters(self)
         self._pub = self.create_publisher(Path, "reference", REFERENCE_QOS)
         self._republish = None
         self.publish_reference()  # raises on a bad configuration: the node does not start

@@ -5,19 +5,64 @@ no longer publish: a controller could not send its final zero command. :func:`ru
 therefore installs Python handlers that only ask the spin loop to stop; the node's
 ``on_shutdown(reason)`` then runs with the context still up (the controller publishes a
 zero command and waits briefly for it to be delivered), and only then is everything
-destroyed. A node that fails to configure logs one line and exits with status 2.
+destroyed. A node that fails to configure logs one line and exits with status 2: a
+params file that is missing or not YAML (checked here before ``rclpy.init()``, which would
+raise a 16-line traceback), ROS arguments rcl refuses, a parameter of the wrong type or out
+of its range, and with ``strict_parameters`` a parameter or params file that does not apply
+to the node (:func:`dwmr_stsmc.ros.params.check_parameters`, which every node calls once it
+has declared its parameters; run here for a node that did not). The line is logged under
+the node's name (``[controller]: cannot start: params file x.yaml: no such file``).
+
+A node may define ``after_spin_once()``, called after each turn of the spin loop (the
+recorder pauses there to let messages queue into batches), and ``on_shutdown(reason)``
+may return an exit status (the recorder's 1 when it could not finish its bag). An error
+of this package (:class:`DwmrError`) raised by a callback ends the node with one line and
+status 1, after ``on_shutdown``.
 """
 
 from __future__ import annotations
 
 import os
+import re
 import signal
 import sys
 
 from dwmr_stsmc.core.errors import DwmrError
 
 EXIT_CONFIG = 2
+EXIT_FAILURE = 1
 SPIN_TIMEOUT_S = 0.05  # how long a signal can wait for the spin loop to notice it
+_command_line: list[str] | None = None   # what run_node gave rclpy.init() (sys.argv if None)
+
+
+def command_line() -> list[str]:
+    """The command line this process's node was started with (its ROS arguments)."""
+    return list(sys.argv if _command_line is None else _command_line)
+
+
+def node_label(argv: list[str]) -> str:
+    """The node's name as a start-up error names it before the node exists: a
+    ``__node:=NAME`` remap of the ROS arguments, else the executable's (``controller``
+    for ``lib/dwmr_stsmc/controller`` and for ``python -m dwmr_stsmc.ros.controller_node``)."""
+    for arg in argv:
+        if arg.partition(":=")[0].rsplit(":", 1)[-1] == "__node" and ":=" in arg:
+            return arg.partition(":=")[2]
+    stem = os.path.basename(argv[0]) if argv else "node"
+    stem = stem[:-3] if stem.endswith(".py") else stem
+    return stem[:-5] if stem.endswith("_node") else stem
+
+
+def _rcl_reason(err: Exception) -> str:
+    """rcl's error text without its source locations, on one line."""
+    text = " ".join(str(err).split())
+    if type(err).__name__ == "UnknownROSArgsError":     # its text is the list of them
+        return "unknown ROS argument(s): " + (", ".join(re.findall(r"'([^']*)'", text)) or text)
+    text = re.sub(r",? at /\S+:\d+", "", text).removeprefix("failed to initialize rcl: ")
+    m = re.match(r"Couldn't parse params file: '--params-file (.*?)'\. Error: ?(.*)$", text)
+    if m:
+        return f"params file {m.group(1)}: " + (m.group(2).rstrip(". ") or "rcl cannot read it "
+                                                 "(a node name with a partial wildcard?)")
+    return text
 
 
 def set_realtime_priority(logger, priority: int) -> bool:
@@ -40,13 +85,37 @@ def set_realtime_priority(logger, priority: int) -> bool:
 def run_node(factory, args: list[str] | None = None) -> int:
     """Create the node with ``factory()``, spin it on a SingleThreadedExecutor until
     SIGINT/SIGTERM or shutdown, call its ``on_shutdown(reason)``, destroy, return a status."""
+    global _command_line
     import rclpy
     from rclpy.exceptions import ParameterException
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
     from rclpy.signals import SignalHandlerOptions
 
-    rclpy.init(args=sys.argv if args is None else args,
-               signal_handler_options=SignalHandlerOptions.NO)
+    from .params import check_parameters, load_params_file, params_files
+
+    argv = list(sys.argv if args is None else args)
+    _command_line = argv
+    label = node_label(argv)
+    # rcl logs its own "Failed to parse global arguments" line before raising: quiet it
+    # during rclpy.init(), so that the refusal is the one line below.
+    quiet = rclpy.logging.LoggingSeverity.FATAL
+    rcl_level = rclpy.logging.get_logger_level("rcl")
+    try:
+        for path in params_files(argv):
+            load_params_file(path)
+        rclpy.logging.set_logger_level("rcl", quiet)
+        try:
+            rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+        finally:
+            if rclpy.logging.get_logger_level("rcl") == quiet:  # not set by --log-level
+                rclpy.logging.set_logger_level("rcl", rcl_level)
+    except DwmrError as err:
+        rclpy.logging.get_logger(label).fatal(f"cannot start: {err}")
+        return EXIT_CONFIG
+    except (_rclpy.RCLError, _rclpy.UnknownROSArgsError) as err:
+        rclpy.logging.get_logger(label).fatal(f"cannot start: {_rcl_reason(err)}")
+        return EXIT_CONFIG
     received: list[int] = []
 
     def on_signal(signum, _frame):
@@ -58,21 +127,30 @@ def run_node(factory, args: list[str] | None = None) -> int:
     try:
         try:
             node = factory()
+            if not getattr(node, "_dwmr_parameters_checked", False):
+                check_parameters(node, argv)
         except (DwmrError, ParameterException, ValueError, TypeError) as err:
-            rclpy.logging.get_logger("dwmr_stsmc").fatal(f"cannot start: {err}")
+            rclpy.logging.get_logger(label).fatal(f"cannot start: {err}")
             return EXIT_CONFIG
         executor = SingleThreadedExecutor()
         executor.add_node(node)
+        after_spin = getattr(node, "after_spin_once", None)
         reason = "shutdown"
         try:
             while not received and rclpy.ok():
                 executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
+                if after_spin is not None:
+                    after_spin()
             if received:
                 reason = signal.Signals(received[0]).name
         except (KeyboardInterrupt, ExternalShutdownException):
             reason = "interrupted"
+        except DwmrError as err:
+            node.get_logger().fatal(f"stopped: {' '.join(str(err).split())}")
+            reason, status = "error", EXIT_FAILURE
         if rclpy.ok() and hasattr(node, "on_shutdown"):
-            node.on_shutdown(reason)
+            code = node.on_shutdown(reason)
+            status = code if isinstance(code, int) and code else status
         executor.remove_node(node)
     finally:
         if node is not None:

@@ -44,7 +44,8 @@ from dwmr_stsmc.core.geometry import Pose
 from dwmr_stsmc.core.plant import Powerbot, PowerbotParams, Uncertainty
 
 from . import adapters
-from .params import SIMULATOR_DYNAMIC, SIMULATOR_NODE_PARAMETERS, coerce, declare, simulator_tables
+from .params import (SIMULATOR_DYNAMIC, SIMULATOR_NODE_PARAMETERS, check_parameters, coerce,
+                     declare, simulator_tables)
 from .runtime import run_node, set_realtime_priority
 
 try:  # on a robot with ROS from apt; not on PyPI
@@ -67,6 +68,7 @@ class SimulatorNode(Node):
         physical, uncertain = simulator_tables(cfg["profile"])
         phys = declare(self, physical, read_only=physical)
         unc = declare(self, uncertain, read_only=uncertain)
+        check_parameters(self)
         self.cfg = cfg
         self.plant = Powerbot(PowerbotParams(**phys), Uncertainty(**unc),
                               pose=Pose(cfg["x0"], cfg["y0"], cfg["theta0"]))
