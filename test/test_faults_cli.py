@@ -7,6 +7,7 @@ values no run can be made of. A truncated bag that still holds data is not an er
 read as far as it goes, with a one-line warning.
 """
 
+import os
 import random
 import shutil
 import subprocess
@@ -101,6 +102,8 @@ def _killed_recording(path: Path) -> None:
         if (k + 1) % 50 == 0:
             writer.flush()
     writer._stream.flush()   # what a SIGKILL leaves: the flushed chunks, no summary
+    writer._stream.close()   # and the kernel closes its file and frees its recording lock
+    os.close(writer._lock)
 
 
 # (id, argv, what the one line must say); "{x}" is the input directory.

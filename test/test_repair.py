@@ -1,6 +1,7 @@
 """`dwmr repair`: MCAP bags cut off anywhere become readable by rosbags again."""
 
 import json
+import os
 import shutil
 from pathlib import Path
 
@@ -35,7 +36,16 @@ def killed_writer_bag(path: Path, *, total: int, flush_every: int) -> int:
             w.flush()
             flushed = k + 1
     w._stream.flush()   # what the OS has of the last chunk builder: nothing past the flush
+    die(w)
     return flushed
+
+
+def die(writer: McapBagWriter) -> None:
+    """What the kernel does for a SIGKILLed writer: its file is closed and its recording
+    lock released (the lock file stays). A writer merely left open is a live recording,
+    which repair refuses (test_faults_bag_in_use.py)."""
+    writer._stream.close()
+    os.close(writer._lock)
 
 
 def odom_xs(bag: Path) -> list[float]:

@@ -22,7 +22,9 @@ Parameters (all read-only after start; the table is
   parameter or params file that does not apply to it, instead of warning).
 
 Bad values stop the node at start with one line and exit code 2 (as every node; it runs
-through :func:`dwmr_stsmc.ros.runtime.run_node`).
+through :func:`dwmr_stsmc.ros.runtime.run_node`). While it records, the bag directory holds
+the writer's lock (``.dwmr-recording.lock``, :class:`~dwmr_stsmc.tools.bagio.McapBagWriter`):
+``dwmr repair`` refuses the bag and ``dwmr eval`` says that it is being recorded.
 
 Ready when subscribed: the node logs ``recording <topic> [<type>]`` per topic and reports
 ``recording`` / ``waiting_for`` (comma-separated topics) on ``/diagnostics`` at once. A

@@ -9,10 +9,19 @@ are stored as the CDR bytes received (no serializer of this package). Message
 definitions and RIHS01 hashes come from rosbags' type store (ROS 2 Jazzy), or from the
 ``.msg`` files of an installed ROS for types it lacks.
 
+A bag being recorded is locked: the writer holds an exclusive ``flock`` on
+``<bag>/.dwmr-recording.lock`` (the file holds its pid) from the directory's creation to
+``close()``, when it removes it; the kernel releases the lock of a killed writer, so a
+leftover lock file that nobody holds means a killed recorder. :func:`bag_in_use` says
+whether a bag is being recorded: its lock is held, or (for any recorder: ``ros2 bag
+record``, rosbags' writer) some process has one of its files open for writing
+(``/proc/<pid>/fd`` and ``fdinfo`` on Linux; what cannot be read is skipped).
+
 Reading (:func:`open_bag`): rosbags' ``AnyReader`` for rosbag2 directories (MCAP, sqlite3),
 single ``.mcap`` / ``.db3`` files and ROS 1 ``.bag`` files; an MCAP file without summary
 (recorder killed) is salvaged record by record with the ``mcap`` library's
-``StreamReader`` as far as it goes, and the bag says so in :attr:`Bag.warnings`.
+``StreamReader`` as far as it goes, and the bag says so in :attr:`Bag.warnings` (as
+truncated, or as being recorded when :func:`bag_in_use`).
 
 Decoding (:func:`decode_poses`, :func:`decode_twists`, :func:`decode_path`): the few
 fields evaluation needs (stamp, x, y, yaw, v, w) straight from CDR bytes with numpy over
@@ -23,6 +32,7 @@ unknown types); ``test/test_eval_decode.py`` checks one against the other.
 
 from __future__ import annotations
 
+import fcntl
 import functools
 import os
 import re
@@ -266,6 +276,125 @@ def write_metadata(bag_dir: Path, files: list[FileStats], topics: list[TopicMeta
     return path
 
 
+# --------------------------------------------------------------------- bags in use
+
+RECORDING_LOCK = ".dwmr-recording.lock"
+
+
+def recording_lock(bag_dir: str | Path) -> int:
+    """Create ``bag_dir``'s lock file, lock it (exclusive) and write this process's pid in
+    it; the open descriptor, held for as long as the bag is written
+    (:func:`release_recording_lock`). :class:`BagError` if another process holds it."""
+    path = Path(bag_dir) / RECORDING_LOCK
+    try:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+    except OSError as err:
+        raise BagError(f"cannot create the lock file {path}: {err.strerror}") from err
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError as err:
+        os.close(fd)
+        raise BagError(f"{bag_dir} is being recorded ({_holder(path)} holds its lock)") from err
+    os.ftruncate(fd, 0)
+    os.write(fd, f"{os.getpid()}\n".encode())
+    return fd
+
+
+def release_recording_lock(bag_dir: str | Path, fd: int) -> None:
+    """Remove the lock file, then release the lock (whoever opens it later finds it gone
+    or, if they opened it before, finds it free)."""
+    try:
+        os.unlink(Path(bag_dir) / RECORDING_LOCK)
+    except OSError:
+        pass
+    os.close(fd)
+
+
+def _holder(lock_path: Path) -> str:
+    try:
+        text = lock_path.read_text(encoding="ascii", errors="replace").strip()
+    except OSError:
+        text = ""
+    return f"pid {text}" if text.isdigit() else "a process"
+
+
+def lock_holder(bag_dir: str | Path, *, exclusive: bool = False):
+    """Who holds ``bag_dir``'s recording lock (``"pid N"``), or ``None`` if nobody does.
+
+    With ``exclusive`` the lock is taken and kept: the return value is then ``None`` and
+    the open descriptor (close it to release), ``(holder, None)`` if it is held, or
+    ``(None, None)`` if the bag has no lock file. Without it the lock is only tried
+    (shared, so that readers never exclude each other) and released at once.
+    """
+    path = Path(bag_dir) / RECORDING_LOCK
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_CLOEXEC)
+    except OSError:
+        return (None, None) if exclusive else None
+    try:
+        fcntl.flock(fd, (fcntl.LOCK_EX if exclusive else fcntl.LOCK_SH) | fcntl.LOCK_NB)
+    except OSError:
+        os.close(fd)
+        holder = _holder(path)
+        return (holder, None) if exclusive else holder
+    if exclusive:
+        return None, fd
+    os.close(fd)
+    return None
+
+
+def _writes(pid: str, fd: str) -> bool:
+    """Whether descriptor ``fd`` of process ``pid`` is open for writing (``fdinfo`` flags)."""
+    with open(f"/proc/{pid}/fdinfo/{fd}", encoding="ascii") as f:
+        for line in f:
+            if line.startswith("flags:"):
+                return int(line.split()[1], 8) & os.O_ACCMODE in (os.O_WRONLY, os.O_RDWR)
+    return False
+
+
+def open_for_writing(files) -> list[tuple[int, Path]]:
+    """``(pid, file)`` for each process that has one of ``files`` open for writing, from
+    ``/proc/*/fd`` (Linux; elsewhere, or for processes whose descriptors this user cannot
+    read, nothing is found)."""
+    targets = {os.path.realpath(f): Path(f) for f in files}
+    found: list[tuple[int, Path]] = []
+    try:
+        pids = [d for d in os.listdir("/proc") if d.isdigit()]
+    except OSError:
+        return found
+    for pid in pids:
+        try:
+            fds = os.listdir(f"/proc/{pid}/fd")
+        except OSError:
+            continue
+        for fd in fds:
+            try:
+                target = os.readlink(f"/proc/{pid}/fd/{fd}")
+                if target in targets and _writes(pid, fd):
+                    found.append((int(pid), targets[target]))
+            except (OSError, ValueError, IndexError):
+                continue
+    return found
+
+
+def bag_in_use(path: str | Path, files=None) -> str | None:
+    """Why the bag (directory or file) ``path`` is being recorded -- ``"pid N holds its
+    lock"`` or ``"pid N has x.mcap open for writing"`` -- or ``None``. ``files``: its
+    storage files (default: those in it)."""
+    path = Path(path)
+    bag_dir = path if path.is_dir() else path.parent
+    holder = lock_holder(bag_dir)
+    if holder:
+        return f"{holder} holds its lock"
+    if files is None:
+        files = _bag_files(path) if path.is_dir() else [path]
+    writers = open_for_writing(files)
+    if writers:
+        pid, file = writers[0]
+        return f"pid {pid} has {file.name} open for writing"
+    return None
+
+
 # -------------------------------------------------------------------------------- writer
 
 class McapBagWriter:
@@ -280,6 +409,10 @@ class McapBagWriter:
     of the writer, so a slow disk never stalls the caller (the data is in the kernel when
     ``flush()`` returns, safe from a SIGKILL; on disk once the thread's fsync is done);
     ``False`` never fsyncs (files are still fsynced when they are closed).
+
+    From the directory's creation to ``close()`` the writer holds the bag's recording lock
+    (:data:`RECORDING_LOCK`, :func:`recording_lock`): ``dwmr repair`` refuses the bag and
+    ``dwmr eval`` says it is being recorded.
     """
 
     def __init__(self, path: str | Path, *, max_duration_ns: int = 0, max_size_bytes: int = 0,
@@ -293,16 +426,17 @@ class McapBagWriter:
                  "lz4": CompressionType.LZ4}
         if compression not in kinds:
             raise BagError(f"compression must be one of {', '.join(kinds)}, got {compression!r}")
+        if fsync not in (True, False, "background"):
+            raise BagError(f"fsync must be true, false or 'background', got {fsync!r}")
         try:
             self.path.mkdir(parents=True, exist_ok=False)
         except FileExistsError as err:
             raise BagError(f"{self.path} exists already; not overwriting a bag") from err
         except OSError as err:
             raise BagError(f"cannot create bag directory {self.path}: {err}") from err
+        self._lock = recording_lock(self.path)   # before the first file: never unlocked
         self._compression = kinds[compression]
         self._chunk_size = int(chunk_size)
-        if fsync not in (True, False, "background"):
-            raise BagError(f"fsync must be true, false or 'background', got {fsync!r}")
         self._fsync = fsync
         self._sync_lock = threading.Lock()
         self._sync_wanted = threading.Event()
@@ -322,7 +456,11 @@ class McapBagWriter:
         self._channel_ids: dict[str, int] = {}
         self._schema_ids: dict[str, int] = {}
         self.closed = False
-        self._open_file()
+        try:
+            self._open_file()
+        except BaseException:
+            release_recording_lock(self.path, self._lock)
+            raise
         if self._syncer is not None:
             self._syncer.start()
 
@@ -429,11 +567,14 @@ class McapBagWriter:
         if self.closed:
             return
         self.closed = True
-        self._close_file()
-        write_metadata(self.path, self.files, self.topics, custom_data=self.custom_data)
-        if self._syncer is not None:
-            self._sync_wanted.set()
-            self._syncer.join(2.0)
+        try:
+            self._close_file()
+            write_metadata(self.path, self.files, self.topics, custom_data=self.custom_data)
+            if self._syncer is not None:
+                self._sync_wanted.set()
+                self._syncer.join(2.0)
+        finally:
+            release_recording_lock(self.path, self._lock)
 
     @property
     def message_count(self) -> int:
@@ -457,7 +598,8 @@ class Bag:
     """An opened bag: its topics, and reading raw messages of some of them.
 
     ``kind`` is one of ``rosbag2`` (directory), ``mcap``, ``sqlite3``, ``ros1``;
-    ``truncated`` is set when an MCAP file lacked its summary and was salvaged.
+    ``truncated`` is set when an MCAP file lacked its summary and was salvaged, and
+    ``being_recorded`` too when that is because its recorder is still writing it.
     """
 
     path: Path
@@ -469,6 +611,7 @@ class Bag:
     _reader: object = None      # rosbags AnyReader (open) or None after salvage
     _salvaged: dict | None = None   # name -> RawTopic
     _typestore: object = None
+    being_recorded: str = ""    # why, when its recorder has not finished it (bag_in_use)
 
     def read(self, names) -> dict[str, RawTopic]:
         """Raw messages of the topics ``names`` (each must be in :attr:`topics`)."""
@@ -636,6 +779,7 @@ def _salvage(path: Path, files: list[Path], *, reason: str) -> Bag:
     datas: dict[str, list] = {}
     topics: dict[str, str] = {}
     warnings: list[str] = []
+    cut: list[str] = []
     truncated = False
     for file in files:
         records, complete, error = scan_mcap(file)
@@ -664,9 +808,17 @@ def _salvage(path: Path, files: list[Path], *, reason: str) -> Bag:
         if not complete:
             truncated = True
             upto = "" if last_ns is None else f" up to log time {last_ns / 1e9:.3f} s"
-            warnings.append(f"{file} is truncated (recorder killed?); read "
-                            f"{sum(1 for r in records if isinstance(r, Message))} messages{upto}; "
-                            f"`dwmr repair {path}` rebuilds its index")
+            cut.append(f"{file} is truncated (recorder killed?); read "
+                       f"{sum(1 for r in records if isinstance(r, Message))} messages{upto}; "
+                       f"`dwmr repair {path}` rebuilds its index")
+    live = bag_in_use(path, files) if truncated else None
+    if live:
+        # Not damaged: its recorder has not finished it (and repairing it would be wrong).
+        read = sum(len(d) for d in datas.values())
+        warnings.append(f"{path} is being recorded ({live}): read up to the last flush "
+                        f"({read} messages)")
+    else:
+        warnings.extend(cut)
     if not truncated:
         warnings.append(f"{path}: read without index because {reason}")
     try:
@@ -683,7 +835,7 @@ def _salvage(path: Path, files: list[Path], *, reason: str) -> Bag:
         salvaged[name] = RawTopic(name, msgtype, t, data, True)
     counts = {n: len(r.data) for n, r in salvaged.items()}
     return Bag(path, "rosbag2" if path.is_dir() else "mcap", topics, counts, warnings,
-               truncated, None, salvaged, store)
+               truncated, None, salvaged, store, live or "")
 
 
 # ------------------------------------------------------------------------------ decoding
@@ -973,7 +1125,8 @@ def decode_controller_state(raw: RawTopic, bag: Bag, names=STATE_COLUMNS) -> dic
 
 
 __all__ = ["Bag", "BagError", "CmdSeries", "FileStats", "McapBagWriter", "MessageDefinition",
-           "PoseSeries", "RawTopic", "TopicMeta", "bag_metadata", "decode_controller_state",
+           "PoseSeries", "RECORDING_LOCK", "RawTopic", "TopicMeta", "bag_in_use", "bag_metadata",
+           "decode_controller_state", "lock_holder", "open_for_writing",
            "decode_path", "decode_poses",
            "decode_twists", "message_definition", "open_bag", "qos_dict", "scan_mcap",
            "write_metadata", "yaw_from_quaternion"]

@@ -83,6 +83,8 @@ class Run:
 
 def _describe(bag: Bag) -> str:
     if not bag.topics:
+        if bag.being_recorded:
+            return "no topics yet (it is being recorded: nothing flushed so far)"
         return "no topics at all" + (" (it is cut short before its first complete chunk; "
                                      "nothing could be read)" if bag.truncated else "")
     return ", ".join(f"{n} [{t.split('/')[-1]}, {bag.counts.get(n, 0)}]"

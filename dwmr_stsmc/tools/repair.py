@@ -13,6 +13,13 @@ beside the rewritten file, ``--backup`` or not: a file that ends in a valid foot
 cannot be read through (damaged in the middle, not cut short: the rewrite holds only what
 comes before the damage), and a file with no complete message before the damage (the
 rewrite is an empty bag; ``dwmr repair`` then fails, saying so).
+
+A bag that is still being recorded is refused with one line, and nothing is touched: its
+recording lock is held (this package's recorder, :data:`~dwmr_stsmc.tools.bagio.RECORDING_LOCK`)
+or a process has one of its files open for writing (any recorder; checked again before each
+file is replaced). Rewriting it would replace the file under the recorder, and everything
+recorded after would be lost. A lock left by a killed recorder is free: the bag is
+repaired, holding the lock meanwhile, and the stale lock file removed.
 """
 
 from __future__ import annotations
@@ -24,8 +31,8 @@ from pathlib import Path
 
 import yaml
 
-from .bagio import (MCAP_MAGIC, BagError, FileStats, TopicMeta, _bag_files, scan_mcap,
-                    write_metadata)
+from .bagio import (MCAP_MAGIC, RECORDING_LOCK, BagError, FileStats, TopicMeta, _bag_files,
+                    lock_holder, open_for_writing, scan_mcap, write_metadata)
 
 
 @dataclass
@@ -81,6 +88,11 @@ def _rewrite(file: Path, records, *, backup: bool) -> None:
         writer.finish()
         stream.flush()
         os.fsync(stream.fileno())
+    try:
+        _refuse_if_written(file, [file])      # opened by a writer while this one was read
+    except BagError:
+        os.unlink(tmp)
+        raise
     if backup:
         os.replace(file, file.with_name(file.name + ".orig"))
     os.replace(tmp, file)
@@ -108,8 +120,20 @@ def _stats(file: Path, records) -> tuple[FileStats, list[TopicMeta]]:
     return stats, list(topics.values())
 
 
+def _refuse_if_written(bag: Path, files) -> None:
+    """:class:`BagError` if a process has one of ``files`` open for writing."""
+    writers = open_for_writing(files)
+    if writers:
+        pid, file = writers[0]
+        raise BagError(f"{bag} is being recorded (pid {pid} has {file.name} open for "
+                       "writing): stop the recorder first")
+
+
 def repair_bag(path: str | Path, *, backup: bool = False) -> list[FileRepair]:
-    """Repair a bag directory or a single ``.mcap`` file in place; return what was done."""
+    """Repair a bag directory or a single ``.mcap`` file in place; return what was done.
+
+    :class:`BagError` (and nothing touched) if it is being recorded (see the module doc).
+    """
     path = Path(path)
     if not path.exists():
         raise BagError(f"{path}: no such file or directory")
@@ -117,6 +141,26 @@ def repair_bag(path: str | Path, *, backup: bool = False) -> list[FileRepair]:
     files = [f for f in files if f.suffix == ".mcap"]
     if not files:
         raise BagError(f"{path}: no MCAP file to repair (only MCAP bags can be repaired)")
+    bag_dir = path if path.is_dir() else path.parent
+    holder, lock = lock_holder(bag_dir, exclusive=True)
+    if holder:
+        raise BagError(f"{path} is being recorded ({holder} holds its lock): stop the recorder "
+                       "first")
+    try:
+        _refuse_if_written(path, [*files, *bag_dir.glob("*.db3")])
+        report = _repair(path, files, backup=backup)
+        if lock is not None:      # a killed recorder's: the bag is whole now
+            try:
+                os.unlink(bag_dir / RECORDING_LOCK)
+            except OSError:
+                pass              # harmless: nobody holds it
+    finally:
+        if lock is not None:
+            os.close(lock)
+    return report
+
+
+def _repair(path: Path, files: list[Path], *, backup: bool) -> list[FileRepair]:
     report: list[FileRepair] = []
     all_stats: list[FileStats] = []
     all_topics: dict[str, TopicMeta] = {}
