@@ -20,7 +20,9 @@ not depend on how busy the machine is and equal the offline core's
 
 Output folder: ``OUT/<trajectory>_<controller>[_<profile>]/`` with the bag, the node logs
 and ``figures.json``; ``OUT/plots/`` with the plots. Prints Table 1 beside the paper and
-the offline core, or with ``--json`` the figures (a list for several runs).
+the offline core, or with ``--json`` the figures (a list for several runs). A run folder
+that already holds a run (its ``bag/`` or ``figures.json``) is refused before anything
+starts, in one line; ``--overwrite`` replaces it. Runs of other names beside it are kept.
 """
 
 from __future__ import annotations
@@ -111,6 +113,38 @@ def _parse_param(text: str) -> tuple[str, object]:
         raise ConfigError(f"--param {name} needs a number, got {raw!r}") from None
 
 
+# --- the output folder -----------------------------------------------------------------
+
+PREVIOUS_RUN_MARKS = ("bag", "figures.json")   # what a run leaves in OUT/<run>/
+
+
+def previous_run(out_dir: str | Path, spec: RunSpec) -> Path | None:
+    """``OUT/<run>/`` when it holds a previous run of ``spec``'s name (its bag or figures)."""
+    folder = Path(out_dir) / spec.name
+    return folder if any((folder / m).exists() for m in PREVIOUS_RUN_MARKS) else None
+
+
+def check_out(out_dir: str | Path, specs, *, overwrite: bool) -> None:
+    """:class:`ConfigError` naming the first run folder of ``specs`` under ``out_dir`` that
+    holds a previous run, unless ``overwrite``."""
+    if overwrite:
+        return
+    held = [f for f in (previous_run(out_dir, s) for s in specs) if f is not None]
+    if held:
+        what = ", ".join(m + ("/" if m == "bag" else "") for m in PREVIOUS_RUN_MARKS
+                         if (held[0] / m).exists())
+        more = f" (and {len(held) - 1} more of the runs asked for)" if len(held) > 1 else ""
+        raise ConfigError(f"{held[0]} holds a previous run ({what}){more}: pass --overwrite to "
+                          "replace it, or choose another --out")
+
+
+def _clear_previous(out: Path) -> None:
+    """Remove what a previous run of the same name left that this one writes anew."""
+    if (out / "bag").exists():
+        shutil.rmtree(out / "bag")
+    (out / "figures.json").unlink(missing_ok=True)
+
+
 # --- one run through ROS ---------------------------------------------------------------
 
 class _Diagnostics:
@@ -142,12 +176,13 @@ class _Diagnostics:
 
 def run_experiment(spec: RunSpec, out_dir: str | Path, *, domain_id: int | None = None,
                    timeout: float | None = None, log=None, collect: bool = True,
-                   plots: bool = False) -> dict:
+                   plots: bool = False, overwrite: bool = False) -> dict:
     """Run ``spec`` through ROS, record it, and return its figures evaluated from the bag,
     with ``rtf``, ``bag`` and the run's metadata; with ``plots`` also write them.
 
     Without ``collect`` nothing is recorded (a benchmark of the nodes alone): the result
-    has ``rtf`` and ``wall_s`` but no figures.
+    has ``rtf`` and ``wall_s`` but no figures. A previous run in ``OUT/<run>/`` is a
+    :class:`ConfigError` unless ``overwrite``, which replaces it.
     """
     from dwmr_stsmc.ros.probe import Probe
     from dwmr_stsmc.ros.procs import NodeGroup, NodeProcessError
@@ -155,10 +190,11 @@ def run_experiment(spec: RunSpec, out_dir: str | Path, *, domain_id: int | None 
 
     log = log or (lambda text: None)
     out = Path(out_dir) / spec.name
+    if collect:
+        check_out(out_dir, [spec], overwrite=overwrite)
+        _clear_previous(out)   # with overwrite: the old recording and figures go first
     out.mkdir(parents=True, exist_ok=True)
     bag = out / "bag"
-    if bag.exists():  # a new run of the same name replaces the old recording
-        shutil.rmtree(bag)
     traj = make_trajectory(spec.trajectory)
     start = traj.sample(traj.start)
     period_ns = int(round(spec.period * 1e9))
@@ -290,7 +326,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--profile", default="nominal", choices=tuple(PROFILES),
                         help="uncertainty profile of the simulated Powerbot")
     parser.add_argument("--duration", type=float, default=60.0, help="s of sim time per run")
-    parser.add_argument("--out", default="out", help="output folder (default: out)")
+    parser.add_argument("--out", default="out", help="output folder (default: out); a run "
+                                                     "folder in it that holds a previous run "
+                                                     "is refused unless --overwrite")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace the runs of the same names already in --out")
     parser.add_argument("--json", action="store_true", help="print the figures as JSON")
     parser.add_argument("--predict", action=argparse.BooleanOptionalAction, default=True,
                         help="controller predicts the pose to the control instant")
@@ -379,6 +419,7 @@ def run(args: argparse.Namespace) -> int:
     from dwmr_stsmc.rosenv import isolate_this_process
 
     specs = specs_from_args(args)
+    check_out(args.out, specs, overwrite=args.overwrite)   # before anything starts
     isolate_this_process()
 
     def log(text):
@@ -389,7 +430,8 @@ def run(args: argparse.Namespace) -> int:
         log(f"[{i}/{len(specs)}] {spec.name}: {spec.duration:g} s of sim time "
             f"({'lockstep' if spec.lockstep else f'rtf {spec.real_time_factor:g}'}, "
             f"profile {spec.profile})")
-        row = run_experiment(spec, args.out, timeout=args.timeout, log=log, plots=args.plots)
+        row = run_experiment(spec, args.out, timeout=args.timeout, log=log, plots=args.plots,
+                             overwrite=args.overwrite)
         if args.compare:
             core = spec.offline().run().metrics
             row["core"] = {k: core[k] for k in ("e_rms", "theta_rms", "e_ss", "theta_ss")}
@@ -411,5 +453,5 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-__all__ = ["RunSpec", "add_arguments", "evaluate_recording", "run", "run_experiment",
-           "specs_from_args", "ExperimentError"]
+__all__ = ["RunSpec", "add_arguments", "check_out", "evaluate_recording", "previous_run", "run",
+           "run_experiment", "specs_from_args", "ExperimentError"]
