@@ -14,9 +14,9 @@ are reported by :func:`check_parameters` once per name, with the closest declare
 with ``strict_parameters`` the node refuses to start instead. An integer given for a double
 (``k1: 2``) is taken as that double; a bool or a string for a number is refused.
 
-Only ``rcl_interfaces`` messages are imported at module level (rclpy's ``Parameter`` inside
-:func:`declare`); :func:`coerce`, :func:`controller_config` and the params-file helpers are
-pure and tested without ``rclpy.init()``.
+Of ROS, only ``rcl_interfaces`` messages are imported at module level (rclpy's ``Parameter``
+inside :func:`declare`); :func:`coerce`, :func:`controller_config` and the params-file
+helpers are pure and tested without ``rclpy.init()``.
 """
 
 from __future__ import annotations
