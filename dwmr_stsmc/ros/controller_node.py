@@ -39,7 +39,7 @@ from dwmr_stsmc.core.errors import ConfigError
 from . import adapters, qos
 from .control_loop import (REJECT_REASONS, ClockWatch, ControlLoop, Status,
                            frame_without_slash)
-from .params import CONTROLLER_NODE_PARAMETERS, controller_config, declare
+from .params import CONTROLLER_NODE_PARAMETERS, check_parameters, controller_config, declare
 from .runtime import run_node, set_realtime_priority
 
 STATS_WINDOW = 16384      # ticks kept for the timing percentiles (4 min at 15 ms)
@@ -102,6 +102,7 @@ class ControllerNode(Node):
         super().__init__("controller", **kwargs)
         values = declare(self, CONTROLLER_NODE_PARAMETERS)
         values.update(declare(self, PARAMETERS))
+        check_parameters(self)
         self.config = controller_config(values)
         self.loop = ControlLoop(self.config)
         self._pending = None
