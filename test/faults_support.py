@@ -23,7 +23,7 @@ from std_msgs.msg import Float64MultiArray
 
 from dwmr_stsmc.core.trajectories import make_trajectory
 from dwmr_stsmc.ros import adapters, qos
-from dwmr_stsmc.ros.timed_path import sample_times, sample_trajectory
+from dwmr_stsmc.core.timed_path import sample_times, sample_trajectory
 
 LATCHED = qos.REFERENCE
 PERIOD = 0.015          # the controller's default period, s

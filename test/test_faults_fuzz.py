@@ -26,7 +26,7 @@ from dwmr_stsmc.ros import adapters
 from dwmr_stsmc.ros.adapters import BadMessage
 from dwmr_stsmc.ros.control_loop import ControlLoop
 from dwmr_stsmc.ros.params import controller_config
-from dwmr_stsmc.ros.timed_path import TimedPath
+from dwmr_stsmc.core.timed_path import TimedPath
 
 FUZZ = settings(max_examples=300, deadline=None, derandomize=True,
                 suppress_health_check=[HealthCheck.too_slow])
@@ -269,7 +269,7 @@ FRAMES = [("odom", "base_link")] * 3 + [("map", "base_link"), ("odom", "")]
 def test_controller_loop_commands_finite_values_within_limits_for_any_odometry(data, kind):
     """The node's decisions (ControlLoop) fed odometry of any content and stamp, ticks at
     any spacing, with dist_stop on or off."""
-    from dwmr_stsmc.ros.timed_path import sample_times, sample_trajectory
+    from dwmr_stsmc.core.timed_path import sample_times, sample_trajectory
     from dwmr_stsmc.core.trajectories import make_trajectory
 
     config = controller_config({"controller": kind,

@@ -10,7 +10,7 @@ from dwmr_stsmc.core.trajectories import make_trajectory
 from dwmr_stsmc.ros.adapters import OdomSample
 from dwmr_stsmc.ros.control_loop import ClockWatch, ControlLoop, Status
 from dwmr_stsmc.ros.params import controller_config
-from dwmr_stsmc.ros.timed_path import TimedPath, sample_times, sample_trajectory
+from dwmr_stsmc.core.timed_path import TimedPath, sample_times, sample_trajectory
 
 T_NS = 15_000_000
 FRAMES = ("odom", "base_link")   # the controller's default frame_id, base_frame_id

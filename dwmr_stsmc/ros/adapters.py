@@ -40,7 +40,7 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from dwmr_stsmc.core.errors import DwmrError
 
 from .control_loop import OdomSample
-from .timed_path import PathError, TimedPath
+from dwmr_stsmc.core.timed_path import PathError, TimedPath
 
 STATE_FIELDS = ("t", "x_e", "y_e", "theta_e", "e", "sigma_v", "sigma_w", "int_v", "int_w",
                 "v_raw", "w_raw", "v_cmd", "w_cmd", "period", "odom_age")
@@ -185,7 +185,7 @@ def path_msg(stamps_ns, x, y, yaw, *, frame_id: str = "odom", stamp_ns: int = 0)
 
 def _timed_path(stamps, x, y, yaw, frame_id: str) -> TimedPath:
     """The Path's poses as a :class:`TimedPath` (relative if the first stamp is zero:
-    :func:`dwmr_stsmc.ros.timed_path.stamps_are_relative`)."""
+    :func:`dwmr_stsmc.core.timed_path.stamps_are_relative`)."""
     try:
         return TimedPath(stamps, x, y, yaw, frame_id=frame_id)
     except PathError as err:

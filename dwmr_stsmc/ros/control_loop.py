@@ -42,7 +42,7 @@ from dwmr_stsmc.core.plant import Odometry
 from dwmr_stsmc.core.trajectories import RefSample
 
 from .params import ControllerConfig
-from .timed_path import TimedPath
+from dwmr_stsmc.core.timed_path import TimedPath
 
 
 class OdomSample(NamedTuple):

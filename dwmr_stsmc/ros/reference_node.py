@@ -7,7 +7,7 @@ the controller reads as "starting on reception" (``start_delay`` makes it absolu
 long after publication). Shapes are the core's (:data:`dwmr_stsmc.core.trajectories.SHAPES`)
 or a CSV file of ``t,x,y`` waypoints; endless shapes are published up to ``horizon``. The
 poses are ``sample_period`` apart, ``ramp_sample_period`` during the ramp-in (see
-:mod:`dwmr_stsmc.ros.timed_path` for why and how the controller interpolates them).
+:mod:`dwmr_stsmc.core.timed_path` for why and how the controller interpolates them).
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from dwmr_stsmc.core.trajectories import make_trajectory
 from . import adapters, qos
 from .params import REFERENCE_NODE_PARAMETERS, check_parameters, coerce, declare
 from .runtime import run_node
-from .timed_path import sample_times, sample_trajectory
+from dwmr_stsmc.core.timed_path import sample_times, sample_trajectory
 
 
 

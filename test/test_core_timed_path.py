@@ -1,6 +1,6 @@
 """The reference as a timed Path: interpolation against the core's Trajectory.sample.
 
-No ROS: the encoding's math (dwmr_stsmc.ros.timed_path) on both sides. Prints the maximum
+No ROS: the encoding's math (dwmr_stsmc.core.timed_path) on both sides. Prints the maximum
 errors it asserts (pose, v_r, w_r), over the whole run and during the ramp-in.
 """
 
@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from dwmr_stsmc.core.trajectories import load_waypoints, make_trajectory
-from dwmr_stsmc.ros.timed_path import PathError, TimedPath, sample_times, sample_trajectory
+from dwmr_stsmc.core.timed_path import PathError, TimedPath, sample_times, sample_trajectory
 
 TOLERANCE = 1e-6  # issue 3: the controller reproduces the core's reference to 1e-6
 START_NS = 7_000_000_000

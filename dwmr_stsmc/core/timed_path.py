@@ -19,7 +19,7 @@ Interpolation, segment by segment between two stamped poses:
 The ramp-in of the core's trajectories has kinks (its jerk jumps where the ramp starts and
 ends). The reference node therefore samples the ramp more densely and puts a pose exactly
 at its end (:func:`sample_times`); with the defaults the reference is within 1e-6 of
-:meth:`dwmr_stsmc.core.trajectories.Trajectory.sample` everywhere (test_timed_path.py).
+:meth:`dwmr_stsmc.core.trajectories.Trajectory.sample` everywhere (test_core_timed_path.py).
 """
 
 from __future__ import annotations
@@ -29,9 +29,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from dwmr_stsmc.core.errors import DwmrError
-from dwmr_stsmc.core.geometry import Pose, unicycle_step, wrap_angle
-from dwmr_stsmc.core.trajectories import RefSample, sample_many
+from .errors import DwmrError
+from .geometry import Pose, unicycle_step, wrap_angle
+from .trajectories import RefSample, sample_many
 
 # Defaults of the reference node (seconds): outside the ramp, during the ramp.
 SAMPLE_PERIOD = 0.02
