@@ -7,8 +7,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from dwmr_stsmc.core.controllers import (CONTROLLER_KINDS, PARAMETERS, POWERBOT_V_MAX,
-                                         POWERBOT_W_MAX, check_k2_direction, make_controller,
-                                         sliding_surfaces, validate_params)
+                                         POWERBOT_W_MAX, check_k2_direction, k2_for_direction,
+                                         make_controller, sliding_surfaces, validate_params)
 from dwmr_stsmc.core.errors import ConfigError, NonFiniteInputError
 from dwmr_stsmc.core.geometry import TrackingError
 from dwmr_stsmc.core.trajectories import RefSample
@@ -90,7 +90,8 @@ def test_integral_is_clamped_to_the_limit():
 @pytest.mark.parametrize("v_r,expected", [(0.5, 5.0), (-0.5, -5.0), (0.0, 5.0)],
                          ids=["forward", "backward", "at-rest"])
 def test_k2_follows_sign_of_v_r(v_r, expected):
-    assert make_controller("stsmc").k2_for(v_r) == expected
+    assert k2_for_direction(5.0, v_r) == expected
+    assert k2_for_direction(5.0, v_r, sign_rule=False) == 5.0
 
 
 def test_wrong_k2_sign_without_rule_is_refused():

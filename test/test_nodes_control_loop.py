@@ -146,7 +146,7 @@ def test_a_gain_change_keeps_the_integral_state():
     before = loop.controller.int_v
     assert not loop.configure(loop.config.with_values({"a_v": 0.9}))
     assert loop.controller.int_v == before
-    assert loop.controller.p["a_v"] == 0.9
+    assert loop.controller.gains.a_v == 0.9
 
 
 def test_a_stop_resets_and_the_restart_steps_from_zero():
@@ -347,7 +347,7 @@ def test_hold_reports_the_reason_and_resets_the_controller():
 def test_restart_ramps_from_the_robots_velocity_within_the_rate_limit():
     """0.6 m behind and at rest: the first command is at most accel_v_max * period."""
     loop, traj = _loop()
-    p = loop.controller.p
+    g = loop.controller.gains
     t = START + 400 * T_NS
     v_prev = 0.0
     for k in range(20):
@@ -355,6 +355,6 @@ def test_restart_ramps_from_the_robots_velocity_within_the_rate_limit():
         loop.on_odometry(_odom_on(traj, tk, behind=0.6)._replace(v=0.0, w=0.0))
         tick = loop.tick(tk)
         assert tick.status is Status.TRACKING
-        assert abs(tick.v - v_prev) <= p["accel_v_max"] * 0.015 + 1e-12, (k, tick.v)
+        assert abs(tick.v - v_prev) <= g.accel_v_max * 0.015 + 1e-12, (k, tick.v)
         v_prev = tick.v
     assert tick.out.v_raw > 0.9 and tick.v == pytest.approx(tick.out.v_raw)  # ramp done

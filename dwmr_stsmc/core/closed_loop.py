@@ -74,7 +74,8 @@ def run_closed_loop(trajectory, controller: Controller, plant: Powerbot, *,
         raise ConfigError(f"control period must be > 0, got {period!r}")
     if not (duration > 0.0 and math.isfinite(duration)):
         raise ConfigError(f"duration must be finite and > 0, got {duration!r}")
-    check_k2_direction(controller.p["k2"], trajectory.direction, controller.p["k2_sign_rule"])
+    if controller.k2_conflicts(trajectory.direction):
+        check_k2_direction(controller.gains.k2, trajectory.direction, False)
     steps = int(round(duration / period))
     rows = np.empty((steps + 1, len(COLUMNS)))
     odom = None  # the plant emits its first odometry sample at its start time

@@ -2,8 +2,10 @@
 
 Each controller turns the tracking error (10) and the reference sample into a velocity
 command ``eta_c = (v_c, w_c)``. One interface, :class:`Controller`, so nodes and tools swap
-them by name through :func:`make_controller`. Gains, limits and options live in
-:data:`PARAMETERS`, the one table that nodes, tools and validation read.
+them by name through :func:`make_controller`. Gains, limits and options are described in
+:data:`PARAMETERS`, the one table that nodes, tools and validation read; a controller is
+built from the typed record of its kind (:class:`StsmcGains`, :class:`FosmcBlGains`,
+:class:`KanayamaGains`: only the parameters that kind uses, modes as ``Literal``).
 
 Discretisation (DESIGN.md): the controller is sampled with zero-order hold; integral terms
 are stepped with the real elapsed time ``dt``; ``sign(0) = 0``; outputs are saturated to
@@ -13,11 +15,13 @@ the platform limits and the integral terms are frozen while that would wind them
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import NamedTuple
+from dataclasses import asdict, dataclass, fields
+from typing import ClassVar, Literal, NamedTuple, Union
 
 from .errors import ConfigError, NonFiniteInputError
 from .geometry import TrackingError, sign
+from .params import Param, coerce
+from .plant import PowerbotParams
 from .trajectories import RefSample
 
 
@@ -43,19 +47,8 @@ class ControlOutput(NamedTuple):
     int_w: float
 
 
-@dataclass(frozen=True)
-class Param:
-    """A tunable: default, inclusive range, and the description nodes show."""
-
-    default: float | str | bool
-    description: str
-    low: float | None = None
-    high: float | None = None
-    choices: tuple[str, ...] = ()
-
-
-POWERBOT_V_MAX = 2.1    # m/s, paper Section 4.1
-POWERBOT_W_MAX = 5.24   # rad/s, paper Section 4.1
+POWERBOT_V_MAX = PowerbotParams.v_max   # m/s, the robot's limits (core.plant)
+POWERBOT_W_MAX = PowerbotParams.w_max   # rad/s
 
 # Gains of the paper's experiments (Section 4.2). Ranges are what the theory needs
 # (k1, k3 > 0 by Theorem 2 and Remark 3; STSMC and FOSMC-BL gains > 0) with generous tops.
@@ -102,30 +95,116 @@ CONTROLLER_KINDS = ("stsmc", "fosmc_bl", "kanayama")
 TEXTBOOK_OPTIONS = {"feedforward": "none", "integral_init": "zero"}
 
 
+def _check_k2(k2: float) -> None:
+    if abs(k2) < 1e-6:
+        raise ConfigError("k2 must be non-zero (Theorem 2)")
+
+
 def validate_params(params: dict) -> dict:
-    """Return a full parameter dict (defaults filled in) or raise :class:`ConfigError`."""
+    """Every controller parameter (defaults filled in) checked against :data:`PARAMETERS`,
+    or :class:`ConfigError`: the flat form the nodes declare."""
     unknown = set(params) - set(PARAMETERS)
     if unknown:
         raise ConfigError(f"unknown controller parameter(s): {', '.join(sorted(unknown))}")
-    out = {}
-    for name, spec in PARAMETERS.items():
-        value = params.get(name, spec.default)
-        if spec.choices:
-            if value not in spec.choices:
-                raise ConfigError(f"{name} must be one of {spec.choices}, got {value!r}")
-        elif isinstance(spec.default, bool):
-            if not isinstance(value, bool):
-                raise ConfigError(f"{name} must be true or false, got {value!r}")
-        else:
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise ConfigError(f"{name} must be a number, got {value!r}")
-            value = float(value)
-            if not math.isfinite(value) or not spec.low <= value <= spec.high:
-                raise ConfigError(f"{name} = {value!r} is outside [{spec.low}, {spec.high}]")
-        out[name] = value
-    if abs(out["k2"]) < 1e-6:
-        raise ConfigError("k2 must be non-zero (Theorem 2)")
+    out = {name: coerce(name, spec, params.get(name, spec.default))
+           for name, spec in PARAMETERS.items()}
+    _check_k2(out["k2"])
     return out
+
+
+Feedforward = Literal["none", "reference"]
+IntegralInit = Literal["zero", "reference"]
+
+
+def _default(name: str):
+    return PARAMETERS[name].default
+
+
+@dataclass(frozen=True)
+class CommandLimits:
+    """What every controller kind uses: the command's limits and rate limits. Each field of
+    a gains record is checked against :data:`PARAMETERS` on construction."""
+
+    kind: ClassVar[str] = ""
+    v_max: float = _default("v_max")
+    w_max: float = _default("w_max")
+    accel_v_max: float = _default("accel_v_max")
+    accel_w_max: float = _default("accel_w_max")
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            object.__setattr__(self, f.name, coerce(f.name, PARAMETERS[f.name],
+                                                    getattr(self, f.name)))
+        if hasattr(self, "k2"):
+            _check_k2(self.k2)
+
+
+@dataclass(frozen=True)
+class SurfaceGains(CommandLimits):
+    """The sliding surfaces (12) and Theorem 2's sign rule."""
+
+    k1: float = _default("k1")
+    k2: float = _default("k2")
+    k3: float = _default("k3")
+    k2_sign_rule: bool = _default("k2_sign_rule")
+
+
+@dataclass(frozen=True)
+class StsmcGains(SurfaceGains):
+    """STSMC (25) on the surfaces (12), and this package's two options."""
+
+    kind: ClassVar[str] = "stsmc"
+    a_v: float = _default("a_v")
+    b_v: float = _default("b_v")
+    a_w: float = _default("a_w")
+    b_w: float = _default("b_w")
+    feedforward: Feedforward = _default("feedforward")
+    integral_init: IntegralInit = _default("integral_init")
+
+
+@dataclass(frozen=True)
+class FosmcBlGains(SurfaceGains):
+    """FOSMC with boundary layer (27) on the surfaces (12)."""
+
+    kind: ClassVar[str] = "fosmc_bl"
+    rho_v: float = _default("rho_v")
+    rho_w: float = _default("rho_w")
+    eps_v: float = _default("eps_v")
+    eps_w: float = _default("eps_w")
+
+
+@dataclass(frozen=True)
+class KanayamaGains(CommandLimits):
+    """Kanayama 1990 (no sliding surface)."""
+
+    kind: ClassVar[str] = "kanayama"
+    kx: float = _default("kx")
+    ky: float = _default("ky")
+    ktheta: float = _default("ktheta")
+
+
+Gains = Union[StsmcGains, FosmcBlGains, KanayamaGains]
+GAINS: dict[str, type] = {g.kind: g for g in (StsmcGains, FosmcBlGains, KanayamaGains)}
+
+
+def controller_kind(kind: str) -> str:
+    """``kind`` normalised (``FOSMC-BL`` is ``fosmc_bl``), or :class:`ConfigError`."""
+    key = kind.strip().lower().replace("-", "_")
+    if key not in GAINS:
+        raise ConfigError(f"unknown controller {kind!r}; known: {', '.join(CONTROLLER_KINDS)}")
+    return key
+
+
+def gains_for(kind: str, params=None) -> Gains:
+    """The typed gains of ``kind`` from flat parameters (names of :data:`PARAMETERS`; those
+    another kind uses are ignored, unknown names are a :class:`ConfigError`)."""
+    params = dict(params or {})
+    unknown = set(params) - set(PARAMETERS)
+    if unknown:
+        raise ConfigError(f"unknown controller parameter(s): {', '.join(sorted(unknown))}")
+    record = GAINS[controller_kind(kind)]
+    names = {f.name for f in fields(record)}
+    return record(**{k: v for k, v in params.items() if k in names})
 
 
 def check_k2_direction(k2: float, direction: int, sign_rule: bool) -> None:
@@ -211,16 +290,29 @@ def _window(prev: float, limit: float, accel: float, dt: float) -> tuple[float, 
 
 
 class Controller:
-    """Base of the kinematic controllers: validation, limits, the k2 sign rule.
+    """Base of the kinematic controllers: limits, the k2 sign rule, one step.
 
-    ``step(err, ref, dt)`` returns a :class:`ControlOutput`; ``reset()`` clears any state.
+    Built from its kind's gains record (:attr:`gains`); ``step(err, ref, dt)`` returns a
+    :class:`ControlOutput`; ``reset()`` clears any state.
     """
 
     kind = "base"
 
-    def __init__(self, **params) -> None:
-        self.p = validate_params(params)
+    def __init__(self, gains: Gains) -> None:
+        if gains.kind != self.kind:
+            raise ConfigError(f"{type(gains).__name__} is not the gains of {self.kind}")
+        self.gains = gains
         self.reset()
+
+    @property
+    def p(self) -> dict:
+        """The gains by name (a copy; for display and parameter services)."""
+        return asdict(self.gains)
+
+    def k2_conflicts(self, direction: int) -> bool:
+        """Theorem 2 without the sign rule: ``k2`` of the wrong sign for ``direction``."""
+        g = self.gains
+        return isinstance(g, SurfaceGains) and not g.k2_sign_rule and g.k2 * direction < 0
 
     def reset(self) -> None:
         self.int_v = 0.0
@@ -229,19 +321,23 @@ class Controller:
 
     def magnitude_box(self) -> CommandBox:
         """The platform limits ``|v_c| <= v_max``, ``|w_c| <= w_max``."""
-        p = self.p
-        return CommandBox(-p["v_max"], p["v_max"], -p["w_max"], p["w_max"])
+        g = self.gains
+        return CommandBox(-g.v_max, g.v_max, -g.w_max, g.w_max)
 
     def rate_box(self, prev_v: float, prev_w: float, dt: float) -> CommandBox:
         """The limits and the rate limits: within ``accel_*_max dt`` of the previous
         command ``(prev_v, prev_w)`` (after a (re)start: the robot's measured velocity)."""
-        p = self.p
-        return CommandBox(*_window(prev_v, p["v_max"], p["accel_v_max"], dt),
-                          *_window(prev_w, p["w_max"], p["accel_w_max"], dt))
+        g = self.gains
+        return CommandBox(*_window(prev_v, g.v_max, g.accel_v_max, dt),
+                          *_window(prev_w, g.w_max, g.accel_w_max, dt))
 
-    def k2_for(self, v_r: float) -> float:
-        """``k2`` with Theorem 2's sign rule applied (:func:`k2_for_direction`)."""
-        return k2_for_direction(self.p["k2"], v_r, self.p["k2_sign_rule"])
+    def surfaces(self, err: TrackingError, v_r: float) -> tuple[float, float]:
+        """The sliding surfaces (12), ``k2`` by Theorem 2's rule (:func:`k2_for_direction`);
+        NaN for a law without them."""
+        g = self.gains
+        if not isinstance(g, SurfaceGains):
+            return math.nan, math.nan
+        return sliding_surfaces(err, g.k1, k2_for_direction(g.k2, v_r, g.k2_sign_rule), g.k3)
 
     def step(self, err: TrackingError, ref: RefSample, dt: float, *,
              box: CommandBox | None = None) -> ControlOutput:
@@ -254,7 +350,7 @@ class Controller:
         if dt < 0.0:
             raise NonFiniteInputError(f"{self.kind}: negative time step {dt!r}")
         box = self.magnitude_box() if box is None else box
-        sigma_v, sigma_w = sliding_surfaces(err, self.p["k1"], self.k2_for(ref.v), self.p["k3"])
+        sigma_v, sigma_w = self.surfaces(err, ref.v)
         v_raw, w_raw = self._law(err, ref, sigma_v, sigma_w, dt, box)
         if math.isnan(v_raw) or math.isnan(w_raw):
             # Terms that overflowed in opposite directions: no command follows from them
@@ -265,7 +361,7 @@ class Controller:
                              v_raw, w_raw, sigma_v, sigma_w, self.int_v, self.int_w)
 
     def _feedforward(self, err: TrackingError, ref: RefSample) -> tuple[float, float]:
-        if self.p["feedforward"] == "reference":
+        if self.gains.feedforward == "reference":
             return ref.v * math.cos(err.theta_e), ref.w
         return 0.0, 0.0
 
@@ -287,22 +383,22 @@ class Stsmc(Controller):
     kind = "stsmc"
 
     def _law(self, err, ref, sigma_v, sigma_w, dt, box):
-        p = self.p
+        g = self.gains
         if not self._started:
             self._started = True
-            if p["integral_init"] == "reference":
+            if g.integral_init == "reference":
                 ff_v, ff_w = self._feedforward(err, ref)
                 # Clipped like every later integral state (a huge v_r less a feed-forward
                 # of the other sign would overflow to inf).
-                self.int_v = _clip(ref.v - ff_v, p["v_max"])
-                self.int_w = _clip(ref.w - ff_w, p["w_max"])
+                self.int_v = _clip(ref.v - ff_v, g.v_max)
+                self.int_w = _clip(ref.w - ff_w, g.w_max)
         ff_v, ff_w = self._feedforward(err, ref)
-        v_raw = ff_v + super_twisting(sigma_v, p["a_v"]) + self.int_v
-        w_raw = ff_w + super_twisting(sigma_w, p["a_w"]) + self.int_w
-        self.int_v = self._integrate(self.int_v, p["b_v"] * sign(sigma_v), dt, v_raw,
-                                     box.v_lo, box.v_hi, p["v_max"])
-        self.int_w = self._integrate(self.int_w, p["b_w"] * sign(sigma_w), dt, w_raw,
-                                     box.w_lo, box.w_hi, p["w_max"])
+        v_raw = ff_v + super_twisting(sigma_v, g.a_v) + self.int_v
+        w_raw = ff_w + super_twisting(sigma_w, g.a_w) + self.int_w
+        self.int_v = self._integrate(self.int_v, g.b_v * sign(sigma_v), dt, v_raw,
+                                     box.v_lo, box.v_hi, g.v_max)
+        self.int_w = self._integrate(self.int_w, g.b_w * sign(sigma_w), dt, w_raw,
+                                     box.w_lo, box.w_hi, g.w_max)
         return v_raw, w_raw
 
     @staticmethod
@@ -324,9 +420,9 @@ class FosmcBl(Controller):
     kind = "fosmc_bl"
 
     def _law(self, err, ref, sigma_v, sigma_w, dt, box):
-        p = self.p
-        return (boundary_layer(sigma_v, p["rho_v"], p["eps_v"]),
-                boundary_layer(sigma_w, p["rho_w"], p["eps_w"]))
+        g = self.gains
+        return (boundary_layer(sigma_v, g.rho_v, g.eps_v),
+                boundary_layer(sigma_w, g.rho_w, g.eps_w))
 
 
 class Kanayama(Controller):
@@ -335,16 +431,19 @@ class Kanayama(Controller):
     kind = "kanayama"
 
     def _law(self, err, ref, sigma_v, sigma_w, dt, box):
-        p = self.p
-        return kanayama_law(err, ref.v, ref.w, p["kx"], p["ky"], p["ktheta"])
+        g = self.gains
+        return kanayama_law(err, ref.v, ref.w, g.kx, g.ky, g.ktheta)
 
 
 _KINDS = {cls.kind: cls for cls in (Stsmc, FosmcBl, Kanayama)}
 
 
+def controller_for(gains: Gains) -> Controller:
+    """The controller of a gains record."""
+    return _KINDS[gains.kind](gains)
+
+
 def make_controller(kind: str, **params) -> Controller:
-    """Build a controller by kind (``stsmc``, ``fosmc_bl``, ``kanayama``) from flat parameters."""
-    key = kind.strip().lower().replace("-", "_")
-    if key not in _KINDS:
-        raise ConfigError(f"unknown controller {kind!r}; known: {', '.join(CONTROLLER_KINDS)}")
-    return _KINDS[key](**params)
+    """Build a controller by kind (``stsmc``, ``fosmc_bl``, ``kanayama``) from flat parameters
+    (:func:`gains_for`)."""
+    return controller_for(gains_for(kind, params))

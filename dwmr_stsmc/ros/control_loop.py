@@ -35,7 +35,7 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 from dwmr_stsmc.core.closed_loop import control_step, predict_pose
-from dwmr_stsmc.core.controllers import ControlOutput, make_controller
+from dwmr_stsmc.core.controllers import ControlOutput, gains_for, make_controller
 from dwmr_stsmc.core.errors import ConfigError, NonFiniteInputError, TrajectoryError
 from dwmr_stsmc.core.geometry import TrackingError, wrap_angle
 from dwmr_stsmc.core.plant import Odometry
@@ -167,7 +167,7 @@ class ControlLoop:
             self.controller = make_controller(config.controller, **config.gain_dict)
             self._last_tick_ns = None
         else:
-            self.controller.p = make_controller(config.controller, **config.gain_dict).p
+            self.controller.gains = gains_for(config.controller, config.gain_dict)
         self.config = config
         return rebuilt
 
@@ -308,8 +308,7 @@ class ControlLoop:
             return self._stop(t_ns, Status.NO_REFERENCE, period)
         if self.latch is not None:      # the reference is still shown (reference_sample)
             return self._stop(t_ns, self.latch.status, period, ref=self._sample(t_ns))
-        p = self.controller.p
-        if not p["k2_sign_rule"] and p["k2"] * path.direction < 0:
+        if self.controller.k2_conflicts(path.direction):
             return self._stop(t_ns, Status.K2_SIGN, period)
         if path.relative and self.anchor_ns is None:
             if not self._fresh(t_ns):       # it starts when it can first be tracked
@@ -351,7 +350,7 @@ class ControlLoop:
             return self._stop(t_ns, Status.TOO_FAR, period, ref=ref, err=err, odom_age=age,
                               distance=distance)
         v, w = out.v, out.w
-        v_max, w_max = p["v_max"], p["w_max"]
+        v_max, w_max = self.controller.gains.v_max, self.controller.gains.w_max
         if not (math.isfinite(v) and math.isfinite(w)):
             return self._stop(t_ns, Status.NON_FINITE, period, ref=ref, err=err, odom_age=age)
         self._last_tick_ns = t_ns

@@ -231,11 +231,11 @@ class ControllerNode(Node):
             self.get_logger().error(f"reference refused, holding still: {err}")
             self._publish_diagnostics(now, force=True)
             return
-        p = self.loop.controller.p
-        if not p["k2_sign_rule"] and p["k2"] * path.direction < 0:
+        if self.loop.controller.k2_conflicts(path.direction):
             self.get_logger().error("reference drives "
                                     f"{'backward' if path.direction < 0 else 'forward'} but "
-                                    f"k2 = {p['k2']}: holding still (Theorem 2)")
+                                    f"k2 = {self.loop.controller.gains.k2}: holding still "
+                                    "(Theorem 2)")
         released = self.loop.set_reference(path)
         self._reference_poses = path.size
         del data

@@ -23,15 +23,15 @@ and the params-file helpers are tested without ``rclpy.init()``.
 from __future__ import annotations
 
 import difflib
-import math
 import re
 from dataclasses import dataclass, fields, replace
 
 import yaml
 
 from dwmr_stsmc.core.closed_loop import CONTROL_PERIOD
-from dwmr_stsmc.core.controllers import (CONTROLLER_KINDS, PARAMETERS, Param, check_k2_direction,
+from dwmr_stsmc.core.controllers import (CONTROLLER_KINDS, PARAMETERS, check_k2_direction,
                                          validate_params)
+from dwmr_stsmc.core.params import Param, coerce
 from dwmr_stsmc.core.errors import ConfigError
 from dwmr_stsmc.core.plant import PROFILES, PowerbotParams, Uncertainty
 
@@ -417,37 +417,6 @@ def check_parameters(node, argv=None) -> list[str]:
     for message in problems:
         node.get_logger().warning(f"{message}: ignored")
     return problems
-
-
-def coerce(name: str, spec: Param, value):
-    """``value`` checked against ``spec`` (type, range, choices) or :class:`ConfigError`."""
-    if spec.choices:
-        if value not in spec.choices:
-            raise ConfigError(f"{name} must be one of {', '.join(spec.choices)}, got {value!r}")
-        return value
-    if isinstance(spec.default, bool):
-        if not isinstance(value, bool):
-            raise ConfigError(f"{name} must be true or false, got {value!r}")
-        return value
-    if isinstance(spec.default, str):
-        if not isinstance(value, str):
-            raise ConfigError(f"{name} must be a string, got {value!r}")
-        return value
-    if isinstance(spec.default, (list, tuple)):
-        if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
-            raise ConfigError(f"{name} must be a list of strings, got {value!r}")
-        return list(value)
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ConfigError(f"{name} must be a number, got {value!r}")
-    if isinstance(spec.default, int):
-        if int(value) != value:
-            raise ConfigError(f"{name} must be an integer, got {value!r}")
-        value = int(value)
-    else:
-        value = float(value)
-    if not math.isfinite(value) or (spec.low is not None and not spec.low <= value <= spec.high):
-        raise ConfigError(f"{name} = {value!r} is outside [{spec.low}, {spec.high}]")
-    return value
 
 
 # --- the controller's configuration ---------------------------------------------------
