@@ -8,7 +8,8 @@ import pytest
 
 from dwmr_stsmc.rosenv import isolate_this_process
 from dwmr_stsmc.tools import cli
-from dwmr_stsmc.tools.experiment import RunSpec, run_experiment
+from dwmr_stsmc.core.experiment import Experiment, parse_settings
+from dwmr_stsmc.tools.ros_experiment import RunSpec, run_experiment
 
 DURATION = 20.0  # s of sim time per run: short for CI, long enough for the steady state
 TOLERANCE = 0.02  # issue 3: within 2 % of the offline core
@@ -22,7 +23,7 @@ def _isolated():
 @pytest.mark.parametrize("controller", ["stsmc", "fosmc_bl"])
 @pytest.mark.parametrize("trajectory", ["C1", "C2"])
 def test_ros_run_matches_the_offline_core(tmp_path, trajectory, controller):
-    spec = RunSpec(trajectory, controller, duration=DURATION)
+    spec = RunSpec(Experiment.of(trajectory, controller, duration=DURATION))
     ros = run_experiment(spec, tmp_path)
     core = spec.offline().run().metrics
     for key in ("e_rms", "theta_rms", "e_ss", "theta_ss", "e_max"):
@@ -35,6 +36,26 @@ def test_ros_run_matches_the_offline_core(tmp_path, trajectory, controller):
     assert ros["exit_codes"] == {"controller": 0, "reference": 0, "simulator": 0,
                                  "recorder": 0}
     print(f"real-time factor {ros['rtf']:.1f}")
+
+
+# Issue 8: a non-default run configuration reaches the nodes (plant, uncertainties,
+# trajectory options), and the ROS run gives what the core gives with it.
+SETTINGS = ["payload=80", "odom_period=0.05", "command_latency=0.02", "v=0.7"]
+
+
+def test_settings_reach_the_nodes_and_match_the_core(tmp_path):
+    exp = Experiment.of("C1", "stsmc", duration=DURATION, settings=parse_settings(SETTINGS))
+    spec = RunSpec(exp)
+    ros = run_experiment(spec, tmp_path)
+    core = spec.offline().run().metrics
+    default = Experiment.of("C1", "stsmc", duration=DURATION).run().metrics
+    for key in ("e_rms", "theta_rms", "e_ss", "theta_ss", "e_max"):
+        rel = abs(ros[key] - core[key]) / core[key]
+        print(f"C1 stsmc {' '.join(SETTINGS)} {key}: ROS {ros[key]:.6g}, core {core[key]:.6g} "
+              f"(defaults: {default[key]:.6g}), relative difference {rel:.1e}")
+        assert rel < TOLERANCE, (key, ros[key], core[key])
+    assert abs(core["e_rms"] / default["e_rms"] - 1.0) > 0.5     # the settings matter
+    assert ros["settings"] == exp.settings() and len(ros["settings"]) == 4
 
 
 def test_command_prints_json_figures(tmp_path, capsys):
@@ -54,8 +75,13 @@ def test_command_prints_json_figures(tmp_path, capsys):
     (["--controller", "pid"], "unknown controller 'pid'"),
     (["--trajectory", "spiral"], "unknown trajectory 'spiral'"),
     (["--duration", "0"], "--duration must be > 0"),
-    (["--param", "k9=1"], "--param needs NAME=VALUE"),
-], ids=["controller", "trajectory", "duration", "param"])
+    (["--param", "k9=1"], "unknown field 'controller.k9'"),
+    (["--set", "payload=120"], "uncertainty.payload = 120.0 is outside [0, 100]"),
+    (["--set", "odom_perod=0.1"], "did you mean odom_period?"),
+    (["--set", "v_max=1"], "v_max is a field of several sections"),
+    (["--set", "mass=heavy"], "plant.mass needs a number in [1, 1000]"),
+], ids=["controller", "trajectory", "duration", "param", "set-range", "set-unknown",
+        "set-ambiguous", "set-not-a-number"])
 def test_bad_arguments_are_one_line_errors(tmp_path, capsys, argv, message):
     code = cli.main(["experiment", "--out", str(tmp_path), *argv])
     err = capsys.readouterr().err

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from dwmr_stsmc.core.closed_loop import Experiment
+from dwmr_stsmc.core.experiment import Experiment
 from dwmr_stsmc.core.trajectories import make_trajectory
 from dwmr_stsmc.ros.adapters import OdomSample
 from dwmr_stsmc.ros.control_loop import ClockWatch, ControlLoop, Status
@@ -165,7 +165,7 @@ def test_a_stop_resets_and_the_restart_steps_from_zero():
 
 def test_loop_fed_like_the_offline_closed_loop_gives_its_commands():
     """The node-side sequence (plant odometry -> ControlLoop) is run_closed_loop's."""
-    exp = Experiment("C2", "stsmc", "sip100", duration=5.0)
+    exp = Experiment.of("C2", "stsmc", "sip100", duration=5.0)
     traj, ctrl, plant = exp.build()
     offline = exp.run()
     loop = ControlLoop(controller_config({}))

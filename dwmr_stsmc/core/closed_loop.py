@@ -14,12 +14,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .controllers import ControlOutput, Controller, check_k2_direction, make_controller
+from .controllers import ControlOutput, Controller, check_k2_direction
 from .errors import ConfigError
 from .geometry import Pose, TrackingError, tracking_error, unicycle_step
 from .metrics import summarize
-from .plant import Odometry, Powerbot, PowerbotParams, profile
-from .trajectories import make_trajectory
+from .plant import Odometry, Powerbot
 
 CONTROL_PERIOD = 0.015  # s, paper Section 4.1
 
@@ -66,17 +65,23 @@ def control_step(controller: Controller, ref, odom: Odometry, t: float, dt: floa
     return err, controller.step(err, ref, dt, box=box)
 
 
-def run_closed_loop(trajectory, controller: Controller, plant: Powerbot, *,
-                    duration: float, period: float = CONTROL_PERIOD,
-                    predict: bool = True) -> ClosedLoopResult:
-    """Run ``duration`` seconds and return the time series and :func:`summarize` metrics."""
+def control_steps(duration: float, period: float) -> int:
+    """Number of control periods in ``duration`` (the run has one instant more), or
+    :class:`ConfigError` for a period or duration that is not finite and > 0."""
     if not (period > 0.0 and math.isfinite(period)):
         raise ConfigError(f"control period must be > 0, got {period!r}")
     if not (duration > 0.0 and math.isfinite(duration)):
         raise ConfigError(f"duration must be finite and > 0, got {duration!r}")
+    return int(round(duration / period))
+
+
+def run_closed_loop(trajectory, controller: Controller, plant: Powerbot, *,
+                    duration: float, period: float = CONTROL_PERIOD,
+                    predict: bool = True) -> ClosedLoopResult:
+    """Run ``duration`` seconds and return the time series and :func:`summarize` metrics."""
+    steps = control_steps(duration, period)
     if controller.k2_conflicts(trajectory.direction):
         check_k2_direction(controller.gains.k2, trajectory.direction, False)
-    steps = int(round(duration / period))
     rows = np.empty((steps + 1, len(COLUMNS)))
     odom = None  # the plant emits its first odometry sample at its start time
     t0 = plant.t
@@ -105,37 +110,5 @@ def run_closed_loop(trajectory, controller: Controller, plant: Powerbot, *,
     return ClosedLoopResult(rows, metrics)
 
 
-@dataclass(frozen=True)
-class Experiment:
-    """One configuration of the closed loop, by names: what the tools and nodes share."""
-
-    trajectory: str = "C1"
-    controller: str = "stsmc"
-    profile: str = "nominal"
-    duration: float = 60.0
-    period: float = CONTROL_PERIOD
-    predict: bool = True
-    ramp_in: bool = True
-    controller_params: tuple[tuple[str, object], ...] = ()
-    trajectory_params: tuple[tuple[str, object], ...] = ()
-    plant_params: tuple[tuple[str, object], ...] = ()
-    uncertainty_params: tuple[tuple[str, object], ...] = ()
-
-    def build(self):
-        """The trajectory, controller and plant of this configuration, robot on the start pose."""
-        traj = make_trajectory(self.trajectory, ramp_in=self.ramp_in, **dict(self.trajectory_params))
-        ctrl = make_controller(self.controller, **dict(self.controller_params))
-        start = traj.sample(traj.start)
-        plant = Powerbot(PowerbotParams(**dict(self.plant_params)),
-                         profile(self.profile, **dict(self.uncertainty_params)),
-                         pose=start.pose)
-        return traj, ctrl, plant
-
-    def run(self) -> ClosedLoopResult:
-        traj, ctrl, plant = self.build()
-        return run_closed_loop(traj, ctrl, plant, duration=self.duration, period=self.period,
-                               predict=self.predict)
-
-
-__all__ = ["COLUMNS", "CONTROL_PERIOD", "ClosedLoopResult", "Experiment", "control_step", "predict_pose",
-           "run_closed_loop"]
+__all__ = ["COLUMNS", "CONTROL_PERIOD", "ClosedLoopResult", "control_step", "control_steps",
+           "predict_pose", "run_closed_loop"]

@@ -279,3 +279,56 @@ class Powerbot:
             q = u.odom_quant_theta
             th = round(th / q) * q
         return Odometry(self.t, x, y, wrap_angle(th), self.v, self.w)
+
+
+# --- what each parameter means and allows (the simulator node's parameters, --set) --------
+
+_POWERBOT_DOC = {
+    "mass": ("robot mass without payload, kg", 1.0, 1000.0),
+    "inertia": ("moment of inertia about z at the centre of mass, kg m^2", 0.01, 1000.0),
+    "wheel_radius": ("wheel radius, m (not published; this package's choice)", 0.01, 1.0),
+    "track": ("distance between the wheels, m", 0.05, 5.0),
+    "com_offset": ("centre of mass ahead of the axle, m", -1.0, 1.0),
+    "torque_max": ("motor torque limit per wheel, N m", 0.01, 1000.0),
+    "v_max": ("linear velocity limit of the firmware, m/s", 1e-3, 10.0),
+    "w_max": ("angular velocity limit of the firmware, rad/s", 1e-3, 20.0),
+    "loop_period": ("internal velocity loop period, s", 1e-4, 0.1),
+    "kp_v": ("velocity loop PD (7): proportional gain, linear", 0.0, 1e4),
+    "kd_v": ("velocity loop PD (7): derivative gain, linear", 0.0, 1e4),
+    "kp_w": ("velocity loop PD (7): proportional gain, angular", 0.0, 1e4),
+    "kd_w": ("velocity loop PD (7): derivative gain, angular", 0.0, 1e4),
+    "n_v": ("velocity loop PD (7): derivative filter N, linear, rad/s", 1e-3, 1e4),
+    "n_w": ("velocity loop PD (7): derivative filter N, angular, rad/s", 1e-3, 1e4),
+    "command_timeout": ("firmware watchdog: no command for this long -> rest, s", 1e-3, 60.0),
+}
+_UNCERTAINTY_DOC = {
+    "payload": ("payload on top of the nominal mass, kg (Powerbot: up to 100)", 0.0, 100.0),
+    "disturbance_force": ("disturbance force opposing motion, N", -1e4, 1e4),
+    "disturbance_moment": ("disturbance moment about z, N m", -1e4, 1e4),
+    "disturbance_freq": ("disturbance frequency, Hz (0: constant)", 0.0, 100.0),
+    "actuator_lag": ("first-order lag from commanded to actual torque, s", 0.0, 10.0),
+    "command_latency": ("latency from a command's issue to the velocity loop, s", 0.0, 10.0),
+    "odom_period": ("period of the odometry (SIP packets: 0.1 on a Powerbot), s", 1e-3, 10.0),
+    "odom_noise_xy": ("odometry position noise, standard deviation, m", 0.0, 10.0),
+    "odom_noise_theta": ("odometry heading noise, standard deviation, rad", 0.0, 10.0),
+    "odom_quant_xy": ("odometry position quantum, m (SIP: 0.001)", 0.0, 1.0),
+    "odom_quant_theta": ("odometry heading quantum, rad (SIP: 2 pi / 4096)", 0.0, 1.0),
+    "seed": ("seed of the odometry noise", 0, 2 ** 31 - 1),
+}
+
+
+def _table(record, docs: dict) -> dict:
+    from .params import Param
+
+    defaults = record()
+    out = {}
+    for f in fields(record):
+        doc, low, high = docs[f.name]
+        default = getattr(defaults, f.name)
+        out[f.name] = Param(int(default) if isinstance(default, int) else float(default),
+                            doc, low, high)
+    return out
+
+
+POWERBOT_PARAMETERS = _table(PowerbotParams, _POWERBOT_DOC)   # defaults: the Powerbot's
+UNCERTAINTY_PARAMETERS = _table(Uncertainty, _UNCERTAINTY_DOC)  # defaults: profile nominal

@@ -24,16 +24,18 @@ from __future__ import annotations
 
 import difflib
 import re
-from dataclasses import dataclass, fields, replace
+from dataclasses import asdict, dataclass, fields, replace
 
 import yaml
 
 from dwmr_stsmc.core.closed_loop import CONTROL_PERIOD
 from dwmr_stsmc.core.controllers import (CONTROLLER_KINDS, PARAMETERS, check_k2_direction,
                                          validate_params)
+from dwmr_stsmc.core.experiment import TRAJECTORY_PARAMETERS, Experiment, TrajectorySpec
 from dwmr_stsmc.core.params import Param, coerce
 from dwmr_stsmc.core.errors import ConfigError
-from dwmr_stsmc.core.plant import PROFILES, PowerbotParams, Uncertainty
+from dwmr_stsmc.core.plant import (POWERBOT_PARAMETERS, PROFILES, UNCERTAINTY_PARAMETERS,
+                                   PowerbotParams, Uncertainty)
 
 # --- controller node ------------------------------------------------------------------
 
@@ -69,38 +71,6 @@ CONTROLLER_NODE_PARAMETERS: dict[str, Param] = {
 
 # --- simulator node -------------------------------------------------------------------
 
-_POWERBOT_DOC = {
-    "mass": ("robot mass without payload, kg", 1.0, 1000.0),
-    "inertia": ("moment of inertia about z at the centre of mass, kg m^2", 0.01, 1000.0),
-    "wheel_radius": ("wheel radius, m (not published; this package's choice)", 0.01, 1.0),
-    "track": ("distance between the wheels, m", 0.05, 5.0),
-    "com_offset": ("centre of mass ahead of the axle, m", -1.0, 1.0),
-    "torque_max": ("motor torque limit per wheel, N m", 0.01, 1000.0),
-    "v_max": ("linear velocity limit, m/s", 1e-3, 10.0),
-    "w_max": ("angular velocity limit, rad/s", 1e-3, 20.0),
-    "loop_period": ("internal velocity loop period, s", 1e-4, 0.1),
-    "kp_v": ("velocity loop PD (7): proportional gain, linear", 0.0, 1e4),
-    "kd_v": ("velocity loop PD (7): derivative gain, linear", 0.0, 1e4),
-    "kp_w": ("velocity loop PD (7): proportional gain, angular", 0.0, 1e4),
-    "kd_w": ("velocity loop PD (7): derivative gain, angular", 0.0, 1e4),
-    "n_v": ("velocity loop PD (7): derivative filter N, linear, rad/s", 1e-3, 1e4),
-    "n_w": ("velocity loop PD (7): derivative filter N, angular, rad/s", 1e-3, 1e4),
-    "command_timeout": ("firmware watchdog: no command for this long -> rest, s", 1e-3, 60.0),
-}
-_UNCERTAINTY_DOC = {
-    "payload": ("payload on top of the nominal mass, kg (Powerbot: up to 100)", 0.0, 100.0),
-    "disturbance_force": ("disturbance force opposing motion, N", -1e4, 1e4),
-    "disturbance_moment": ("disturbance moment about z, N m", -1e4, 1e4),
-    "disturbance_freq": ("disturbance frequency, Hz (0: constant)", 0.0, 100.0),
-    "actuator_lag": ("first-order lag from commanded to actual torque, s", 0.0, 10.0),
-    "command_latency": ("latency from a command's issue to the velocity loop, s", 0.0, 10.0),
-    "odom_period": ("period of the odometry (SIP packets: 0.1 on a Powerbot), s", 1e-3, 10.0),
-    "odom_noise_xy": ("odometry position noise, standard deviation, m", 0.0, 10.0),
-    "odom_noise_theta": ("odometry heading noise, standard deviation, rad", 0.0, 10.0),
-    "odom_quant_xy": ("odometry position quantum, m (SIP: 0.001)", 0.0, 1.0),
-    "odom_quant_theta": ("odometry heading quantum, rad (SIP: 2 pi / 4096)", 0.0, 1.0),
-    "seed": ("seed of the odometry noise", 0, 2 ** 31 - 1),
-}
 POWERBOT_FIELDS = tuple(f.name for f in fields(PowerbotParams))
 UNCERTAINTY_FIELDS = tuple(f.name for f in fields(Uncertainty))
 
@@ -142,16 +112,13 @@ REFERENCE_NODE_PARAMETERS: dict[str, Param] = {
     "trajectory": Param("C1", "shape (C1, C2, circle, backward_circle, figure8, line) or "
                               "csv with 'file', or a path to a .csv of t,x,y rows"),
     "file": Param("", "CSV file of t,x,y waypoints for trajectory csv"),
-    "v": Param(0.0, "speed of circle/line, m/s (0: the shape's default; < 0 for a line "
-                    "driven backward)", -10.0, 10.0),
-    "w": Param(0.0, "turn rate of a circle, rad/s (0: the shape's default)", -20.0, 20.0),
-    "size": Param(2.0, "figure8 amplitude, m", 1e-3, 1e3),
-    "shape_period": Param(30.0, "figure8 period, s", 0.1, 1e5),
+    # The shape's options are the core's (TRAJECTORY_PARAMETERS); the figure-eight's
+    # period is shape_period here, beside the node's sample periods.
+    **{("shape_period" if name == "period" else name): spec
+       for name, spec in TRAJECTORY_PARAMETERS.items()},
     "x0": Param(0.0, "start x, m", -1e6, 1e6),
     "y0": Param(0.0, "start y, m", -1e6, 1e6),
     "theta0": Param(0.0, "start heading, rad", -10.0, 10.0),
-    "ramp_in": Param(True, "start at rest, limiting the acceleration to accel_limit"),
-    "accel_limit": Param(0.5, "ramp-in acceleration limit, m/s^2", 1e-3, 100.0),
     "start_time": Param(0.0, "absolute time the trajectory starts, s on the node clock "
                              "(0: stamps from zero, started by the controller on reception)",
                         0.0, 1e10),
@@ -486,18 +453,37 @@ def uncertainty_defaults(profile_name: str) -> dict:
 
 
 def simulator_tables(profile_name: str) -> tuple[dict[str, Param], dict[str, Param]]:
-    """Parameter tables of the Powerbot's physical parameters and of the uncertainties.
+    """Parameter tables of the Powerbot's physical parameters and of the uncertainties:
+    :data:`dwmr_stsmc.core.plant.POWERBOT_PARAMETERS` and ``UNCERTAINTY_PARAMETERS``, the
+    uncertainties' defaults taken from the profile."""
+    defaults = uncertainty_defaults(profile_name)
+    uncertain = {name: replace(spec, default=type(spec.default)(defaults[name]))
+                 for name, spec in UNCERTAINTY_PARAMETERS.items()}
+    return dict(POWERBOT_PARAMETERS), uncertain
 
-    Defaults come from :class:`PowerbotParams` and from the profile, not from this module.
-    """
-    physical = {}
-    for f in fields(PowerbotParams):
-        doc, low, high = _POWERBOT_DOC[f.name]
-        physical[f.name] = Param(float(f.default), doc, low, high)
-    unc_defaults = uncertainty_defaults(profile_name)
-    uncertain = {}
-    for name in UNCERTAINTY_FIELDS:
-        doc, low, high = _UNCERTAINTY_DOC[name]
-        default = unc_defaults[name]
-        uncertain[name] = Param(int(default) if name == "seed" else float(default), doc, low, high)
-    return physical, uncertain
+
+# --- an experiment's fields as the nodes' parameters -------------------------------------
+
+
+def trajectory_spec(values: dict) -> TrajectorySpec:
+    """The core trajectory the reference node's parameters name."""
+    return TrajectorySpec(values["trajectory"], values["v"], values["w"], values["size"],
+                          values["shape_period"], values["ramp_in"], values["accel_limit"],
+                          values["file"])
+
+
+def experiment_parameters(exp: Experiment) -> dict[str, dict]:
+    """Every field of ``exp`` as the parameters of the node that uses it: the trajectory's
+    options for ``reference``, the physical parameters and uncertainties for ``simulator``,
+    the gains, period and prediction for ``controller`` (their placement, clock and safety
+    options are the caller's)."""
+    t = exp.trajectory
+    return {
+        "reference": {"trajectory": t.name, "v": t.v, "w": t.w, "size": t.size,
+                      "shape_period": t.period, "ramp_in": t.ramp_in,
+                      "accel_limit": t.accel_limit, "file": t.file},
+        "simulator": {"profile": exp.profile, **asdict(exp.plant), **asdict(exp.uncertainty),
+                      "control_period": exp.control_period},
+        "controller": {"controller": exp.controller, "period": exp.control_period,
+                       "predict_odometry": exp.predict, **asdict(exp.gains)},
+    }

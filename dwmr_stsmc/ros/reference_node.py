@@ -18,30 +18,19 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
 from dwmr_stsmc.core.errors import DwmrError
-from dwmr_stsmc.core.trajectories import make_trajectory
+from dwmr_stsmc.core.timed_path import sample_times, sample_trajectory
 
 from . import adapters, qos
-from .params import REFERENCE_NODE_PARAMETERS, check_parameters, coerce, declare
+from .params import REFERENCE_NODE_PARAMETERS, check_parameters, coerce, declare, trajectory_spec
 from .runtime import run_node
-from dwmr_stsmc.core.timed_path import sample_times, sample_trajectory
 
 
 
 def build_trajectory(values: dict):
     """The core trajectory of the reference parameters (``ConfigError`` / ``TrajectoryError``)."""
-    name = values["trajectory"]
-    kwargs = dict(start=0.0, ramp_in=values["ramp_in"], accel_limit=values["accel_limit"],
-                  size=values["size"], period=values["shape_period"], x0=values["x0"],
-                  y0=values["y0"], theta0=values["theta0"])
-    if values["v"] != 0.0:
-        kwargs["v"] = values["v"]
-    if values["w"] != 0.0:
-        kwargs["w"] = values["w"]
-    if values["duration"] > 0.0:
-        kwargs["duration"] = values["duration"]
-    if values["file"]:
-        kwargs["file"] = values["file"]
-    return make_trajectory(name, **kwargs)
+    return trajectory_spec(values).build(
+        x0=values["x0"], y0=values["y0"], theta0=values["theta0"],
+        duration=values["duration"] if values["duration"] > 0.0 else None)
 
 
 def build_path(values: dict, now_ns: int) -> tuple[Path, dict]:

@@ -11,7 +11,7 @@ import time
 
 import numpy as np
 
-from dwmr_stsmc.core.closed_loop import Experiment
+from dwmr_stsmc.core.experiment import Experiment
 from dwmr_stsmc.core.controllers import CONTROLLER_KINDS, make_controller
 from dwmr_stsmc.core.geometry import Pose, tracking_error
 from dwmr_stsmc.core.trajectories import make_trajectory
@@ -55,7 +55,7 @@ def run_bench(args: argparse.Namespace) -> dict:
     loops = []
     for _ in range(args.runs):
         t0 = time.perf_counter()
-        Experiment("C2", "stsmc", "harsh", 60.0).run()
+        Experiment.of("C2", "stsmc", "harsh", 60.0).run()
         loops.append(time.perf_counter() - t0)
     result["closed_loop_60s_s"] = float(np.median(loops))
     result["closed_loop_60s_p99_s"] = float(np.percentile(loops, 99))

@@ -201,13 +201,13 @@ def synthesize_closed_loop(path: str | Path, *, trajectory: str = "C1",
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
 
-    from dwmr_stsmc.core.closed_loop import CONTROL_PERIOD, Experiment, control_step
+    from dwmr_stsmc.core.closed_loop import CONTROL_PERIOD, control_step
+    from dwmr_stsmc.core.experiment import Experiment
 
     store = get_typestore(Stores.ROS2_JAZZY)
     build = _builders(store)
     ser = store.serialize_cdr
-    exp = Experiment(trajectory, controller, profile, duration,
-                     controller_params=tuple(sorted((controller_params or {}).items())))
+    exp = Experiment.of(trajectory, controller, profile, duration, gains=controller_params)
     traj, ctrl, plant = exp.build()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

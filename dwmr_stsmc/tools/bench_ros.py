@@ -114,7 +114,8 @@ def _wall_phase(duration: float, out: str, priority: int = 0) -> dict:
 def run_bench(args: argparse.Namespace) -> dict:
     from dwmr_stsmc.rosenv import isolate_this_process
     from dwmr_stsmc.tools.bench import check_options
-    from dwmr_stsmc.tools.experiment import RunSpec, run_experiment
+    from dwmr_stsmc.core.experiment import Experiment
+    from dwmr_stsmc.tools.ros_experiment import RunSpec, run_experiment
 
     check_options(positive={"duration": args.duration,
                             "lockstep_duration": args.lockstep_duration})
@@ -123,7 +124,7 @@ def run_bench(args: argparse.Namespace) -> dict:
     out = args.out or tempfile.mkdtemp(prefix="dwmr_bench_ros_")
     result = _wall_phase(args.duration, f"{out}/wall", args.realtime_priority)
     result["realtime_priority"] = args.realtime_priority
-    lock = run_experiment(RunSpec("C1", "stsmc", duration=args.lockstep_duration),
+    lock = run_experiment(RunSpec(Experiment.of("C1", "stsmc", duration=args.lockstep_duration)),
                           f"{out}/lockstep", collect=False)
     result["lockstep_rtf"] = float(lock["rtf"])
     result["lockstep_sim_s"] = args.lockstep_duration

@@ -17,6 +17,7 @@ from dwmr_stsmc.core.errors import DwmrError
 # (subcommand, module, one-line help)
 SUBCOMMANDS = (
     ("table", "table", "reproduce the paper's Table 1 with the offline closed loop"),
+    ("fields", "fields", "list the fields of a run that --set sets, with defaults and ranges"),
     ("gains", "gains", "check STSMC gains against condition (26) on a trajectory"),
     ("experiment", "experiment", "run the paper's experiments through ROS, record, evaluate"),
     ("eval", "evaluate", "RMS table and plots from recorded bags"),
@@ -48,6 +49,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("dwmr: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:      # `dwmr fields | head`: the reader has what it wanted
+        sys.stderr.close()
+        return 0
     except (DwmrError, OSError) as err:
         text = " ".join(str(err).split())   # one line, whatever the layer below wrote
         print(f"dwmr {args.command}: error: {text}", file=sys.stderr)

@@ -12,9 +12,12 @@ import json
 import math
 
 from dwmr_stsmc.core import paper
-from dwmr_stsmc.core.closed_loop import Experiment
 from dwmr_stsmc.core.controllers import PARAMETERS, TEXTBOOK_OPTIONS
+from dwmr_stsmc.core.errors import ConfigError
+from dwmr_stsmc.core.experiment import Experiment
 from dwmr_stsmc.core.plant import PROFILES
+
+from .options import add_settings_argument, settings_from_args
 
 VARIABLES = (("e_rms", "e (m)"), ("theta_rms", "theta_e (rad)"))
 
@@ -24,17 +27,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float, default=60.0, help="seconds per run (60)")
     parser.add_argument("--profile", action="append", choices=sorted(PROFILES),
                         help="uncertainty profile(s); default: nominal and harsh")
+    add_settings_argument(parser)
 
 
-def table1(profile: str = "nominal", duration: float = 60.0) -> dict:
-    """``{"C1": {"fosmc_bl": metrics, "stsmc": metrics, "stsmc_textbook": metrics}, "C2": ...}``."""
+def table1(profile: str = "nominal", duration: float = 60.0, settings=None) -> dict:
+    """``{"C1": {"fosmc_bl": metrics, "stsmc": metrics, "stsmc_textbook": metrics}, "C2": ...}``
+    with ``settings`` (fields by name, :func:`dwmr_stsmc.core.experiment.parse_settings`)."""
     out = {}
+    settings = dict(settings or {})
     for traj in paper.TRAJECTORIES:
-        row = {kind: Experiment(traj, kind, profile, duration).run().metrics
+        row = {kind: Experiment.of(traj, kind, profile, duration, settings=settings).run().metrics
                for kind in paper.CONTROLLERS}
-        row["stsmc_textbook"] = Experiment(traj, "stsmc", profile, duration, ramp_in=False,
-                                           controller_params=tuple(TEXTBOOK_OPTIONS.items())
-                                           ).run().metrics
+        textbook = {"trajectory.ramp_in": False,
+                    **{f"controller.{k}": v for k, v in TEXTBOOK_OPTIONS.items()}, **settings}
+        row["stsmc_textbook"] = Experiment.of(traj, "stsmc", profile, duration,
+                                              settings=textbook).run().metrics
         out[traj] = row
     return out
 
@@ -96,7 +103,10 @@ def options_note() -> str:
 
 def run(args: argparse.Namespace) -> int:
     profiles = args.profile or ["nominal", "harsh"]
-    results = {name: table1(name, args.duration) for name in profiles}
+    if not (args.duration > 0 and math.isfinite(args.duration)):
+        raise ConfigError(f"--duration must be finite and > 0, got {args.duration}")
+    settings = settings_from_args(args)
+    results = {name: table1(name, args.duration, settings) for name in profiles}
     if args.json:
         first = results[profiles[0]]
         payload = {traj: first[traj] for traj in paper.TRAJECTORIES}
@@ -105,12 +115,14 @@ def run(args: argparse.Namespace) -> int:
         payload["paper"] = paper.TABLE1
         payload["options"] = {"feedforward": PARAMETERS["feedforward"].default,
                               "integral_init": PARAMETERS["integral_init"].default,
-                              "ramp_in": True, "duration_s": args.duration}
+                              "ramp_in": True, "duration_s": args.duration,
+                              "settings": settings}
         print(json.dumps(payload, indent=2))
         return 0
+    changed = "".join(f", {k}={v}" for k, v in settings.items())
     for name in profiles:
         print(format_table(results[name], f"Table 1, simulated Powerbot, profile '{name}', "
-                                          f"{args.duration:g} s per run"))
+                                          f"{args.duration:g} s per run{changed}"))
         print()
     print(options_note())
     return 0
