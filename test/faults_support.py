@@ -23,12 +23,14 @@ from std_msgs.msg import Float64MultiArray
 
 from dwmr_stsmc.core.trajectories import make_trajectory
 from dwmr_stsmc.ros import adapters, qos
+from dwmr_stsmc.core.controllers import PARAMETERS
 from dwmr_stsmc.core.timed_path import sample_times, sample_trajectory
+from dwmr_stsmc.ros.params import CONTROLLER_NODE_PARAMETERS
 
 LATCHED = qos.REFERENCE
-PERIOD = 0.015          # the controller's default period, s
-ODOM_TIMEOUT = 0.2      # the controller's default odom_timeout, s
-V_MAX, W_MAX = 2.1, 5.24  # the controller's default limits (Powerbot)
+PERIOD = CONTROLLER_NODE_PARAMETERS["period"].default              # 0.015 s
+ODOM_TIMEOUT = CONTROLLER_NODE_PARAMETERS["odom_timeout"].default  # 0.2 s
+V_MAX, W_MAX = PARAMETERS["v_max"].default, PARAMETERS["w_max"].default  # the Powerbot's
 # Watchdogs of the drivers this package sits on or beside (the bounds are compared to them).
 WATCHDOGS_S = {"ros2aria": 1.0, "RosAria": 0.6, "diff_drive_controller": 0.5}
 

@@ -63,8 +63,9 @@ def test_payload_slows_the_torque_limited_start():
 
 def test_commands_are_limited_to_the_powerbot_speeds():
     data = step_response(Powerbot(), 5.0, 9.0, 6.0)
-    assert np.max(data[:, 1]) <= 2.1 + 1e-3
-    assert np.max(data[:, 2]) <= 5.24 + 1e-3
+    limits = PowerbotParams()               # 2.1 m/s, 5.24 rad/s: paper, Section 4.1
+    assert np.max(data[:, 1]) <= limits.v_max + 1e-3
+    assert np.max(data[:, 2]) <= limits.w_max + 1e-3
 
 
 def test_watchdog_brings_robot_to_rest_without_commands():

@@ -5,6 +5,7 @@ import math
 import numpy as np
 import pytest
 
+from dwmr_stsmc.core.closed_loop import CONTROL_PERIOD
 from dwmr_stsmc.core.experiment import Experiment
 from dwmr_stsmc.core.trajectories import make_trajectory
 from dwmr_stsmc.ros.adapters import OdomSample
@@ -12,7 +13,7 @@ from dwmr_stsmc.ros.control_loop import ClockWatch, ControlLoop, Status
 from dwmr_stsmc.ros.params import controller_config
 from dwmr_stsmc.core.timed_path import TimedPath, sample_times, sample_trajectory
 
-T_NS = 15_000_000
+T_NS = round(CONTROL_PERIOD * 1e9)
 FRAMES = ("odom", "base_link")   # the controller's default frame_id, base_frame_id
 START = 10_000_000_000
 
@@ -179,8 +180,8 @@ def test_loop_fed_like_the_offline_closed_loop_gives_its_commands():
             loop.on_odometry(OdomSample(START + round(o.t * 1e9), o.x, o.y, o.theta, o.v, o.w,
                                         *FRAMES))
         tick = loop.tick(t_ns)
-        plant.command(k * 0.015, tick.v, tick.w)
-        plant.advance((k + 1) * 0.015)
+        plant.command(k * CONTROL_PERIOD, tick.v, tick.w)
+        plant.advance((k + 1) * CONTROL_PERIOD)
         v_cmd.append(tick.v)
     diff = np.max(np.abs(np.array(v_cmd) - offline.column("v_c")))
     print(f"max |v_node - v_core| over 5 s: {diff:.1e} m/s")

@@ -30,6 +30,7 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
+from dwmr_stsmc.core.closed_loop import CONTROL_PERIOD
 from dwmr_stsmc.core.plant import Odometry, Powerbot
 
 HOLD_REPUBLISH_S = 0.2
@@ -55,7 +56,7 @@ class SimTiming:
 
     publish_clock: bool = False
     lockstep: bool = False
-    control_period_ns: int = 15_000_000
+    control_period_ns: int = round(CONTROL_PERIOD * 1e9)
     clock_period_ns: int = 5_000_000
     real_time_factor: float = 1.0
     lockstep_timeout_ns: int = 500_000_000

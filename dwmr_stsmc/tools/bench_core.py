@@ -11,6 +11,7 @@ import time
 
 import numpy as np
 
+from dwmr_stsmc.core.closed_loop import CONTROL_PERIOD
 from dwmr_stsmc.core.experiment import Experiment
 from dwmr_stsmc.core.controllers import CONTROLLER_KINDS, make_controller
 from dwmr_stsmc.core.geometry import Pose, tracking_error
@@ -28,7 +29,7 @@ def _step_times_us(kind: str, steps: int) -> np.ndarray:
     """Wall time of each ``error (10) + step`` call, in microseconds, on C2 samples."""
     traj = make_trajectory("C2")
     ctrl = make_controller(kind)
-    refs = [traj.sample(0.015 * k) for k in range(steps)]
+    refs = [traj.sample(CONTROL_PERIOD * k) for k in range(steps)]
     rng = np.random.default_rng(0)
     poses = [Pose(r.x + float(dx), r.y + float(dy), r.theta + float(dth))
              for r, (dx, dy, dth) in zip(refs, rng.normal(0.0, 0.02, (steps, 3)))]
@@ -36,7 +37,7 @@ def _step_times_us(kind: str, steps: int) -> np.ndarray:
     clock = time.perf_counter_ns
     for k in range(steps):
         t0 = clock()
-        ctrl.step(tracking_error(poses[k], refs[k].pose), refs[k], 0.015)
+        ctrl.step(tracking_error(poses[k], refs[k].pose), refs[k], CONTROL_PERIOD)
         out[k] = clock() - t0
     return out / 1e3
 
