@@ -39,7 +39,8 @@ from dwmr_stsmc.core.errors import ConfigError
 from . import adapters, qos
 from .control_loop import (REJECT_REASONS, ClockWatch, ControlLoop, Status,
                            frame_without_slash)
-from .params import CONTROLLER_NODE_PARAMETERS, check_parameters, controller_config, declare
+from .param_files import check_parameters
+from .params import CONTROLLER_NODE_PARAMETERS, controller_config, declare
 from .runtime import run_node, set_realtime_priority
 
 STATS_WINDOW = 16384      # ticks kept for the timing percentiles (4 min at 15 ms)

@@ -57,8 +57,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from dwmr_stsmc.core.errors import ConfigError, DwmrError
 from dwmr_stsmc.tools.bagio import McapBagWriter, message_definition, qos_dict
 
-from .params import (RECORDER_DEFAULT_TOPICS, RECORDER_NODE_PARAMETERS, check_parameters, coerce,
-                     declare)
+from .param_files import check_parameters
+from .params import RECORDER_DEFAULT_TOPICS, RECORDER_NODE_PARAMETERS, coerce, declare
 from .runtime import run_node
 
 BATCH_PAUSE_S = 0.005   # pause after a callback that took fewer than BATCH_MIN messages

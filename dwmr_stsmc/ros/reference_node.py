@@ -21,7 +21,8 @@ from dwmr_stsmc.core.errors import DwmrError
 from dwmr_stsmc.core.timed_path import sample_times, sample_trajectory
 
 from . import adapters, qos
-from .params import REFERENCE_NODE_PARAMETERS, check_parameters, coerce, declare, trajectory_spec
+from .param_files import check_parameters
+from .params import REFERENCE_NODE_PARAMETERS, coerce, declare, trajectory_spec
 from .runtime import run_node
 
 

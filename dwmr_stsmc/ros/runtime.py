@@ -92,7 +92,7 @@ def run_node(factory, args: list[str] | None = None) -> int:
     from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
     from rclpy.signals import SignalHandlerOptions
 
-    from .params import check_parameters, load_params_file, params_files
+    from .param_files import check_parameters, load_params_file, params_files
 
     argv = list(sys.argv if args is None else args)
     _command_line = argv

@@ -44,7 +44,8 @@ from dwmr_stsmc.core.geometry import Pose
 from dwmr_stsmc.core.plant import Powerbot, PowerbotParams, Uncertainty
 
 from . import adapters, qos
-from .params import (SIMULATOR_DYNAMIC, SIMULATOR_NODE_PARAMETERS, check_parameters, coerce,
+from .param_files import check_parameters
+from .params import (SIMULATOR_DYNAMIC, SIMULATOR_NODE_PARAMETERS, coerce,
                      declare, simulator_tables)
 from .runtime import run_node, set_realtime_priority
 from .sim_loop import SimLoop, SimTiming
