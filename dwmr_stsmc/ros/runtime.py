@@ -13,6 +13,10 @@ to the node (:func:`dwmr_stsmc.ros.params.check_parameters`, which every node ca
 has declared its parameters; run here for a node that did not). The line is logged under
 the node's name (``[controller]: cannot start: params file x.yaml: no such file``).
 
+With ``DWMR_PROFILE=DIR`` in the environment, the spin loop runs under cProfile and its
+statistics are written to ``DIR/<node>.prof`` at exit (``python -m pstats``), to see where a
+node's time goes (issue 10).
+
 A node may define ``after_spin_once()``, called after each turn of the spin loop (the
 recorder pauses there to let messages queue into batches), and ``on_shutdown(reason)``
 may return an exit status (the recorder's 1 when it could not finish its bag). An error
@@ -82,6 +86,19 @@ def set_realtime_priority(logger, priority: int) -> bool:
     return True
 
 
+def _profiler():
+    """A running cProfile.Profile when ``DWMR_PROFILE`` names a folder, else None."""
+    folder = os.environ.get("DWMR_PROFILE")
+    if not folder:
+        return None
+    import cProfile
+
+    os.makedirs(folder, exist_ok=True)
+    profiler = cProfile.Profile()
+    profiler.enable()
+    return profiler
+
+
 def run_node(factory, args: list[str] | None = None) -> int:
     """Create the node with ``factory()``, spin it on a SingleThreadedExecutor until
     SIGINT/SIGTERM or shutdown, call its ``on_shutdown(reason)``, destroy, return a status."""
@@ -136,6 +153,7 @@ def run_node(factory, args: list[str] | None = None) -> int:
         executor.add_node(node)
         after_spin = getattr(node, "after_spin_once", None)
         reason = "shutdown"
+        profiler = _profiler()
         try:
             while not received and rclpy.ok():
                 executor.spin_once(timeout_sec=SPIN_TIMEOUT_S)
@@ -148,6 +166,11 @@ def run_node(factory, args: list[str] | None = None) -> int:
         except DwmrError as err:
             node.get_logger().fatal(f"stopped: {' '.join(str(err).split())}")
             reason, status = "error", EXIT_FAILURE
+        finally:
+            if profiler is not None:
+                profiler.disable()
+                profiler.dump_stats(os.path.join(os.environ["DWMR_PROFILE"],
+                                                 f"{node.get_name()}.prof"))
         if rclpy.ok() and hasattr(node, "on_shutdown"):
             code = node.on_shutdown(reason)
             status = code if isinstance(code, int) and code else status
