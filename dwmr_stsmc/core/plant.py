@@ -14,6 +14,14 @@ the firmware's velocity loop computes ``u`` with the PD with filtered derivative
 ``eta_c - eta`` and the inverse dynamics (5) ``tau = B^-1 (C eta + M u)`` with the
 *nominal* model (no payload); the difference to the true model, the disturbance, the
 actuator lag and the sensing effects are the uncertainties ``psi`` of (3).
+
+Effects a real robot has and (2) lacks (issue 9; each off by default, see
+:class:`Uncertainty`): wheel friction, Coulomb and viscous, acting at the wheels' contact
+as a part of ``psi``; a torque limit reduced by battery sag; a constant longitudinal slip
+ratio ``s``, so the body moves ``(1 - s)`` of the wheels' surface speed; odometry that
+dead-reckons its own pose from the encoders with a mis-calibrated wheel radius and track
+(a systematic drift from the true pose, on which every error is measured); and an offset
+of the start pose.
 """
 
 from __future__ import annotations
@@ -25,7 +33,7 @@ from dataclasses import dataclass, field, fields, replace
 from typing import NamedTuple
 
 from .errors import ConfigError
-from .geometry import Pose, unicycle_step, wrap_angle
+from .geometry import Pose, sign, unicycle_step, wrap_angle
 
 
 @dataclass(frozen=True)
@@ -62,6 +70,21 @@ class PowerbotParams:
                 raise ConfigError(f"Powerbot parameter {f.name} must be finite and > 0, got {value!r}")
 
 
+# Inclusive ranges of the Uncertainty fields added by issue 9 (the older fields keep their
+# own checks below); the simulator node's parameter table reads them.
+UNCERTAINTY_RANGES: dict[str, tuple[float, float]] = {
+    "friction_coulomb": (0.0, 300.0),
+    "friction_viscous": (0.0, 200.0),
+    "wheel_slip": (0.0, 0.5),
+    "odom_radius_error": (-0.1, 0.1),
+    "odom_track_error": (-0.1, 0.1),
+    "start_offset_x": (-10.0, 10.0),
+    "start_offset_y": (-10.0, 10.0),
+    "start_offset_theta": (-math.pi, math.pi),
+    "torque_reduction": (0.0, 1.0),
+}
+
+
 @dataclass(frozen=True)
 class Uncertainty:
     """The uncertainties of (3) and of sensing, as the simulator injects them."""
@@ -78,11 +101,47 @@ class Uncertainty:
     odom_quant_xy: float = 0.001    # m; SIP packets carry millimetres
     odom_quant_theta: float = 2.0 * math.pi / 4096  # rad; SIP heading unit
     seed: int = 0
+    # --- Issue 9: what a real robot has and the model lacks. Every one 0 by default (the
+    # plant is then bitwise the one above); ranges in UNCERTAINTY_RANGES.
+    # Coulomb friction of both wheels together, N, opposing each wheel's surface speed
+    # (half at each wheel, sign(0) = 0, no stiction). Rolling resistance of a Powerbot with
+    # payload on a hard floor is 0.01-0.02 x 220 kg x g = 20-45 N (rolling-resistance
+    # coefficients of hard rubber tyres); range [0, 300]: 2 x 20.45 N m / 0.1325 m = 309 N
+    # is all the motors can push.
+    friction_coulomb: float = 0.0
+    # Viscous friction of both wheels together, N s/m on each wheel's surface speed (drive
+    # train, bearings); range [0, 200] (200 N s/m halves the top speed's torque margin).
+    friction_viscous: float = 0.0
+    # Longitudinal slip ratio s of both wheels: the body moves (1 - s) of the wheels'
+    # surface speed, v and w alike; the encoders (velocity loop, odometry) count the wheel.
+    # Range [0, 0.5]; a few per cent on indoor floors. Kinematic: the dynamics (2) keep
+    # the wheels' velocity (a constant ratio, not a traction-force curve).
+    wheel_slip: float = 0.0
+    # Relative errors of the wheel radius and of the track the odometry assumes (+0.01: 1 %
+    # too large). The odometry then integrates its own pose from the encoders, with
+    # v_odom = (1 + e_r) v and w_odom = (1 + e_r) / (1 + e_t) w: a systematic drift. Range
+    # [-0.1, 0.1]; tyre wear and load change a radius by about 1 %.
+    odom_radius_error: float = 0.0
+    odom_track_error: float = 0.0
+    # Offset of the start pose, added in the odom frame (m, m, rad): the robot truly
+    # starts there and its odometry measures it. Ranges [-10, 10] m and [-pi, pi] rad.
+    start_offset_x: float = 0.0
+    start_offset_y: float = 0.0
+    start_offset_theta: float = 0.0
+    # Fraction of torque_max lost (battery sag, a warm motor's current limit); range
+    # [0, 1], 1 being motors off (coasting).
+    torque_reduction: float = 0.0
 
     def __post_init__(self) -> None:
         for f in fields(self):
             value = getattr(self, f.name)
             if f.name == "seed":
+                continue
+            if f.name in UNCERTAINTY_RANGES:
+                low, high = UNCERTAINTY_RANGES[f.name]
+                if not (math.isfinite(value) and low <= value <= high):
+                    raise ConfigError(f"uncertainty {f.name} must be in [{low:g}, {high:g}], "
+                                      f"got {value!r}")
                 continue
             if not math.isfinite(value) or value < 0.0:
                 if f.name in ("disturbance_force", "disturbance_moment") and math.isfinite(value):
@@ -150,6 +209,21 @@ def forward_dynamics(m: float, inertia: float, d: float, r: float, lever: float,
             (moment - m * d * w * v - moment_d) / (inertia + m * d * d))
 
 
+def wheel_friction(u: "Uncertainty", lever: float, v: float, w: float) -> tuple[float, float]:
+    """Friction of both wheels as a force along x and a moment about z (part of ``psi``, (3)).
+
+    Each wheel's surface speed ``v +- L w`` meets half the Coulomb force ``c sign(.)``
+    (``sign(0) = 0``) and half the viscous ``b (.)``: ``f = c/2 sign(u) + b/2 u``; the pair
+    acts as ``f_r + f_l`` along x and ``L (f_r - f_l)`` about z. Straight coasting thus
+    decelerates at ``(c + b v) / m``."""
+    u_r = v + lever * w
+    u_l = v - lever * w
+    half_c, half_b = 0.5 * u.friction_coulomb, 0.5 * u.friction_viscous
+    f_r = half_c * sign(u_r) + half_b * u_r
+    f_l = half_c * sign(u_l) + half_b * u_l
+    return f_r + f_l, lever * (f_r - f_l)
+
+
 @dataclass
 class _PD:
     """PD with filtered derivative (7), ``C(s) = kp + kd N s / (s + N)``, backward Euler."""
@@ -173,7 +247,9 @@ class Powerbot:
 
     ``command(t, v, w)`` queues a velocity command issued at ``t``; ``advance(t_end)``
     runs velocity loops up to ``t_end``; ``take_odometry()`` returns the odometry samples
-    produced since the last call. Non-finite commands are treated as a stop.
+    produced since the last call. Non-finite commands are treated as a stop. ``pose`` is
+    the start pose before the uncertainty's start offset; ``odom_pose`` is the pose the
+    odometry dead-reckons (the true ``pose`` unless slip or a mis-calibration drifts it).
     """
 
     params: PowerbotParams = field(default_factory=PowerbotParams)
@@ -202,6 +278,16 @@ class Powerbot:
         self.true_com = p.com_offset * p.mass / self.true_mass
         self.saturated_loops = 0
         self._lag_gain = 1.0 if u.actuator_lag <= 0.0 else 1.0 - math.exp(-p.loop_period / u.actuator_lag)
+        if u.start_offset_x or u.start_offset_y or u.start_offset_theta:
+            self.pose = Pose(self.pose.x + u.start_offset_x, self.pose.y + u.start_offset_y,
+                             wrap_angle(self.pose.theta + u.start_offset_theta))
+        self.odom_pose = self.pose
+        self.torque_limit = p.torque_max * (1.0 - u.torque_reduction)
+        self._friction = u.friction_coulomb > 0.0 or u.friction_viscous > 0.0
+        self._drifts = bool(u.wheel_slip or u.odom_radius_error or u.odom_track_error)
+        self._keep = 1.0 - u.wheel_slip                       # body speed / wheel speed
+        self._odom_gain_v = 1.0 + u.odom_radius_error         # odometry v / wheel v
+        self._odom_gain_w = (1.0 + u.odom_radius_error) / (1.0 + u.odom_track_error)
         self._odom.append(self._measure())  # the first SIP packet: the pose at start
 
     def command(self, t: float, v: float, w: float) -> None:
@@ -236,7 +322,7 @@ class Powerbot:
         u_v = self._pd_v(v_c - self.v)
         u_w = self._pd_w(w_c - self.w)
         tau_r, tau_l = nominal_inverse_dynamics(p, self.v, self.w, u_v, u_w)
-        tmax = p.torque_max
+        tmax = self.torque_limit
         if abs(tau_r) > tmax or abs(tau_l) > tmax:
             self.saturated_loops += 1
         tau_r = max(-tmax, min(tmax, tau_r))
@@ -248,13 +334,24 @@ class Powerbot:
         scale = 1.0 if u.disturbance_freq <= 0.0 else math.sin(2.0 * math.pi * u.disturbance_freq * t)
         force_d = u.disturbance_force * scale * (1.0 if self.v >= 0.0 else -1.0)
         moment_d = u.disturbance_moment * scale
+        if self._friction:
+            force_f, moment_f = wheel_friction(u, 0.5 * p.track, self.v, self.w)
+            force_d += force_f
+            moment_d += moment_f
         dv, dw = forward_dynamics(self.true_mass, self.true_inertia, self.true_com,
                                   p.wheel_radius, 0.5 * p.track, self.v, self.w,
                                   self.tau[0], self.tau[1], force_d, moment_d)
         v0, w0 = self.v, self.w
         self.v = v0 + dv * period
         self.w = w0 + dw * period
-        self.pose = unicycle_step(self.pose, 0.5 * (v0 + self.v), 0.5 * (w0 + self.w), period)
+        v_mid, w_mid = 0.5 * (v0 + self.v), 0.5 * (w0 + self.w)  # wheels' (encoders') twist
+        if self._drifts:
+            keep = self._keep
+            self.pose = unicycle_step(self.pose, keep * v_mid, keep * w_mid, period)
+            self.odom_pose = unicycle_step(self.odom_pose, self._odom_gain_v * v_mid,
+                                           self._odom_gain_w * w_mid, period)
+        else:
+            self.pose = self.odom_pose = unicycle_step(self.pose, v_mid, w_mid, period)
         self._loops += 1
         self.t = self._t0 + self._loops * period
         if self.t + 1e-9 >= self._next_odom:
@@ -264,9 +361,10 @@ class Powerbot:
                 self._next_odom = self.t + u.odom_period
 
     def _measure(self) -> Odometry:
-        """Odometry as the robot reports it: noisy and quantised pose, wheel velocities."""
+        """Odometry as the robot reports it: its own pose (:attr:`odom_pose`), noisy and
+        quantised, and the encoders' velocities through its calibration."""
         u = self.uncertainty
-        x, y, th = self.pose
+        x, y, th = self.odom_pose
         if u.odom_noise_xy > 0.0:
             x += self._rng.gauss(0.0, u.odom_noise_xy)
             y += self._rng.gauss(0.0, u.odom_noise_xy)
@@ -278,4 +376,5 @@ class Powerbot:
         if u.odom_quant_theta > 0.0:
             q = u.odom_quant_theta
             th = round(th / q) * q
-        return Odometry(self.t, x, y, wrap_angle(th), self.v, self.w)
+        return Odometry(self.t, x, y, wrap_angle(th), self._odom_gain_v * self.v,
+                        self._odom_gain_w * self.w)

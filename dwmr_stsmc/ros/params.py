@@ -23,7 +23,7 @@ from dwmr_stsmc.core.closed_loop import CONTROL_PERIOD
 from dwmr_stsmc.core.controllers import (CONTROLLER_KINDS, PARAMETERS, Param, check_k2_direction,
                                          validate_params)
 from dwmr_stsmc.core.errors import ConfigError
-from dwmr_stsmc.core.plant import PROFILES, PowerbotParams, Uncertainty
+from dwmr_stsmc.core.plant import PROFILES, UNCERTAINTY_RANGES, PowerbotParams, Uncertainty
 
 # --- controller node ------------------------------------------------------------------
 
@@ -81,6 +81,25 @@ _UNCERTAINTY_DOC = {
     "odom_quant_xy": ("odometry position quantum, m (SIP: 0.001)", 0.0, 1.0),
     "odom_quant_theta": ("odometry heading quantum, rad (SIP: 2 pi / 4096)", 0.0, 1.0),
     "seed": ("seed of the odometry noise", 0, 2 ** 31 - 1),
+    # Issue 9; ranges from the core's UNCERTAINTY_RANGES, so the node and the core agree.
+    "friction_coulomb": ("Coulomb friction of both wheels together, N (half at each wheel, "
+                         "against its surface speed)", *UNCERTAINTY_RANGES["friction_coulomb"]),
+    "friction_viscous": ("viscous friction of both wheels together, N s/m on each wheel's "
+                         "surface speed", *UNCERTAINTY_RANGES["friction_viscous"]),
+    "wheel_slip": ("longitudinal slip ratio: the body moves (1 - slip) of the wheels' speed; "
+                   "the encoders count the wheel", *UNCERTAINTY_RANGES["wheel_slip"]),
+    "odom_radius_error": ("relative error of the wheel radius the odometry assumes (0.01: "
+                          "1 % too large; its pose drifts)", *UNCERTAINTY_RANGES["odom_radius_error"]),
+    "odom_track_error": ("relative error of the track the odometry assumes (0.01: 1 % too "
+                         "wide; its heading drifts)", *UNCERTAINTY_RANGES["odom_track_error"]),
+    "start_offset_x": ("offset of the start pose along x of the odom frame, m (added to x0)",
+                       *UNCERTAINTY_RANGES["start_offset_x"]),
+    "start_offset_y": ("offset of the start pose along y of the odom frame, m (added to y0)",
+                       *UNCERTAINTY_RANGES["start_offset_y"]),
+    "start_offset_theta": ("offset of the start heading, rad (added to theta0)",
+                           *UNCERTAINTY_RANGES["start_offset_theta"]),
+    "torque_reduction": ("fraction of torque_max lost (battery sag; 1: motors off)",
+                         *UNCERTAINTY_RANGES["torque_reduction"]),
 }
 POWERBOT_FIELDS = tuple(f.name for f in fields(PowerbotParams))
 UNCERTAINTY_FIELDS = tuple(f.name for f in fields(Uncertainty))
