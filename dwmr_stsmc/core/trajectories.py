@@ -6,6 +6,12 @@ phase rate rises from 0 to 1 along a half cosine, so the reference starts at res
 acceleration stays below ``accel_limit`` (a choice of this package: the paper's robot
 starts on the trajectory, Definition 1, but a robot at rest cannot jump to ``v_r``).
 Pose, ``v_r``, ``w_r`` and their derivatives follow exactly from the chain rule.
+
+:meth:`Trajectory.sample_array` samples many times at once with numpy, bit for bit what
+:meth:`Trajectory.sample` gives (the batch closed loop needs 4,000 samples per run): the
+analytic curves are written once for numbers and arrays, and the three operations whose
+numpy versions differ from ``math`` in the last bit on this machine (``math.hypot``,
+``math.atan2``, ``x ** n``) are applied element by element with the ``math`` ones.
 """
 
 from __future__ import annotations
@@ -20,7 +26,7 @@ from typing import Callable, NamedTuple
 import numpy as np
 
 from .errors import TrajectoryError
-from .geometry import Pose, wrap_angle
+from .geometry import Pose, wrap_angle, wrap_angles
 
 
 class RefSample(NamedTuple):
@@ -63,6 +69,24 @@ class TimeWarp:
         return (0.5 * s - math.sin(k * s) / (2.0 * k),
                 0.5 * (1.0 - math.cos(k * s)),
                 0.5 * k * math.sin(k * s))
+
+    def arrays(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`__call__` over an array of times, the same operations branch by branch."""
+        s = t - self.start
+        r = self.ramp
+        rest = (s < 0.0) | ((s == 0.0) & (r > 0.0))
+        cruise = ~rest if r <= 0.0 else (s >= r) & ~rest
+        tau = np.where(cruise, s - 0.5 * r, 0.0)
+        d1 = np.where(cruise, 1.0, 0.0)
+        d2 = np.zeros_like(s)
+        if r > 0.0:
+            ramp = ~(rest | cruise)
+            k = math.pi / r
+            sin_ks = np.sin(k * s)
+            tau = np.where(ramp, 0.5 * s - sin_ks / (2.0 * k), tau)
+            d1 = np.where(ramp, 0.5 * (1.0 - np.cos(k * s)), d1)
+            d2 = np.where(ramp, 0.5 * k * sin_ks, d2)
+        return tau, d1, d2
 
 
 class Trajectory:
@@ -127,41 +151,99 @@ class Trajectory:
                          wrap_angle(phi + self.origin.theta),
                          self.direction * v, w, self.direction * dv, dw)
 
+    def sample_array(self, times) -> np.ndarray:
+        """:meth:`sample` at each time as an ``(n, 8)`` array (columns of :class:`RefSample`),
+        vectorised and bit for bit equal to :meth:`sample` (tested); a curve that is not an
+        :class:`AnalyticCurve` is sampled one time at a time (:func:`sample_many`)."""
+        t = np.asarray(times, dtype=float).ravel()
+        if not np.all(np.isfinite(t)):
+            raise TrajectoryError("times must be finite")
+        if not isinstance(self.curve, AnalyticCurve):
+            return sample_many(self, t)
+        moving = t < self.end
+        tau, d1, d2 = self.warp.arrays(np.minimum(t, self.end))
+        d1 = np.where(moving, d1, 0.0)
+        d2 = np.where(moving, d2, 0.0)
+        # A line's derivatives are numbers; every term becomes an array of len(t).
+        (px, py), (x1, y1), (x2, y2), (x3, y3) = (
+            np.broadcast_arrays(x, y, t)[:2] for x, y in self.curve(tau, np))
+        speed = _elementwise(math.hypot, x1, y1)
+        cross = x1 * y2 - y1 * x2
+        dot12 = x1 * x2 + y1 * y2
+        speed3 = _elementwise(pow, speed, 3)
+        kappa = cross / speed3
+        dkappa = (x1 * y3 - y1 * x3) / speed3 - 3.0 * cross * dot12 / _elementwise(pow, speed, 5)
+        phi = _elementwise(math.atan2, y1, x1) + (math.pi if self.direction < 0 else 0.0)
+        v = speed * d1
+        dv = dot12 / speed * d1 * d1 + speed * d2
+        w = kappa * v
+        dw = dkappa * d1 * v + kappa * dv
+        c, s = math.cos(self.origin.theta), math.sin(self.origin.theta)
+        return np.stack((t, self.origin.x + c * px - s * py, self.origin.y + s * px + c * py,
+                         wrap_angles(phi + self.origin.theta),
+                         self.direction * v, w, self.direction * dv, dw), axis=1)
 
 
-def _circle(v: float, w: float) -> Curve:
+def _elementwise(func, a, b) -> np.ndarray:
+    """``func(a_i, b_i)`` (``b`` an array or one number) with the ``math``/builtin function
+    itself: the scalar code's bits where numpy's version differs in the last one
+    (``np.hypot``, ``np.arctan2``, ``np.power``; measured here, 1-8 % of the values)."""
+    a = np.asarray(a, dtype=float)
+    second = itertools.repeat(b) if np.isscalar(b) else np.asarray(b, dtype=float).ravel().tolist()
+    return np.fromiter(map(func, a.ravel().tolist(), second), dtype=float,
+                       count=a.size).reshape(a.shape)
+
+
+class AnalyticCurve:
+    """A curve ``p(tau)`` written once for numbers and numpy arrays: ``curve(tau, lib)``
+    returns ``(p, p', p'', p''')``, each a pair ``(x, y)``, with ``lib.sin``, ``lib.cos`` of
+    ``math`` (the default) or ``numpy``: the same operations in the same order either way.
+    """
+
+
+@dataclass(frozen=True)
+class Circle(AnalyticCurve):
     """Circle through the origin, tangent to +x, travelled at ``v`` with turn rate ``w``."""
-    radius = v / w
 
-    def curve(tau: float):
+    v: float
+    w: float
+
+    def __call__(self, tau, lib=math):
+        v, w = self.v, self.w
+        radius = v / w
         a = w * tau
-        s, c = math.sin(a), math.cos(a)
+        s, c = lib.sin(a), lib.cos(a)
         return ((radius * s, radius * (1.0 - c)), (v * c, v * s),
                 (-v * w * s, v * w * c), (-v * w * w * c, -v * w * w * s))
 
-    return curve
 
+@dataclass(frozen=True)
+class Line(AnalyticCurve):
+    """Straight line along +x at speed ``v``."""
 
-def _line(v: float) -> Curve:
-    def curve(tau: float):
+    v: float
+
+    def __call__(self, tau, lib=math):
+        v = self.v
         return (v * tau, 0.0), (v, 0.0), (0.0, 0.0), (0.0, 0.0)
 
-    return curve
 
+@dataclass(frozen=True)
+class FigureEight(AnalyticCurve):
+    """Lissajous figure-eight ``x = A sin(W tau)``, ``y = (A/2) sin(2 W tau)``, ``W = 2 pi / period``."""
 
-def _figure_eight(size: float, period: float) -> Curve:
-    """Lissajous figure-eight ``x = A sin(W tau)``, ``y = (A/2) sin(2 W tau)``."""
-    amp, om = size, 2.0 * math.pi / period
+    size: float
+    period: float
 
-    def curve(tau: float):
+    def __call__(self, tau, lib=math):
+        amp, om = self.size, 2.0 * math.pi / self.period
         a = om * tau
-        s1, c1, s2, c2 = math.sin(a), math.cos(a), math.sin(2 * a), math.cos(2 * a)
+        s1, c1, s2, c2 = lib.sin(a), lib.cos(a), lib.sin(2 * a), lib.cos(2 * a)
         h = 0.5 * amp
         return ((amp * s1, h * s2), (amp * om * c1, h * 2 * om * c2),
                 (-amp * om ** 2 * s1, -h * 4 * om ** 2 * s2),
                 (-amp * om ** 3 * c1, -h * 8 * om ** 3 * c2))
 
-    return curve
 
 
 def _ramp_time(peak_speed: float, accel_limit: float) -> float:
@@ -308,21 +390,21 @@ def make_trajectory(name: str, *, v: float | None = None, w: float | None = None
             raise TrajectoryError(f"circle needs v > 0 and w != 0, got v={v!r}, w={w!r}")
         direction = -1 if lowered == "backward_circle" else 1
         ramp = _ramp_time(v, accel_limit) if ramp_in else 0.0
-        return Trajectory(key, _circle(v, w), start=start, ramp=ramp, duration=duration,
+        return Trajectory(key, Circle(v, w), start=start, ramp=ramp, duration=duration,
                           direction=direction, x0=x0, y0=y0, theta0=theta0)
     if lowered == "line":
         v = 0.5 if v is None else v
         if not math.isfinite(v) or v == 0.0:
             raise TrajectoryError(f"line needs v != 0, got {v!r}")
         ramp = _ramp_time(v, accel_limit) if ramp_in else 0.0
-        return Trajectory(key, _line(abs(v)), start=start, ramp=ramp, duration=duration,
+        return Trajectory(key, Line(abs(v)), start=start, ramp=ramp, duration=duration,
                           direction=1 if v > 0 else -1, x0=x0, y0=y0, theta0=theta0)
     if lowered in ("figure8", "figure_eight", "eight"):
         if not (size > 0.0 and period > 0.0):
             raise TrajectoryError(f"figure8 needs size > 0 and period > 0, got {size!r}, {period!r}")
         peak = math.hypot(size, size) * 2.0 * math.pi / period
         ramp = _ramp_time(peak, accel_limit) if ramp_in else 0.0
-        return Trajectory("figure8", _figure_eight(size, period), start=start, ramp=ramp,
+        return Trajectory("figure8", FigureEight(size, period), start=start, ramp=ramp,
                           duration=duration, x0=x0, y0=y0, theta0=theta0)
     if lowered == "csv" or lowered.endswith(".csv"):
         return load_waypoints(file or key, start=start)
