@@ -28,8 +28,7 @@ import numpy as np
 
 from dwmr_stsmc.core.errors import DwmrError
 from dwmr_stsmc.core.geometry import tracking_errors
-from dwmr_stsmc.core.metrics import (STEADY_WINDOW_S, reversals_per_second, summarize,
-                                     total_variation_rate)
+from dwmr_stsmc.core.metrics import STEADY_WINDOW_S, command_metrics, summarize
 from dwmr_stsmc.core.trajectories import make_trajectory, sample_many
 
 from .bagio import (POSE_TYPES, STATE_TYPE, TWIST_TYPES, Bag, BagError, CmdSeries, PoseSeries,
@@ -258,13 +257,9 @@ def load_run(path: str | Path, *, odom_topic: str = "odom",
 def metrics_of(run: Run, *, steady_window: float = STEADY_WINDOW_S) -> dict:
     """:func:`summarize` of a run, chattering from the commands on their own sample times."""
     out = summarize(run.t, run.e, run.theta_e, steady_window=steady_window)
-    if run.cmd_t.size >= 2:
-        out["tv_v"] = total_variation_rate(run.cmd_t, run.v_cmd)
-        out["tv_w"] = total_variation_rate(run.cmd_t, run.w_cmd)
-        out["chatter_v_hz"] = reversals_per_second(run.cmd_t, run.v_cmd)
-        out["chatter_w_hz"] = reversals_per_second(run.cmd_t, run.w_cmd)
-    else:
-        out["tv_v"] = out["tv_w"] = out["chatter_v_hz"] = out["chatter_w_hz"] = math.nan
+    for channel, u in (("v", run.v_cmd), ("w", run.w_cmd)):
+        figures = command_metrics(run.cmd_t, u, channel)
+        out.update(figures if run.cmd_t.size >= 2 else dict.fromkeys(figures, math.nan))
     return out
 
 
