@@ -66,16 +66,22 @@ def control_step(controller: Controller, ref, odom: Odometry, t: float, dt: floa
     return err, controller.step(err, ref, dt, box=box)
 
 
-def run_closed_loop(trajectory, controller: Controller, plant: Powerbot, *,
-                    duration: float, period: float = CONTROL_PERIOD,
-                    predict: bool = True) -> ClosedLoopResult:
-    """Run ``duration`` seconds and return the time series and :func:`summarize` metrics."""
+def control_steps(duration: float, period: float) -> int:
+    """Number of control periods in ``duration`` (the run has one instant more), or
+    :class:`ConfigError` for a period or duration that is not finite and > 0."""
     if not (period > 0.0 and math.isfinite(period)):
         raise ConfigError(f"control period must be > 0, got {period!r}")
     if not (duration > 0.0 and math.isfinite(duration)):
         raise ConfigError(f"duration must be finite and > 0, got {duration!r}")
+    return int(round(duration / period))
+
+
+def run_closed_loop(trajectory, controller: Controller, plant: Powerbot, *,
+                    duration: float, period: float = CONTROL_PERIOD,
+                    predict: bool = True) -> ClosedLoopResult:
+    """Run ``duration`` seconds and return the time series and :func:`summarize` metrics."""
+    steps = control_steps(duration, period)
     check_k2_direction(controller.p["k2"], trajectory.direction, controller.p["k2_sign_rule"])
-    steps = int(round(duration / period))
     rows = np.empty((steps + 1, len(COLUMNS)))
     odom = None  # the plant emits its first odometry sample at its start time
     t0 = plant.t
@@ -136,5 +142,5 @@ class Experiment:
                                predict=self.predict)
 
 
-__all__ = ["COLUMNS", "CONTROL_PERIOD", "ClosedLoopResult", "Experiment", "control_step", "predict_pose",
-           "run_closed_loop"]
+__all__ = ["COLUMNS", "CONTROL_PERIOD", "ClosedLoopResult", "Experiment", "control_step", "control_steps",
+           "predict_pose", "run_closed_loop"]

@@ -5,6 +5,7 @@ Pure functions of the standard library only; angles in radians, SI units, REP 10
 
 from __future__ import annotations
 
+import itertools
 import math
 from typing import NamedTuple
 
@@ -115,3 +116,33 @@ def unicycle_step(pose: Pose, v: float, w: float, dt: float) -> Pose:
     return Pose(pose.x + radius * (math.sin(theta1) - math.sin(pose.theta)),
                 pose.y - radius * (math.cos(theta1) - math.cos(pose.theta)),
                 wrap_angle(theta1))
+
+
+def unicycle_steps(x, y, theta, v, w, dt) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Vectorised :func:`unicycle_step` over arrays of poses and velocities (``dt`` an array
+    or a number): the same operations branch by branch, so the same bits per element."""
+    dtheta = w * dt
+    theta1 = theta + dtheta
+    with np.errstate(divide="ignore", invalid="ignore"):  # w = 0 takes the straight branch
+        radius = v / w
+        x1 = x + radius * (np.sin(theta1) - np.sin(theta))
+        y1 = y - radius * (np.cos(theta1) - np.cos(theta))
+    straight = np.abs(dtheta) < 1e-9
+    if straight.any():
+        i = np.flatnonzero(straight)
+        mid = theta[i] + 0.5 * dtheta[i]
+        dist = v[i] * (dt[i] if np.ndim(dt) else dt)
+        x1[i] = x[i] + dist * np.cos(mid)
+        y1[i] = y[i] + dist * np.sin(mid)
+    return x1, y1, wrap_angles(theta1)
+
+
+def apply_math(func, *args) -> np.ndarray:
+    """``func`` (a ``math`` or builtin function) element by element over arrays (numbers are
+    repeated): the scalar code's exact bits where numpy's own version differs in the last
+    one (``np.hypot``, ``np.arctan2``, ``np.power``, ``np.log`` on 0.1-8 % of values here)."""
+    shape = np.broadcast_shapes(*(np.shape(a) for a in args))
+    count = math.prod(shape)
+    columns = [itertools.repeat(a) if np.ndim(a) == 0 else
+               np.broadcast_to(np.asarray(a, dtype=float), shape).ravel().tolist() for a in args]
+    return np.fromiter(map(func, *columns), dtype=float, count=count).reshape(shape)

@@ -277,17 +277,18 @@ class Powerbot:
         self.true_inertia = p.inertia + u.payload * (0.90 ** 2 + 0.66 ** 2) / 12.0
         self.true_com = p.com_offset * p.mass / self.true_mass
         self.saturated_loops = 0
-        self._lag_gain = 1.0 if u.actuator_lag <= 0.0 else 1.0 - math.exp(-p.loop_period / u.actuator_lag)
+        self.lag_gain = 1.0 if u.actuator_lag <= 0.0 else 1.0 - math.exp(-p.loop_period / u.actuator_lag)
         if u.start_offset_x or u.start_offset_y or u.start_offset_theta:
             self.pose = Pose(self.pose.x + u.start_offset_x, self.pose.y + u.start_offset_y,
                              wrap_angle(self.pose.theta + u.start_offset_theta))
         self.odom_pose = self.pose
-        self.torque_limit = p.torque_max * (1.0 - u.torque_reduction)
+        # Derived constants of the uncertainties (read by the batch engine too).
+        self.torque_limit = p.torque_max * (1.0 - u.torque_reduction)  # N m per wheel
+        self.slip_keep = 1.0 - u.wheel_slip                    # body speed / wheels' speed
+        self.odom_gain_v = 1.0 + u.odom_radius_error           # odometry's v / wheels' v
+        self.odom_gain_w = (1.0 + u.odom_radius_error) / (1.0 + u.odom_track_error)
         self._friction = u.friction_coulomb > 0.0 or u.friction_viscous > 0.0
         self._drifts = bool(u.wheel_slip or u.odom_radius_error or u.odom_track_error)
-        self._keep = 1.0 - u.wheel_slip                       # body speed / wheel speed
-        self._odom_gain_v = 1.0 + u.odom_radius_error         # odometry v / wheel v
-        self._odom_gain_w = (1.0 + u.odom_radius_error) / (1.0 + u.odom_track_error)
         self._odom.append(self._measure())  # the first SIP packet: the pose at start
 
     def command(self, t: float, v: float, w: float) -> None:
@@ -327,7 +328,7 @@ class Powerbot:
             self.saturated_loops += 1
         tau_r = max(-tmax, min(tmax, tau_r))
         tau_l = max(-tmax, min(tmax, tau_l))
-        g = self._lag_gain
+        g = self.lag_gain
         self.tau[0] += g * (tau_r - self.tau[0])
         self.tau[1] += g * (tau_l - self.tau[1])
         # Disturbance psi (3): opposes motion along x, and a moment about z.
@@ -346,10 +347,10 @@ class Powerbot:
         self.w = w0 + dw * period
         v_mid, w_mid = 0.5 * (v0 + self.v), 0.5 * (w0 + self.w)  # wheels' (encoders') twist
         if self._drifts:
-            keep = self._keep
+            keep = self.slip_keep
             self.pose = unicycle_step(self.pose, keep * v_mid, keep * w_mid, period)
-            self.odom_pose = unicycle_step(self.odom_pose, self._odom_gain_v * v_mid,
-                                           self._odom_gain_w * w_mid, period)
+            self.odom_pose = unicycle_step(self.odom_pose, self.odom_gain_v * v_mid,
+                                           self.odom_gain_w * w_mid, period)
         else:
             self.pose = self.odom_pose = unicycle_step(self.pose, v_mid, w_mid, period)
         self._loops += 1
@@ -376,5 +377,5 @@ class Powerbot:
         if u.odom_quant_theta > 0.0:
             q = u.odom_quant_theta
             th = round(th / q) * q
-        return Odometry(self.t, x, y, wrap_angle(th), self._odom_gain_v * self.v,
-                        self._odom_gain_w * self.w)
+        return Odometry(self.t, x, y, wrap_angle(th), self.odom_gain_v * self.v,
+                        self.odom_gain_w * self.w)

@@ -26,7 +26,7 @@ from typing import Callable, NamedTuple
 import numpy as np
 
 from .errors import TrajectoryError
-from .geometry import Pose, wrap_angle, wrap_angles
+from .geometry import Pose, apply_math, wrap_angle, wrap_angles
 
 
 class RefSample(NamedTuple):
@@ -167,13 +167,13 @@ class Trajectory:
         # A line's derivatives are numbers; every term becomes an array of len(t).
         (px, py), (x1, y1), (x2, y2), (x3, y3) = (
             np.broadcast_arrays(x, y, t)[:2] for x, y in self.curve(tau, np))
-        speed = _elementwise(math.hypot, x1, y1)
+        speed = apply_math(math.hypot, x1, y1)
         cross = x1 * y2 - y1 * x2
         dot12 = x1 * x2 + y1 * y2
-        speed3 = _elementwise(pow, speed, 3)
+        speed3 = apply_math(pow, speed, 3)
         kappa = cross / speed3
-        dkappa = (x1 * y3 - y1 * x3) / speed3 - 3.0 * cross * dot12 / _elementwise(pow, speed, 5)
-        phi = _elementwise(math.atan2, y1, x1) + (math.pi if self.direction < 0 else 0.0)
+        dkappa = (x1 * y3 - y1 * x3) / speed3 - 3.0 * cross * dot12 / apply_math(pow, speed, 5)
+        phi = apply_math(math.atan2, y1, x1) + (math.pi if self.direction < 0 else 0.0)
         v = speed * d1
         dv = dot12 / speed * d1 * d1 + speed * d2
         w = kappa * v
@@ -182,16 +182,6 @@ class Trajectory:
         return np.stack((t, self.origin.x + c * px - s * py, self.origin.y + s * px + c * py,
                          wrap_angles(phi + self.origin.theta),
                          self.direction * v, w, self.direction * dv, dw), axis=1)
-
-
-def _elementwise(func, a, b) -> np.ndarray:
-    """``func(a_i, b_i)`` (``b`` an array or one number) with the ``math``/builtin function
-    itself: the scalar code's bits where numpy's version differs in the last one
-    (``np.hypot``, ``np.arctan2``, ``np.power``; measured here, 1-8 % of the values)."""
-    a = np.asarray(a, dtype=float)
-    second = itertools.repeat(b) if np.isscalar(b) else np.asarray(b, dtype=float).ravel().tolist()
-    return np.fromiter(map(func, a.ravel().tolist(), second), dtype=float,
-                       count=a.size).reshape(a.shape)
 
 
 class AnalyticCurve:
