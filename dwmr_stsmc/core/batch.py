@@ -110,17 +110,18 @@ def _trajectory_key(traj):
         return id(traj)
 
 
-def gauss_sequence(seed: int, count: int) -> np.ndarray:
+def gauss_sequence(seed: int, count: int, bits: np.random.MT19937 | None = None) -> np.ndarray:
     """The first ``count`` values ``z`` of ``random.Random(seed).gauss(0, 1)``, vectorised.
 
     CPython draws two uniforms per pair (Box-Muller): ``x = 2 pi u1``,
     ``g = sqrt(-2 log(1 - u2))``, then ``cos(x) g`` and ``sin(x) g``. numpy's MT19937, set
     to the state ``random.Random(seed)`` starts from, gives the same uniforms;
     ``math.log`` is applied element-wise (``np.log`` differs in the last bit here).
+    ``bits`` is a generator to reuse (its state is overwritten).
     """
     pairs = (count + 1) // 2
     state = random.Random(seed).getstate()[1]
-    bits = np.random.MT19937()
+    bits = np.random.MT19937(0) if bits is None else bits
     bits.state = {"bit_generator": "MT19937",
                   "state": {"key": np.array(state[:624], dtype=np.uint32), "pos": state[624]}}
     u = np.random.Generator(bits).random(2 * pairs)
@@ -199,31 +200,38 @@ class _Group:
         self._odometry_schedule(runs, states_t)
         self._references(runs)
 
-    # --- per-run constants -------------------------------------------------------------
+    # --- per-run constants ---------------------------------------------------------------
     def _constants(self, runs: list[_Run]) -> None:
+        """Per-run constants as arrays ``(N,)``, or ``(2, N)`` for the two channels of
+        ``eta = (v, w)`` (rows v, w) that the equations treat alike. Products are formed as
+        the scalar code forms them (``kd * n``, ``m * d * d``, ...), so the bits agree."""
         P = [r.plant.params for r in runs]
         U = [r.plant.uncertainty for r in runs]
         G = [r.ctrl.p for r in runs]
         bots = [r.plant for r in runs]
         lp = self.lp
         c = _column
+
+        def pair(v, w, dtype=float):
+            return np.array([list(v), list(w)], dtype=dtype)
+
         # Velocity loop: PD (7) per channel, nominal inverse dynamics (5).
-        self.kp_v, self.kp_w = c(p.kp_v for p in P), c(p.kp_w for p in P)
-        self.kdn_v = c(p.kd_v * p.n_v for p in P)          # kd N, as _PD evaluates it
-        self.kdn_w = c(p.kd_w * p.n_w for p in P)
-        self.den_v = c(1.0 + p.n_v * lp for p in P)        # 1 + N T
-        self.den_w = c(1.0 + p.n_w * lp for p in P)
+        self.kp = pair((p.kp_v for p in P), (p.kp_w for p in P))
+        self.kdn = pair((p.kd_v * p.n_v for p in P), (p.kd_w * p.n_w for p in P))
+        self.den = pair((1.0 + p.n_v * lp for p in P), (1.0 + p.n_w * lp for p in P))
         self.m_nom = c(p.mass for p in P)
         self.md_nom = c(p.mass * p.com_offset for p in P)
         self.i_nom = c(p.inertia + p.mass * p.com_offset * p.com_offset for p in P)
         self.half_r = c(0.5 * p.wheel_radius for p in P)
         self.radius = c(p.wheel_radius for p in P)
         self.lever = c(0.5 * p.track for p in P)
-        self.plant_v_max, self.plant_w_max = c(p.v_max for p in P), c(p.w_max for p in P)
+        self.plant_max = pair((p.v_max for p in P), (p.w_max for p in P))
         # True model (2) with payload, and the uncertainties' derived constants.
         self.m_true = c(b.true_mass for b in bots)
         self.md_true = c(b.true_mass * b.true_com for b in bots)
         self.i_true = c(b.true_inertia + b.true_mass * b.true_com * b.true_com for b in bots)
+        # The centripetal terms of (2), (5) vanish for every run with the centre of mass on
+        # the axle (the default); they are then skipped (the same values).
         self.has_com = bool(np.any(self.md_nom != 0.0) or np.any(self.md_true != 0.0))
         self.tmax = c(b.torque_limit for b in bots)
         self.lag = c(b.lag_gain for b in bots)
@@ -235,17 +243,30 @@ class _Group:
         self.half_c = c(0.5 * u.friction_coulomb for u in U)
         self.half_b = c(0.5 * u.friction_viscous for u in U)
         self.has_friction = bool(np.any(self.half_c > 0.0) or np.any(self.half_b > 0.0))
-        self.keep = c(b.slip_keep for b in bots)
-        self.gain_v, self.gain_w = c(b.odom_gain_v for b in bots), c(b.odom_gain_w for b in bots)
-        self.drifts = bool(np.any(self.keep != 1.0) or np.any(self.gain_v != 1.0)
-                           or np.any(self.gain_w != 1.0))
-        self.q_xy, self.q_th = c(u.odom_quant_xy for u in U), c(u.odom_quant_theta for u in U)
+        # Pose lanes: lane 0 the true pose, lane 1 the odometry's when any run drifts (slip,
+        # mis-calibration); each lane's twist is the wheels' times its factor.
+        keep = c(b.slip_keep for b in bots)
+        self.odom_gain = pair((b.odom_gain_v for b in bots), (b.odom_gain_w for b in bots))
+        self.drifts = bool(np.any(keep != 1.0) or np.any(self.odom_gain != 1.0))
+        self.lane_v = np.stack((keep, self.odom_gain[0])) if self.drifts else None
+        self.lane_w = np.stack((keep, self.odom_gain[1])) if self.drifts else None
+        q_xy, q_th = c(u.odom_quant_xy for u in U), c(u.odom_quant_theta for u in U)
+        quantum = np.stack((q_xy, q_xy, q_th))
+        self.quantised = quantum > 0.0
+        self.quantum = np.where(self.quantised, quantum, 1.0)
+        self.all_quantised = bool(np.all(self.quantised))
         self.predict = c((r.predict for r in runs), bool)
         self.start = np.array([tuple(b.pose) for b in bots], dtype=float).reshape(-1, 3)
         # Controller gains and limits (controllers.PARAMETERS), per run.
-        for name in ("k1", "k3", "a_v", "b_v", "a_w", "b_w", "rho_v", "rho_w", "eps_v", "eps_w",
-                     "kx", "ky", "ktheta", "v_max", "w_max", "accel_v_max", "accel_w_max"):
-            setattr(self, "g_" + name, c(g[name] for g in G))
+        self.k1, self.k3 = c(g["k1"] for g in G), c(g["k3"] for g in G)
+        self.st_a = pair((g["a_v"] for g in G), (g["a_w"] for g in G))
+        self.st_b = pair((g["b_v"] for g in G), (g["b_w"] for g in G))
+        self.rho = pair((g["rho_v"] for g in G), (g["rho_w"] for g in G))
+        self.eps = pair((g["eps_v"] for g in G), (g["eps_w"] for g in G))
+        self.kx, self.ky = c(g["kx"] for g in G), c(g["ky"] for g in G)
+        self.ktheta = c(g["ktheta"] for g in G)
+        self.limit = pair((g["v_max"] for g in G), (g["w_max"] for g in G))
+        self.accel = pair((g["accel_v_max"] for g in G), (g["accel_w_max"] for g in G))
         self.k2_fixed = c(g["k2"] for g in G)
         self.k2_abs = np.abs(self.k2_fixed)
         self.k2_rule = c((g["k2_sign_rule"] for g in G), bool)
@@ -264,12 +285,18 @@ class _Group:
         arrival = self.t[:, None] + latency[None, :]
         popped = np.searchsorted(states_t[:total] + SLACK, arrival.ravel(), side="left")
         popped = np.maximum(popped.reshape(arrival.shape), self.current[:, None])
-        loops = np.arange(total)
-        rows = np.empty((total, n), dtype=np.int32)
-        for i in range(n):
-            held = np.searchsorted(popped[:, i], loops, side="right") - 1
-            stale = (held < 0) | (states_t[:total] - self.t[np.maximum(held, 0)] > timeout[i])
-            rows[:, i] = np.where(stale, 0, held + 1)
+        # Commands popped by each loop, cumulated: the row of the newest one (0: none yet).
+        # Laid out run by run (a cumulative sum along contiguous memory), used transposed.
+        counts = np.bincount((popped + np.arange(n) * (total + 1)).ravel(),
+                             minlength=(total + 1) * n).reshape(n, total + 1)
+        rows = np.cumsum(counts[:, :total], axis=1, dtype=np.int32).T
+        # The watchdog: a held command older than command_timeout is a stop. The newest
+        # popped command is younger than a period plus the latency (the next one is due),
+        # so only a timeout below that (with a margin of 2) needs the exact check.
+        for i in np.flatnonzero(timeout < 2.0 * (self.period + latency + self.lp)):
+            held = rows[:, i]
+            issued = self.t[np.maximum(held - 1, 0)]
+            rows[:, i] = np.where((held > 0) & (states_t[:total] - issued > timeout[i]), 0, held)
         self.command_rows = rows
 
     def _odometry_schedule(self, runs: list[_Run], states_t: np.ndarray) -> None:
@@ -280,13 +307,14 @@ class _Group:
         sample_state = np.empty((ticks, n), dtype=np.int64)
         noise_index = np.empty((ticks, n), dtype=np.int64)
         noise, offset = [], 0
+        bits = np.random.MT19937(0)    # its state is set from each run's seed
         for i, r in enumerate(runs):
             u = r.plant.uncertainty
             states = odometry_states(states_t, u.odom_period)
             ordinal = np.searchsorted(states, self.current, side="right") - 1
             sample_state[:, i] = states[ordinal]
             noise_index[:, i] = offset + ordinal
-            noise.append(_odometry_noise(u, len(states)))
+            noise.append(_odometry_noise(u, len(states), bits))
             offset += len(states)
         self.sample_state = sample_state
         self.noise_index = noise_index
@@ -311,24 +339,24 @@ class _Group:
     # --- simulation --------------------------------------------------------------------
     def simulate(self, block_ticks: int) -> list[dict]:
         """Run every tick and loop; the metrics of each run, in the group's input order."""
-        n, ticks = self.n, len(self.t)
+        ticks = len(self.t)
         s = _State(self)
         with np.errstate(all="ignore"):  # a diverging run goes to inf/NaN; it is flagged
             for k0 in range(0, ticks, block_ticks):
                 k1 = min(ticks, k0 + block_ticks)
-                block = _Block(self, s, k0, k1)
+                block = _Block(self, k0, k1)
                 for k in range(k0, k1):
                     s.tick(self, block, k)
-                    j0 = int(self.current[k])
-                    for j in range(j0, int(self.ends[k])):
+                    for j in range(int(self.current[k]), int(self.ends[k])):
                         s.loop(self, block, j)
-            x_e, y_e, theta_e = tracking_errors(s.hist_x, s.hist_y, s.hist_theta,
-                                                *(self.ref[:, self.ref_of, c] for c in range(3)))
-        e = np.hypot(x_e, y_e)
+        # The metrics of each run (closed_loop.run_closed_loop).
+        e = np.ascontiguousarray(np.hypot(s.hist_err[:, 0], s.hist_err[:, 1]).T)
+        theta_e = np.ascontiguousarray(s.hist_err[:, 2].T)
+        commands = np.ascontiguousarray(s.hist_c.transpose(1, 2, 0))   # (2, N, ticks)
         rel_t = self.t - self.t[0]
-        out = [None] * n
-        for i in range(n):
-            figures = summarize(rel_t, e[:, i], theta_e[:, i], s.hist_v_c[:, i], s.hist_w_c[:, i])
+        out: list = [None] * self.n
+        for i in range(self.n):
+            figures = summarize(rel_t, e[i], theta_e[i], commands[0, i], commands[1, i])
             figures["torque_saturated_s"] = int(s.saturated[i]) * self.lp
             out[self.order[i]] = figures
         return out
@@ -350,14 +378,14 @@ def _segments(keys: list[tuple]) -> list[tuple[str, bool, slice]]:
     return out
 
 
-def _odometry_noise(u, samples: int) -> np.ndarray:
+def _odometry_noise(u, samples: int, bits: np.random.MT19937) -> np.ndarray:
     """``(3, samples)``: the noise added to x, y, theta of each odometry sample, drawn in
     Powerbot._measure's order (x, y if ``odom_noise_xy``, then theta if ``odom_noise_theta``)
     as ``gauss(0, sigma) = 0 + z sigma``; zeros where a noise is off."""
     out = np.zeros((3, samples))
     per = 2 * (u.odom_noise_xy > 0.0) + (u.odom_noise_theta > 0.0)
     if per:
-        z = gauss_sequence(u.seed, per * samples).reshape(samples, per)
+        z = gauss_sequence(u.seed, per * samples, bits).reshape(samples, per)
         if u.odom_noise_xy > 0.0:
             out[0] = 0.0 + z[:, 0] * u.odom_noise_xy
             out[1] = 0.0 + z[:, 1] * u.odom_noise_xy
@@ -369,223 +397,221 @@ def _odometry_noise(u, samples: int) -> np.ndarray:
 class _Block:
     """State-independent inputs of ticks ``k0 <= k < k1`` and of their loops, per run."""
 
-    def __init__(self, g: _Group, s: "_State", k0: int, k1: int) -> None:
+    def __init__(self, g: _Group, k0: int, k1: int) -> None:
         n = g.n
         self.k0 = k0
         lanes = np.arange(n)
-        ref = g.ref[k0:k1][:, g.ref_of]                  # (ticks, n, 5)
-        self.x_r, self.y_r, self.theta_r, self.v_r, self.w_r = (ref[:, :, c] for c in range(5))
+        ref = g.ref[k0:k1][:, g.ref_of]                              # (ticks, N, 5)
+        self.x_r, self.y_r, self.theta_r = ref[:, :, 0], ref[:, :, 1], ref[:, :, 2]
+        self.eta_r = np.ascontiguousarray(ref[:, :, 3:5].transpose(0, 2, 1))  # (ticks, 2, N)
         # Theorem 2's sign rule (Controller.k2_for): k2 takes the sign of v_r.
-        signed = np.where(self.v_r < 0.0, -g.k2_abs, g.k2_abs)
+        signed = np.where(self.eta_r[:, 0] < 0.0, -g.k2_abs, g.k2_abs)
         self.k2 = np.where(g.k2_rule, signed, g.k2_fixed)
+        # The newest odometry sample: where it is in the ring (x, y, theta, v, w), its stamp.
         state = g.sample_state[k0:k1]
-        self.odom_flat = (state % g.ring) * n + lanes
+        channel = (np.arange(5) * n)[None, :, None]
+        self.odom_flat = ((state % g.ring * 5 * n)[:, None, :] + channel + lanes).reshape(
+            len(state), 5 * n)
         self.odom_t = g.states_t[state]
         if g.has_noise:
-            self.noise_x, self.noise_y, self.noise_theta = (g.noise[c][g.noise_index[k0:k1]]
-                                                            for c in range(3))
-        # Loops of these ticks: the command row each one holds, the disturbance scale.
+            self.noise = g.noise[:, g.noise_index[k0:k1]].transpose(1, 0, 2)  # (ticks, 3, N)
+        # Loops of these ticks: the command row each one holds, the disturbance.
         self.j0 = j0 = int(g.current[k0])
-        j1 = int(g.ends[k1 - 1])
-        rows = g.command_rows[j0:j1]
-        self.uniform = np.all(rows == rows[:, :1], axis=1) if rows.size else np.zeros(0, bool)
-        self.uniform_row = rows[:, 0] if rows.size else rows
-        self.command_flat = rows.astype(np.intp) * n + lanes
+        rows = g.command_rows[j0:int(g.ends[k1 - 1])]
+        self.uniform = np.all(rows == rows[:, :1], axis=1) if n else np.ones(len(rows), bool)
+        self.uniform_row = rows[:, 0].tolist() if n else [0] * len(rows)
+        channel = (np.arange(2) * n)[None, :, None]
+        self.command_flat = ((rows.astype(np.intp) * 2 * n)[:, None, :] + channel
+                             + lanes).reshape(len(rows), 2 * n)
         if g.has_dist:
-            # Powerbot._loop: scale = 1 (constant) or sin(2 pi f t); F scale and M scale.
-            t = g.states_t[j0:j1, None]
-            scale = np.where(g.dist_sin, np.sin(g.dist_w * t), 1.0)
+            # Powerbot._loop: scale 1 (constant) or sin(2 pi f t); F scale and M scale.
+            scale = np.where(g.dist_sin, np.sin(g.dist_w * g.states_t[j0:j0 + len(rows), None]),
+                             1.0)
             self.force_d = g.dist_f * scale
+            self.minus_force_d = -self.force_d
             self.moment_d = g.dist_m * scale
 
 
 class _State:
-    """The runs' states, command history and metric histories."""
+    """The runs' states, their command history and what the metrics need."""
 
     def __init__(self, g: _Group) -> None:
         n, ticks = g.n, len(g.t)
-        zeros = lambda: np.zeros(n)  # noqa: E731
-        # Plant (Powerbot): velocities, torques, the PD's filter states, pose(s).
-        self.v, self.w = zeros(), zeros()
-        self.tau_r, self.tau_l = zeros(), zeros()
-        self.d_v, self.d_w, self.last_v, self.last_w = zeros(), zeros(), zeros(), zeros()
-        self.x, self.y, self.theta = (g.start[:, c].copy() for c in range(3))
+        lanes = 2 if g.drifts else 1
+        # Plant (Powerbot): eta = (v, w), wheel torques, the PD's filter, pose lanes.
+        self.eta, self.tau = np.zeros((2, n)), np.zeros((2, n))
+        self.pd_d, self.pd_last = np.zeros((2, n)), np.zeros((2, n))
+        self.x, self.y, self.theta = (np.repeat(g.start[None, :, c], lanes, axis=0)
+                                      for c in range(3))
         self.saturated = np.zeros(n, dtype=np.int64)
         # Ring of the odometry's view of the last states (its pose, the wheels' twist), so
-        # a tick reads the sample its odometry took at an earlier loop.
-        self.ring_x, self.ring_y, self.ring_theta, self.ring_v, self.ring_w = (
-            np.zeros((g.ring, n)) for _ in range(5))
-        self.odom_x, self.odom_y, self.odom_theta = self.x.copy(), self.y.copy(), self.theta.copy()
+        # a tick reads the sample its odometry took some loops before.
+        self.ring = np.zeros((g.ring, 5, n))
         self._store(0)
         # Commands issued (row k + 1 for tick k, clipped to the plant's limits as
-        # Powerbot._loop does), row 0 the zero command; and the controller's outputs.
-        self.cmd_v, self.cmd_w = np.zeros((ticks + 1, n)), np.zeros((ticks + 1, n))
-        self.hist_v_c, self.hist_w_c = np.empty((ticks, n)), np.empty((ticks, n))
-        self.hist_x, self.hist_y, self.hist_theta = (np.empty((ticks, n)) for _ in range(3))
-        # Controller: STSMC integral terms, the previous command.
-        self.int_v, self.int_w = zeros(), zeros()
-        self.prev_v = self.prev_w = None
+        # Powerbot._loop does; row 0 the zero command), the controller's outputs, the true
+        # pose's tracking error (10) at each control instant.
+        self.cmd = np.zeros((ticks + 1, 2, n))
+        self.hist_c = np.empty((ticks, 2, n))
+        self.hist_err = np.empty((ticks, 3, n))
+        # Controller: STSMC integral terms (v_2, w_2), the previous command.
+        self.integral = np.zeros((2, n))
+        self.prev = None
+        self.t_prev = 0.0
 
     def _store(self, i: int) -> None:
-        r = i % len(self.ring_x)
-        self.ring_x[r], self.ring_y[r], self.ring_theta[r] = self.odom_x, self.odom_y, self.odom_theta
-        self.ring_v[r], self.ring_w[r] = self.v, self.w
+        slot = self.ring[i % len(self.ring)]
+        slot[0], slot[1], slot[2] = self.x[-1], self.y[-1], self.theta[-1]
+        slot[3:] = self.eta
 
-    # --- one control instant (closed_loop.run_closed_loop / control_step) ---------------
+    # --- one control instant (closed_loop.run_closed_loop, control_step) ----------------
     def tick(self, g: _Group, b: _Block, k: int) -> None:
         kb = k - b.k0
         t = float(g.t[k])
-        # The newest odometry sample (Powerbot._measure): noise, quantisation, wrap.
-        flat = b.odom_flat[kb]
-        x = self.ring_x.take(flat)
-        y = self.ring_y.take(flat)
-        theta = self.ring_theta.take(flat)
-        v_o = self.ring_v.take(flat)
-        w_o = self.ring_w.take(flat)
+        n = g.n
+        # The newest odometry sample (Powerbot._measure): noise, quantisation, wrap, and
+        # the encoders' twist through the odometry's calibration.
+        sample = self.ring.take(b.odom_flat[kb]).reshape(5, n)
+        pose = sample[:3]
         if g.has_noise:
-            x += b.noise_x[kb]
-            y += b.noise_y[kb]
-            theta += b.noise_theta[kb]
-        x, y, theta = (_quantise(x, g.q_xy), _quantise(y, g.q_xy), _quantise(theta, g.q_th))
-        theta = wrap_angles(theta)
-        if g.drifts:
-            v_o, w_o = g.gain_v * v_o, g.gain_w * w_o
+            pose += b.noise[kb]
+        quantised = np.rint(pose / g.quantum) * g.quantum
+        pose = quantised if g.all_quantised else np.where(g.quantised, quantised, pose)
+        x, y, theta = pose[0], pose[1], wrap_angles(pose[2])
+        twist = g.odom_gain * sample[3:] if g.drifts else sample[3:]
         # predict_pose: from the sample's stamp to t with its own twist (1), if later.
         dt_odom = t - b.odom_t[kb]
         ahead = g.predict & (dt_odom > 0.0)
         if ahead.any():
-            px, py, ptheta = unicycle_steps(x, y, theta, v_o, w_o, dt_odom)
+            px, py, ptheta = unicycle_steps(x, y, theta, twist[0], twist[1], dt_odom)
             x, y, theta = (np.where(ahead, px, x), np.where(ahead, py, y),
                            np.where(ahead, ptheta, theta))
         # Tracking error (10) against the reference at t.
         x_e, y_e, theta_e = tracking_errors(x, y, theta, b.x_r[kb], b.y_r[kb], b.theta_r[kb])
         # Command box (Controller.rate_box): within accel dt of the previous command; the
-        # first tick ramps from the odometry's twist over one period.
-        if self.prev_v is None:
-            self.prev_v, self.prev_w, dt = v_o, w_o, 0.0
+        # first tick (dt = 0) ramps from the odometry's twist over one period.
+        if self.prev is None:
+            self.prev, dt = twist, 0.0
         else:
-            dt = t - float(g.t[k - 1])
-        span = dt if dt > 0.0 else g.period
-        v_lo, v_hi = _window(self.prev_v, g.g_v_max, g.g_accel_v_max, span)
-        w_lo, w_hi = _window(self.prev_w, g.g_w_max, g.g_accel_w_max, span)
-        # Sliding surfaces (12), then each segment's law.
-        sigma_v = g.g_k1 * x_e
-        sigma_w = b.k2[kb] * y_e + g.g_k3 * np.sin(0.5 * theta_e)
-        v_raw, w_raw = np.empty(g.n), np.empty(g.n)
-        v_r, w_r = b.v_r[kb], b.w_r[kb]
+            dt = t - self.t_prev
+        self.t_prev = t
+        lo, hi = _window(self.prev, g.limit, g.accel, dt if dt > 0.0 else g.period)
+        # Sliding surfaces (12), then each segment's law on its slice of runs.
+        sigma = np.empty((2, n))
+        np.multiply(g.k1, x_e, out=sigma[0])
+        sigma[1] = b.k2[kb] * y_e + g.k3 * np.sin(0.5 * theta_e)
+        raw = np.empty((2, n))
+        eta_r = b.eta_r[kb]
         for kind, feedforward, sl in g._segments:
             if kind == "stsmc":
-                self._stsmc(g, sl, feedforward, k == 0, dt, theta_e, v_r, w_r, sigma_v, sigma_w,
-                            v_lo, v_hi, w_lo, w_hi, v_raw, w_raw)
+                raw[:, sl] = self._stsmc(g, sl, feedforward, k == 0, dt, theta_e[sl],
+                                         eta_r[:, sl], sigma[:, sl], lo[:, sl], hi[:, sl])
             elif kind == "fosmc_bl":
                 # FOSMC with boundary layer (27): rho sigma / (|sigma| + eps).
-                v_raw[sl] = g.g_rho_v[sl] * sigma_v[sl] / (np.abs(sigma_v[sl]) + g.g_eps_v[sl])
-                w_raw[sl] = g.g_rho_w[sl] * sigma_w[sl] / (np.abs(sigma_w[sl]) + g.g_eps_w[sl])
+                sig = sigma[:, sl]
+                raw[:, sl] = g.rho[:, sl] * sig / (np.abs(sig) + g.eps[:, sl])
             else:
-                # Kanayama 1990 (controllers.kanayama_law).
-                vr, te = v_r[sl], theta_e[sl]
-                v_raw[sl] = vr * np.cos(te) + g.g_kx[sl] * x_e[sl]
-                w_raw[sl] = (w_r[sl] + vr * g.g_ky[sl] * y_e[sl]
-                             + np.abs(vr) * g.g_ktheta[sl] * np.sin(te))
-        v_c = np.maximum(v_lo, np.minimum(v_hi, v_raw))
-        w_c = np.maximum(w_lo, np.minimum(w_hi, w_raw))
-        self.prev_v, self.prev_w = v_c, w_c
-        self.hist_v_c[k], self.hist_w_c[k] = v_c, w_c
-        # Powerbot.command, then the velocity loop's clip to the plant's limits.
-        self.cmd_v[k + 1] = np.maximum(-g.plant_v_max, np.minimum(g.plant_v_max, v_c))
-        self.cmd_w[k + 1] = np.maximum(-g.plant_w_max, np.minimum(g.plant_w_max, w_c))
-        self.hist_x[k], self.hist_y[k], self.hist_theta[k] = self.x, self.y, self.theta
+                # Kanayama et al. 1990 (controllers.kanayama_law).
+                v_r, w_r, te = eta_r[0, sl], eta_r[1, sl], theta_e[sl]
+                raw[0, sl] = v_r * np.cos(te) + g.kx[sl] * x_e[sl]
+                raw[1, sl] = (w_r + v_r * g.ky[sl] * y_e[sl]
+                              + np.abs(v_r) * g.ktheta[sl] * np.sin(te))
+        out = np.maximum(lo, np.minimum(hi, raw))
+        self.prev = out
+        self.hist_c[k] = out
+        # Powerbot.command; the velocity loop clips to the plant's limits (done here once).
+        self.cmd[k + 1] = _clip(out, g.plant_max)
+        # The true pose's error, for the metrics.
+        self.hist_err[k] = tracking_errors(self.x[0], self.y[0], self.theta[0],
+                                           b.x_r[kb], b.y_r[kb], b.theta_r[kb])
 
-    def _stsmc(self, g, sl, feedforward, first, dt, theta_e, v_r, w_r, sigma_v, sigma_w,
-               v_lo, v_hi, w_lo, w_hi, v_raw, w_raw) -> None:
-        """Super-twisting (25) on one slice (controllers.Stsmc._law and _integrate)."""
-        vr, wr = v_r[sl], w_r[sl]
-        ff_v, ff_w = (vr * np.cos(theta_e[sl]), wr) if feedforward else (0.0, 0.0)
+    def _stsmc(self, g: _Group, sl: slice, feedforward: bool, first: bool, dt: float,
+               theta_e, eta_r, sigma, lo, hi) -> np.ndarray:
+        """Super-twisting (25) for both channels of one slice: ``eta_c = ff + a |sigma|^(1/2)
+        sign(sigma) + (v_2, w_2)`` and the anti-wind-up Euler step of the integral terms
+        (controllers.Stsmc._law, _integrate)."""
+        limit = g.limit[:, sl]
+        integral = self.integral[:, sl]          # a view: updated in place below
+        if feedforward:
+            ff = eta_r.copy()                    # (v_r cos theta_e, w_r)
+            ff[0] *= np.cos(theta_e)
+        else:
+            ff = 0.0
         if first:
-            init = g.init_ref[sl]
-            self.int_v[sl] = np.where(init, _clip(vr - ff_v, g.g_v_max[sl]), self.int_v[sl])
-            self.int_w[sl] = np.where(init, _clip(wr - ff_w, g.g_w_max[sl]), self.int_w[sl])
-        for sigma, a, b_gain, integral, lo, hi, limit, raw in (
-                (sigma_v[sl], g.g_a_v[sl], g.g_b_v[sl], self.int_v, v_lo[sl], v_hi[sl],
-                 g.g_v_max[sl], v_raw),
-                (sigma_w[sl], g.g_a_w[sl], g.g_b_w[sl], self.int_w, w_lo[sl], w_hi[sl],
-                 g.g_w_max[sl], w_raw)):
-            sgn = np.sign(sigma)
-            ff = ff_v if raw is v_raw else ff_w
-            out = ff + a * np.sqrt(np.abs(sigma)) * sgn + integral[sl]
-            raw[sl] = out
-            # Integral term: Euler step, frozen while it would deepen saturation.
-            rate = b_gain * sgn
-            frozen = ((out >= hi) & (rate > 0.0)) | ((out <= lo) & (rate < 0.0))
-            integral[sl] = np.where(frozen, integral[sl], _clip(integral[sl] + rate * dt, limit))
+            integral[:] = np.where(g.init_ref[sl], _clip(eta_r - ff, limit), integral)
+        sgn = np.sign(sigma)
+        raw = ff + g.st_a[:, sl] * np.sqrt(np.abs(sigma)) * sgn + integral
+        rate = g.st_b[:, sl] * sgn
+        frozen = ((raw >= hi) & (rate > 0.0)) | ((raw <= lo) & (rate < 0.0))
+        integral[:] = np.where(frozen, integral, _clip(integral + rate * dt, limit))
+        return raw
 
     # --- one 5 ms velocity loop (Powerbot._loop) ----------------------------------------
     def loop(self, g: _Group, b: _Block, j: int) -> None:
         jb = j - b.j0
+        n = g.n
         if b.uniform[jb]:
-            row = int(b.uniform_row[jb])
-            v_c, w_c = self.cmd_v[row], self.cmd_w[row]
+            eta_c = self.cmd[b.uniform_row[jb]]
         else:
-            flat = b.command_flat[jb]
-            v_c, w_c = self.cmd_v.take(flat), self.cmd_w.take(flat)
-        v, w = self.v, self.w
-        # PD with filtered derivative (7), backward Euler (plant._PD).
-        e_v, e_w = v_c - v, w_c - w
-        self.d_v = (self.d_v + g.kdn_v * (e_v - self.last_v)) / g.den_v
-        self.d_w = (self.d_w + g.kdn_w * (e_w - self.last_w)) / g.den_w
-        self.last_v, self.last_w = e_v, e_w
-        u_v = g.kp_v * e_v + self.d_v
-        u_w = g.kp_w * e_w + self.d_w
-        # Nominal inverse dynamics (5), tau = B^-1 (C eta + M u).
-        force = g.m_nom * u_v
-        moment = g.i_nom * u_w
+            eta_c = self.cmd.take(b.command_flat[jb]).reshape(2, n)
+        eta = self.eta
+        v, w = eta
+        # PD with filtered derivative (7) on eta_c - eta, backward Euler (plant._PD).
+        err = eta_c - eta
+        self.pd_d = (self.pd_d + g.kdn * (err - self.pd_last)) / g.den
+        self.pd_last = err
+        u = g.kp * err + self.pd_d
+        # Nominal inverse dynamics (5), tau = B^-1 (C eta + M u), (tau_r, tau_l).
+        force = g.m_nom * u[0]
+        moment = g.i_nom * u[1]
         if g.has_com:
             force = force - g.md_nom * w * w
             moment = moment + g.md_nom * w * v
-        tau_r = g.half_r * (force + moment / g.lever)
-        tau_l = g.half_r * (force - moment / g.lever)
-        # Torque limit (reduced by battery sag), counted, then the actuator lag.
-        tmax = g.tmax
-        self.saturated += np.maximum(np.abs(tau_r), np.abs(tau_l)) > tmax
-        tau_r = np.maximum(-tmax, np.minimum(tmax, tau_r))
-        tau_l = np.maximum(-tmax, np.minimum(tmax, tau_l))
-        self.tau_r = self.tau_r + g.lag * (tau_r - self.tau_r)
-        self.tau_l = self.tau_l + g.lag * (tau_l - self.tau_l)
-        # psi (3): disturbance opposing motion along x, moment about z, wheel friction.
+        turn = moment / g.lever
+        tau = np.empty((2, n))
+        np.add(force, turn, out=tau[0])
+        np.subtract(force, turn, out=tau[1])
+        tau *= g.half_r
+        # Torque limit (less the battery sag), counted; then the actuator lag.
+        magnitude = np.abs(tau)
+        self.saturated += np.maximum(magnitude[0], magnitude[1]) > g.tmax
+        tau = _clip(tau, g.tmax)
+        self.tau = self.tau + g.lag * (tau - self.tau)
+        # psi (3): the disturbance opposing motion along x and about z, wheel friction.
         force_d = moment_d = 0.0
         if g.has_dist:
-            jb_force = b.force_d[jb]
-            force_d = np.where(v >= 0.0, jb_force, -jb_force)
+            force_d = np.where(v >= 0.0, b.force_d[jb], b.minus_force_d[jb])
             moment_d = b.moment_d[jb]
         if g.has_friction:
-            u_r = v + g.lever * w
-            u_l = v - g.lever * w
-            f_r = g.half_c * np.sign(u_r) + g.half_b * u_r
-            f_l = g.half_c * np.sign(u_l) + g.half_b * u_l
-            force_d = force_d + (f_r + f_l)
-            moment_d = moment_d + g.lever * (f_r - f_l)
-        # Dynamics (2) solved for eta' (plant.forward_dynamics), Euler step.
-        force = (self.tau_r + self.tau_l) / g.radius
-        moment = g.lever * (self.tau_r - self.tau_l) / g.radius
+            speed = np.empty((2, n))             # the wheels' surface speeds v +- L w
+            turn = g.lever * w
+            np.add(v, turn, out=speed[0])
+            np.subtract(v, turn, out=speed[1])
+            f = g.half_c * np.sign(speed) + g.half_b * speed   # plant.wheel_friction
+            force_d = force_d + (f[0] + f[1])
+            moment_d = moment_d + g.lever * (f[0] - f[1])
+        # Dynamics (2) solved for eta' (plant.forward_dynamics); Euler step.
+        tau_r, tau_l = self.tau
+        force = (tau_r + tau_l) / g.radius
+        moment = g.lever * (tau_r - tau_l) / g.radius
         if g.has_com:
             force = force + g.md_true * w * w
             moment = moment - g.md_true * w * v
         if g.has_dist or g.has_friction:
             force = force - force_d
             moment = moment - moment_d
-        lp = g.lp
-        self.v = v + force / g.m_true * lp
-        self.w = w + moment / g.i_true * lp
-        # Kinematics (1) over the loop at the mean twist; slip and the odometry's drift.
-        v_mid, w_mid = 0.5 * (v + self.v), 0.5 * (w + self.w)
+        accel = np.empty((2, n))
+        np.divide(force, g.m_true, out=accel[0])
+        np.divide(moment, g.i_true, out=accel[1])
+        self.eta = eta + accel * g.lp
+        # Kinematics (1) over the loop at the mean twist, for each pose lane.
+        mid = 0.5 * (eta + self.eta)
         if g.drifts:
-            self.x, self.y, self.theta = unicycle_steps(self.x, self.y, self.theta,
-                                                        g.keep * v_mid, g.keep * w_mid, lp)
-            self.odom_x, self.odom_y, self.odom_theta = unicycle_steps(
-                self.odom_x, self.odom_y, self.odom_theta, g.gain_v * v_mid, g.gain_w * w_mid, lp)
+            v_lane, w_lane = g.lane_v * mid[0], g.lane_w * mid[1]
         else:
-            self.x, self.y, self.theta = unicycle_steps(self.x, self.y, self.theta, v_mid, w_mid, lp)
-            self.odom_x, self.odom_y, self.odom_theta = self.x, self.y, self.theta
+            v_lane, w_lane = mid[0:1], mid[1:2]
+        self.x, self.y, self.theta = unicycle_steps(self.x, self.y, self.theta,
+                                                    v_lane, w_lane, g.lp)
         self._store(j + 1)
 
 
@@ -599,13 +625,6 @@ def _window(prev, limit, accel, dt):
     prev = _clip(prev, limit)
     step = accel * dt
     return np.maximum(-limit, prev - step), np.minimum(limit, prev + step)
-
-
-def _quantise(values: np.ndarray, quantum: np.ndarray) -> np.ndarray:
-    """Powerbot._measure: ``round(x / q) q`` where ``q > 0`` (half to even, as ``round``)."""
-    on = quantum > 0.0
-    safe = np.where(on, quantum, 1.0)
-    return np.where(on, np.rint(values / safe) * safe, values)
 
 
 __all__ = ["BatchResult", "gauss_sequence", "odometry_states", "run_batch", "run_chunk",

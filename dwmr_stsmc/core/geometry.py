@@ -50,8 +50,14 @@ def wrap_angle(angle: float) -> float:
 
 
 def wrap_angles(angles: np.ndarray) -> np.ndarray:
-    """Vectorised :func:`wrap_angle` for numpy arrays."""
-    return np.mod(np.asarray(angles, dtype=float) + math.pi, TWO_PI) - math.pi
+    """Vectorised :func:`wrap_angle` for numpy arrays, its operations (bit for bit)."""
+    angles = np.asarray(angles, dtype=float)
+    wrapped = np.fmod(angles + math.pi, TWO_PI)
+    if angles.ndim == 0:
+        return (wrapped + TWO_PI if wrapped < 0.0 else wrapped) - math.pi
+    np.add(wrapped, TWO_PI, out=wrapped, where=wrapped < 0.0)
+    wrapped -= math.pi
+    return wrapped
 
 
 def sign(value: float) -> float:
@@ -129,9 +135,9 @@ def unicycle_steps(x, y, theta, v, w, dt) -> tuple[np.ndarray, np.ndarray, np.nd
         y1 = y - radius * (np.cos(theta1) - np.cos(theta))
     straight = np.abs(dtheta) < 1e-9
     if straight.any():
-        i = np.flatnonzero(straight)
+        i = straight
         mid = theta[i] + 0.5 * dtheta[i]
-        dist = v[i] * (dt[i] if np.ndim(dt) else dt)
+        dist = v[i] * (np.broadcast_to(dt, straight.shape)[i] if np.ndim(dt) else dt)
         x1[i] = x[i] + dist * np.cos(mid)
         y1[i] = y[i] + dist * np.sin(mid)
     return x1, y1, wrap_angles(theta1)

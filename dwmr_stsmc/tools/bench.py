@@ -1,7 +1,7 @@
-"""``dwmr bench {core,ros,eval} [--json] [options]``: benchmarks that print figures.
+"""``dwmr bench {core,ros,eval,study} [--json] [options]``: benchmarks that print figures.
 
 Each benchmark is a module of ``dwmr_stsmc.tools`` (``bench_core``, ``bench_ros``,
-``bench_eval``) with ``run_bench(args) -> dict`` and, optionally, ``add_arguments(parser)``
+``bench_eval``, ``bench_study``) with ``run_bench(args) -> dict`` and, optionally, ``add_arguments(parser)``
 for its own options. The module is imported only when its benchmark runs, so ``dwmr``
 starts fast and a benchmark's dependencies load only for it.
 """
@@ -17,7 +17,9 @@ from dwmr_stsmc.core.errors import DwmrError
 
 BENCHES = {"core": ("bench_core", "one controller step and the offline closed loop, no ROS"),
            "ros": ("bench_ros", "controller loop timing, cmd_vel transport, lockstep speed"),
-           "eval": ("bench_eval", "evaluating a one-hour recording; the recorder's load")}
+           "eval": ("bench_eval", "evaluating a one-hour recording; the recorder's load"),
+           "study": ("bench_study", "the batch engine on 1,000 Monte Carlo runs against the "
+                                    "scalar core")}
 
 
 class BenchError(DwmrError, RuntimeError):

@@ -1,0 +1,102 @@
+"""``dwmr bench study``: the batch engine against the scalar core, on a Monte Carlo set.
+
+1,000 runs of 60 s (C2, STSMC) with harsh-class uncertainties sampled per run from a
+seeded numpy Generator, run by the local process pool (:mod:`batch_pool`). Reports
+``batch_1000x60s_s`` (wall time of the pool, median over ``--repeat``), ``scalar_60s_s``
+(median of a sample of the same runs through ``Experiment.run()``, one process, the same
+invocation) and ``speedup_vs_scalar`` (runs x scalar_60s_s / batch time). Targets on the
+2-core reference machine: batch at most 5 s, speed-up at least 25.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from dwmr_stsmc.core.closed_loop import Experiment
+
+TARGETS = {"batch_1000x60s_s": 5.0, "speedup_vs_scalar": 25.0}
+
+# Sampling ranges of the harsh class: (field, low, high), uniform. The old fields span
+# nominal to beyond the "harsh" profile (plant.PROFILES); the new ones plausible values
+# for a Powerbot indoors (plant.Uncertainty's comments give the sources).
+HARSH_CLASS = (
+    ("payload", 0.0, 100.0),             # kg, Powerbot's maximum payload
+    ("odom_period", 0.005, 0.1),         # s, every loop to the SIP default
+    ("command_latency", 0.0, 0.05),      # s
+    ("actuator_lag", 0.0, 0.03),         # s
+    ("disturbance_force", 0.0, 30.0),    # N
+    ("disturbance_moment", 0.0, 5.0),    # N m
+    ("disturbance_freq", 0.0, 0.5),      # Hz
+    ("odom_noise_xy", 0.0, 0.002),       # m
+    ("odom_noise_theta", 0.0, 0.002),    # rad
+    ("friction_coulomb", 0.0, 40.0),     # N, rolling resistance with payload
+    ("friction_viscous", 0.0, 20.0),     # N s/m
+    ("wheel_slip", 0.0, 0.03),
+    ("odom_radius_error", -0.01, 0.01),
+    ("odom_track_error", -0.01, 0.01),
+    ("start_offset_x", -0.1, 0.1),       # m
+    ("start_offset_y", -0.1, 0.1),       # m
+    ("start_offset_theta", -0.1, 0.1),   # rad
+    ("torque_reduction", 0.0, 0.3),
+)
+
+
+def harsh_class_experiments(runs: int, *, duration: float = 60.0, seed: int = 0,
+                            trajectory: str = "C2", controller: str = "stsmc") -> list[Experiment]:
+    """``runs`` experiments with the harsh-class fields sampled per run (and a noise seed)."""
+    rng = np.random.default_rng(seed)
+    lows = np.array([low for _, low, _ in HARSH_CLASS])
+    highs = np.array([high for _, _, high in HARSH_CLASS])
+    values = rng.uniform(lows, highs, size=(runs, len(HARSH_CLASS)))
+    seeds = rng.integers(0, 2 ** 31 - 1, size=runs)
+    names = [name for name, _, _ in HARSH_CLASS]
+    return [Experiment(trajectory, controller, "nominal", duration,
+                       uncertainty_params=(*zip(names, map(float, row)), ("seed", int(s))))
+            for row, s in zip(values, seeds)]
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--runs", type=int, default=1000, help="runs in the batch (1000)")
+    parser.add_argument("--duration", type=float, default=60.0, help="seconds per run (60)")
+    parser.add_argument("--scalar-sample", type=int, default=7,
+                        help="runs timed through the scalar core (7)")
+    parser.add_argument("--repeat", type=int, default=3, help="batch repetitions (median)")
+    parser.add_argument("--workers", type=int, default=None, help="pool processes (CPUs)")
+    parser.add_argument("--chunk", type=int, default=None, help="runs per task")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the sampling (0)")
+
+
+def run_bench(args: argparse.Namespace) -> dict:
+    from .batch_pool import default_workers, run_pool
+    from .bench import check_options
+
+    check_options(positive={"runs": args.runs, "duration": args.duration,
+                            "scalar_sample": args.scalar_sample, "repeat": args.repeat})
+    exps = harsh_class_experiments(args.runs, duration=args.duration, seed=args.seed)
+    workers = args.workers or default_workers()
+    batch = []
+    for _ in range(args.repeat):
+        t0 = time.perf_counter()
+        metrics = run_pool(exps, workers=workers, chunk=args.chunk)
+        batch.append(time.perf_counter() - t0)
+    step = max(1, args.runs // args.scalar_sample)
+    sample = exps[::step][:args.scalar_sample]
+    scalar = []
+    for exp in sample:
+        t0 = time.perf_counter()
+        exp.run()
+        scalar.append(time.perf_counter() - t0)
+    key = f"batch_{args.runs}x{args.duration:g}s_s"
+    skey = f"scalar_{args.duration:g}s_s"
+    result = {key: float(np.median(batch)), f"{key[:-2]}_all_s": batch,
+              skey: float(np.median(scalar)), "scalar_sample": len(sample),
+              "workers": workers,
+              "diverged": int(sum(bool(m["diverged"]) for m in metrics))}
+    result["speedup_vs_scalar"] = args.runs * result[skey] / result[key]
+    result["targets"] = TARGETS
+    result["within_targets"] = (key in TARGETS and result[key] <= TARGETS[key]
+                                and result["speedup_vs_scalar"] >= TARGETS["speedup_vs_scalar"])
+    return result
