@@ -202,9 +202,10 @@ class _Group:
 
     # --- per-run constants ---------------------------------------------------------------
     def _constants(self, runs: list[_Run]) -> None:
-        """Per-run constants as arrays ``(N,)``, or ``(2, N)`` for the two channels of
-        ``eta = (v, w)`` (rows v, w) that the equations treat alike. Products are formed as
-        the scalar code forms them (``kd * n``, ``m * d * d``, ...), so the bits agree."""
+        """Per-run constants: arrays ``(N,)``, or ``(2N,)`` for what the two channels of
+        ``eta = (v, w)`` share (the v values of every run, then the w values; flat, since
+        numpy's 2-D and broadcasting calls cost two to five flat ones). Products are formed
+        as the scalar code forms them (``kd * n``, ``m * d * d``, ...), so the bits agree."""
         P = [r.plant.params for r in runs]
         U = [r.plant.uncertainty for r in runs]
         G = [r.ctrl.p for r in runs]
@@ -213,7 +214,7 @@ class _Group:
         c = _column
 
         def pair(v, w, dtype=float):
-            return np.array([list(v), list(w)], dtype=dtype)
+            return np.concatenate((c(v, dtype), c(w, dtype)))
 
         # Velocity loop: PD (7) per channel, nominal inverse dynamics (5).
         self.kp = pair((p.kp_v for p in P), (p.kp_w for p in P))
@@ -222,10 +223,11 @@ class _Group:
         self.m_nom = c(p.mass for p in P)
         self.md_nom = c(p.mass * p.com_offset for p in P)
         self.i_nom = c(p.inertia + p.mass * p.com_offset * p.com_offset for p in P)
-        self.half_r = c(0.5 * p.wheel_radius for p in P)
+        self.half_r2 = pair((0.5 * p.wheel_radius for p in P), (0.5 * p.wheel_radius for p in P))
         self.radius = c(p.wheel_radius for p in P)
         self.lever = c(0.5 * p.track for p in P)
         self.plant_max = pair((p.v_max for p in P), (p.w_max for p in P))
+        self.lp2 = np.full(2 * self.n, lp)
         # True model (2) with payload, and the uncertainties' derived constants.
         self.m_true = c(b.true_mass for b in bots)
         self.md_true = c(b.true_mass * b.true_com for b in bots)
@@ -233,25 +235,27 @@ class _Group:
         # The centripetal terms of (2), (5) vanish for every run with the centre of mass on
         # the axle (the default); they are then skipped (the same values).
         self.has_com = bool(np.any(self.md_nom != 0.0) or np.any(self.md_true != 0.0))
-        self.tmax = c(b.torque_limit for b in bots)
-        self.lag = c(b.lag_gain for b in bots)
+        self.tmax2 = pair((b.torque_limit for b in bots), (b.torque_limit for b in bots))
+        self.neg_tmax2 = -self.tmax2
+        self.tmax = self.tmax2[:self.n]
+        self.lag2 = pair((b.lag_gain for b in bots), (b.lag_gain for b in bots))
         self.dist_f = c(u.disturbance_force for u in U)
         self.dist_m = c(u.disturbance_moment for u in U)
         self.dist_w = c(2.0 * math.pi * u.disturbance_freq for u in U)  # 2 pi f, as plant.py
         self.dist_sin = c((u.disturbance_freq > 0.0 for u in U), bool)
         self.has_dist = bool(np.any(self.dist_f != 0.0) or np.any(self.dist_m != 0.0))
-        self.half_c = c(0.5 * u.friction_coulomb for u in U)
-        self.half_b = c(0.5 * u.friction_viscous for u in U)
-        self.has_friction = bool(np.any(self.half_c > 0.0) or np.any(self.half_b > 0.0))
+        self.half_c2 = pair((0.5 * u.friction_coulomb for u in U),
+                            (0.5 * u.friction_coulomb for u in U))
+        self.half_b2 = pair((0.5 * u.friction_viscous for u in U),
+                            (0.5 * u.friction_viscous for u in U))
+        self.has_friction = bool(np.any(self.half_c2 > 0.0) or np.any(self.half_b2 > 0.0))
         # Pose lanes: lane 0 the true pose, lane 1 the odometry's when any run drifts (slip,
         # mis-calibration); each lane's twist is the wheels' times its factor.
-        keep = c(b.slip_keep for b in bots)
+        self.keep = c(b.slip_keep for b in bots)
         self.odom_gain = pair((b.odom_gain_v for b in bots), (b.odom_gain_w for b in bots))
-        self.drifts = bool(np.any(keep != 1.0) or np.any(self.odom_gain != 1.0))
-        self.lane_v = np.stack((keep, self.odom_gain[0])) if self.drifts else None
-        self.lane_w = np.stack((keep, self.odom_gain[1])) if self.drifts else None
+        self.drifts = bool(np.any(self.keep != 1.0) or np.any(self.odom_gain != 1.0))
         q_xy, q_th = c(u.odom_quant_xy for u in U), c(u.odom_quant_theta for u in U)
-        quantum = np.stack((q_xy, q_xy, q_th))
+        quantum = np.concatenate((q_xy, q_xy, q_th))
         self.quantised = quantum > 0.0
         self.quantum = np.where(self.quantised, quantum, 1.0)
         self.all_quantised = bool(np.all(self.quantised))
@@ -266,6 +270,7 @@ class _Group:
         self.kx, self.ky = c(g["kx"] for g in G), c(g["ky"] for g in G)
         self.ktheta = c(g["ktheta"] for g in G)
         self.limit = pair((g["v_max"] for g in G), (g["w_max"] for g in G))
+        self.neg_limit = -self.limit
         self.accel = pair((g["accel_v_max"] for g in G), (g["accel_w_max"] for g in G))
         self.k2_fixed = c(g["k2"] for g in G)
         self.k2_abs = np.abs(self.k2_fixed)
@@ -274,30 +279,49 @@ class _Group:
 
     # --- schedules ---------------------------------------------------------------------
     def _command_schedule(self, runs: list[_Run], states_t: np.ndarray, total: int) -> None:
-        """Row of the command history each loop holds (0: the zero command).
+        """When each command reaches the velocity loop (:meth:`command_rows` uses it).
 
         Command k, issued at ``t_k``, is queued before tick k's loops and popped by the
-        first loop ``j`` with ``T_j + 1e-9 >= t_k + latency`` (Powerbot._loop); a loop
-        holds the newest popped command unless ``T_j - t_k > command_timeout``."""
-        n = self.n
+        first loop ``j`` with ``T_j + 1e-9 >= t_k + latency`` (Powerbot._loop)."""
         latency = _column(r.plant.uncertainty.command_latency for r in runs)
-        timeout = _column(r.plant.params.command_timeout for r in runs)
+        self.timeout = _column(r.plant.params.command_timeout for r in runs)
         arrival = self.t[:, None] + latency[None, :]
         popped = np.searchsorted(states_t[:total] + SLACK, arrival.ravel(), side="left")
-        popped = np.maximum(popped.reshape(arrival.shape), self.current[:, None])
-        # Commands popped by each loop, cumulated: the row of the newest one (0: none yet).
-        # Laid out run by run (a cumulative sum along contiguous memory), used transposed.
-        counts = np.bincount((popped + np.arange(n) * (total + 1)).ravel(),
-                             minlength=(total + 1) * n).reshape(n, total + 1)
-        rows = np.cumsum(counts[:, :total], axis=1, dtype=np.int32).T
+        self.popped = np.maximum(popped.reshape(arrival.shape), self.current[:, None])
+        # Loops from a tick's first loop to its command's popping (the longest), and the
+        # ring of recent commands that covers it.
+        inside = self.popped < total
+        lead = self.popped - self.current[:, None]
+        self.lead = int(lead[inside].max()) if inside.any() else 0
+        # A held command is at most its successor's delay (in ticks) plus one old, and a
+        # command is delayed at most its latency plus a period (not popped by the end).
+        delay = np.searchsorted(self.ends, self.popped[inside], side="right") - np.nonzero(inside)[0]
+        self.command_ring = max(int(delay.max()) + 2 if inside.any() else 2,
+                                math.ceil(float(latency.max(initial=0.0)) / self.period) + 3)
         # The watchdog: a held command older than command_timeout is a stop. The newest
         # popped command is younger than a period plus the latency (the next one is due),
         # so only a timeout below that (with a margin of 2) needs the exact check.
-        for i in np.flatnonzero(timeout < 2.0 * (self.period + latency + self.lp)):
+        self.watch = np.flatnonzero(self.timeout < 2.0 * (self.period + latency + self.lp))
+
+    def command_rows(self, j0: int, j1: int, before: np.ndarray) -> np.ndarray:
+        """``(j1 - j0, N)``: the row of the command history (k + 1 for command k, 0 for the
+        zero command) that each loop ``j0 <= j < j1`` holds. ``before`` counts the commands
+        popped before ``j0`` per run and is advanced to ``j1`` (blocks come in order)."""
+        n = self.n
+        first = int(np.searchsorted(self.current, j0 - self.lead, side="left"))
+        last = int(np.searchsorted(self.current, j1, side="left"))
+        popped = self.popped[first:last]
+        here = (popped >= j0) & (popped < j1)
+        lanes = np.broadcast_to(np.arange(n), popped.shape)
+        counts = np.bincount(((popped - j0) * n + lanes)[here], minlength=(j1 - j0) * n)
+        rows = np.cumsum(counts.reshape(j1 - j0, n), axis=0) + before
+        before[:] = rows[-1] if len(rows) else before
+        for i in self.watch:
             held = rows[:, i]
             issued = self.t[np.maximum(held - 1, 0)]
-            rows[:, i] = np.where((held > 0) & (states_t[:total] - issued > timeout[i]), 0, held)
-        self.command_rows = rows
+            stale = (held > 0) & (self.states_t[j0:j1] - issued > self.timeout[i])
+            rows[:, i] = np.where(stale, 0, held)
+        return rows
 
     def _odometry_schedule(self, runs: list[_Run], states_t: np.ndarray) -> None:
         """For each tick and run: the state index of the newest odometry sample, its
@@ -341,22 +365,25 @@ class _Group:
         """Run every tick and loop; the metrics of each run, in the group's input order."""
         ticks = len(self.t)
         s = _State(self)
+        popped_before = np.zeros(self.n, dtype=np.int64)
         with np.errstate(all="ignore"):  # a diverging run goes to inf/NaN; it is flagged
             for k0 in range(0, ticks, block_ticks):
                 k1 = min(ticks, k0 + block_ticks)
-                block = _Block(self, k0, k1)
+                block = _Block(self, k0, k1, popped_before)
                 for k in range(k0, k1):
                     s.tick(self, block, k)
                     for j in range(int(self.current[k]), int(self.ends[k])):
                         s.loop(self, block, j)
         # The metrics of each run (closed_loop.run_closed_loop).
-        e = np.ascontiguousarray(np.hypot(s.hist_err[:, 0], s.hist_err[:, 1]).T)
-        theta_e = np.ascontiguousarray(s.hist_err[:, 2].T)
-        commands = np.ascontiguousarray(s.hist_c.transpose(1, 2, 0))   # (2, N, ticks)
+        n = self.n
+        err = s.hist_err
+        e = np.ascontiguousarray(np.hypot(err[:, :n], err[:, n:2 * n]).T)
+        theta_e = np.ascontiguousarray(err[:, 2 * n:].T)
+        commands = np.ascontiguousarray(s.hist_c.T)             # (2N, ticks)
         rel_t = self.t - self.t[0]
-        out: list = [None] * self.n
-        for i in range(self.n):
-            figures = summarize(rel_t, e[i], theta_e[i], commands[0, i], commands[1, i])
+        out: list = [None] * n
+        for i in range(n):
+            figures = summarize(rel_t, e[i], theta_e[i], commands[i], commands[n + i])
             figures["torque_saturated_s"] = int(s.saturated[i]) * self.lp
             out[self.order[i]] = figures
         return out
@@ -397,32 +424,34 @@ def _odometry_noise(u, samples: int, bits: np.random.MT19937) -> np.ndarray:
 class _Block:
     """State-independent inputs of ticks ``k0 <= k < k1`` and of their loops, per run."""
 
-    def __init__(self, g: _Group, k0: int, k1: int) -> None:
+    def __init__(self, g: _Group, k0: int, k1: int, popped_before: np.ndarray) -> None:
         n = g.n
         self.k0 = k0
-        lanes = np.arange(n)
         ref = g.ref[k0:k1][:, g.ref_of]                              # (ticks, N, 5)
         self.x_r, self.y_r, self.theta_r = ref[:, :, 0], ref[:, :, 1], ref[:, :, 2]
-        self.eta_r = np.ascontiguousarray(ref[:, :, 3:5].transpose(0, 2, 1))  # (ticks, 2, N)
+        self.eta_r = np.concatenate((ref[:, :, 3], ref[:, :, 4]), axis=1)   # (ticks, 2N)
         # Theorem 2's sign rule (Controller.k2_for): k2 takes the sign of v_r.
-        signed = np.where(self.eta_r[:, 0] < 0.0, -g.k2_abs, g.k2_abs)
+        signed = np.where(ref[:, :, 3] < 0.0, -g.k2_abs, g.k2_abs)
         self.k2 = np.where(g.k2_rule, signed, g.k2_fixed)
-        # The newest odometry sample: where it is in the ring (x, y, theta, v, w), its stamp.
+        # The newest odometry sample: its place in the ring (x, y, theta, v, w), its stamp.
         state = g.sample_state[k0:k1]
-        channel = (np.arange(5) * n)[None, :, None]
-        self.odom_flat = ((state % g.ring * 5 * n)[:, None, :] + channel + lanes).reshape(
-            len(state), 5 * n)
+        self.odom_flat = ((state % g.ring * (5 * n) + np.arange(n))[:, None, :]
+                          + (np.arange(5) * n)[None, :, None]).reshape(len(state), 5 * n)
         self.odom_t = g.states_t[state]
         if g.has_noise:
-            self.noise = g.noise[:, g.noise_index[k0:k1]].transpose(1, 0, 2)  # (ticks, 3, N)
+            self.noise = g.noise[:, g.noise_index[k0:k1]].transpose(1, 0, 2).reshape(
+                k1 - k0, 3 * n)                                       # (ticks, 3N)
         # Loops of these ticks: the command row each one holds, the disturbance.
         self.j0 = j0 = int(g.current[k0])
-        rows = g.command_rows[j0:int(g.ends[k1 - 1])]
-        self.uniform = np.all(rows == rows[:, :1], axis=1) if n else np.ones(len(rows), bool)
-        self.uniform_row = rows[:, 0].tolist() if n else [0] * len(rows)
-        channel = (np.arange(2) * n)[None, :, None]
-        self.command_flat = ((rows.astype(np.intp) * 2 * n)[:, None, :] + channel
-                             + lanes).reshape(len(rows), 2 * n)
+        # Commands held, as slots of the ring of recent commands (the last slot: zero).
+        ring = g.command_ring
+        rows = g.command_rows(j0, int(g.ends[k1 - 1]), popped_before)
+        slots = np.where(rows > 0, rows % ring, ring)
+        self.uniform = (np.all(slots == slots[:, :1], axis=1) if n else
+                        np.ones(len(slots), bool)).tolist()
+        self.uniform_slot = slots[:, 0].tolist() if n else [ring] * len(slots)
+        lanes2 = np.arange(2 * n)
+        self.command_flat = np.concatenate((slots, slots), axis=1) * (2 * n) + lanes2
         if g.has_dist:
             # Powerbot._loop: scale 1 (constant) or sin(2 pi f t); F scale and M scale.
             scale = np.where(g.dist_sin, np.sin(g.dist_w * g.states_t[j0:j0 + len(rows), None]),
@@ -438,31 +467,35 @@ class _State:
     def __init__(self, g: _Group) -> None:
         n, ticks = g.n, len(g.t)
         lanes = 2 if g.drifts else 1
-        # Plant (Powerbot): eta = (v, w), wheel torques, the PD's filter, pose lanes.
-        self.eta, self.tau = np.zeros((2, n)), np.zeros((2, n))
-        self.pd_d, self.pd_last = np.zeros((2, n)), np.zeros((2, n))
-        self.x, self.y, self.theta = (np.repeat(g.start[None, :, c], lanes, axis=0)
-                                      for c in range(3))
+        # Plant (Powerbot): eta = (v, w), wheel torques (tau_r, tau_l), the PD's filter
+        # states, each (2N,); the pose lanes x, y, theta, each (lanes N,).
+        self.eta, self.tau = np.zeros(2 * n), np.zeros(2 * n)
+        self.pd_d, self.pd_last = np.zeros(2 * n), np.zeros(2 * n)
+        # Loop temporaries.
+        self.scratch, self.tau_c = np.empty(2 * n), np.empty(2 * n)
+        self.v_lane, self.w_lane = np.empty(lanes * n), np.empty(lanes * n)
+        self.x, self.y, self.theta = (np.tile(g.start[:, c], lanes) for c in range(3))
         self.saturated = np.zeros(n, dtype=np.int64)
         # Ring of the odometry's view of the last states (its pose, the wheels' twist), so
         # a tick reads the sample its odometry took some loops before.
-        self.ring = np.zeros((g.ring, 5, n))
+        self.ring = np.zeros((g.ring, 5 * n))
         self._store(0)
-        # Commands issued (row k + 1 for tick k, clipped to the plant's limits as
-        # Powerbot._loop does; row 0 the zero command), the controller's outputs, the true
-        # pose's tracking error (10) at each control instant.
-        self.cmd = np.zeros((ticks + 1, 2, n))
-        self.hist_c = np.empty((ticks, 2, n))
-        self.hist_err = np.empty((ticks, 3, n))
+        # The recent commands (command k in slot (k + 1) % ring, clipped to the plant's
+        # limits as Powerbot._loop does; the last slot the zero command), the controller's
+        # outputs and the true pose's tracking error (10) at each control instant.
+        self.cmd = np.zeros((g.command_ring + 1, 2 * n))
+        self.hist_c = np.empty((ticks, 2 * n))
+        self.hist_err = np.empty((ticks, 3 * n))
         # Controller: STSMC integral terms (v_2, w_2), the previous command.
-        self.integral = np.zeros((2, n))
+        self.integral = np.zeros(2 * n)
         self.prev = None
         self.t_prev = 0.0
 
     def _store(self, i: int) -> None:
+        n = len(self.eta) // 2
         slot = self.ring[i % len(self.ring)]
-        slot[0], slot[1], slot[2] = self.x[-1], self.y[-1], self.theta[-1]
-        slot[3:] = self.eta
+        slot[:n], slot[n:2 * n], slot[2 * n:3 * n] = self.x[-n:], self.y[-n:], self.theta[-n:]
+        slot[3 * n:] = self.eta
 
     # --- one control instant (closed_loop.run_closed_loop, control_step) ----------------
     def tick(self, g: _Group, b: _Block, k: int) -> None:
@@ -471,19 +504,19 @@ class _State:
         n = g.n
         # The newest odometry sample (Powerbot._measure): noise, quantisation, wrap, and
         # the encoders' twist through the odometry's calibration.
-        sample = self.ring.take(b.odom_flat[kb]).reshape(5, n)
-        pose = sample[:3]
+        sample = self.ring.take(b.odom_flat[kb])
+        pose = sample[:3 * n]
         if g.has_noise:
             pose += b.noise[kb]
         quantised = np.rint(pose / g.quantum) * g.quantum
         pose = quantised if g.all_quantised else np.where(g.quantised, quantised, pose)
-        x, y, theta = pose[0], pose[1], wrap_angles(pose[2])
-        twist = g.odom_gain * sample[3:] if g.drifts else sample[3:]
+        x, y, theta = pose[:n], pose[n:2 * n], wrap_angles(pose[2 * n:])
+        twist = g.odom_gain * sample[3 * n:] if g.drifts else sample[3 * n:]
         # predict_pose: from the sample's stamp to t with its own twist (1), if later.
         dt_odom = t - b.odom_t[kb]
         ahead = g.predict & (dt_odom > 0.0)
         if ahead.any():
-            px, py, ptheta = unicycle_steps(x, y, theta, twist[0], twist[1], dt_odom)
+            px, py, ptheta = unicycle_steps(x, y, theta, twist[:n], twist[n:], dt_odom)
             x, y, theta = (np.where(ahead, px, x), np.where(ahead, py, y),
                            np.where(ahead, ptheta, theta))
         # Tracking error (10) against the reference at t.
@@ -495,103 +528,118 @@ class _State:
         else:
             dt = t - self.t_prev
         self.t_prev = t
-        lo, hi = _window(self.prev, g.limit, g.accel, dt if dt > 0.0 else g.period)
+        lo, hi = _window(self.prev, g.limit, g.neg_limit, g.accel, dt if dt > 0.0 else g.period)
         # Sliding surfaces (12), then each segment's law on its slice of runs.
-        sigma = np.empty((2, n))
-        np.multiply(g.k1, x_e, out=sigma[0])
-        sigma[1] = b.k2[kb] * y_e + g.k3 * np.sin(0.5 * theta_e)
-        raw = np.empty((2, n))
+        sigma = np.empty(2 * n)
+        np.multiply(g.k1, x_e, out=sigma[:n])
+        sigma[n:] = b.k2[kb] * y_e + g.k3 * np.sin(0.5 * theta_e)
+        raw = np.empty(2 * n)
         eta_r = b.eta_r[kb]
+        pair = _pairs(n)
         for kind, feedforward, sl in g._segments:
             if kind == "stsmc":
-                raw[:, sl] = self._stsmc(g, sl, feedforward, k == 0, dt, theta_e[sl],
-                                         eta_r[:, sl], sigma[:, sl], lo[:, sl], hi[:, sl])
+                pair(raw, sl)[:] = self._stsmc(g, sl, pair, feedforward, k == 0, dt,
+                                               theta_e[sl], pair(eta_r, sl), pair(sigma, sl),
+                                               pair(lo, sl), pair(hi, sl))
             elif kind == "fosmc_bl":
                 # FOSMC with boundary layer (27): rho sigma / (|sigma| + eps).
-                sig = sigma[:, sl]
-                raw[:, sl] = g.rho[:, sl] * sig / (np.abs(sig) + g.eps[:, sl])
+                sig = pair(sigma, sl)
+                pair(raw, sl)[:] = pair(g.rho, sl) * sig / (np.abs(sig) + pair(g.eps, sl))
             else:
                 # Kanayama et al. 1990 (controllers.kanayama_law).
-                v_r, w_r, te = eta_r[0, sl], eta_r[1, sl], theta_e[sl]
-                raw[0, sl] = v_r * np.cos(te) + g.kx[sl] * x_e[sl]
-                raw[1, sl] = (w_r + v_r * g.ky[sl] * y_e[sl]
-                              + np.abs(v_r) * g.ktheta[sl] * np.sin(te))
+                v_r, w_r, te = eta_r[:n][sl], eta_r[n:][sl], theta_e[sl]
+                raw[:n][sl] = v_r * np.cos(te) + g.kx[sl] * x_e[sl]
+                raw[n:][sl] = (w_r + v_r * g.ky[sl] * y_e[sl]
+                               + np.abs(v_r) * g.ktheta[sl] * np.sin(te))
         out = np.maximum(lo, np.minimum(hi, raw))
         self.prev = out
         self.hist_c[k] = out
         # Powerbot.command; the velocity loop clips to the plant's limits (done here once).
-        self.cmd[k + 1] = _clip(out, g.plant_max)
+        self.cmd[(k + 1) % g.command_ring] = np.maximum(-g.plant_max, np.minimum(g.plant_max, out))
         # The true pose's error, for the metrics.
-        self.hist_err[k] = tracking_errors(self.x[0], self.y[0], self.theta[0],
-                                           b.x_r[kb], b.y_r[kb], b.theta_r[kb])
+        errors = self.hist_err[k]
+        errors[:n], errors[n:2 * n], errors[2 * n:] = tracking_errors(
+            self.x[:n], self.y[:n], self.theta[:n], b.x_r[kb], b.y_r[kb], b.theta_r[kb])
 
-    def _stsmc(self, g: _Group, sl: slice, feedforward: bool, first: bool, dt: float,
+    def _stsmc(self, g: _Group, sl: slice, pair, feedforward: bool, first: bool, dt: float,
                theta_e, eta_r, sigma, lo, hi) -> np.ndarray:
-        """Super-twisting (25) for both channels of one slice: ``eta_c = ff + a |sigma|^(1/2)
-        sign(sigma) + (v_2, w_2)`` and the anti-wind-up Euler step of the integral terms
-        (controllers.Stsmc._law, _integrate)."""
-        limit = g.limit[:, sl]
-        integral = self.integral[:, sl]          # a view: updated in place below
+        """Super-twisting (25) for both channels (rows v, w) of one slice: ``eta_c = ff +
+        a |sigma|^(1/2) sign(sigma) + (v_2, w_2)``, then the anti-wind-up Euler step of the
+        integral terms (controllers.Stsmc._law, _integrate)."""
+        limit = pair(g.limit, sl)
+        integral = pair(self.integral, sl)         # a view: updated in place below
         if feedforward:
-            ff = eta_r.copy()                    # (v_r cos theta_e, w_r)
+            ff = eta_r.copy()                      # (v_r cos theta_e, w_r)
             ff[0] *= np.cos(theta_e)
         else:
             ff = 0.0
         if first:
             integral[:] = np.where(g.init_ref[sl], _clip(eta_r - ff, limit), integral)
         sgn = np.sign(sigma)
-        raw = ff + g.st_a[:, sl] * np.sqrt(np.abs(sigma)) * sgn + integral
-        rate = g.st_b[:, sl] * sgn
+        raw = ff + pair(g.st_a, sl) * np.sqrt(np.abs(sigma)) * sgn + integral
+        rate = pair(g.st_b, sl) * sgn
         frozen = ((raw >= hi) & (rate > 0.0)) | ((raw <= lo) & (rate < 0.0))
         integral[:] = np.where(frozen, integral, _clip(integral + rate * dt, limit))
         return raw
 
     # --- one 5 ms velocity loop (Powerbot._loop) ----------------------------------------
     def loop(self, g: _Group, b: _Block, j: int) -> None:
+        """One loop. Arrays of both channels are flat ``(2N,)``; ``out=`` where a line would
+        allocate; the scalar code's operations in its order (products commuted aside)."""
         jb = j - b.j0
         n = g.n
-        if b.uniform[jb]:
-            eta_c = self.cmd[b.uniform_row[jb]]
-        else:
-            eta_c = self.cmd.take(b.command_flat[jb]).reshape(2, n)
+        eta_c = self.cmd[b.uniform_slot[jb]] if b.uniform[jb] else self.cmd.take(b.command_flat[jb])
         eta = self.eta
-        v, w = eta
-        # PD with filtered derivative (7) on eta_c - eta, backward Euler (plant._PD).
+        v, w = eta[:n], eta[n:]
+        # PD with filtered derivative (7) on eta_c - eta, backward Euler (plant._PD):
+        # d = (d + kd N (err - last)) / (1 + N T), u = kp err + d.
         err = eta_c - eta
-        self.pd_d = (self.pd_d + g.kdn * (err - self.pd_last)) / g.den
+        d, scratch = self.pd_d, self.scratch
+        np.subtract(err, self.pd_last, out=scratch)
+        scratch *= g.kdn
+        d += scratch
+        d /= g.den
         self.pd_last = err
-        u = g.kp * err + self.pd_d
-        # Nominal inverse dynamics (5), tau = B^-1 (C eta + M u), (tau_r, tau_l).
-        force = g.m_nom * u[0]
-        moment = g.i_nom * u[1]
+        u = np.multiply(g.kp, err, out=scratch)
+        u += d
+        # Nominal inverse dynamics (5), tau = B^-1 (C eta + M u): with the moment arm
+        # turn = moment / L, (tau_r, tau_l) = (r/2) (force + turn, force - turn).
+        force = g.m_nom * u[:n]
+        moment = g.i_nom * u[n:]
         if g.has_com:
             force = force - g.md_nom * w * w
             moment = moment + g.md_nom * w * v
-        turn = moment / g.lever
-        tau = np.empty((2, n))
-        np.add(force, turn, out=tau[0])
-        np.subtract(force, turn, out=tau[1])
-        tau *= g.half_r
+        tau = self.tau_c
+        np.divide(moment, g.lever, out=moment)
+        np.add(force, moment, out=tau[:n])
+        np.subtract(force, moment, out=tau[n:])
+        tau *= g.half_r2
         # Torque limit (less the battery sag), counted; then the actuator lag.
-        magnitude = np.abs(tau)
-        self.saturated += np.maximum(magnitude[0], magnitude[1]) > g.tmax
-        tau = _clip(tau, g.tmax)
-        self.tau = self.tau + g.lag * (tau - self.tau)
+        magnitude = np.abs(tau, out=scratch)
+        self.saturated += np.maximum(magnitude[:n], magnitude[n:]) > g.tmax
+        np.minimum(tau, g.tmax2, out=tau)
+        np.maximum(tau, g.neg_tmax2, out=tau)
+        tau -= self.tau
+        tau *= g.lag2
+        self.tau += tau
         # psi (3): the disturbance opposing motion along x and about z, wheel friction.
         force_d = moment_d = 0.0
         if g.has_dist:
             force_d = np.where(v >= 0.0, b.force_d[jb], b.minus_force_d[jb])
             moment_d = b.moment_d[jb]
         if g.has_friction:
-            speed = np.empty((2, n))             # the wheels' surface speeds v +- L w
+            # The wheels' surface speeds v +- L w, plant.wheel_friction.
+            speed = self.tau_c
             turn = g.lever * w
-            np.add(v, turn, out=speed[0])
-            np.subtract(v, turn, out=speed[1])
-            f = g.half_c * np.sign(speed) + g.half_b * speed   # plant.wheel_friction
-            force_d = force_d + (f[0] + f[1])
-            moment_d = moment_d + g.lever * (f[0] - f[1])
+            np.add(v, turn, out=speed[:n])
+            np.subtract(v, turn, out=speed[n:])
+            f = g.half_c2 * np.sign(speed)
+            f += g.half_b2 * speed
+            f_r, f_l = f[:n], f[n:]
+            force_d = force_d + (f_r + f_l)
+            moment_d = moment_d + g.lever * (f_r - f_l)
         # Dynamics (2) solved for eta' (plant.forward_dynamics); Euler step.
-        tau_r, tau_l = self.tau
+        tau_r, tau_l = self.tau[:n], self.tau[n:]
         force = (tau_r + tau_l) / g.radius
         moment = g.lever * (tau_r - tau_l) / g.radius
         if g.has_com:
@@ -600,19 +648,30 @@ class _State:
         if g.has_dist or g.has_friction:
             force = force - force_d
             moment = moment - moment_d
-        accel = np.empty((2, n))
-        np.divide(force, g.m_true, out=accel[0])
-        np.divide(moment, g.i_true, out=accel[1])
-        self.eta = eta + accel * g.lp
+        accel = scratch
+        np.divide(force, g.m_true, out=accel[:n])
+        np.divide(moment, g.i_true, out=accel[n:])
+        accel *= g.lp2
+        self.eta = eta + accel
         # Kinematics (1) over the loop at the mean twist, for each pose lane.
-        mid = 0.5 * (eta + self.eta)
+        mid = np.add(eta, self.eta, out=accel)
+        mid *= 0.5
         if g.drifts:
-            v_lane, w_lane = g.lane_v * mid[0], g.lane_w * mid[1]
+            v_lane, w_lane = self.v_lane, self.w_lane
+            np.multiply(g.keep, mid[:n], out=v_lane[:n])          # true: (1 - slip) eta
+            np.multiply(g.keep, mid[n:], out=w_lane[:n])
+            np.multiply(g.odom_gain[:n], mid[:n], out=v_lane[n:])  # odometry's calibration
+            np.multiply(g.odom_gain[n:], mid[n:], out=w_lane[n:])
         else:
-            v_lane, w_lane = mid[0:1], mid[1:2]
+            v_lane, w_lane = mid[:n], mid[n:]
         self.x, self.y, self.theta = unicycle_steps(self.x, self.y, self.theta,
                                                     v_lane, w_lane, g.lp)
         self._store(j + 1)
+
+
+def _pairs(n: int):
+    """``pair(a, sl)``: the (v, w) rows of a flat ``(2N,)`` array for the runs ``sl``."""
+    return lambda a, sl: a.reshape(2, n)[:, sl]
 
 
 def _clip(value, limit):
@@ -620,11 +679,11 @@ def _clip(value, limit):
     return np.maximum(-limit, np.minimum(limit, value))
 
 
-def _window(prev, limit, accel, dt):
+def _window(prev, limit, neg_limit, accel, dt):
     """controllers._window: ``[-limit, limit]`` intersected with ``prev +- accel dt``."""
-    prev = _clip(prev, limit)
+    prev = np.maximum(neg_limit, np.minimum(limit, prev))
     step = accel * dt
-    return np.maximum(-limit, prev - step), np.minimum(limit, prev + step)
+    return np.maximum(neg_limit, prev - step), np.minimum(limit, prev + step)
 
 
 __all__ = ["BatchResult", "gauss_sequence", "odometry_states", "run_batch", "run_chunk",

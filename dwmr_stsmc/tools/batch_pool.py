@@ -13,7 +13,6 @@ element-wise over runs), so the split and the number of processes never change a
 from __future__ import annotations
 
 import math
-import multiprocessing
 import os
 from concurrent.futures import Executor, ProcessPoolExecutor
 from typing import Sequence
@@ -51,10 +50,8 @@ def run_pool(experiments: Sequence[Experiment], *, workers: int | None = None,
     elif workers == 1 or len(chunks) <= 1:
         parts = map(run_chunk, chunks)
     else:
-        # fork: the workers start with the parent's imports (numpy, the core) loaded.
-        context = multiprocessing.get_context("fork" if "fork" in
-                                              multiprocessing.get_all_start_methods() else None)
-        with ProcessPoolExecutor(max_workers=min(workers, len(chunks)),
-                                 mp_context=context) as pool:
+        # The platform's start method (fork on Linux up to Python 3.13: the workers start
+        # with numpy and the core imported).
+        with ProcessPoolExecutor(max_workers=min(workers, len(chunks))) as pool:
             return [m for part in pool.map(run_chunk, chunks) for m in part]
     return [m for part in parts for m in part]
