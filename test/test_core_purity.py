@@ -7,6 +7,7 @@ CHECK = """
 import sys
 import dwmr_stsmc.core.closed_loop, dwmr_stsmc.core.gains, dwmr_stsmc.core.paper
 import dwmr_stsmc.tools.table, dwmr_stsmc.tools.bench_core, dwmr_stsmc.rosenv
+import dwmr_stsmc.core.batch, dwmr_stsmc.tools.batch_pool, dwmr_stsmc.tools.bench_study
 bad = sorted(m for m in sys.modules
              if m.split('.')[0] in {'rclpy', 'nav_msgs', 'geometry_msgs', 'std_msgs', 'matplotlib'})
 print(','.join(bad))

@@ -15,9 +15,11 @@ differently, once per run and up front, with the scalar code's own float compari
 - the reference (:meth:`Trajectory.sample_array`, once per distinct trajectory).
 
 Runs that share a time grid (start time, control period, velocity-loop period, number of
-control steps) are simulated together; a batch may mix grids. A run whose state leaves
-the reals is not an error here (the scalar loop raises ``NonFiniteInputError``): its
-metrics are NaN and ``diverged`` is true, like a run that leaves ``dist_stop``.
+control steps) are simulated together; a batch may mix grids. A run that leaves
+``dist_stop`` is simulated on like in the scalar loop and flagged ``diverged``; should a
+state ever leave the reals (the limits and the torque saturation keep a valid
+configuration finite), the scalar loop would raise ``NonFiniteInputError``, while here
+that run's figures turn NaN and ``diverged`` is true, its neighbours untouched.
 
 Chunks for a process pool or a cluster: :func:`split_chunks` and :func:`run_chunk` take
 and return plain picklable values; a run's result does not depend on which other runs
