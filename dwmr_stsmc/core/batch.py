@@ -112,21 +112,22 @@ def _trajectory_key(traj):
         return id(traj)
 
 
-def gauss_sequence(seed: int, count: int, bits: np.random.MT19937 | None = None) -> np.ndarray:
+def gauss_sequence(seed: int, count: int, bits: np.random.Generator | None = None) -> np.ndarray:
     """The first ``count`` values ``z`` of ``random.Random(seed).gauss(0, 1)``, vectorised.
 
     CPython draws two uniforms per pair (Box-Muller): ``x = 2 pi u1``,
     ``g = sqrt(-2 log(1 - u2))``, then ``cos(x) g`` and ``sin(x) g``. numpy's MT19937, set
     to the state ``random.Random(seed)`` starts from, gives the same uniforms;
     ``math.log`` is applied element-wise (``np.log`` differs in the last bit here).
-    ``bits`` is a generator to reuse (its state is overwritten).
+    ``bits``: an MT19937 ``Generator`` to reuse (its state is overwritten).
     """
     pairs = (count + 1) // 2
     state = random.Random(seed).getstate()[1]
-    bits = np.random.MT19937(0) if bits is None else bits
-    bits.state = {"bit_generator": "MT19937",
-                  "state": {"key": np.array(state[:624], dtype=np.uint32), "pos": state[624]}}
-    u = np.random.Generator(bits).random(2 * pairs)
+    generator = np.random.Generator(np.random.MT19937(0)) if bits is None else bits
+    generator.bit_generator.state = {
+        "bit_generator": "MT19937",
+        "state": {"key": np.array(state[:624], dtype=np.uint32), "pos": state[624]}}
+    u = generator.random(2 * pairs)
     x2pi = u[0::2] * TWO_PI
     g2rad = np.sqrt(-2.0 * apply_math(math.log, 1.0 - u[1::2]))
     z = np.empty(2 * pairs)
@@ -277,7 +278,8 @@ class _Group:
         self.k2_fixed = c(g["k2"] for g in G)
         self.k2_abs = np.abs(self.k2_fixed)
         self.k2_rule = c((g["k2_sign_rule"] for g in G), bool)
-        self.init_ref = c((g["integral_init"] == "reference" for g in G), bool)
+        self.init_ref2 = pair((g["integral_init"] == "reference" for g in G),
+                              (g["integral_init"] == "reference" for g in G), bool)
 
     # --- schedules ---------------------------------------------------------------------
     def _command_schedule(self, runs: list[_Run], states_t: np.ndarray, total: int) -> None:
@@ -290,16 +292,17 @@ class _Group:
         arrival = self.t[:, None] + latency[None, :]
         popped = np.searchsorted(states_t[:total] + SLACK, arrival.ravel(), side="left")
         self.popped = np.maximum(popped.reshape(arrival.shape), self.current[:, None])
-        # Loops from a tick's first loop to its command's popping (the longest), and the
-        # ring of recent commands that covers it.
-        inside = self.popped < total
-        lead = self.popped - self.current[:, None]
-        self.lead = int(lead[inside].max()) if inside.any() else 0
-        # A held command is at most its successor's delay (in ticks) plus one old, and a
-        # command is delayed at most its latency plus a period (not popped by the end).
-        delay = np.searchsorted(self.ends, self.popped[inside], side="right") - np.nonzero(inside)[0]
-        self.command_ring = max(int(delay.max()) + 2 if inside.any() else 2,
-                                math.ceil(float(latency.max(initial=0.0)) / self.period) + 3)
+        # Loops from a tick's first loop to its command's popping (the longest; the
+        # commands never popped excluded), and the ring of recent commands: a held command
+        # k is followed by one not yet arrived, t_k+1 + latency > T_j > t_K - T_loop, so
+        # it is at most (latency + T_loop) / T + 1 ticks old (checked per block).
+        lead = np.where(self.popped < total, self.popped - self.current[:, None], 0)
+        self.lead = int(lead.max(initial=0))
+        self.command_ring = math.ceil((float(latency.max(initial=0.0)) + self.lp)
+                                      / self.period) + 3
+        slot = np.arange(len(self.t) + 2) % self.command_ring
+        slot[0] = self.command_ring                        # row 0: the zero command
+        self.command_offset = slot * (2 * self.n)          # history row -> ring offset
         # The watchdog: a held command older than command_timeout is a stop. The newest
         # popped command is younger than a period plus the latency (the next one is due),
         # so only a timeout below that (with a margin of 2) needs the exact check.
@@ -333,7 +336,7 @@ class _Group:
         sample_state = np.empty((ticks, n), dtype=np.int64)
         noise_index = np.empty((ticks, n), dtype=np.int64)
         noise, offset = [], 0
-        bits = np.random.MT19937(0)    # its state is set from each run's seed
+        bits = np.random.Generator(np.random.MT19937(0))   # state set from each run's seed
         for i, r in enumerate(runs):
             u = r.plant.uncertainty
             states = odometry_states(states_t, u.odom_period)
@@ -344,9 +347,15 @@ class _Group:
             offset += len(states)
         self.sample_state = sample_state
         self.noise_index = noise_index
-        self.noise = np.concatenate(noise, axis=1) if noise else np.zeros((3, 0))
-        self.has_noise = bool(np.any(self.noise != 0.0))
+        noise = np.concatenate(noise, axis=1) if noise else np.zeros((3, 0))
+        self.has_noise = bool(np.any(noise != 0.0))
+        self.noise = noise.ravel()                        # x of every sample, then y, theta
+        self.noise_channel = np.arange(3) * noise.shape[1]
         self.ring = int(max(2, np.max(self.current[:, None] - sample_state) + 1))
+        # State index -> offset of its slot in the ring; the lanes of the 5 channels.
+        self.ring_offset = np.arange(len(states_t)) % self.ring * (5 * n)
+        self.lanes5 = np.arange(5 * n).reshape(5, n)
+        self.lanes2 = np.arange(2 * n).reshape(2, n)
 
     def _references(self, runs: list[_Run]) -> None:
         """Reference table ``(ticks, distinct trajectories, 5)``: x, y, theta, v, w."""
@@ -407,7 +416,7 @@ def _segments(keys: list[tuple]) -> list[tuple[str, bool, slice]]:
     return out
 
 
-def _odometry_noise(u, samples: int, bits: np.random.MT19937) -> np.ndarray:
+def _odometry_noise(u, samples: int, bits: np.random.Generator) -> np.ndarray:
     """``(3, samples)``: the noise added to x, y, theta of each odometry sample, drawn in
     Powerbot._measure's order (x, y if ``odom_noise_xy``, then theta if ``odom_noise_theta``)
     as ``gauss(0, sigma) = 0 + z sigma``; zeros where a noise is off."""
@@ -437,23 +446,25 @@ class _Block:
         self.k2 = np.where(g.k2_rule, signed, g.k2_fixed)
         # The newest odometry sample: its place in the ring (x, y, theta, v, w), its stamp.
         state = g.sample_state[k0:k1]
-        self.odom_flat = ((state % g.ring * (5 * n) + np.arange(n))[:, None, :]
-                          + (np.arange(5) * n)[None, :, None]).reshape(len(state), 5 * n)
+        ticks = k1 - k0
+        self.odom_flat = (g.ring_offset[state][:, None, :] + g.lanes5[None]).reshape(ticks, 5 * n)
         self.odom_t = g.states_t[state]
-        if g.has_noise:
-            self.noise = g.noise[:, g.noise_index[k0:k1]].transpose(1, 0, 2).reshape(
-                k1 - k0, 3 * n)                                       # (ticks, 3N)
+        if g.has_noise:                                           # (ticks, 3N): x, y, theta
+            where = g.noise_index[k0:k1][:, None, :] + g.noise_channel[None, :, None]
+            self.noise = g.noise.take(where.reshape(ticks, 3 * n))
         # Loops of these ticks: the command row each one holds, the disturbance.
         self.j0 = j0 = int(g.current[k0])
-        # Commands held, as slots of the ring of recent commands (the last slot: zero).
-        ring = g.command_ring
-        rows = g.command_rows(j0, int(g.ends[k1 - 1]), popped_before)
-        slots = np.where(rows > 0, rows % ring, ring)
-        self.uniform = (np.all(slots == slots[:, :1], axis=1) if n else
-                        np.ones(len(slots), bool)).tolist()
-        self.uniform_slot = slots[:, 0].tolist() if n else [ring] * len(slots)
-        lanes2 = np.arange(2 * n)
-        self.command_flat = np.concatenate((slots, slots), axis=1) * (2 * n) + lanes2
+        # Commands held, as places in the ring of recent commands (the last: zero).
+        j1 = int(g.ends[k1 - 1])
+        rows = g.command_rows(j0, j1, popped_before)
+        tick_of_loop = np.searchsorted(g.ends, np.arange(j0, j1), side="right")
+        if np.any((rows > 0) & (tick_of_loop[:, None] + 1 - rows >= g.command_ring)):
+            raise AssertionError("batch: a held command left the ring")  # pragma: no cover
+        offset = g.command_offset[rows]                       # (loops, N)
+        self.uniform = (np.all(offset == offset[:, :1], axis=1) if n else
+                        np.ones(len(rows), bool)).tolist()
+        self.uniform_slot = (offset[:, 0] // (2 * n)).tolist() if n else [0] * len(rows)
+        self.command_flat = (offset[:, None, :] + g.lanes2[None, :, :]).reshape(len(rows), 2 * n)
         if g.has_dist:
             # Powerbot._loop: scale 1 (constant) or sin(2 pi f t); F scale and M scale.
             scale = np.where(g.dist_sin, np.sin(g.dist_w * g.states_t[j0:j0 + len(rows), None]),
@@ -572,11 +583,11 @@ class _State:
         integral = pair(self.integral, sl)         # a view: updated in place below
         if feedforward:
             ff = eta_r.copy()                      # (v_r cos theta_e, w_r)
-            ff[0] *= np.cos(theta_e)
+            ff.reshape(2, -1)[0] *= np.cos(theta_e)
         else:
             ff = 0.0
         if first:
-            integral[:] = np.where(g.init_ref[sl], _clip(eta_r - ff, limit), integral)
+            integral[:] = np.where(pair(g.init_ref2, sl), _clip(eta_r - ff, limit), integral)
         sgn = np.sign(sigma)
         raw = ff + pair(g.st_a, sl) * np.sqrt(np.abs(sigma)) * sgn + integral
         rate = pair(g.st_b, sl) * sgn
@@ -672,8 +683,12 @@ class _State:
 
 
 def _pairs(n: int):
-    """``pair(a, sl)``: the (v, w) rows of a flat ``(2N,)`` array for the runs ``sl``."""
-    return lambda a, sl: a.reshape(2, n)[:, sl]
+    """``pair(a, sl)``: the v and w values of a flat ``(2N,)`` array for the runs ``sl``:
+    the flat array itself when ``sl`` spans every run (one-dimensional numpy calls are
+    the cheapest), else its ``(2, len(sl))`` view."""
+    def pair(a, sl):
+        return a if sl.stop - sl.start == n else a.reshape(2, n)[:, sl]
+    return pair
 
 
 def _clip(value, limit):

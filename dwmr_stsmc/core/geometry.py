@@ -135,9 +135,11 @@ def unicycle_steps(x, y, theta, v, w, dt) -> tuple[np.ndarray, np.ndarray, np.nd
         y1 = y - radius * (np.cos(theta1) - np.cos(theta))
     straight = np.abs(dtheta) < 1e-9
     if straight.any():
-        i = straight
+        i = np.nonzero(straight)
+        if np.ndim(dt):
+            dt = dt[i] if np.shape(dt) == straight.shape else np.broadcast_to(dt, straight.shape)[i]
         mid = theta[i] + 0.5 * dtheta[i]
-        dist = v[i] * (np.broadcast_to(dt, straight.shape)[i] if np.ndim(dt) else dt)
+        dist = v[i] * dt
         x1[i] = x[i] + dist * np.cos(mid)
         y1[i] = y[i] + dist * np.sin(mid)
     return x1, y1, wrap_angles(theta1)
