@@ -79,6 +79,12 @@ MIXED = {
     "C2-kanayama-period-20ms-watchdog": Experiment("C2", "kanayama", "nominal", 20.0,
                                                    period=0.02,
                                                    plant_params=(("command_timeout", 0.01),)),
+    "C1-stsmc-period-2ms-ticks-without-loops": Experiment("C1", "stsmc", "harsh", 5.0,
+                                                          period=0.002),
+    "C2-fosmc-latency-beyond-watchdog": Experiment("C2", "fosmc_bl", "nominal", 5.0,
+                                                   uncertainty_params=(("command_latency", 0.2),
+                                                                       ("odom_period", 2.0)),
+                                                   plant_params=(("command_timeout", 0.1),)),
 }
 
 
@@ -168,7 +174,8 @@ def as_bits(metrics) -> str:
 
 
 @pytest.mark.parametrize("workers,chunk", [(1, 7), (2, 3), (2, 1)],
-                         ids=["1-process-1-chunk", "2-processes-3-per-chunk", "2-processes-1-per-chunk"])
+                         ids=["1-process-1-chunk", "2-processes-3-per-chunk",
+                              "2-processes-1-per-chunk"])
 def test_the_pool_gives_the_same_bits_whatever_the_split(workers, chunk):
     reference = as_bits(run_batch(POOL_RUNS).metrics)
     assert as_bits(run_pool(POOL_RUNS, workers=workers, chunk=chunk)) == reference

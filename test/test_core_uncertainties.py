@@ -119,7 +119,8 @@ def test_torque_reduction_lowers_the_torque_limit():
 
 def test_all_new_fields_at_zero_are_the_plant_without_them():
     zeros = {name: 0.0 for name in UNCERTAINTY_RANGES}
-    plain, explicit = Powerbot(uncertainty=profile("harsh")), Powerbot(uncertainty=profile("harsh", **zeros))
+    plain = Powerbot(uncertainty=profile("harsh"))
+    explicit = Powerbot(uncertainty=profile("harsh", **zeros))
     for bot in (plain, explicit):
         drive(bot, 0.8, 0.4, 2.0)
     assert (explicit.pose, explicit.v, explicit.w) == (plain.pose, plain.v, plain.w)
@@ -140,7 +141,8 @@ def test_the_simulator_declares_every_uncertainty_with_the_cores_range():
     params = pytest.importorskip("dwmr_stsmc.ros.params")
     _, uncertain = params.simulator_tables("nominal")
     for name, (low, high) in UNCERTAINTY_RANGES.items():
-        assert (uncertain[name].low, uncertain[name].high, uncertain[name].default) == (low, high, 0.0)
+        spec = uncertain[name]
+        assert (spec.low, spec.high, spec.default) == (low, high, 0.0)
 
 
 def test_powerbot_params_are_untouched():

@@ -9,7 +9,7 @@ each run's states, and so its metrics, are bit for bit the scalar core's
 differently, once per run and up front, with the scalar code's own float comparisons:
 
 - which command the 5 ms velocity loop holds at each loop (the latency deque of
-  :class:`Powerbot` and its watchdog), as a row of the command history per loop;
+  :class:`Powerbot` and its watchdog), as a place in a ring of the recent commands;
 - the loops at which odometry is sampled (``_next_odom`` of :class:`Powerbot`), and the
   Gaussian noise of each sample (CPython's ``random.Random(seed).gauss`` sequence);
 - the reference (:meth:`Trajectory.sample_array`, once per distinct trajectory).
@@ -68,7 +68,8 @@ def run_batch(experiments: Sequence[Experiment], *, block_ticks: int = BLOCK_TIC
     return BatchResult(tuple(metrics))
 
 
-def split_chunks(experiments: Sequence[Experiment], size: int) -> tuple[tuple[Experiment, ...], ...]:
+def split_chunks(experiments: Sequence[Experiment],
+                 size: int) -> tuple[tuple[Experiment, ...], ...]:
     """Consecutive chunks of at most ``size`` runs (hundreds make a task worth sending)."""
     if size < 1:
         raise ValueError(f"chunk size must be >= 1, got {size}")
@@ -112,18 +113,20 @@ def _trajectory_key(traj):
         return id(traj)
 
 
-def gauss_sequence(seed: int, count: int, bits: np.random.Generator | None = None) -> np.ndarray:
+def gauss_sequence(seed: int, count: int,
+                   generator: np.random.Generator | None = None) -> np.ndarray:
     """The first ``count`` values ``z`` of ``random.Random(seed).gauss(0, 1)``, vectorised.
 
     CPython draws two uniforms per pair (Box-Muller): ``x = 2 pi u1``,
     ``g = sqrt(-2 log(1 - u2))``, then ``cos(x) g`` and ``sin(x) g``. numpy's MT19937, set
     to the state ``random.Random(seed)`` starts from, gives the same uniforms;
     ``math.log`` is applied element-wise (``np.log`` differs in the last bit here).
-    ``bits``: an MT19937 ``Generator`` to reuse (its state is overwritten).
+    ``generator``: an MT19937 ``Generator`` to reuse (its state is overwritten).
     """
     pairs = (count + 1) // 2
     state = random.Random(seed).getstate()[1]
-    generator = np.random.Generator(np.random.MT19937(0)) if bits is None else bits
+    if generator is None:
+        generator = np.random.Generator(np.random.MT19937(0))
     generator.bit_generator.state = {
         "bit_generator": "MT19937",
         "state": {"key": np.array(state[:624], dtype=np.uint32), "pos": state[624]}}
@@ -179,7 +182,7 @@ class _Group:
         # Runs ordered by control law, so each law works on a contiguous slice (a view).
         self.order = sorted(range(len(runs)), key=lambda i: _law_key(runs[i].ctrl))
         runs = [runs[i] for i in self.order]
-        self.n = n = len(runs)
+        self.n = len(runs)
         self._constants(runs)
         self._segments = _segments([_law_key(r.ctrl) for r in runs])
 
@@ -336,14 +339,14 @@ class _Group:
         sample_state = np.empty((ticks, n), dtype=np.int64)
         noise_index = np.empty((ticks, n), dtype=np.int64)
         noise, offset = [], 0
-        bits = np.random.Generator(np.random.MT19937(0))   # state set from each run's seed
+        generator = np.random.Generator(np.random.MT19937(0))  # state set per run's seed
         for i, r in enumerate(runs):
             u = r.plant.uncertainty
             states = odometry_states(states_t, u.odom_period)
             ordinal = np.searchsorted(states, self.current, side="right") - 1
             sample_state[:, i] = states[ordinal]
             noise_index[:, i] = offset + ordinal
-            noise.append(_odometry_noise(u, len(states), bits))
+            noise.append(_odometry_noise(u, len(states), generator))
             offset += len(states)
         self.sample_state = sample_state
         self.noise_index = noise_index
@@ -416,14 +419,14 @@ def _segments(keys: list[tuple]) -> list[tuple[str, bool, slice]]:
     return out
 
 
-def _odometry_noise(u, samples: int, bits: np.random.Generator) -> np.ndarray:
+def _odometry_noise(u, samples: int, generator: np.random.Generator) -> np.ndarray:
     """``(3, samples)``: the noise added to x, y, theta of each odometry sample, drawn in
     Powerbot._measure's order (x, y if ``odom_noise_xy``, then theta if ``odom_noise_theta``)
     as ``gauss(0, sigma) = 0 + z sigma``; zeros where a noise is off."""
     out = np.zeros((3, samples))
     per = 2 * (u.odom_noise_xy > 0.0) + (u.odom_noise_theta > 0.0)
     if per:
-        z = gauss_sequence(u.seed, per * samples, bits).reshape(samples, per)
+        z = gauss_sequence(u.seed, per * samples, generator).reshape(samples, per)
         if u.odom_noise_xy > 0.0:
             out[0] = 0.0 + z[:, 0] * u.odom_noise_xy
             out[1] = 0.0 + z[:, 1] * u.odom_noise_xy

@@ -220,7 +220,8 @@ class Line(AnalyticCurve):
 
 @dataclass(frozen=True)
 class FigureEight(AnalyticCurve):
-    """Lissajous figure-eight ``x = A sin(W tau)``, ``y = (A/2) sin(2 W tau)``, ``W = 2 pi / period``."""
+    """Lissajous figure-eight ``x = A sin(W tau)``, ``y = (A/2) sin(2 W tau)``,
+    ``W = 2 pi / period``."""
 
     size: float
     period: float

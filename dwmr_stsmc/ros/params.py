@@ -89,7 +89,8 @@ _UNCERTAINTY_DOC = {
     "wheel_slip": ("longitudinal slip ratio: the body moves (1 - slip) of the wheels' speed; "
                    "the encoders count the wheel", *UNCERTAINTY_RANGES["wheel_slip"]),
     "odom_radius_error": ("relative error of the wheel radius the odometry assumes (0.01: "
-                          "1 % too large; its pose drifts)", *UNCERTAINTY_RANGES["odom_radius_error"]),
+                          "1 % too large; its pose drifts)",
+                          *UNCERTAINTY_RANGES["odom_radius_error"]),
     "odom_track_error": ("relative error of the track the odometry assumes (0.01: 1 % too "
                          "wide; its heading drifts)", *UNCERTAINTY_RANGES["odom_track_error"]),
     "start_offset_x": ("offset of the start pose along x of the odom frame, m (added to x0)",
