@@ -191,8 +191,17 @@ def test_chunks_keep_the_run_order_and_pickle():
 
 
 def test_chunk_size_must_be_positive():
-    with pytest.raises(ValueError, match="chunk size"):
+    with pytest.raises(ConfigError, match="chunk size"):
         split_chunks(POOL_RUNS, 0)
+
+
+def test_a_csv_trajectory_is_sampled_by_the_scalar_code_and_agrees(tmp_path):
+    path = tmp_path / "wiggle.csv"
+    t = np.arange(0.0, 30.01, 0.5)
+    path.write_text("t,x,y\n" + "".join(f"{a},{0.4 * a},{0.5 * math.sin(0.2 * a)}\n" for a in t))
+    exp = Experiment("csv", "stsmc", "harsh", 10.0, trajectory_params=(("file", str(path)),))
+    got, reference = run_batch([exp]).metrics[0], exp.run().metrics
+    assert all(same_bits(reference[k], got[k]) for k in reference)
 
 
 # --- the state-independent parts, each against the scalar code ----------------------

@@ -37,7 +37,7 @@ import numpy as np
 
 from .closed_loop import Experiment, control_steps
 from .controllers import check_k2_direction
-from .errors import DwmrError
+from .errors import ConfigError, DwmrError
 from .geometry import apply_math, tracking_errors, unicycle_steps, wrap_angles
 from .metrics import summarize
 from .trajectories import sample_many
@@ -72,7 +72,7 @@ def split_chunks(experiments: Sequence[Experiment],
                  size: int) -> tuple[tuple[Experiment, ...], ...]:
     """Consecutive chunks of at most ``size`` runs (hundreds make a task worth sending)."""
     if size < 1:
-        raise ValueError(f"chunk size must be >= 1, got {size}")
+        raise ConfigError(f"chunk size must be >= 1, got {size}")
     items = tuple(experiments)
     return tuple(items[i:i + size] for i in range(0, len(items), size))
 
@@ -113,7 +113,7 @@ def _trajectory_key(traj):
         return id(traj)
 
 
-def gauss_sequence(seed: int, count: int,
+def gauss_sequence(seed: int, count: int, *,
                    generator: np.random.Generator | None = None) -> np.ndarray:
     """The first ``count`` values ``z`` of ``random.Random(seed).gauss(0, 1)``, vectorised.
 
@@ -426,7 +426,7 @@ def _odometry_noise(u, samples: int, generator: np.random.Generator) -> np.ndarr
     out = np.zeros((3, samples))
     per = 2 * (u.odom_noise_xy > 0.0) + (u.odom_noise_theta > 0.0)
     if per:
-        z = gauss_sequence(u.seed, per * samples, generator).reshape(samples, per)
+        z = gauss_sequence(u.seed, per * samples, generator=generator).reshape(samples, per)
         if u.odom_noise_xy > 0.0:
             out[0] = 0.0 + z[:, 0] * u.odom_noise_xy
             out[1] = 0.0 + z[:, 1] * u.odom_noise_xy

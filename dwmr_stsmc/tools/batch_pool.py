@@ -19,6 +19,7 @@ from typing import Sequence
 
 from dwmr_stsmc.core.batch import run_chunk, split_chunks
 from dwmr_stsmc.core.closed_loop import Experiment
+from dwmr_stsmc.core.errors import ConfigError
 
 MAX_CHUNK = 500   # runs per task: wide arrays, and still several tasks per worker at 10^4 runs
 
@@ -43,7 +44,7 @@ def run_pool(experiments: Sequence[Experiment], *, workers: int | None = None,
     experiments = list(experiments)
     workers = default_workers() if workers is None else int(workers)
     if workers < 1:
-        raise ValueError(f"workers must be >= 1, got {workers}")
+        raise ConfigError(f"workers must be >= 1, got {workers}")
     chunks = split_chunks(experiments, chunk or chunk_size(len(experiments), workers))
     if executor is not None:
         parts = executor.map(run_chunk, chunks)

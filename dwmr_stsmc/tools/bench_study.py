@@ -73,8 +73,11 @@ def run_bench(args: argparse.Namespace) -> dict:
     from .batch_pool import default_workers, run_pool
     from .bench import check_options
 
+    optional = {name: value for name, value in (("workers", args.workers), ("chunk", args.chunk))
+                if value is not None}
     check_options(positive={"runs": args.runs, "duration": args.duration,
-                            "scalar_sample": args.scalar_sample, "repeat": args.repeat})
+                            "scalar_sample": args.scalar_sample, "repeat": args.repeat,
+                            **optional})
     exps = harsh_class_experiments(args.runs, duration=args.duration, seed=args.seed)
     workers = args.workers or default_workers()
     batch = []
