@@ -388,16 +388,16 @@ class _Group:
                     s.tick(self, block, k)
                     for j in range(int(self.current[k]), int(self.ends[k])):
                         s.loop(self, block, j)
-        # The metrics of each run (closed_loop.run_closed_loop).
+        # The metrics of each run (closed_loop.run_closed_loop), from the columns of the
+        # histories (ticks, N) as the scalar loop passes the columns of its rows.
         n = self.n
         err = s.hist_err
-        e = np.ascontiguousarray(np.hypot(err[:, :n], err[:, n:2 * n]).T)
-        theta_e = np.ascontiguousarray(err[:, 2 * n:].T)
-        commands = np.ascontiguousarray(s.hist_c.T)             # (2N, ticks)
+        e = np.hypot(err[:, :n], err[:, n:2 * n])
         rel_t = self.t - self.t[0]
         out: list = [None] * n
         for i in range(n):
-            figures = summarize(rel_t, e[i], theta_e[i], commands[i], commands[n + i])
+            figures = summarize(rel_t, np.ascontiguousarray(e[:, i]), err[:, 2 * n + i],
+                                s.hist_c[:, i], s.hist_c[:, n + i])
             figures["torque_saturated_s"] = int(s.saturated[i]) * self.lp
             out[self.order[i]] = figures
         return out
