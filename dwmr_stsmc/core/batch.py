@@ -35,8 +35,8 @@ from typing import NamedTuple, Sequence
 
 import numpy as np
 
-from .closed_loop import Experiment, control_steps
-from .controllers import check_k2_direction
+from .closed_loop import Experiment, check_run
+from .controllers import PARAMETERS
 from .errors import ConfigError, DwmrError
 from .geometry import apply_math, tracking_errors, unicycle_steps, wrap_angles
 from .metrics import summarize
@@ -97,8 +97,7 @@ def _prepare(index: int, exp: Experiment) -> _Run:
     """The run's validated objects, from ``Experiment.build()`` like the scalar loop."""
     try:
         traj, ctrl, plant = exp.build()
-        steps = control_steps(exp.duration, exp.period)
-        check_k2_direction(ctrl.p["k2"], traj.direction, ctrl.p["k2_sign_rule"])
+        steps = check_run(traj, ctrl, duration=exp.duration, period=exp.period)
     except DwmrError as err:
         raise type(err)(f"run {index}: {err}") from err
     grid = (plant.t, float(exp.period), plant.params.loop_period, steps)
@@ -167,6 +166,9 @@ def odometry_states(times: np.ndarray, period: float) -> np.ndarray:
     return np.array(out)
 
 
+_DEFAULT_GAINS = {name: spec.default for name, spec in PARAMETERS.items()}
+
+
 def _column(values, dtype=float) -> np.ndarray:
     return np.array(list(values), dtype=dtype)
 
@@ -214,7 +216,9 @@ class _Group:
         as the scalar code forms them (``kd * n``, ``m * d * d``, ...), so the bits agree."""
         P = [r.plant.params for r in runs]
         U = [r.plant.uncertainty for r in runs]
-        G = [r.ctrl.p for r in runs]
+        # A kind's gains record may hold only what it uses: the others take their
+        # defaults (unused by that kind's law, but valid numbers for the arrays).
+        G = [{**_DEFAULT_GAINS, **r.ctrl.p} for r in runs]
         bots = [r.plant for r in runs]
         lp = self.lp
         c = _column
