@@ -35,8 +35,8 @@ from typing import NamedTuple, Sequence
 
 import numpy as np
 
-from .closed_loop import Experiment, check_run
-from .controllers import PARAMETERS
+from .closed_loop import Experiment, control_steps
+from .controllers import PARAMETERS, check_k2_direction
 from .errors import ConfigError, DwmrError
 from .geometry import apply_math, tracking_errors, unicycle_steps, wrap_angles
 from .metrics import summarize
@@ -97,7 +97,10 @@ def _prepare(index: int, exp: Experiment) -> _Run:
     """The run's validated objects, from ``Experiment.build()`` like the scalar loop."""
     try:
         traj, ctrl, plant = exp.build()
-        steps = check_run(traj, ctrl, duration=exp.duration, period=exp.period)
+        steps = control_steps(exp.duration, exp.period)
+        # run_closed_loop's Theorem 2 check (a kind without k2 takes the table's default).
+        gains = {**_DEFAULT_GAINS, **ctrl.p}
+        check_k2_direction(gains["k2"], traj.direction, gains["k2_sign_rule"])
     except DwmrError as err:
         raise type(err)(f"run {index}: {err}") from err
     grid = (plant.t, float(exp.period), plant.params.loop_period, steps)

@@ -66,16 +66,13 @@ def control_step(controller: Controller, ref, odom: Odometry, t: float, dt: floa
     return err, controller.step(err, ref, dt, box=box)
 
 
-def check_run(trajectory, controller: Controller, *, duration: float, period: float) -> int:
-    """The checks of a closed-loop run (a finite period and duration > 0, Theorem 2's sign
-    of k2 for the trajectory's direction) or :class:`ConfigError`; the number of control
-    periods in ``duration`` (the run has one instant more). Shared by
-    :func:`run_closed_loop` and the batch engine."""
+def control_steps(duration: float, period: float) -> int:
+    """Number of control periods in ``duration`` (the run has one instant more), or
+    :class:`ConfigError` for a period or duration that is not finite and > 0."""
     if not (period > 0.0 and math.isfinite(period)):
         raise ConfigError(f"control period must be > 0, got {period!r}")
     if not (duration > 0.0 and math.isfinite(duration)):
         raise ConfigError(f"duration must be finite and > 0, got {duration!r}")
-    check_k2_direction(controller.p["k2"], trajectory.direction, controller.p["k2_sign_rule"])
     return int(round(duration / period))
 
 
@@ -83,7 +80,8 @@ def run_closed_loop(trajectory, controller: Controller, plant: Powerbot, *,
                     duration: float, period: float = CONTROL_PERIOD,
                     predict: bool = True) -> ClosedLoopResult:
     """Run ``duration`` seconds and return the time series and :func:`summarize` metrics."""
-    steps = check_run(trajectory, controller, duration=duration, period=period)
+    steps = control_steps(duration, period)
+    check_k2_direction(controller.p["k2"], trajectory.direction, controller.p["k2_sign_rule"])
     rows = np.empty((steps + 1, len(COLUMNS)))
     odom = None  # the plant emits its first odometry sample at its start time
     t0 = plant.t
@@ -144,5 +142,5 @@ class Experiment:
                                predict=self.predict)
 
 
-__all__ = ["COLUMNS", "CONTROL_PERIOD", "ClosedLoopResult", "Experiment", "check_run", "control_step",
+__all__ = ["COLUMNS", "CONTROL_PERIOD", "ClosedLoopResult", "Experiment", "control_step", "control_steps",
            "predict_pose", "run_closed_loop"]
