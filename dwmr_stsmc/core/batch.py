@@ -31,16 +31,19 @@ from __future__ import annotations
 import math
 import random
 from dataclasses import dataclass
-from typing import NamedTuple, Sequence
+from typing import TYPE_CHECKING, NamedTuple, Sequence
 
 import numpy as np
 
-from .closed_loop import Experiment, control_steps
+from .closed_loop import control_steps
 from .controllers import PARAMETERS, check_k2_direction
 from .errors import ConfigError, DwmrError
 from .geometry import apply_math, tracking_errors, unicycle_steps, wrap_angles
 from .metrics import summarize
 from .trajectories import sample_many
+
+if TYPE_CHECKING:  # the run configuration; only its build(), duration, period, predict
+    from .closed_loop import Experiment
 
 SLACK = 1e-9       # s, the scalar loop's tolerance on time comparisons (plant.py)
 BLOCK_TICKS = 200  # control instants whose state-independent inputs are prepared at once

@@ -15,11 +15,13 @@ from __future__ import annotations
 import math
 import os
 from concurrent.futures import Executor, ProcessPoolExecutor
-from typing import Sequence
+from typing import TYPE_CHECKING, Sequence
 
 from dwmr_stsmc.core.batch import run_chunk, split_chunks
-from dwmr_stsmc.core.closed_loop import Experiment
 from dwmr_stsmc.core.errors import ConfigError
+
+if TYPE_CHECKING:
+    from dwmr_stsmc.core.closed_loop import Experiment
 
 MAX_CHUNK = 500   # runs per task: wide arrays, and still several tasks per worker at 10^4 runs
 
