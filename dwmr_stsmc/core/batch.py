@@ -465,9 +465,9 @@ class _Block:
         if g.has_noise:                                           # (ticks, 3N): x, y, theta
             where = g.noise_index[k0:k1][:, None, :] + g.noise_channel[None, :, None]
             self.noise = g.noise.take(where.reshape(ticks, 3 * n))
-        # Loops of these ticks: the command row each one holds, the disturbance.
+        # Loops of these ticks: the command each one holds, as its place in the ring of
+        # recent commands (the last slot: the zero command); the disturbance.
         self.j0 = j0 = int(g.current[k0])
-        # Commands held, as places in the ring of recent commands (the last: zero).
         j1 = int(g.ends[k1 - 1])
         rows = g.command_rows(j0, j1, popped_before)
         tick_of_loop = np.searchsorted(g.ends, np.arange(j0, j1), side="right")
