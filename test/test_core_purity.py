@@ -8,6 +8,7 @@ CHECK = """
 import sys
 import dwmr_stsmc.core.closed_loop, dwmr_stsmc.core.gains, dwmr_stsmc.core.paper
 import dwmr_stsmc.tools.table, dwmr_stsmc.tools.bench_core, dwmr_stsmc.rosenv
+import dwmr_stsmc.core.batch, dwmr_stsmc.tools.batch_pool, dwmr_stsmc.tools.bench_study
 import dwmr_stsmc.ros.control_loop, dwmr_stsmc.ros.sim_loop, dwmr_stsmc.core.timed_path
 import dwmr_stsmc.ros.params
 ROS = {'rclpy', 'rcl_interfaces', 'builtin_interfaces', 'nav_msgs', 'geometry_msgs', 'std_msgs',

@@ -5,6 +5,7 @@ Pure functions of the standard library only; angles in radians, SI units, REP 10
 
 from __future__ import annotations
 
+import itertools
 import math
 from typing import NamedTuple
 
@@ -49,8 +50,14 @@ def wrap_angle(angle: float) -> float:
 
 
 def wrap_angles(angles: np.ndarray) -> np.ndarray:
-    """Vectorised :func:`wrap_angle` for numpy arrays."""
-    return np.mod(np.asarray(angles, dtype=float) + math.pi, TWO_PI) - math.pi
+    """Vectorised :func:`wrap_angle` for numpy arrays, its operations (bit for bit)."""
+    angles = np.asarray(angles, dtype=float)
+    wrapped = np.fmod(angles + math.pi, TWO_PI)
+    if angles.ndim == 0:
+        return (wrapped + TWO_PI if wrapped < 0.0 else wrapped) - math.pi
+    np.add(wrapped, TWO_PI, out=wrapped, where=wrapped < 0.0)
+    wrapped -= math.pi
+    return wrapped
 
 
 def sign(value: float) -> float:
@@ -115,3 +122,35 @@ def unicycle_step(pose: Pose, v: float, w: float, dt: float) -> Pose:
     return Pose(pose.x + radius * (math.sin(theta1) - math.sin(pose.theta)),
                 pose.y - radius * (math.cos(theta1) - math.cos(pose.theta)),
                 wrap_angle(theta1))
+
+
+def unicycle_steps(x, y, theta, v, w, dt) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Vectorised :func:`unicycle_step` over arrays of poses and velocities (``dt`` an array
+    or a number): the same operations branch by branch, so the same bits per element."""
+    dtheta = w * dt
+    theta1 = theta + dtheta
+    with np.errstate(divide="ignore", invalid="ignore"):  # w = 0 takes the straight branch
+        radius = v / w
+        x1 = x + radius * (np.sin(theta1) - np.sin(theta))
+        y1 = y - radius * (np.cos(theta1) - np.cos(theta))
+    straight = np.abs(dtheta) < 1e-9
+    if straight.any():
+        i = np.nonzero(straight)
+        if np.ndim(dt):
+            dt = dt[i] if np.shape(dt) == straight.shape else np.broadcast_to(dt, straight.shape)[i]
+        mid = theta[i] + 0.5 * dtheta[i]
+        dist = v[i] * dt
+        x1[i] = x[i] + dist * np.cos(mid)
+        y1[i] = y[i] + dist * np.sin(mid)
+    return x1, y1, wrap_angles(theta1)
+
+
+def apply_math(func, *args) -> np.ndarray:
+    """``func`` (a ``math`` or builtin function) element by element over arrays (numbers are
+    repeated): the scalar code's exact bits where numpy's own version differs in the last
+    one (``np.hypot``, ``np.arctan2``, ``np.power``, ``np.log`` on 0.1-8 % of values here)."""
+    shape = np.broadcast_shapes(*(np.shape(a) for a in args))
+    count = math.prod(shape)
+    columns = [itertools.repeat(a) if np.ndim(a) == 0 else
+               np.broadcast_to(np.asarray(a, dtype=float), shape).ravel().tolist() for a in args]
+    return np.fromiter(map(func, *columns), dtype=float, count=count).reshape(shape)
