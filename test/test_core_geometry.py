@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 
 from dwmr_stsmc.core.errors import NonFiniteInputError
-from dwmr_stsmc.core.geometry import (Pose, TrackingError, error_dynamics, tracking_error,
-                                      tracking_errors, unicycle_step, wrap_angle, wrap_angles)
+from dwmr_stsmc.core.geometry import (Pose, TrackingError, error_dynamics, quaternion_to_yaw,
+                                      tracking_error, tracking_errors, unicycle_step, wrap_angle,
+                                      wrap_angles, yaw_to_quaternion)
 
 # (robot pose, reference pose, expected (x_e, y_e, theta_e)) worked out by hand from (10).
 CASES = [
@@ -78,3 +79,29 @@ def test_error_dynamics_agree_with_finite_difference():
                     tracking_error(pose, ref)) / h
     expected = error_dynamics(tracking_error(pose, ref), v, w, v_r, w_r)
     np.testing.assert_allclose(d, expected, atol=1e-5)
+
+
+YAWS = [0.0, 1.0, -2.0, math.pi - 1e-9, -math.pi + 1e-9]
+YAW_IDS = ["zero", "one", "minus-two", "near-pi", "near-minus-pi"]
+
+
+@pytest.mark.parametrize("yaw", YAWS, ids=YAW_IDS)
+def test_yaw_quaternion_round_trip_on_floats(yaw):
+    q = yaw_to_quaternion(yaw)
+    assert q[:2] == (0.0, 0.0) and math.hypot(*q) == pytest.approx(1.0, abs=1e-15)
+    assert math.remainder(quaternion_to_yaw(*q) - yaw, 2 * math.pi) == pytest.approx(0.0,
+                                                                                   abs=1e-12)
+
+
+def test_yaw_and_quaternion_of_arrays_are_each_elements_conversion():
+    """sin and cos agree bit for bit between numpy and math; atan2 to the last bit (numpy's
+    arctan2 and libm's differ there for a few per cent of inputs)."""
+    yaws = np.linspace(-3.0, 3.0, 61)
+    qx, qy, qz, qw = yaw_to_quaternion(yaws)
+    assert qx.shape == yaws.shape and not np.any(qx) and not np.any(qy)
+    assert [(z, w) for z, w in zip(qz, qw)] == [yaw_to_quaternion(y)[2:] for y in yaws]
+    back = quaternion_to_yaw(qx, qy, qz, qw)
+    assert isinstance(back, np.ndarray)
+    np.testing.assert_array_max_ulp(back, [quaternion_to_yaw(0.0, 0.0, z, w)
+                                           for z, w in zip(qz, qw)], maxulp=1)
+    np.testing.assert_allclose(back, yaws, atol=1e-12)

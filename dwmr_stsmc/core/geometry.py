@@ -1,6 +1,8 @@
 """Postures, the tracking error (10) and the error dynamics (9) of the paper.
 
-Pure functions of the standard library only; angles in radians, SI units, REP 103.
+Pure functions of the standard library and numpy; angles in radians, SI units, REP 103.
+Headings and quaternions convert in one place (:func:`yaw_to_quaternion`,
+:func:`quaternion_to_yaw`) for the messages, the bags and the tests.
 """
 
 from __future__ import annotations
@@ -51,6 +53,31 @@ def wrap_angle(angle: float) -> float:
 def wrap_angles(angles: np.ndarray) -> np.ndarray:
     """Vectorised :func:`wrap_angle` for numpy arrays."""
     return np.mod(np.asarray(angles, dtype=float) + math.pi, TWO_PI) - math.pi
+
+
+def yaw_to_quaternion(yaw):
+    """``(x, y, z, w)`` of the rotation by ``yaw`` about z (REP 103), for a float or a
+    numpy array of yaws (then four arrays)."""
+    if np.ndim(yaw) == 0:
+        return 0.0, 0.0, math.sin(0.5 * yaw), math.cos(0.5 * yaw)
+    half = 0.5 * np.asarray(yaw, dtype=float)
+    zero = np.zeros_like(half)
+    return zero, zero.copy(), np.sin(half), np.cos(half)
+
+
+def quaternion_to_yaw(x, y, z, w):
+    """Heading (rotation about z, REP 103) of a unit quaternion ``(x, y, z, w)``: floats,
+    or numpy arrays of quaternions. Checking the norm is the caller's business.
+
+    Floats go through ``math.atan2``, arrays through ``np.arctan2``: the two differ in the
+    last bit for about 7 % of inputs with numpy 2.4 here (``sin`` and ``cos`` do not), so
+    a message read one at a time and a bag read at once each keep the values they had.
+    """
+    a = 2.0 * (w * z + x * y)
+    b = 1.0 - 2.0 * (y * y + z * z)
+    if np.ndim(a) == 0 and np.ndim(b) == 0:
+        return math.atan2(a, b)
+    return np.arctan2(a, b)
 
 
 def sign(value: float) -> float:
