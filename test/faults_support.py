@@ -21,9 +21,11 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
 from std_msgs.msg import Float64MultiArray
 
+from dwmr_stsmc.bag.state import state_time_ns
+from dwmr_stsmc.core.geometry import quaternion_to_yaw
+from dwmr_stsmc.core.timed_path import sample_times, sample_trajectory
 from dwmr_stsmc.core.trajectories import make_trajectory
 from dwmr_stsmc.ros import adapters, qos
-from dwmr_stsmc.core.timed_path import sample_times, sample_trajectory
 
 LATCHED = qos.REFERENCE
 PERIOD = 0.015          # the controller's default period, s
@@ -31,6 +33,19 @@ ODOM_TIMEOUT = 0.2      # the controller's default odom_timeout, s
 V_MAX, W_MAX = 2.1, 5.24  # the controller's default limits (Powerbot)
 # Watchdogs of the drivers this package sits on or beside (the bounds are compared to them).
 WATCHDOGS_S = {"ros2aria": 1.0, "RosAria": 0.6, "diff_drive_controller": 0.5}
+
+
+def yaw_of(q) -> float:
+    """The heading of a quaternion message (what the nodes published: not checked)."""
+    return quaternion_to_yaw(q.x, q.y, q.z, q.w)
+
+
+def state_fields(msg) -> dict:
+    """A ``controller_state`` message's fields by name, and ``t_ns``: its tick's time in
+    integer ns (:func:`dwmr_stsmc.bag.state.state_time_ns`)."""
+    row = adapters.controller_state_from_msg(msg)
+    row["t_ns"] = state_time_ns(row)[0]
+    return row
 
 
 def path_message(trajectory: str = "C1", *, start_ns: int, horizon: float = 60.0, **kwargs):
@@ -80,7 +95,7 @@ class ScriptedRobot:
         planned_ns = time.time_ns() + int(lead * 1e9)
         if here:
             odom = self.good_message(planned_ns).pose.pose
-            theta = adapters.quaternion_to_yaw(odom.orientation)
+            theta = yaw_of(odom.orientation)
             kwargs.update(x0=odom.position.x - shift * math.sin(theta),
                           y0=odom.position.y + shift * math.cos(theta), theta0=theta)
         start_ns = planned_ns + int(delay * 1e9)
@@ -174,8 +189,7 @@ class Watch:
 
     # --- state and diagnostics ------------------------------------------------------
     def state_rows(self, since_ns: int = 0) -> list[dict]:
-        return [adapters.controller_state_from_msg(m) for t, m in self.states.items
-                if t >= since_ns]
+        return [state_fields(m) for t, m in self.states.items if t >= since_ns]
 
     def diagnostics(self, since_ns: int = 0) -> list[dict]:
         out = []

@@ -6,6 +6,10 @@
 (SIGINT, then SIGTERM, then SIGKILL); the node logs are printed at teardown, which
 pytest shows for a failed test.
 
+The recorder's tests start the recorder with :func:`start_recorder` and load it with
+:func:`dwmr_stsmc.ros.load_publisher.start_load_publisher`, both
+:class:`~dwmr_stsmc.ros.procs.NodeProcess` in an environment of the test's own.
+
     def test_x(ros_run):
         ctrl = ros_run.start("controller", params={"use_stamped": True})
         cmds = ros_run.probe.subscribe("cmd_vel", TwistStamped)
@@ -60,6 +64,13 @@ def ros_run(tmp_path):
     yield run
     print(run.logs())  # pytest shows it when the test failed
     run.close()
+
+
+def start_recorder(bag, env: dict, *, log_dir, **params) -> NodeProcess:
+    """The recorder node recording into ``bag`` with ``params`` (``topics`` ...), its log
+    in ``log_dir``."""
+    return NodeProcess("recorder", params={"output": str(bag), **params}, env=env,
+                       log_dir=log_dir).start()
 
 
 def start_pose(trajectory: str = "C1") -> dict:

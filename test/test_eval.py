@@ -13,10 +13,11 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
-from dwmr_stsmc.tools.bagio import BagError
-from dwmr_stsmc.tools.bench_eval import T0_NS, synthesize_run
+from dwmr_stsmc.bag import BagError
+from dwmr_stsmc.bag.synthetic import T0_NS, synthesize_run
 from dwmr_stsmc.tools.cli import main as dwmr
 from dwmr_stsmc.tools.evaluate import evaluate_bag, load_run
 
@@ -242,14 +243,33 @@ def test_one_bad_bag_among_good_ones_still_prints_the_good_and_exits_1(written, 
     assert doc["errors"][0]["bag"] == str(bad)
 
 
-@pytest.fixture(scope="module")
-def closed_loop_with_state(tmp_path_factory):
-    """The core's closed loop recorded with ``controller_state`` and commands whose log
-    times are up to 30 ms off (a recorder on sim time takes messages in batches)."""
-    from dwmr_stsmc.tools.bench_eval import synthesize_closed_loop
+@pytest.fixture(scope="module", params=[False, True], ids=["stamp", "older-float-t"])
+def closed_loop_with_state(tmp_path_factory, request):
+    """The core's closed loop recorded with ``controller_state`` (its time exact, or as older
+    bags have it, float seconds) and commands whose log times are up to 30 ms off (a
+    recorder on sim time takes messages in batches)."""
+    from dwmr_stsmc.bag.synthetic import synthesize_closed_loop
 
-    return synthesize_closed_loop(tmp_path_factory.mktemp("state") / "bag", duration=10.0,
-                                  state=True, cmd_log_jitter=0.03, seed=3)
+    info = synthesize_closed_loop(tmp_path_factory.mktemp("state") / "bag", duration=10.0,
+                                  state=True, legacy_state=request.param, cmd_log_jitter=0.03,
+                                  seed=3)
+    return {**info, "legacy": request.param}
+
+
+def test_controller_state_times_are_the_ticks_integer_stamps(closed_loop_with_state):
+    """Exact ns from stamp_sec/stamp_nsec; an older bag's float t is within 1 us of them."""
+    from dwmr_stsmc.bag import decode_controller_state, open_bag
+
+    with open_bag(closed_loop_with_state["path"]) as bag:
+        raw = bag.read(["/controller_state", "/reference_sample"])
+        state = decode_controller_state(raw["/controller_state"], bag)
+        ticks = raw["/reference_sample"].log_ns        # the ticks' stamps, integer ns
+    legacy = closed_loop_with_state["legacy"]
+    assert state.exact is not legacy and state.t_ns.dtype == np.int64
+    if legacy:
+        assert np.max(np.abs(state.t_ns - ticks)) <= 1_000
+    else:
+        assert state.t_ns.tolist() == ticks.tolist()
 
 
 def test_commands_come_from_controller_state_when_recorded(closed_loop_with_state):

@@ -1,22 +1,20 @@
-"""The numpy CDR decoder of evaluation gives what rosbags' deserializer gives, field by field.
+"""The numpy CDR reader of the bag layer gives what rosbags' deserializer gives, field by field.
 
 Messages are serialized by rosbags (ROS 2 Jazzy types) with random values and frame ids
 of varying length (so string padding and 8-byte alignment move from message to message).
 """
 
-import math
-
 import numpy as np
 import pytest
 from rosbags.typesys import Stores, get_typestore
 
-from dwmr_stsmc.tools.bagio import (Bag, RawTopic, _CdrColumns, _columns, _fast_poses,
-                                    _fast_twists, _slow_poses, _slow_twists, _UniformColumns,
-                                    decode_poses, yaw_from_quaternion)
-from dwmr_stsmc.tools.bench_eval import _builders
+from dwmr_stsmc.bag import (Bag, CdrError, CdrRecords, RawTopic, decode_path, decode_poses,
+                            path_columns)
+from dwmr_stsmc.bag.decode import _fast_poses, _fast_twists, _slow_poses, _slow_twists
+from dwmr_stsmc.bag.synthetic import message_builders
 
 STORE = get_typestore(Stores.ROS2_JAZZY)
-B = _builders(STORE)
+B = message_builders(STORE)
 
 
 def bag_for_deserializing():
@@ -87,11 +85,11 @@ def test_numpy_twist_decoding_equals_rosbags_deserializer(kind, uniform):
         np.testing.assert_array_equal(a, b, err_msg=name)
 
 
-@pytest.mark.parametrize("uniform,cls", [(False, _CdrColumns), (True, _UniformColumns)],
-                         ids=LAYOUT_IDS)
-def test_one_length_for_all_messages_selects_the_slicing_reader(uniform, cls):
+@pytest.mark.parametrize("uniform", LAYOUTS, ids=LAYOUT_IDS)
+def test_one_length_for_all_messages_selects_the_slicing_reader(uniform):
     kind = "nav_msgs/msg/Odometry"
-    assert type(_columns(random_messages(kind, 20, seed=4, uniform=uniform))) is cls
+    records = CdrRecords.of_messages(random_messages(kind, 20, seed=4, uniform=uniform))
+    assert records.per_record is not uniform
 
 
 def test_decoded_values_are_the_serialized_ones():
@@ -122,8 +120,41 @@ def test_unstamped_messages_use_log_times():
     np.testing.assert_array_equal(s.t_ns, raw.log_ns)
 
 
-@pytest.mark.parametrize("theta", [0.0, 1.0, -2.0, math.pi - 1e-9, -math.pi + 1e-9],
-                         ids=["zero", "one", "minus-two", "near-pi", "near-minus-pi"])
-def test_yaw_from_quaternion_inverts_the_half_angle_quaternion(theta):
-    yaw = yaw_from_quaternion(0.0, 0.0, math.sin(theta / 2), math.cos(theta / 2))
-    assert math.remainder(float(yaw) - theta, 2 * math.pi) == pytest.approx(0.0, abs=1e-12)
+def random_path(n: int, seed: int, *, frames) -> bytes:
+    rng = np.random.default_rng(seed)
+    poses = [B["pose_stamped"](k * 20_000_000, *(rng.normal(size=3) * [10, 10, 3]),
+                               frame=frames[k % len(frames)]) for k in range(n)]
+    return bytes(STORE.serialize_cdr(B["path"](0, poses, frame="map_long"), "nav_msgs/msg/Path"))
+
+
+def path_raw(data):
+    return RawTopic("/reference", "nav_msgs/msg/Path", np.array([5_000], dtype=np.int64),
+                    [data], True)
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 200], ids=lambda n: f"{n}-poses")
+@pytest.mark.parametrize("frames", [["odom"], ["o"], ["", "odom_x"]],
+                         ids=["odom", "one-letter", "different-lengths"])
+def test_path_read_in_place_equals_rosbags_deserializer(n, frames):
+    data = random_path(n, seed=n, frames=frames)
+    msg = STORE.deserialize_cdr(data, "nav_msgs/msg/Path")
+    try:
+        cols = path_columns(data)
+    except CdrError:
+        assert len({len(f) for f in frames}) > 1 and n > 2   # only when the layouts differ
+        return
+    assert cols.frame_id == "map_long"
+    assert cols.stamps_ns.tolist() == [p.header.stamp.sec * 10 ** 9 + p.header.stamp.nanosec
+                                       for p in msg.poses]
+    assert cols.x.tolist() == [p.pose.position.x for p in msg.poses]
+    assert cols.qz.tolist() == [p.pose.orientation.z for p in msg.poses]
+    assert cols.qw.tolist() == [p.pose.orientation.w for p in msg.poses]
+
+
+@pytest.mark.parametrize("frames", [["odom"], ["", "odom_x"]], ids=["one-layout", "fallback"])
+def test_decoded_path_is_the_same_either_way(frames):
+    data = random_path(50, seed=9, frames=frames)
+    series = decode_path(path_raw(data), bag_for_deserializing())
+    msg = STORE.deserialize_cdr(data, "nav_msgs/msg/Path")
+    assert series.t_ns.tolist() == [5_000 + k * 20_000_000 for k in range(50)]  # relative
+    assert series.x.tolist() == [p.pose.position.x for p in msg.poses]

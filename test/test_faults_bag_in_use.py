@@ -22,9 +22,12 @@ from pathlib import Path
 
 import pytest
 
+from rosproc import start_recorder
+
+from dwmr_stsmc.bag import RECORDING_LOCK
+from dwmr_stsmc.ros.load_publisher import start_load_publisher
+from dwmr_stsmc.ros.procs import signal_then_kill
 from dwmr_stsmc.rosenv import isolated_env, release_domain_id
-from dwmr_stsmc.tools.bagio import RECORDING_LOCK
-from dwmr_stsmc.tools.bench_eval import RecorderProcess, start_publisher
 
 RATE = 250.0            # per topic
 RUN_S = 4.0
@@ -72,29 +75,29 @@ def live(tmp_path_factory):
     env = isolated_env()
     run = {}
     try:
-        rec = RecorderProcess(tmp / "bag", env=env, topics=["odom", "cmd_vel"])
-        pub = start_publisher(env, rate=RATE, duration=RUN_S, wait_s=30.0, path=False)
+        bag = tmp / "bag"
+        rec = start_recorder(bag, env, log_dir=tmp, topics=["odom", "cmd_vel"])
+        pub = start_load_publisher(env, log_dir=tmp, rate=RATE, duration=RUN_S, wait_s=30.0,
+                                   path=False)
         try:
-            assert pub.wait_for(r'"event": "start"', timeout=40.0, stream="out"), pub.err[-5:]
+            pub.wait_for_log(r'"event": "start"', timeout=40.0)
             time.sleep(ATTEMPT_AFTER_S)
-            bag = rec.output
             run["before"] = _snapshot(bag)
             lock = bag / RECORDING_LOCK
             run["lock_pid"] = lock.read_text().strip() if lock.exists() else None
             run["repair"], run["repair_s"] = _dwmr("repair", bag)
             run["after"] = _snapshot(bag)
             run["eval"], run["eval_s"] = _dwmr("eval", bag, "--trajectory", "line", "--json")
-            assert pub.wait_for(r'"event": "done"', timeout=30.0, stream="out")
-            pub.finish()
-            run["recorder_running_until_the_end"] = rec.proc.poll() is None
-            run["code"] = rec.stop(signal.SIGINT)
+            pub.wait_for_log(r'"event": "done"', timeout=30.0)
+            pub.wait(20.0)
+            run["recorder_running_until_the_end"] = rec.running
+            run["code"] = rec.stop(signal_then_kill(signal.SIGINT))
         finally:
-            for p in (pub, rec):
-                if p.proc.poll() is None:
-                    p.proc.kill()
+            pub.stop()
+            rec.stop()
     finally:
         release_domain_id(int(env["ROS_DOMAIN_ID"]))
-    run.update(bag=bag, pid=rec.proc.pid, published=pub.json_events()[-1]["count"],
+    run.update(bag=bag, pid=rec.pid, published=pub.json_events()[-1]["count"],
                rec=rec)
     run["counts"], run["xs"] = _anyreader_counts(bag)
     run["metadata_counts"] = _metadata_counts(bag)
@@ -146,21 +149,21 @@ def killed(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("bag_killed")
     env = isolated_env()
     try:
-        rec = RecorderProcess(tmp / "bag", env=env, topics=["odom", "cmd_vel"])
-        pub = start_publisher(env, rate=RATE, duration=2.0, wait_s=30.0, path=False)
+        bag = tmp / "bag"
+        rec = start_recorder(bag, env, log_dir=tmp, topics=["odom", "cmd_vel"])
+        pub = start_load_publisher(env, log_dir=tmp, rate=RATE, duration=2.0, wait_s=30.0,
+                                   path=False)
         try:
-            assert pub.wait_for(r'"event": "start"', timeout=40.0, stream="out"), pub.err[-5:]
+            pub.wait_for_log(r'"event": "start"', timeout=40.0)
             time.sleep(1.2)
-            rec.proc.send_signal(signal.SIGKILL)
-            rec.finish()
-            pub.finish()
+            rec.send(signal.SIGKILL)
+            rec.wait(20.0)
+            pub.wait(20.0)
         finally:
-            for p in (pub, rec):
-                if p.proc.poll() is None:
-                    p.proc.kill()
+            pub.stop()
+            rec.stop()
     finally:
         release_domain_id(int(env["ROS_DOMAIN_ID"]))
-    bag = rec.output
     run = {"bag": bag, "lock_left": (bag / RECORDING_LOCK).exists()}
     run["repair"], _ = _dwmr("repair", bag)
     run["lock_after"] = (bag / RECORDING_LOCK).exists()

@@ -19,8 +19,8 @@ import pytest
 from rclpy.serialization import serialize_message
 
 from dwmr_stsmc.ros import adapters
-from dwmr_stsmc.tools.bagio import McapBagWriter, qos_dict
-from dwmr_stsmc.tools.bench_eval import synthesize_closed_loop, synthesize_run
+from dwmr_stsmc.bag import McapBagWriter, qos_dict
+from dwmr_stsmc.bag.synthetic import synthesize_closed_loop, synthesize_run
 
 DWMR = str(Path(sys.executable).with_name("dwmr"))
 

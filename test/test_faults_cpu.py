@@ -27,7 +27,7 @@ from std_msgs.msg import Float64MultiArray
 from rosproc import RosRun, start_pose
 
 from dwmr_stsmc.ros import adapters
-from faults_support import ODOM_TIMEOUT, PERIOD, V_MAX, W_MAX, wait_log
+from faults_support import ODOM_TIMEOUT, PERIOD, V_MAX, W_MAX, state_fields, wait_log
 
 RUN_S = float(os.environ.get("DWMR_FAULTS_CPU_S", "20"))
 PRIORITY = int(os.environ.get("DWMR_FAULTS_CPU_PRIORITY", "0"))   # the controller's SCHED_FIFO
@@ -98,9 +98,9 @@ def loaded_run(tmp_path_factory):
         end_ns = time.time_ns()
         assert hog.poll() is None, "the hog ended before the run"
         run.probe.spin_for(0.5)
-        rows = [adapters.controller_state_from_msg(deserialize_message(raw, Float64MultiArray))
+        rows = [state_fields(deserialize_message(raw, Float64MultiArray))
                 for _, raw in states.items]
-        rows = [r for r in rows if t0_ns <= r["t"] * 1e9 <= end_ns]
+        rows = [r for r in rows if t0_ns <= r["t_ns"] <= end_ns]
         statuses = []                     # (stamp ns, status) of the controller's reports
         for _, raw in diags.items:
             msg = deserialize_message(raw, DiagnosticArray)
@@ -119,7 +119,7 @@ def loaded_run(tmp_path_factory):
 
 
 def test_loop_period_deviation_under_full_cpu_load(loaded_run):
-    t = np.array([s["t"] for s in loaded_run["states"]])
+    t = np.array([s["t_ns"] * 1e-9 for s in loaded_run["states"]])
     dev = np.abs(np.diff(t) - PERIOD)
     p50, p99 = np.percentile(dev, (50, 99))
     d = loaded_run["diag"]
@@ -152,8 +152,8 @@ def test_every_stalled_driver_is_stopped_in_time_under_load(loaded_run):
     and the first tick after it with a zero command, give the stop's delay."""
     delays = []
     states = loaded_run["states"]
-    t = np.array([s["t"] * 1e9 for s in states])
-    used = np.array([(s["t"] - s["odom_age"]) * 1e9 for s in states])
+    t = np.array([s["t_ns"] for s in states], dtype=float)
+    used = np.array([s["t_ns"] - s["odom_age"] * 1e9 for s in states])
     zero = np.array([s["v_cmd"] == 0.0 and s["w_cmd"] == 0.0 for s in states])
     stopped_already = []
     for stall_ns in loaded_run["stalls"]:

@@ -20,7 +20,7 @@ from rclpy.serialization import deserialize_message, serialize_message
 
 from dwmr_stsmc.core.controllers import CONTROLLER_KINDS, PARAMETERS, make_controller
 from dwmr_stsmc.core.errors import NonFiniteInputError
-from dwmr_stsmc.core.geometry import TrackingError
+from dwmr_stsmc.core.geometry import TrackingError, yaw_to_quaternion
 from dwmr_stsmc.core.trajectories import RefSample
 from dwmr_stsmc.ros import adapters
 from dwmr_stsmc.ros.adapters import BadMessage
@@ -71,7 +71,7 @@ def test_odometry_is_usable_or_refused(x, y, qx, qy, qz, qw, v, w, sec, nsec):
 @FUZZ
 @given(yaw=st.floats(min_value=-1e6, max_value=1e6, allow_nan=False))
 def test_yaw_survives_the_quaternion_round_trip(yaw):
-    msg = _odometry(0.0, 0.0, *adapters.yaw_to_quaternion(yaw), 0.0, 0.0, 0, 0)
+    msg = _odometry(0.0, 0.0, *yaw_to_quaternion(yaw), 0.0, 0.0, 0, 0)
     theta = adapters.odometry_from_msg(msg).theta
     assert math.cos(theta - yaw) == pytest.approx(1.0, abs=1e-9)
 

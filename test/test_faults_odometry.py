@@ -58,7 +58,7 @@ def test_zero_command_within_one_tick_of_the_odometry_timeout(rig):
 
         def stale():
             return [s["odom_age"] for s in watch.state_rows()
-                    if s["t"] * 1e9 > last_good_ns and s["v_cmd"] == 0.0]
+                    if s["t_ns"] > last_good_ns and s["v_cmd"] == 0.0]
         assert run.spin_until(stale, 2.0)
         ages.append(stale()[0])
     med, worst = median_max(delays)

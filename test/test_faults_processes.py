@@ -17,7 +17,7 @@ from rosproc import RosRun, start_pose
 from dwmr_stsmc.core.plant import PowerbotParams
 from dwmr_stsmc.ros import adapters
 from faults_support import (ODOM_TIMEOUT, PERIOD, WATCHDOGS_S, ScriptedRobot, Watch,
-                            median_max, wait_log)
+                            median_max, wait_log, yaw_of)
 
 REPEATS = 3
 SIGNAL_BOUND_S = 0.1   # runtime's spin loop notices a signal within 50 ms, then one publish
@@ -160,7 +160,7 @@ def test_controller_recovers_from_a_simulator_restart_without_a_restart(closed_l
     log_at = len(ctrl.log_text())
     sim2 = run.start("simulator", name="simulator2", params={
         "x0": p.position.x, "y0": p.position.y,
-        "theta0": adapters.quaternion_to_yaw(p.orientation)})
+        "theta0": yaw_of(p.orientation)})
     ready_ns = time.time_ns()
     n_truth = len(truth)
     assert run.spin_until(lambda: len(truth) > n_truth, 10.0)

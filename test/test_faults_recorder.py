@@ -17,9 +17,11 @@ from pathlib import Path
 
 import pytest
 
+from rosproc import start_recorder
+
+from dwmr_stsmc.bag import open_bag
+from dwmr_stsmc.ros.load_publisher import start_load_publisher
 from dwmr_stsmc.rosenv import isolated_env, release_domain_id
-from dwmr_stsmc.tools.bagio import open_bag
-from dwmr_stsmc.tools.bench_eval import RecorderProcess, start_publisher
 
 RATE = 500.0           # per topic: odom + cmd_vel = 1,000 msg/s
 RUN_S = 4.0
@@ -31,25 +33,24 @@ DWMR = str(Path(sys.executable).with_name("dwmr"))
 def _record_and_stop(tmp: Path, sig: int) -> dict:
     env = isolated_env()
     try:
-        rec = RecorderProcess(tmp / "bag", env=env, topics=["odom", "cmd_vel"])
-        pub = start_publisher(env, rate=RATE, duration=RUN_S, wait_s=30.0, path=False)
+        rec = start_recorder(tmp / "bag", env, log_dir=tmp, topics=["odom", "cmd_vel"])
+        pub = start_load_publisher(env, log_dir=tmp, rate=RATE, duration=RUN_S, wait_s=30.0,
+                                   path=False)
         try:
-            assert pub.wait_for(r'"event": "start"', timeout=40.0, stream="out"), pub.err[-5:]
+            pub.wait_for_log(r'"event": "start"', timeout=40.0)
             time.sleep(STOP_AFTER_S)
             stop_ns = time.time_ns()
-            rec.proc.send_signal(sig)
-            code = rec.finish()
-            assert pub.wait_for(r'"event": "done"', timeout=30.0, stream="out")
-            pub.finish()
+            rec.send(sig)
+            code = rec.wait(20.0)
+            pub.wait_for_log(r'"event": "done"', timeout=30.0)
+            pub.wait(20.0)
         finally:
-            if pub.proc.poll() is None:
-                pub.proc.kill()
-            if rec.proc.poll() is None:
-                rec.proc.kill()
+            pub.stop()
+            rec.stop()
     finally:
         release_domain_id(int(env["ROS_DOMAIN_ID"]))
     stamps = pub.json_events()[-1]["stamps"]
-    return {"bag": rec.output, "stop_ns": stop_ns, "code": code, "rec": rec,
+    return {"bag": tmp / "bag", "stop_ns": stop_ns, "code": code, "rec": rec,
             "published_before": sum(1 for s in stamps if s < stop_ns)}
 
 

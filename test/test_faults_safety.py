@@ -23,7 +23,8 @@ from dwmr_stsmc.core.trajectories import make_trajectory
 from dwmr_stsmc.ros import adapters
 from dwmr_stsmc.ros.controller_node import CLOCK_CHECK_S
 from dwmr_stsmc.ros.params import CONTROLLER_NODE_PARAMETERS
-from faults_support import (LATCHED, PERIOD, ScriptedRobot, Watch, path_message, wait_log)
+from faults_support import (LATCHED, PERIOD, ScriptedRobot, Watch, path_message, wait_log,
+                            yaw_of)
 
 ACCEL_V = PARAMETERS["accel_v_max"].default
 ACCEL_W = PARAMETERS["accel_w_max"].default
@@ -168,7 +169,7 @@ def test_restarted_controller_does_not_restart_the_trajectory_under_a_robot_far_
         ctrl.kill()
         ctrl.wait(5.0)
         last = robot.last_good.pose.pose
-        frozen = (last.position.x, last.position.y, adapters.quaternion_to_yaw(last.orientation))
+        frozen = (last.position.x, last.position.y, yaw_of(last.orientation))
 
         def stand_still(now_ns, good):
             return adapters.odometry_msg(now_ns, *frozen, 0.0, 0.0)
@@ -202,7 +203,7 @@ def test_restarted_controller_ramps_instead_of_lurching(tmp_path):
 
         def behind_at_rest(now_ns, good):
             p = good.pose.pose
-            th = adapters.quaternion_to_yaw(p.orientation)
+            th = yaw_of(p.orientation)
             return adapters.odometry_msg(now_ns, p.position.x - 0.58 * math.cos(th),
                                          p.position.y - 0.58 * math.sin(th), th, 0.0, 0.0)
 
@@ -216,7 +217,7 @@ def test_restarted_controller_ramps_instead_of_lurching(tmp_path):
         rows = [r for r in watch.state_rows(started) if math.isfinite(r["e"])]
         v = np.array([r["v_cmd"] for r in rows])
         w = np.array([r["w_cmd"] for r in rows])
-        t = np.array([r["t"] for r in rows])
+        t = np.array([r["t_ns"] * 1e-9 for r in rows])
         dv = np.abs(np.diff(v)) / np.diff(t)
         dw = np.abs(np.diff(w)) / np.diff(t)
         raw = rows[0]["v_raw"]
@@ -289,7 +290,7 @@ def test_backward_clock_jump_tracks_again_within_two_ticks(sim_rig):
     line = wait_log(run, ctrl, r"clock jumped back from [\d.]+ s to [\d.]+ s", 5.0, since=log_at)
     run.probe.spin_for(1.0)
     rows = watch.state_rows()
-    k = next(i for i in range(1, len(rows)) if rows[i]["t"] < rows[i - 1]["t"])
+    k = next(i for i in range(1, len(rows)) if rows[i]["t_ns"] < rows[i - 1]["t_ns"])
     first_tracking = next(i for i, r in enumerate(rows[k:]) if r["v_cmd"] != 0.0) + 1
     diag = watch.last_diagnostics()
     jumps_logged = ctrl.log_text().count("clock jumped back")
@@ -372,7 +373,7 @@ class SecondSource:
         now = time.time_ns()
         good = self.robot.good_message(now)
         p = good.pose.pose
-        th = adapters.quaternion_to_yaw(p.orientation)
+        th = yaw_of(p.orientation)
         self.pub.publish(adapters.odometry_msg(now, p.position.x + 0.3, p.position.y,
                                                th + 0.3, good.twist.twist.linear.x,
                                                good.twist.twist.angular.z,

@@ -11,10 +11,13 @@ import pytest
 import yaml
 from pathlib import Path
 
+from rosproc import start_recorder
+
+from dwmr_stsmc.bag import open_bag
+from dwmr_stsmc.ros.load_publisher import start_load_publisher
+from dwmr_stsmc.ros.procs import signal_then_kill
 from dwmr_stsmc.ros.runtime import EXIT_CONFIG
 from dwmr_stsmc.rosenv import isolated_env, release_domain_id
-from dwmr_stsmc.tools.bagio import open_bag
-from dwmr_stsmc.tools.bench_eval import RecorderProcess, start_publisher
 
 TOPICS = ["odom", "cmd_vel", "reference", "/diagnostics"]
 
@@ -30,19 +33,18 @@ def env():
 def record(tmp: Path, *, sig=signal.SIGINT, rate=200.0, duration=1.5, **params):
     """Record a publisher run, stop the recorder with ``sig``; return (bag, events, recorder)."""
     env = isolated_env()
-    rec = RecorderProcess(tmp / "bag", env=env, topics=TOPICS, **params)
-    pub = start_publisher(env, rate=rate, duration=duration, wait_s=30.0)
+    rec = start_recorder(tmp / "bag", env, log_dir=tmp, topics=TOPICS, **params)
+    pub = start_load_publisher(env, log_dir=tmp, rate=rate, duration=duration, wait_s=30.0)
     try:
-        assert pub.wait_for(r'"event": "done"', timeout=60.0, stream="out"), pub.err[-5:]
-        pub.finish()
+        pub.wait_for_log(r'"event": "done"', timeout=60.0)
+        pub.wait(20.0)
     finally:
-        rc = rec.stop(sig)
-        if pub.proc.poll() is None:
-            pub.proc.kill()
+        rc = rec.stop(signal_then_kill(sig))
+        pub.stop()
         release_domain_id(int(env["ROS_DOMAIN_ID"]))
     start, done = pub.json_events()[0], pub.json_events()[-1]
-    assert start["subscribed"], "the recorder never subscribed: " + " | ".join(rec.err[-5:])
-    return rec.output, done, rec, rc
+    assert start["subscribed"], "the recorder never subscribed: " + rec.log_tail(5)
+    return tmp / "bag", done, rec, rc
 
 
 @pytest.fixture(scope="module")
@@ -61,7 +63,7 @@ def anyreader_values(bag, topic, field):
 
 def test_recorder_exits_zero_on_sigint(sigint_run):
     _, _, rec, rc = sigint_run
-    assert rc == 0, rec.err[-10:]
+    assert rc == 0, rec.log_tail(10)
 
 
 def test_rosbags_anyreader_reads_every_published_odometry_message(sigint_run):
@@ -134,27 +136,27 @@ def test_diagnostics_report_the_recorder_counts(sigint_run):
 
 def test_final_log_reports_per_topic_counts_and_drops(sigint_run):
     _, done, rec, _ = sigint_run
-    text = "\n".join(rec.err)
-    assert f"/odom: {done['count']} messages, 0 dropped" in text
+    assert f"/odom: {done['count']} messages, 0 dropped" in rec.log_text()
 
 
 def test_sigterm_also_finishes_the_bag(tmp_path):
     bag, done, rec, rc = record(tmp_path, sig=signal.SIGTERM, duration=1.0)
-    assert rc == 0, rec.err[-10:]
+    assert rc == 0, rec.log_tail(10)
     with open_bag(bag) as b:
         assert not b.warnings and b.counts["/odom"] == done["count"]
 
 
 def test_under_sim_time_log_times_are_the_simulated_clock(tmp_path, env):
-    rec = RecorderProcess(tmp_path / "bag", env=env, topics=["odom", "cmd_vel", "/clock"],
-                          use_sim_time=True)
-    pub = start_publisher(env, rate=200.0, duration=1.0, wait_s=30.0, clock=True,
-                          sim_t0_s=1000.0, path=False)
+    rec = start_recorder(tmp_path / "bag", env, log_dir=tmp_path,
+                         topics=["odom", "cmd_vel", "/clock"], use_sim_time=True)
+    pub = start_load_publisher(env, log_dir=tmp_path, rate=200.0, duration=1.0, wait_s=30.0,
+                               clock=True, sim_t0_s=1000.0, path=False)
     try:
-        assert pub.wait_for(r'"event": "done"', timeout=60.0, stream="out")
-        pub.finish()
+        pub.wait_for_log(r'"event": "done"', timeout=60.0)
+        pub.wait(20.0)
     finally:
-        rec.stop()
+        rec.stop(signal_then_kill(signal.SIGINT))
+        pub.stop()
     with open_bag(tmp_path / "bag") as bag:
         raw = bag.read(["/odom"])["/odom"]
         stamps = [bag.deserialize(d, raw.msgtype).header.stamp for d in raw.data]
@@ -179,11 +181,11 @@ def test_split_by_duration_gives_several_files_rosbags_reads_as_one(tmp_path):
                                          ("max_size_mb", -1.0), ("compression", "brotli")],
                          ids=["flush-too-long", "flush-zero", "negative-size", "bad-compression"])
 def test_bad_parameter_is_one_line_error_and_exit_2(tmp_path, env, param, value):
-    rec = RecorderProcess(tmp_path / "bag", env=env, **{param: value})
-    rc = rec.finish(timeout=30)
-    text = "\n".join(rec.err)
+    with start_recorder(tmp_path / "bag", env, log_dir=tmp_path, **{param: value}) as rec:
+        rc = rec.wait(30.0)
+    text = rec.log_text()
     assert rc == EXIT_CONFIG, text      # a start-up error, as for every node
-    assert len([ln for ln in rec.err if ln.strip()]) == 1, text
+    assert len([ln for ln in rec.log_lines() if ln.strip()]) == 1, text
     assert "Traceback" not in text
     assert param in text
     assert not (tmp_path / "bag").exists()
@@ -191,7 +193,7 @@ def test_bad_parameter_is_one_line_error_and_exit_2(tmp_path, env, param, value)
 
 def test_existing_output_is_refused(tmp_path, env):
     (tmp_path / "bag").mkdir()
-    rec = RecorderProcess(tmp_path / "bag", env=env)
-    rc = rec.finish(timeout=30)
-    assert rc == EXIT_CONFIG and "exists already" in "\n".join(rec.err)
-    assert "Traceback" not in "\n".join(rec.err)
+    with start_recorder(tmp_path / "bag", env, log_dir=tmp_path) as rec:
+        rc = rec.wait(30.0)
+    assert rc == EXIT_CONFIG and "exists already" in rec.log_text()
+    assert "Traceback" not in rec.log_text()

@@ -10,10 +10,11 @@ import signal
 import time
 
 import pytest
+from rosproc import start_recorder
 
+from dwmr_stsmc.bag import open_bag
+from dwmr_stsmc.ros.load_publisher import start_load_publisher
 from dwmr_stsmc.rosenv import isolated_env, release_domain_id
-from dwmr_stsmc.tools.bagio import open_bag
-from dwmr_stsmc.tools.bench_eval import RecorderProcess, start_publisher
 from dwmr_stsmc.tools.repair import repair_bag
 
 RATE = 500.0          # per topic: odom + cmd_vel = 1000 msg/s
@@ -25,27 +26,28 @@ KILL_AFTER_S = 2.5
 def killed(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("kill")
     env = isolated_env()
-    rec = RecorderProcess(tmp / "bag", env=env, topics=["odom", "cmd_vel"])
-    pub = start_publisher(env, rate=RATE, duration=RUN_S, wait_s=30.0, path=False)
+    rec = start_recorder(tmp / "bag", env, log_dir=tmp, topics=["odom", "cmd_vel"])
+    pub = start_load_publisher(env, log_dir=tmp, rate=RATE, duration=RUN_S, wait_s=30.0,
+                               path=False)
     try:
-        assert pub.wait_for(r'"event": "start"', timeout=40.0, stream="out")
+        pub.wait_for_log(r'"event": "start"', timeout=40.0)
         time.sleep(KILL_AFTER_S)
         kill_ns = time.time_ns()
-        rec.proc.send_signal(signal.SIGKILL)
-        rec.finish()
-        assert pub.wait_for(r'"event": "done"', timeout=30.0, stream="out")
-        pub.finish()
+        rec.send(signal.SIGKILL)
+        rec.wait(20.0)
+        pub.wait_for_log(r'"event": "done"', timeout=30.0)
+        pub.wait(20.0)
     finally:
-        if pub.proc.poll() is None:
-            pub.proc.kill()
+        rec.stop()
+        pub.stop()
         release_domain_id(int(env["ROS_DOMAIN_ID"]))
     done = pub.json_events()[-1]
     published_before = sum(1 for s in done["stamps"] if s < kill_ns)
-    with open_bag(rec.output) as bag:
+    with open_bag(tmp / "bag") as bag:
         raw = bag.read(["/odom"])["/odom"]
         warnings = list(bag.warnings)
         xs = [bag.deserialize(d, raw.msgtype).pose.pose.position.x for d in raw.data]
-    return {"bag": rec.output, "kill_ns": kill_ns, "published_before": published_before,
+    return {"bag": tmp / "bag", "kill_ns": kill_ns, "published_before": published_before,
             "xs": xs, "log_ns": raw.log_ns, "warnings": warnings, "done": done}
 
 

@@ -9,12 +9,12 @@ import yaml
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
-from dwmr_stsmc.tools.bagio import (BagError, McapBagWriter, message_definition, open_bag,
+from dwmr_stsmc.bag import (BagError, McapBagWriter, message_definition, open_bag,
                                     qos_dict)
-from dwmr_stsmc.tools.bench_eval import _builders
+from dwmr_stsmc.bag.synthetic import message_builders
 
 STORE = get_typestore(Stores.ROS2_JAZZY)
-B = _builders(STORE)
+B = message_builders(STORE)
 STEP_NS = 10_000_000
 
 

@@ -10,13 +10,13 @@ import yaml
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
-from dwmr_stsmc.tools.bagio import BagError, McapBagWriter, open_bag, qos_dict
-from dwmr_stsmc.tools.bench_eval import _builders, synthesize_run
+from dwmr_stsmc.bag import BagError, McapBagWriter, open_bag, qos_dict
+from dwmr_stsmc.bag.synthetic import message_builders, synthesize_run
 from dwmr_stsmc.tools.cli import main as dwmr
 from dwmr_stsmc.tools.repair import repair_bag
 
 STORE = get_typestore(Stores.ROS2_JAZZY)
-B = _builders(STORE)
+B = message_builders(STORE)
 
 
 def odom_bytes(k: int) -> bytes:

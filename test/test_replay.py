@@ -9,8 +9,8 @@ import json
 
 import pytest
 
-from dwmr_stsmc.tools.bagio import BagError
-from dwmr_stsmc.tools.bench_eval import T0_NS, synthesize_closed_loop, synthesize_run
+from dwmr_stsmc.bag import BagError
+from dwmr_stsmc.bag.synthetic import T0_NS, synthesize_closed_loop, synthesize_run
 from dwmr_stsmc.tools.cli import main as dwmr
 from dwmr_stsmc.tools.replay import replay_bag
 
@@ -81,12 +81,14 @@ def test_cli_rejects_an_out_of_range_gain_in_one_line(recorded, capsys):
     assert len(err) == 1 and "k1" in err[0]
 
 
-@pytest.fixture(scope="module")
-def jittered(tmp_path_factory):
+@pytest.fixture(scope="module", params=[False, True], ids=["stamp", "older-float-t"])
+def jittered(tmp_path_factory, request):
     """Commands logged up to 50 ms off their tick (a recorder on sim time), with the
-    controller's ``controller_state`` recorded beside them."""
+    controller's ``controller_state`` recorded beside them (its time exact, or as older
+    bags have it, float seconds)."""
     return synthesize_closed_loop(tmp_path_factory.mktemp("jitter") / "bag", duration=8.0,
-                                  state=True, cmd_log_jitter=0.05, seed=7)
+                                  state=True, legacy_state=request.param,
+                                  cmd_log_jitter=0.05, seed=7)
 
 
 def test_controller_state_gives_exact_ticks_whatever_the_log_times(jittered):

@@ -5,29 +5,18 @@ Conventions: SI units, REP 103 (x forward, z up, yaw counter-clockwise), REP 105
 raises :class:`BadMessage` with the reason, which nodes log and count.
 
 ``controller_state`` (std_msgs/Float64MultiArray): one dimension whose label is the
-comma-separated field names :data:`STATE_FIELDS`, in this order:
+comma-separated field names :data:`~dwmr_stsmc.bag.state.STATE_FIELDS`, stated with their
+meaning and the exact integer-nanosecond time in :mod:`dwmr_stsmc.bag.state`; the node's
+:class:`~dwmr_stsmc.ros.control_loop.ControlLoop` gives the values of each tick.
 
-==========  ===========================================================================
-t           control instant, s on the controller's clock
-x_e y_e     tracking error (10) in the robot frame, m (from the pose the controller used)
-theta_e     heading error (10), rad
-e           sqrt(x_e^2 + y_e^2), m
-sigma_v/w   sliding surfaces (12)
-int_v/w     the STSMC integral terms v_2, w_2 of (25) (0 for the other controllers)
-v_raw w_raw the command before the limits, m/s, rad/s
-v_cmd w_cmd the command published, m/s, rad/s
-period      measured time since the previous tick, s
-odom_age    control instant minus the stamp of the odometry used, s
-==========  ===========================================================================
-
-Fields that do not exist at a tick (no reference, stale odometry) are NaN; the published
-command never is.
+A serialized reference Path is read in place by the bag layer's CDR reader
+(:func:`dwmr_stsmc.bag.decode.path_columns`); headings and quaternions convert with
+:func:`dwmr_stsmc.core.geometry.quaternion_to_yaw` and ``yaw_to_quaternion``.
 """
 
 from __future__ import annotations
 
 import math
-import struct
 
 import numpy as np
 from builtin_interfaces.msg import Time
@@ -37,14 +26,14 @@ from nav_msgs.msg import Odometry as OdometryMsg
 from nav_msgs.msg import Path
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
+from dwmr_stsmc.bag.decode import path_columns
+from dwmr_stsmc.bag.errors import CdrError
+from dwmr_stsmc.bag.state import STATE_FIELDS, STATE_LABEL
 from dwmr_stsmc.core.errors import DwmrError
-
-from .control_loop import OdomSample
+from dwmr_stsmc.core.geometry import quaternion_to_yaw, yaw_to_quaternion
 from dwmr_stsmc.core.timed_path import PathError, TimedPath
 
-STATE_FIELDS = ("t", "x_e", "y_e", "theta_e", "e", "sigma_v", "sigma_w", "int_v", "int_w",
-                "v_raw", "w_raw", "v_cmd", "w_cmd", "period", "odom_age")
-STATE_LABEL = ",".join(STATE_FIELDS)
+from .control_loop import OdomSample
 QUATERNION_TOLERANCE = 1e-3  # |q| may differ from 1 by this much (float32 round trips)
 
 
@@ -72,12 +61,7 @@ def fill_header(header, t_ns: int, frame_id: str) -> None:
 
 # --- orientation ----------------------------------------------------------------------
 
-def yaw_to_quaternion(yaw: float) -> tuple[float, float, float, float]:
-    """``(x, y, z, w)`` of a rotation by ``yaw`` about z."""
-    return 0.0, 0.0, math.sin(0.5 * yaw), math.cos(0.5 * yaw)
-
-
-def quaternion_to_yaw(q) -> float:
+def yaw_from_msg(q) -> float:
     """Yaw of a quaternion message; :class:`BadMessage` if it is not finite or not unit."""
     x, y, z, w = q.x, q.y, q.z, q.w
     if not all(math.isfinite(c) for c in (x, y, z, w)):
@@ -85,7 +69,7 @@ def quaternion_to_yaw(q) -> float:
     norm = math.sqrt(x * x + y * y + z * z + w * w)
     if abs(norm - 1.0) > QUATERNION_TOLERANCE:
         raise BadMessage(f"quaternion of norm {norm:.6g} is not a rotation")
-    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return quaternion_to_yaw(x, y, z, w)
 
 
 def _set_orientation(msg_q, yaw: float) -> None:
@@ -101,7 +85,7 @@ def odometry_from_msg(msg: OdometryMsg) -> OdomSample:
     values = (p.x, p.y, tw.linear.x, tw.angular.z)
     if not all(math.isfinite(v) for v in values):
         raise BadMessage(f"non-finite odometry {values!r}")
-    theta = quaternion_to_yaw(msg.pose.pose.orientation)
+    theta = yaw_from_msg(msg.pose.pose.orientation)
     return OdomSample(time_to_ns(msg.header.stamp), float(p.x), float(p.y), theta,
                       float(tw.linear.x), float(tw.angular.z), msg.header.frame_id,
                       msg.child_frame_id)
@@ -168,16 +152,17 @@ def path_msg(stamps_ns, x, y, yaw, *, frame_id: str = "odom", stamp_ns: int = 0)
     msg = Path()
     msg.header.frame_id = frame_id
     msg.header.stamp = ns_to_time(stamp_ns)
+    _, _, qz, qw = yaw_to_quaternion(np.asarray(yaw, dtype=float).reshape(-1))
     poses = []
-    for t, px, py, th in zip(np.asarray(stamps_ns).tolist(), np.asarray(x).tolist(),
-                             np.asarray(y).tolist(), np.asarray(yaw).tolist()):
+    for t, px, py, oz, ow in zip(np.asarray(stamps_ns).tolist(), np.asarray(x).tolist(),
+                                 np.asarray(y).tolist(), qz.tolist(), qw.tolist()):
         pose = PoseStamped()
         pose.header.frame_id = frame_id
         pose.header.stamp = ns_to_time(t)
         pose.pose.position.x = px
         pose.pose.position.y = py
-        pose.pose.orientation.z = math.sin(0.5 * th)
-        pose.pose.orientation.w = math.cos(0.5 * th)
+        pose.pose.orientation.z = oz
+        pose.pose.orientation.w = ow
         poses.append(pose)
     msg.poses = poses
     return msg
@@ -203,66 +188,10 @@ def path_from_msg(msg: Path) -> TimedPath:
     yaws = np.empty(len(msg.poses))
     for i, p in enumerate(msg.poses):
         try:
-            yaws[i] = quaternion_to_yaw(p.pose.orientation)
+            yaws[i] = yaw_from_msg(p.pose.orientation)
         except BadMessage as err:
             raise BadMessage(f"pose {i} of the reference path: {err}") from err
     return _timed_path(stamps, xs, ys, yaws, msg.header.frame_id)
-
-
-_U32 = struct.Struct("<I")
-_POSE_HEAD = struct.Struct("<iII")   # PoseStamped: stamp sec, nanosec, frame_id length
-_POSE_DOUBLES = struct.Struct("<7d")  # position x, y, z; orientation x, y, z, w
-
-
-def _align(pos: int, size: int) -> int:
-    return (pos + size - 1) // size * size
-
-
-def _path_columns(data: bytes):
-    """Stamps (ns), x, y and quaternion columns of a serialized Path, read in place; or
-    None when its layout is not the common one (see :func:`path_from_cdr`)."""
-    if len(data) < 12 or data[0] != 0 or data[1] != 1:   # not little-endian plain CDR
-        return None
-    body = memoryview(data)[4:]    # CDR alignment counts from the end of the 4-byte header
-    end = len(body)
-    try:
-        (length,) = _U32.unpack_from(body, 8)            # after the Path header's stamp
-        frame_id = bytes(body[12:12 + max(length - 1, 0)]).decode("utf-8")
-        pos = _align(8 + 4 + length, 4)
-        (count,) = _U32.unpack_from(body, pos)
-        if count == 0:
-            return None
-        first = pos + 4
-        sec, nsec, length = _POSE_HEAD.unpack_from(body, first)
-        doubles = _align(first + 12 + length, 8)
-        first_values = _POSE_DOUBLES.unpack_from(body, doubles)
-        rest = doubles + 56            # 8-aligned: every later pose has the same padding
-        if count == 1:
-            if rest != end:
-                return None
-            rows = None
-        else:
-            (length,) = _U32.unpack_from(body, rest + 8)
-    except (struct.error, UnicodeDecodeError):
-        return None
-    stamps = np.empty(count, dtype=np.int64)
-    cols = np.empty((7, count))
-    stamps[0] = sec * 1_000_000_000 + nsec
-    cols[:, 0] = first_values
-    if count > 1:
-        offset = _align(12 + length, 8)
-        stride = offset + 56
-        if rest + (count - 1) * stride != end:
-            return None
-        dtype = np.dtype({"names": ["sec", "nsec", "len", "d"],
-                          "formats": ["<i4", "<u4", "<u4", ("<f8", 7)],
-                          "offsets": [0, 4, 8, offset], "itemsize": stride})
-        rows = np.ndarray((count - 1,), dtype=dtype, buffer=body, offset=rest)
-        if np.any(rows["len"] != length):    # frame ids of different lengths
-            return None
-        stamps[1:] = rows["sec"].astype(np.int64) * 1_000_000_000 + rows["nsec"]
-        cols[:, 1:] = rows["d"].T
-    return stamps, cols, frame_id
 
 
 def path_from_cdr(data: bytes) -> TimedPath:
@@ -272,19 +201,23 @@ def path_from_cdr(data: bytes) -> TimedPath:
     60 s reference at 20 ms, 0.2 s at the reference node's 300 s horizon), during which
     the controller's executor runs no tick. When every pose's frame id has the same length
     -- as in any Path this package or a planner publishes -- the poses lie at a fixed stride
-    in the CDR (little endian, XCDR1) and numpy reads them where they are. Anything else,
+    in the CDR (little endian, XCDR1) and numpy reads them where they are
+    (:func:`dwmr_stsmc.bag.decode.path_columns`). Anything else,
     and any pose that is not finite or not a rotation, takes the slow way
     (``deserialize_message`` and :func:`path_from_msg`, which names the bad pose).
     """
-    columns = _path_columns(data)
-    if columns is not None:
-        stamps, (x, y, _, qx, qy, qz, qw), frame_id = columns
+    try:
+        cols = path_columns(data)
+    except CdrError:
+        cols = None
+    if cols is not None:
+        x, y, qx, qy, qz, qw = cols.x, cols.y, cols.qx, cols.qy, cols.qz, cols.qw
         with np.errstate(over="ignore", invalid="ignore"):   # huge or NaN: refused below
             norm = np.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
         if (np.all(np.isfinite(x)) and np.all(np.isfinite(y))
                 and np.all(np.abs(norm - 1.0) <= QUATERNION_TOLERANCE)):
-            yaw = np.arctan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
-            return _timed_path(stamps, x, y, yaw, frame_id)
+            return _timed_path(cols.stamps_ns, x, y, quaternion_to_yaw(qx, qy, qz, qw),
+                               cols.frame_id)
     from rclpy.serialization import deserialize_message
 
     try:
@@ -297,7 +230,7 @@ def path_from_cdr(data: bytes) -> TimedPath:
 # --- controller internals and diagnostics ---------------------------------------------
 
 def controller_state_msg(values, out: Float64MultiArray | None = None) -> Float64MultiArray:
-    """std_msgs/Float64MultiArray with :data:`STATE_FIELDS` (see the module docstring)."""
+    """std_msgs/Float64MultiArray with :data:`STATE_FIELDS` (:mod:`dwmr_stsmc.bag.state`)."""
     msg = out
     if msg is None:
         msg = Float64MultiArray()

@@ -34,6 +34,7 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
+from dwmr_stsmc.bag.state import state_row
 from dwmr_stsmc.core.closed_loop import control_step, predict_pose
 from dwmr_stsmc.core.controllers import ControlOutput, make_controller
 from dwmr_stsmc.core.errors import ConfigError, NonFiniteInputError, TrajectoryError
@@ -385,7 +386,8 @@ class ControlLoop:
         return f"{self.anchor_ns * 1e-9:.3f}"
 
     def state_values(self, tick: Tick) -> tuple[float, ...]:
-        """The ``controller_state`` fields of a tick (:data:`adapters.STATE_FIELDS`)."""
+        """The ``controller_state`` values of a tick, in the order of
+        :data:`dwmr_stsmc.bag.state.STATE_FIELDS` (:func:`~dwmr_stsmc.bag.state.state_row`)."""
         nan = math.nan
         err, out = tick.err, tick.out
         x_e, y_e, th_e = (nan, nan, nan) if err is None else err
@@ -395,8 +397,9 @@ class ControlLoop:
         else:
             sv, sw, iv, iw, vr, wr = (out.sigma_v, out.sigma_w, out.int_v, out.int_w,
                                       out.v_raw, out.w_raw)
-        return (tick.t_ns * 1e-9, x_e, y_e, th_e, e, sv, sw, iv, iw, vr, wr, tick.v, tick.w,
-                tick.period, tick.odom_age)
+        return state_row(tick.t_ns, x_e=x_e, y_e=y_e, theta_e=th_e, e=e, sigma_v=sv, sigma_w=sw,
+                         int_v=iv, int_w=iw, v_raw=vr, w_raw=wr, v_cmd=tick.v, w_cmd=tick.w,
+                         period=tick.period, odom_age=tick.odom_age)
 
 
 class ClockWatch:

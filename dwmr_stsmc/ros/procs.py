@@ -1,11 +1,15 @@
 """Node processes for tests and tools: start with parameters and remappings, wait until
 ready, signal, stop, collect the log. Imports no ROS (the nodes run in child processes).
 
-Every process runs in the isolated environment of :mod:`dwmr_stsmc.rosenv` (localhost
-discovery, a domain id of its own run). Output (stdout and stderr, the ROS log lines) goes
-to a file that :meth:`NodeProcess.wait_for_log` polls, so a chatty node can never block on
-a full pipe. Parameters are passed in a YAML file (types exactly as given: write ``1.0``
-for a double), remappings as ``--ros-args -r``.
+The one process helper of the package: the tests, ``dwmr experiment`` and ``dwmr bench``
+start every node -- and the load publisher of :mod:`dwmr_stsmc.ros.load_publisher` --
+through :class:`NodeProcess`. Every process runs in the isolated environment of
+:mod:`dwmr_stsmc.rosenv` (localhost discovery, a domain id of its own run). Output (stdout
+and stderr, the ROS log lines) goes to a file that :meth:`NodeProcess.wait_for_log` polls,
+so a chatty node can never block on a full pipe; :meth:`NodeProcess.log_lines` and
+:meth:`NodeProcess.json_events` read it back. Parameters are passed in a YAML file (types
+exactly as given: write ``1.0`` for a double), remappings as ``--ros-args -r``, program
+arguments (``args``) before ``--ros-args``.
 
 Typical use::
 
@@ -20,6 +24,7 @@ Typical use::
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import signal
@@ -39,6 +44,8 @@ NODE_MODULES = {
     "simulator": "dwmr_stsmc.ros.simulator_node",
     "reference": "dwmr_stsmc.ros.reference_node",
     "recorder": "dwmr_stsmc.ros.recorder_node",
+    # Not an entry point: the publisher of the recorder's tests and benchmark.
+    "load_publisher": "dwmr_stsmc.ros.load_publisher",
 }
 READY_PATTERN = r"\]: ready\b"
 STOP_SEQUENCE = ((signal.SIGINT, 5.0), (signal.SIGTERM, 3.0), (signal.SIGKILL, 3.0))
@@ -54,8 +61,9 @@ class NodeProcess:
     def __init__(self, executable: str, *, name: str | None = None, params: dict | None = None,
                  remaps: dict | None = None, env: dict | None = None,
                  log_dir: str | Path = ".", ros_args: list[str] | None = None,
-                 log_level: str | None = None) -> None:
+                 log_level: str | None = None, args: list[str] | None = None) -> None:
         self.executable = executable
+        self.args = list(args or [])
         self.name = name or executable
         self.params = dict(params or {})
         self.remaps = dict(remaps or {})
@@ -74,7 +82,7 @@ class NodeProcess:
     def command(self) -> list[str]:
         module = NODE_MODULES.get(self.executable)
         cmd = [sys.executable, "-m", module] if module else [self.executable]
-        cmd += ["--ros-args", "-r", f"__node:={self.name}"]
+        cmd += [*self.args, "--ros-args", "-r", f"__node:={self.name}"]
         if self.params:
             cmd += ["--params-file", str(self.params_path)]
         for src, dst in self.remaps.items():
@@ -116,8 +124,22 @@ class NodeProcess:
         except FileNotFoundError:
             return ""
 
+    def log_lines(self) -> list[str]:
+        return self.log_text().splitlines()
+
     def log_tail(self, lines: int = 30) -> str:
-        return "\n".join(self.log_text().splitlines()[-lines:])
+        return "\n".join(self.log_lines()[-lines:])
+
+    def json_events(self) -> list[dict]:
+        """The JSON objects the process printed, one a line (the load publisher's events)."""
+        events = []
+        for line in self.log_lines():
+            if line.startswith("{"):
+                try:
+                    events.append(json.loads(line))
+                except json.JSONDecodeError:
+                    pass          # a line still being written
+        return events
 
     # --- waiting --------------------------------------------------------------------
     def wait_for_log(self, pattern: str, timeout: float = 20.0, *, since: int = 0) -> re.Match:
@@ -130,6 +152,9 @@ class NodeProcess:
             if match:
                 return match
             if not self.running:
+                match = regex.search(self.log_text(), since)   # written just before it exited
+                if match:
+                    return match
                 raise NodeProcessError(f"{self.name} exited with {self.returncode} before "
                                        f"logging {pattern!r}:\n{self.log_tail()}")
             if time.monotonic() > deadline:
@@ -173,7 +198,8 @@ class NodeProcess:
         self.send(signal.SIGKILL)
 
     def stop(self, sequence=STOP_SEQUENCE) -> int | None:
-        """Stop gracefully: each signal of ``sequence`` in turn until the process exits."""
+        """Stop gracefully: each ``(signal, grace s)`` of ``sequence`` in turn until the
+        process exits (:func:`signal_then_kill` for one signal); its return code."""
         if self.proc is None:
             return None
         for sig, grace in sequence:
@@ -192,6 +218,11 @@ class NodeProcess:
 
     def __exit__(self, *exc) -> None:
         self.stop()
+
+
+def signal_then_kill(sig: int, grace: float = 20.0) -> tuple:
+    """A stop sequence for :meth:`NodeProcess.stop`: ``sig``, up to ``grace`` s, SIGKILL."""
+    return ((sig, grace), (signal.SIGKILL, 3.0))
 
 
 class NodeGroup:

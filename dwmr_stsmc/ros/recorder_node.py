@@ -23,7 +23,7 @@ Parameters (all read-only after start; the table is
 
 Bad values stop the node at start with one line and exit code 2 (as every node; it runs
 through :func:`dwmr_stsmc.ros.runtime.run_node`). While it records, the bag directory holds
-the writer's lock (``.dwmr-recording.lock``, :class:`~dwmr_stsmc.tools.bagio.McapBagWriter`):
+the writer's lock (``.dwmr-recording.lock``, :class:`~dwmr_stsmc.bag.writer.McapBagWriter`):
 ``dwmr repair`` refuses the bag and ``dwmr eval`` says that it is being recorded.
 
 Ready when subscribed: the node logs ``recording <topic> [<type>]`` per topic and reports
@@ -33,7 +33,7 @@ it lets time run (a lockstep simulation at 20x real time is over in seconds).
 
 Log times are the node's clock: sim time under ``use_sim_time`` (so they line up with the
 header stamps of a simulated run; messages are taken in batches, so a log time may be a
-few ``/clock`` updates off its message -- header stamps, and ``controller_state``'s ``t``
+few ``/clock`` updates off its message -- header stamps, and ``controller_state``'s stamp
 for ``dwmr replay``, are exact), otherwise the DDS reception time. ``dropped`` counts
 gaps in the publishers' sequence numbers on topics with one publisher (messages DDS lost
 before the recorder saw them); the writer itself never drops. Counts and drops go to
@@ -55,7 +55,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from dwmr_stsmc.core.errors import ConfigError, DwmrError
-from dwmr_stsmc.tools.bagio import McapBagWriter, message_definition, qos_dict
+from dwmr_stsmc.bag import McapBagWriter, message_definition, qos_dict
 
 from .params import (RECORDER_DEFAULT_TOPICS, RECORDER_NODE_PARAMETERS, check_parameters, coerce,
                      declare)

@@ -40,7 +40,7 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 
 from dwmr_stsmc.core.errors import ConfigError
-from dwmr_stsmc.core.geometry import Pose
+from dwmr_stsmc.core.geometry import Pose, yaw_to_quaternion
 from dwmr_stsmc.core.plant import Powerbot, PowerbotParams, Uncertainty
 
 from . import adapters, qos
@@ -215,7 +215,7 @@ class SimulatorNode(Node):
             tf.transform.translation.x = sample.x
             tf.transform.translation.y = sample.y
             (tf.transform.rotation.x, tf.transform.rotation.y, tf.transform.rotation.z,
-             tf.transform.rotation.w) = adapters.yaw_to_quaternion(sample.theta)
+             tf.transform.rotation.w) = yaw_to_quaternion(sample.theta)
             self._tf_pub.publish(TFMessage(transforms=[tf]))
 
     # --- health ---------------------------------------------------------------------

@@ -6,10 +6,10 @@ For each bag: the odometry (``nav_msgs/Odometry``, e.g. ``odom`` or RosAria's
 ``nav_msgs/Path`` (``reference``; each pose due at its ``header.stamp``, stamps relative to
 reception when the first is zero), or a core trajectory named on the command line
 (``--trajectory C2 --start T``) -- and the commands, for the chattering index and the
-plots: the controller node's ``controller_state`` (``t``, ``v_cmd``, ``w_cmd``: exact
-control instants) when recorded, else ``cmd_vel``. The reference is interpolated
-linearly (heading unwrapped) at each odometry stamp inside its time span; the tracking
-error (10) follows from
+plots: the controller node's ``controller_state`` (its stamp, ``v_cmd``, ``w_cmd``: exact
+control instants, :mod:`dwmr_stsmc.bag.state`) when recorded, else ``cmd_vel``. The
+reference is interpolated linearly (heading unwrapped) at each odometry stamp inside its
+time span; the tracking error (10) follows from
 :func:`dwmr_stsmc.core.geometry.tracking_errors` and the metrics from
 :func:`dwmr_stsmc.core.metrics.summarize`, the same code the offline closed loop uses.
 Times are header stamps (sim time in simulation) when messages carry them, log times
@@ -32,8 +32,9 @@ from dwmr_stsmc.core.metrics import (STEADY_WINDOW_S, reversals_per_second, summ
                                      total_variation_rate)
 from dwmr_stsmc.core.trajectories import make_trajectory, sample_many
 
-from .bagio import (POSE_TYPES, STATE_TYPE, TWIST_TYPES, Bag, BagError, CmdSeries, PoseSeries,
-                    decode_controller_state, decode_path, decode_poses, decode_twists, open_bag)
+from dwmr_stsmc.bag import (PATH_TYPE, POSE_TYPES, STATE_TYPE, TWIST_TYPES, Bag, BagError,
+                           CmdSeries, PoseSeries, decode_controller_state, decode_path,
+                           decode_poses, decode_twists, open_bag)
 
 # Topics tried after the one asked for, when that one is missing (RosAria, ROS 1).
 ODOM_ALIASES = ("/RosAria/pose",)
@@ -112,11 +113,16 @@ def find_topic(bag: Bag, name: str, aliases=(), types=None) -> str | None:
     return None
 
 
-MATCH_NS = 1_000   # controller_state's t (float s, 0.2 us steps at epoch times) vs stamps
+MATCH_NS = 1_000   # an older controller_state's t (float s, 0.2 us steps at epoch times)
 
 
 def snap_times(t_ns: np.ndarray, stamps: np.ndarray, tol_ns: int = MATCH_NS) -> np.ndarray:
-    """Each of ``t_ns`` replaced by the nearest of the sorted ``stamps`` within ``tol_ns``."""
+    """Each of ``t_ns`` replaced by the nearest of the sorted ``stamps`` within ``tol_ns``.
+
+    Only for bags recorded before ``controller_state`` carried its stamp exactly (a float
+    field ``t``, :data:`dwmr_stsmc.bag.state.LEGACY_TIME_FIELD`): their control instants
+    are off the stamps they stand for by up to a few hundred ns, and are snapped to them.
+    Newer bags' instants are exact integer ns and are used as they are."""
     if stamps.size == 0:
         return t_ns
     j = np.clip(np.searchsorted(stamps, t_ns), 1, max(stamps.size - 1, 1))
@@ -155,7 +161,7 @@ def load_run(path: str | Path, *, odom_topic: str = "odom",
              cmd_source: str = "auto") -> Run:
     """Read a bag and line odometry, reference and commands up (see the module doc).
 
-    Commands (``cmd_source``): ``controller_state`` -- its ``t``, ``v_cmd``, ``w_cmd``, exact
+    Commands (``cmd_source``): ``controller_state`` -- its stamp, ``v_cmd``, ``w_cmd``, exact
     control instants whatever the recorder's log times; ``cmd_vel`` -- ``cmd_topic``;
     ``auto`` -- the first when the bag has it. ``cmd_topic=None`` reads no commands.
     """
@@ -172,7 +178,7 @@ def load_run(path: str | Path, *, odom_topic: str = "odom",
         ref_name = None
         if trajectory is None:
             ref_name = find_topic(bag, reference_topic, REFERENCE_ALIASES,
-                                  (*POSE_TYPES, "nav_msgs/msg/Path"))
+                                  (*POSE_TYPES, PATH_TYPE))
             if ref_name is None:
                 raise BagError(f"{path}: no reference topic {reference_topic!r} (nor 'reference'); "
                                f"give --trajectory NAME --start T; the bag has: {_describe(bag)}")
@@ -190,7 +196,7 @@ def load_run(path: str | Path, *, odom_topic: str = "odom",
         odom = decode_poses(raw[odom_name], bag)
         if ref_name is None:
             ref = None
-        elif bag.topics[ref_name] == "nav_msgs/msg/Path":
+        elif bag.topics[ref_name] == PATH_TYPE:
             if len(raw[ref_name].data) > 1:
                 warnings.append(f"{path}: {len(raw[ref_name].data)} paths on {ref_name}; "
                                 "using the last")
@@ -198,12 +204,15 @@ def load_run(path: str | Path, *, odom_topic: str = "odom",
         else:
             ref = decode_poses(raw[ref_name], bag)
         cmds = decode_twists(raw[cmd_name], bag) if cmd_name else None
+        slack = 0
         if state_name:
-            cols = decode_controller_state(raw[state_name], bag, ("t", "v_cmd", "w_cmd"))
-            ct = np.round(cols["t"] * 1e9).astype(np.int64)
-            if ref is not None:                   # the ticks' exact stamps, if there
-                ct = snap_times(ct, np.sort(ref.t_ns))
-            cmds = CmdSeries(ct, cols["v_cmd"], cols["w_cmd"], True)
+            state = decode_controller_state(raw[state_name], bag, names=("v_cmd", "w_cmd"))
+            ct = state.t_ns
+            if not state.exact:                   # an older bag: its float seconds ...
+                slack = MATCH_NS
+                if ref is not None:               # ... snapped to the ticks' stamps
+                    ct = snap_times(ct, np.sort(ref.t_ns))
+            cmds = CmdSeries(ct, state.columns["v_cmd"], state.columns["w_cmd"], True)
             cmd_name = f"{state_name} (v_cmd, w_cmd)"
         truncated = bag.truncated
     if odom.t_ns.size < 2:
@@ -243,8 +252,8 @@ def load_run(path: str | Path, *, odom_topic: str = "odom",
         # commands at one instant, and the chattering index counts them all.
         order = np.argsort(cmds.t_ns, kind="stable")
         ct, v_cmd, w_cmd = cmds.t_ns[order], cmds.v[order], cmds.w[order]
-        # 1 us of slack: controller_state's t is float seconds (0.2 us steps at epoch times)
-        window = (ct >= t0 - MATCH_NS) & (ct <= t_ns[-1] + MATCH_NS)
+        # Slack only for an older controller_state's float seconds (0.2 us steps)
+        window = (ct >= t0 - slack) & (ct <= t_ns[-1] + slack)
         if np.any(window):
             ct, v_cmd, w_cmd = ct[window], v_cmd[window], w_cmd[window]
             cmd_t = (ct - t0) / 1e9
@@ -381,7 +390,7 @@ def add_arguments(parser) -> None:
                              "(default reference_sample, then reference)")
     parser.add_argument("--cmd-topic", default="cmd_vel", help="command topic (default cmd_vel)")
     parser.add_argument("--state-topic", default="controller_state",
-                        help="the controller's internals (t, v_cmd, w_cmd columns)")
+                        help="the controller's internals (stamp, v_cmd, w_cmd columns)")
     parser.add_argument("--cmd-source", choices=("auto", "controller_state", "cmd_vel"),
                         default="auto", help="commands from controller_state (exact control "
                                              "instants; auto: when present) or --cmd-topic")

@@ -15,7 +15,7 @@ comes before the damage), and a file with no complete message before the damage 
 rewrite is an empty bag; ``dwmr repair`` then fails, saying so).
 
 A bag that is still being recorded is refused with one line, and nothing is touched: its
-recording lock is held (this package's recorder, :data:`~dwmr_stsmc.tools.bagio.RECORDING_LOCK`)
+recording lock is held (this package's recorder, :data:`~dwmr_stsmc.bag.lock.RECORDING_LOCK`)
 or a process has one of its files open for writing (any recorder; checked again before each
 file is replaced). Rewriting it would replace the file under the recorder, and everything
 recorded after would be lost. A lock left by a killed recorder is free: the bag is
@@ -31,8 +31,8 @@ from pathlib import Path
 
 import yaml
 
-from .bagio import (MCAP_MAGIC, RECORDING_LOCK, BagError, FileStats, TopicMeta, _bag_files,
-                    lock_holder, open_for_writing, scan_mcap, write_metadata)
+from dwmr_stsmc.bag import (MCAP_MAGIC, RECORDING_LOCK, BagError, FileStats, TopicMeta,
+                           bag_files, lock_holder, open_for_writing, scan_mcap, write_metadata)
 
 
 @dataclass
@@ -137,7 +137,7 @@ def repair_bag(path: str | Path, *, backup: bool = False) -> list[FileRepair]:
     path = Path(path)
     if not path.exists():
         raise BagError(f"{path}: no such file or directory")
-    files = _bag_files(path) if path.is_dir() else [path]
+    files = bag_files(path) if path.is_dir() else [path]
     files = [f for f in files if f.suffix == ".mcap"]
     if not files:
         raise BagError(f"{path}: no MCAP file to repair (only MCAP bags can be repaired)")

@@ -10,9 +10,10 @@ the largest.
 
 Where the recorded commands come from:
 
-- ``controller_state`` (the controller node's internals, when recorded): its ``t`` gives
-  the tick, ``v_cmd``, ``w_cmd`` the command and ``t - odom_age`` the stamp of the
-  odometry sample the controller used -- exact, whatever the recorder's log times;
+- ``controller_state`` (the controller node's internals, when recorded): its stamp gives
+  the tick, ``v_cmd``, ``w_cmd`` the command and the stamp minus ``odom_age`` the stamp of
+  the odometry sample the controller used -- exact, whatever the recorder's log times
+  (older bags' float ``t`` is snapped to the reference stamps first);
 - otherwise ``cmd_vel``: ticks are the stamps of the sampled-reference stream
   (``reference_sample``, published once per tick, twist = ``v_r``, ``w_r``) or, without
   it, the command times; each tick gets the first command recorded at or after it and
@@ -36,8 +37,9 @@ from dwmr_stsmc.core.errors import DwmrError
 from dwmr_stsmc.core.plant import Odometry
 from dwmr_stsmc.core.trajectories import RefSample, make_trajectory, sample_many
 
-from .bagio import (POSE_TYPES, STATE_TYPE, TWIST_TYPES, BagError, decode_controller_state,
-                    decode_path, decode_poses, decode_twists, open_bag)
+from dwmr_stsmc.bag import (PATH_TYPE, POSE_TYPES, STATE_TYPE, TWIST_TYPES, BagError,
+                           decode_controller_state, decode_path, decode_poses, decode_twists,
+                           open_bag)
 from .evaluate import (CMD_ALIASES, MATCH_NS, ODOM_ALIASES, REFERENCE_ALIASES, _describe,
                        _param, find_topic, snap_times)
 
@@ -59,7 +61,7 @@ def replay_bag(path, *, controller: str = "stsmc", params: dict | None = None,
     """Replay a bag through ``make_controller(controller, **params)``; see the module doc.
 
     ``cmd_source``: ``controller_state`` (tick times, commands and the odometry used, from
-    its ``t``, ``v_cmd``, ``w_cmd``, ``odom_age`` columns), ``cmd_vel`` (commands paired
+    its stamp, ``v_cmd``, ``w_cmd``, ``odom_age`` columns), ``cmd_vel`` (commands paired
     with ticks by time), or ``auto`` (the first if the bag has it).
     Returns ``ticks`` (compared), ``v_max_diff``, ``v_rms_diff``, ``v_max_diff_t`` (s since
     the first tick), the same for ``w``, and ``skipped`` (ticks without odometry or command).
@@ -78,7 +80,7 @@ def replay_bag(path, *, controller: str = "stsmc", params: dict | None = None,
                            f"the bag has: {_describe(bag)}")
         cmd_name = None if state_name else find_topic(bag, cmd_topic, CMD_ALIASES, TWIST_TYPES)
         ref_name = None if trajectory else find_topic(
-            bag, reference_topic, REFERENCE_ALIASES, (*POSE_TYPES, "nav_msgs/msg/Path"))
+            bag, reference_topic, REFERENCE_ALIASES, (*POSE_TYPES, PATH_TYPE))
         missing = [what for what, ok in (("odometry", odom_name),
                                          ("commands", state_name or cmd_name)) if not ok]
         if trajectory is None and ref_name is None:
@@ -88,7 +90,7 @@ def replay_bag(path, *, controller: str = "stsmc", params: dict | None = None,
                            f"the bag has: {_describe(bag)}")
         raw = bag.read([n for n in (odom_name, cmd_name, state_name, ref_name) if n])
         odom = decode_poses(raw[odom_name], bag)
-        ref_is_path = ref_name is not None and bag.topics[ref_name] == "nav_msgs/msg/Path"
+        ref_is_path = ref_name is not None and bag.topics[ref_name] == PATH_TYPE
         ref = None
         if ref_name is not None:
             decode = decode_path if ref_is_path else decode_poses
@@ -116,16 +118,18 @@ def replay_bag(path, *, controller: str = "stsmc", params: dict | None = None,
 
     # Ticks, the command recorded at each, and the odometry sample each used.
     if state_name:
-        live = np.isfinite(state["x_e"])     # the controller ran its law at this tick
-        ticks = np.round(state["t"][live] * 1e9).astype(np.int64)
-        if stream:                           # snap float-second times to the exact stamps
+        cols = state.columns
+        live = np.isfinite(cols["x_e"])      # the controller ran its law at this tick
+        ticks = state.t_ns[live]
+        slack = 0 if state.exact else MATCH_NS
+        if stream and not state.exact:       # an older bag's float seconds: snap them
             ticks = snap_times(ticks, r_t)
-        cmd_v, cmd_w = state["v_cmd"][live], state["w_cmd"][live]
+        cmd_v, cmd_w = cols["v_cmd"][live], cols["w_cmd"][live]
         has_cmd = np.ones(ticks.size, dtype=bool)
-        age = state["odom_age"][live]
+        age = cols["odom_age"][live]
         used = np.where(np.isfinite(age), ticks - np.round(age * 1e9).astype(np.int64), ticks)
-        oi = np.searchsorted(o_t, used + MATCH_NS, side="right") - 1
-        source = f"{state_name} (t, v_cmd, w_cmd, odom_age)"
+        oi = np.searchsorted(o_t, used + slack, side="right") - 1
+        source = f"{state_name} (stamp, v_cmd, w_cmd, odom_age)"
     else:
         c_order = np.argsort(cmds.t_ns, kind="stable")
         c_t, c_v, c_w = cmds.t_ns[c_order], cmds.v[c_order], cmds.w[c_order]
@@ -200,7 +204,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--reference-topic", default="reference_sample")
     parser.add_argument("--cmd-topic", default="cmd_vel")
     parser.add_argument("--state-topic", default="controller_state",
-                        help="the controller's internals (t, v_cmd, w_cmd, odom_age columns)")
+                        help="the controller's internals (stamp, v_cmd, w_cmd, odom_age columns)")
     parser.add_argument("--cmd-source", choices=("auto", "controller_state", "cmd_vel"),
                         default="auto", help="recorded commands from controller_state (exact "
                                              "tick times; auto: when present) or cmd_vel")
