@@ -21,10 +21,13 @@ from __future__ import annotations
 
 import pytest
 
+import time
+
 from dwmr_stsmc.core.trajectories import make_trajectory
+from dwmr_stsmc.ros.load_publisher import recording_under_load
 from dwmr_stsmc.ros.probe import Probe
 from dwmr_stsmc.ros.procs import NodeGroup, NodeProcess
-from dwmr_stsmc.rosenv import claim_domain_id, release_domain_id
+from dwmr_stsmc.rosenv import claim_domain_id, isolated_env, release_domain_id
 
 START_TIMEOUT = 60.0  # s for a node to log "ready" on a busy 2-core machine
 
@@ -71,6 +74,28 @@ def start_recorder(bag, env: dict, *, log_dir, **params) -> NodeProcess:
     in ``log_dir``."""
     return NodeProcess("recorder", params={"output": str(bag), **params}, env=env,
                        log_dir=log_dir).start()
+
+
+def record_and_signal(tmp, sig: int, *, rate: float, duration: float, after_s: float) -> dict:
+    """Record the load publisher (``rate`` per topic for ``duration`` s) into ``tmp/bag`` and
+    send the recorder ``sig`` ``after_s`` s into the publishing. Returns the ``bag``, when
+    the signal went (``signal_ns``, wall clock), the recorder's exit ``code``, the
+    publisher's ``done`` event and how many odometry messages it sent before the signal."""
+    env = isolated_env()
+    try:
+        with recording_under_load(tmp / "bag", env, log_dir=tmp, rate=rate,
+                                  duration=duration) as (rec, pub):
+            time.sleep(after_s)
+            signal_ns = time.time_ns()
+            rec.send(sig)
+            code = rec.wait(20.0)
+            pub.wait_for_log(r'"event": "done"', timeout=30.0)
+            pub.wait(20.0)
+    finally:
+        release_domain_id(int(env["ROS_DOMAIN_ID"]))
+    done = pub.json_events()[-1]
+    return {"bag": tmp / "bag", "signal_ns": signal_ns, "code": code, "done": done,
+            "published_before": sum(1 for s in done["stamps"] if s < signal_ns)}
 
 
 def start_pose(trajectory: str = "C1") -> dict:

@@ -22,10 +22,8 @@ from pathlib import Path
 
 import pytest
 
-from rosproc import start_recorder
-
 from dwmr_stsmc.bag import RECORDING_LOCK
-from dwmr_stsmc.ros.load_publisher import start_load_publisher
+from dwmr_stsmc.ros.load_publisher import recording_under_load
 from dwmr_stsmc.ros.procs import signal_then_kill
 from dwmr_stsmc.rosenv import isolated_env, release_domain_id
 
@@ -76,11 +74,8 @@ def live(tmp_path_factory):
     run = {}
     try:
         bag = tmp / "bag"
-        rec = start_recorder(bag, env, log_dir=tmp, topics=["odom", "cmd_vel"])
-        pub = start_load_publisher(env, log_dir=tmp, rate=RATE, duration=RUN_S, wait_s=30.0,
-                                   path=False)
-        try:
-            pub.wait_for_log(r'"event": "start"', timeout=40.0)
+        with recording_under_load(bag, env, log_dir=tmp, rate=RATE,
+                                  duration=RUN_S) as (rec, pub):
             time.sleep(ATTEMPT_AFTER_S)
             run["before"] = _snapshot(bag)
             lock = bag / RECORDING_LOCK
@@ -92,9 +87,6 @@ def live(tmp_path_factory):
             pub.wait(20.0)
             run["recorder_running_until_the_end"] = rec.running
             run["code"] = rec.stop(signal_then_kill(signal.SIGINT))
-        finally:
-            pub.stop()
-            rec.stop()
     finally:
         release_domain_id(int(env["ROS_DOMAIN_ID"]))
     run.update(bag=bag, pid=rec.pid, published=pub.json_events()[-1]["count"],
@@ -150,18 +142,11 @@ def killed(tmp_path_factory):
     env = isolated_env()
     try:
         bag = tmp / "bag"
-        rec = start_recorder(bag, env, log_dir=tmp, topics=["odom", "cmd_vel"])
-        pub = start_load_publisher(env, log_dir=tmp, rate=RATE, duration=2.0, wait_s=30.0,
-                                   path=False)
-        try:
-            pub.wait_for_log(r'"event": "start"', timeout=40.0)
+        with recording_under_load(bag, env, log_dir=tmp, rate=RATE, duration=2.0) as (rec, pub):
             time.sleep(1.2)
             rec.send(signal.SIGKILL)
             rec.wait(20.0)
             pub.wait(20.0)
-        finally:
-            pub.stop()
-            rec.stop()
     finally:
         release_domain_id(int(env["ROS_DOMAIN_ID"]))
     run = {"bag": bag, "lock_left": (bag / RECORDING_LOCK).exists()}

@@ -12,16 +12,12 @@ import json
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
-
-from rosproc import start_recorder
+from rosproc import record_and_signal
 
 from dwmr_stsmc.bag import open_bag
-from dwmr_stsmc.ros.load_publisher import start_load_publisher
-from dwmr_stsmc.rosenv import isolated_env, release_domain_id
 
 RATE = 500.0           # per topic: odom + cmd_vel = 1,000 msg/s
 RUN_S = 4.0
@@ -31,27 +27,8 @@ DWMR = str(Path(sys.executable).with_name("dwmr"))
 
 
 def _record_and_stop(tmp: Path, sig: int) -> dict:
-    env = isolated_env()
-    try:
-        rec = start_recorder(tmp / "bag", env, log_dir=tmp, topics=["odom", "cmd_vel"])
-        pub = start_load_publisher(env, log_dir=tmp, rate=RATE, duration=RUN_S, wait_s=30.0,
-                                   path=False)
-        try:
-            pub.wait_for_log(r'"event": "start"', timeout=40.0)
-            time.sleep(STOP_AFTER_S)
-            stop_ns = time.time_ns()
-            rec.send(sig)
-            code = rec.wait(20.0)
-            pub.wait_for_log(r'"event": "done"', timeout=30.0)
-            pub.wait(20.0)
-        finally:
-            pub.stop()
-            rec.stop()
-    finally:
-        release_domain_id(int(env["ROS_DOMAIN_ID"]))
-    stamps = pub.json_events()[-1]["stamps"]
-    return {"bag": tmp / "bag", "stop_ns": stop_ns, "code": code, "rec": rec,
-            "published_before": sum(1 for s in stamps if s < stop_ns)}
+    run = record_and_signal(tmp, sig, rate=RATE, duration=RUN_S, after_s=STOP_AFTER_S)
+    return {**run, "stop_ns": run["signal_ns"]}
 
 
 def _eval(bag: Path) -> tuple[int, dict, str]:

@@ -14,7 +14,7 @@ from pathlib import Path
 from rosproc import start_recorder
 
 from dwmr_stsmc.bag import open_bag
-from dwmr_stsmc.ros.load_publisher import start_load_publisher
+from dwmr_stsmc.ros.load_publisher import recording_under_load
 from dwmr_stsmc.ros.procs import signal_then_kill
 from dwmr_stsmc.ros.runtime import EXIT_CONFIG
 from dwmr_stsmc.rosenv import isolated_env, release_domain_id
@@ -33,14 +33,13 @@ def env():
 def record(tmp: Path, *, sig=signal.SIGINT, rate=200.0, duration=1.5, **params):
     """Record a publisher run, stop the recorder with ``sig``; return (bag, events, recorder)."""
     env = isolated_env()
-    rec = start_recorder(tmp / "bag", env, log_dir=tmp, topics=TOPICS, **params)
-    pub = start_load_publisher(env, log_dir=tmp, rate=rate, duration=duration, wait_s=30.0)
     try:
-        pub.wait_for_log(r'"event": "done"', timeout=60.0)
-        pub.wait(20.0)
+        with recording_under_load(tmp / "bag", env, log_dir=tmp, rate=rate, duration=duration,
+                                  topics=TOPICS, publisher={"path": True}, **params) as (rec, pub):
+            pub.wait_for_log(r'"event": "done"', timeout=60.0)
+            pub.wait(20.0)
+            rc = rec.stop(signal_then_kill(sig))
     finally:
-        rc = rec.stop(signal_then_kill(sig))
-        pub.stop()
         release_domain_id(int(env["ROS_DOMAIN_ID"]))
     start, done = pub.json_events()[0], pub.json_events()[-1]
     assert start["subscribed"], "the recorder never subscribed: " + rec.log_tail(5)
@@ -147,16 +146,11 @@ def test_sigterm_also_finishes_the_bag(tmp_path):
 
 
 def test_under_sim_time_log_times_are_the_simulated_clock(tmp_path, env):
-    rec = start_recorder(tmp_path / "bag", env, log_dir=tmp_path,
-                         topics=["odom", "cmd_vel", "/clock"], use_sim_time=True)
-    pub = start_load_publisher(env, log_dir=tmp_path, rate=200.0, duration=1.0, wait_s=30.0,
-                               clock=True, sim_t0_s=1000.0, path=False)
-    try:
+    with recording_under_load(tmp_path / "bag", env, log_dir=tmp_path, rate=200.0, duration=1.0,
+                              topics=["odom", "cmd_vel", "/clock"], use_sim_time=True,
+                              publisher={"clock": True, "sim_t0_s": 1000.0}) as (_, pub):
         pub.wait_for_log(r'"event": "done"', timeout=60.0)
         pub.wait(20.0)
-    finally:
-        rec.stop(signal_then_kill(signal.SIGINT))
-        pub.stop()
     with open_bag(tmp_path / "bag") as bag:
         raw = bag.read(["/odom"])["/odom"]
         stamps = [bag.deserialize(d, raw.msgtype).header.stamp for d in raw.data]

@@ -7,14 +7,11 @@ the last second before the kill may be missing, and nothing before it.
 """
 
 import signal
-import time
 
 import pytest
-from rosproc import start_recorder
+from rosproc import record_and_signal
 
 from dwmr_stsmc.bag import open_bag
-from dwmr_stsmc.ros.load_publisher import start_load_publisher
-from dwmr_stsmc.rosenv import isolated_env, release_domain_id
 from dwmr_stsmc.tools.repair import repair_bag
 
 RATE = 500.0          # per topic: odom + cmd_vel = 1000 msg/s
@@ -25,30 +22,14 @@ KILL_AFTER_S = 2.5
 @pytest.fixture(scope="module")
 def killed(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("kill")
-    env = isolated_env()
-    rec = start_recorder(tmp / "bag", env, log_dir=tmp, topics=["odom", "cmd_vel"])
-    pub = start_load_publisher(env, log_dir=tmp, rate=RATE, duration=RUN_S, wait_s=30.0,
-                               path=False)
-    try:
-        pub.wait_for_log(r'"event": "start"', timeout=40.0)
-        time.sleep(KILL_AFTER_S)
-        kill_ns = time.time_ns()
-        rec.send(signal.SIGKILL)
-        rec.wait(20.0)
-        pub.wait_for_log(r'"event": "done"', timeout=30.0)
-        pub.wait(20.0)
-    finally:
-        rec.stop()
-        pub.stop()
-        release_domain_id(int(env["ROS_DOMAIN_ID"]))
-    done = pub.json_events()[-1]
-    published_before = sum(1 for s in done["stamps"] if s < kill_ns)
+    run = record_and_signal(tmp, signal.SIGKILL, rate=RATE, duration=RUN_S,
+                            after_s=KILL_AFTER_S)
     with open_bag(tmp / "bag") as bag:
         raw = bag.read(["/odom"])["/odom"]
         warnings = list(bag.warnings)
         xs = [bag.deserialize(d, raw.msgtype).pose.pose.position.x for d in raw.data]
-    return {"bag": tmp / "bag", "kill_ns": kill_ns, "published_before": published_before,
-            "xs": xs, "log_ns": raw.log_ns, "warnings": warnings, "done": done}
+    return {**run, "kill_ns": run["signal_ns"], "xs": xs, "log_ns": raw.log_ns,
+            "warnings": warnings}
 
 
 def test_reading_a_killed_bag_warns_that_it_is_truncated(killed):

@@ -2,7 +2,8 @@
 at a given rate, as one process (``python -m dwmr_stsmc.ros.load_publisher JSON``).
 
 Start it with :func:`start_load_publisher` (a :class:`~dwmr_stsmc.ros.procs.NodeProcess`
-in the caller's isolated environment); its JSON events are in the process's log
+in the caller's isolated environment), or with the recorder it loads with
+:func:`recording_under_load`; its JSON events are in the process's log
 (:meth:`~dwmr_stsmc.ros.procs.NodeProcess.json_events`). rclpy is imported by :func:`main`
 only, so starting the process needs no ROS in the caller.
 """
@@ -10,11 +11,15 @@ only, so starting the process needs no ROS in the caller.
 from __future__ import annotations
 
 import json
+import signal
 import sys
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
-from .procs import NodeProcess
+from .procs import NodeProcess, signal_then_kill
+
+START_TIMEOUT_S = 40.0   # for the publisher to see its subscribers on a busy machine
 
 
 def start_load_publisher(env: dict, *, log_dir: str | Path, name: str = "load_publisher",
@@ -22,6 +27,32 @@ def start_load_publisher(env: dict, *, log_dir: str | Path, name: str = "load_pu
     """Start the publisher with the options of :func:`main` (``rate``, ``duration``, ...)."""
     return NodeProcess("load_publisher", name=name, env=env, log_dir=log_dir,
                        args=[json.dumps(opts)]).start()
+
+
+@contextmanager
+def recording_under_load(bag: str | Path, env: dict, *, log_dir: str | Path, rate: float,
+                         duration: float, topics=("odom", "cmd_vel"),
+                         publisher: dict | None = None, **params):
+    """The recorder node recording ``topics`` into ``bag`` (its ``params`` as given) and the
+    load publisher sending ``rate`` messages a second on each of ``odom`` and ``cmd_vel`` for
+    ``duration`` s (more of its options in ``publisher``; no reference Path unless asked).
+
+    Yields ``(recorder, publisher)`` once the publisher has started (its subscribers found);
+    at the end whatever still runs is stopped (the recorder with SIGINT, which finishes its
+    bag, then SIGKILL after 20 s).
+    """
+    rec = NodeProcess("recorder", params={"output": str(bag), "topics": list(topics), **params},
+                      env=env, log_dir=log_dir).start()
+    pub = None
+    try:
+        pub = start_load_publisher(env, log_dir=log_dir, rate=rate, duration=duration,
+                                   **{"wait_s": 30.0, "path": False, **(publisher or {})})
+        pub.wait_for_log(r'"event": "start"', START_TIMEOUT_S)
+        yield rec, pub
+    finally:
+        if pub is not None:
+            pub.stop()
+        rec.stop(signal_then_kill(signal.SIGINT))
 
 
 def main(argv: list[str] | None = None) -> int:

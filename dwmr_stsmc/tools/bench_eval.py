@@ -83,34 +83,25 @@ def bench_recorder(seconds: float, rate: float, workdir: Path) -> dict:
     """Record ``rate`` msg/s for ``seconds``; CPU of the recorder process and drops."""
     import psutil
 
-    from dwmr_stsmc.ros.load_publisher import start_load_publisher
-    from dwmr_stsmc.ros.procs import NodeProcess, NodeProcessError, signal_then_kill
+    from dwmr_stsmc.ros.load_publisher import recording_under_load
+    from dwmr_stsmc.ros.procs import signal_then_kill
     from dwmr_stsmc.rosenv import isolated_env, release_domain_id
 
     env = isolated_env()
     out = workdir / f"recorder_bench_{os.getpid()}_{time.time_ns()}"
     logs = Path(tempfile.mkdtemp(prefix="dwmr_bench_recorder_"))
-    rec = NodeProcess("recorder", params={"output": str(out), "topics": ["odom", "cmd_vel"]},
-                      env=env, log_dir=logs).start()
-    pub = None
-    try:
-        pub = start_load_publisher(env, log_dir=logs, rate=rate / 2.0, duration=seconds,
-                                   wait_s=30.0, path=False)
-        try:
-            pub.wait_for_log(r'"event": "start"', timeout=40.0)
-        except NodeProcessError as err:
-            raise DwmrError(f"benchmark publisher did not start: {err}") from err
-        proc = psutil.Process(rec.pid)
-        # Skip the first second (subscriptions settling), then measure while it runs.
-        time.sleep(min(1.0, seconds / 4))
-        c0, w0 = sum(proc.cpu_times()[:2]), time.monotonic()
-        pub.wait_for_log(r'"event": "done"', timeout=seconds + 30.0)
-        c1, w1 = sum(proc.cpu_times()[:2]), time.monotonic()
-        pub.wait(20.0)
+    try:     # a process that fails raises NodeProcessError, a DwmrError: one line in the CLI
+        with recording_under_load(out, env, log_dir=logs, rate=rate / 2.0,
+                                  duration=seconds) as (rec, pub):
+            proc = psutil.Process(rec.pid)
+            # Skip the first second (subscriptions settling), then measure while it runs.
+            time.sleep(min(1.0, seconds / 4))
+            c0, w0 = sum(proc.cpu_times()[:2]), time.monotonic()
+            pub.wait_for_log(r'"event": "done"', timeout=seconds + 30.0)
+            c1, w1 = sum(proc.cpu_times()[:2]), time.monotonic()
+            pub.wait(20.0)
+            rc = rec.stop(signal_then_kill(signal.SIGINT))
     finally:
-        rc = rec.stop(signal_then_kill(signal.SIGINT))
-        if pub is not None:
-            pub.stop()
         release_domain_id(int(env["ROS_DOMAIN_ID"]))
     done = next((e for e in pub.json_events() if e.get("event") == "done"), {})
     published = 2 * int(done.get("count", 0))
