@@ -68,8 +68,10 @@ class CdrRecords:
     @classmethod
     def of_messages(cls, data: list) -> "CdrRecords":
         """One record per serialized message of ``data`` (a non-empty list of bytes)."""
+        if not data:
+            raise CdrError("no messages")
         lengths = np.fromiter(map(len, data), dtype=np.int64, count=len(data))
-        if lengths.size == 0 or np.any(lengths < HEADER_SIZE):
+        if np.any(lengths < HEADER_SIZE):
             raise CdrError("message shorter than its CDR header")
         n = int(lengths[0])
         if np.all(lengths == n) and all(d[:2] == LITTLE_ENDIAN for d in data):
