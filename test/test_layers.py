@@ -18,6 +18,7 @@ MAX_LINES = 460   # "about 450": no module of the package much over it
 # ros/param_files.py splits params.py; runtime and the params checks still import each
 # other inside functions): reported, not failed.
 ELSEWHERE = {"dwmr_stsmc.ros.params": "params.py is split by the run-configuration work",
+             "dwmr_stsmc.ros.param_files": "runtime and the params checks import each other",
              "dwmr_stsmc.ros.runtime": "runtime and the params checks import each other"}
 
 
