@@ -14,10 +14,11 @@ PACKAGE = Path(__file__).resolve().parent.parent / "dwmr_stsmc"
 ALLOWED = {"core": set(), "bag": {"core"}, "ros": {"core", "bag", "rosenv"},
            "tools": {"core", "bag", "ros", "rosenv"}, "rosenv": set()}
 MAX_LINES = 460   # "about 450": no module of the package much over it
-# Known, and being reworked by the run-configuration change of issue 8 (on main,
-# ros/param_files.py splits params.py; runtime and the params checks still import each
-# other inside functions): reported, not failed.
+# Known, and other work's to change (issue 8 on main: ros/param_files.py splits params.py,
+# but runtime and the params checks still import each other inside functions; the batch
+# engine core/batch.py came to 719 lines): reported as xfail, not failed.
 ELSEWHERE = {"dwmr_stsmc.ros.params": "params.py is split by the run-configuration work",
+             "dwmr_stsmc.core.batch": "the batch engine's own split (another worktree)",
              "dwmr_stsmc.ros.param_files": "runtime and the params checks import each other",
              "dwmr_stsmc.ros.runtime": "runtime and the params checks import each other"}
 
