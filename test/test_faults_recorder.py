@@ -12,14 +12,12 @@ import json
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
+from rosproc import record_and_signal
 
-from dwmr_stsmc.rosenv import isolated_env, release_domain_id
-from dwmr_stsmc.tools.bagio import open_bag
-from dwmr_stsmc.tools.bench_eval import RecorderProcess, start_publisher
+from dwmr_stsmc.bag import open_bag
 
 RATE = 500.0           # per topic: odom + cmd_vel = 1,000 msg/s
 RUN_S = 4.0
@@ -29,28 +27,8 @@ DWMR = str(Path(sys.executable).with_name("dwmr"))
 
 
 def _record_and_stop(tmp: Path, sig: int) -> dict:
-    env = isolated_env()
-    try:
-        rec = RecorderProcess(tmp / "bag", env=env, topics=["odom", "cmd_vel"])
-        pub = start_publisher(env, rate=RATE, duration=RUN_S, wait_s=30.0, path=False)
-        try:
-            assert pub.wait_for(r'"event": "start"', timeout=40.0, stream="out"), pub.err[-5:]
-            time.sleep(STOP_AFTER_S)
-            stop_ns = time.time_ns()
-            rec.proc.send_signal(sig)
-            code = rec.finish()
-            assert pub.wait_for(r'"event": "done"', timeout=30.0, stream="out")
-            pub.finish()
-        finally:
-            if pub.proc.poll() is None:
-                pub.proc.kill()
-            if rec.proc.poll() is None:
-                rec.proc.kill()
-    finally:
-        release_domain_id(int(env["ROS_DOMAIN_ID"]))
-    stamps = pub.json_events()[-1]["stamps"]
-    return {"bag": rec.output, "stop_ns": stop_ns, "code": code, "rec": rec,
-            "published_before": sum(1 for s in stamps if s < stop_ns)}
+    run = record_and_signal(tmp, sig, rate=RATE, duration=RUN_S, after_s=STOP_AFTER_S)
+    return {**run, "stop_ns": run["signal_ns"]}
 
 
 def _eval(bag: Path) -> tuple[int, dict, str]:
