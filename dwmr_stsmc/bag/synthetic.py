@@ -222,6 +222,7 @@ def synthesize_closed_loop(path: str | Path, *, trajectory: str = "C1",
                                                        stride=len(fields))],
             data_offset=0)
         last_t = None
+        prev = None      # the previous command (rate limits); the odometry's twist at first
         for k in range(steps + 1):
             t = t_start + k * CONTROL_PERIOD
             for sample in plant.take_odometry():
@@ -232,9 +233,8 @@ def synthesize_closed_loop(path: str | Path, *, trajectory: str = "C1",
             ref = traj.sample(t)
             period = math.nan if last_t is None else t - last_t
             err, out = control_step(ctrl, ref, odom, t, 0.0 if last_t is None else t - last_t,
-                                    prev=None if last_t is None else (out.v, out.w),
-                                    predict=predict)
-            last_t = t
+                                    prev=prev, predict=predict)
+            last_t, prev = t, (out.v, out.w)
             plant.command(t, out.v, out.w)
             tick = ns(t - t_start)
             if c_ref is not None:
