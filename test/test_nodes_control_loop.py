@@ -359,3 +359,27 @@ def test_restart_ramps_from_the_robots_velocity_within_the_rate_limit():
         assert abs(tick.v - v_prev) <= g.accel_v_max * 0.015 + 1e-12, (k, tick.v)
         v_prev = tick.v
     assert tick.out.v_raw > 0.9 and tick.v == pytest.approx(tick.out.v_raw)  # ramp done
+
+
+def test_odometry_received_during_a_tick_is_not_a_clock_jump():
+    """The node reads a tick's time, then takes the odometry queued meanwhile (its reception
+    times a few ms later, on a busy machine), then ticks at the time it read: no jump."""
+    loop, traj = _loop()
+    t = START + 400 * T_NS
+    loop.on_odometry(_odom_on(traj, t - T_NS), t - T_NS)
+    loop.tick(t - T_NS)
+    for k in range(1, 4):                       # received 1-3 ms after the tick's instant
+        loop.on_odometry(_odom_on(traj, t + k * 1_000_000), t + k * 1_000_000)
+    assert loop.tick(t).status is Status.TRACKING
+    assert loop.clock_jumps == 0
+
+
+def test_a_jump_seen_by_the_odometry_first_is_counted_once():
+    loop, traj = _loop()
+    t = START + 400 * T_NS
+    loop.on_odometry(_odom_on(traj, t), t)
+    loop.tick(t)
+    back = t - 3_000_000_000
+    loop.on_odometry(_odom_on(traj, back), back)
+    assert loop.tick(back + 1_000_000).status is Status.TRACKING
+    assert loop.clock_jumps == 1

@@ -146,7 +146,10 @@ class ControlLoop:
         self._last_tick_ns: int | None = None   # last tick that stepped the controller
         self._last_cmd = (0.0, 0.0)             # its command
         self._prev_tick_ns: int | None = None   # last tick of any kind
-        self._latest_ns: int | None = None      # latest time seen (ticks and odometry)
+        # Latest time seen, per stream: the ticks' instants, the odometry's receptions. A
+        # tick reads its time before it takes the odometry queued meanwhile, so the two
+        # streams interleave out of order by the length of a drain; each is monotonic.
+        self._latest_ns: dict[str, int] = {}
         self._last_seq: int | None = None
         self.counts = {status: 0 for status in Status}
         self.rejected_odometry = 0
@@ -187,10 +190,11 @@ class ControlLoop:
         released, self.latch = self.latch, None
         return released
 
-    def observe_time(self, now_ns: int) -> bool:
-        """Note the node's time; on a backward jump reset the time bookkeeping (odometry
-        held, controller state, a relative reference's start) and return True."""
-        latest = self._latest_ns
+    def observe_time(self, now_ns: int, stream: str = "tick") -> bool:
+        """Note the node's time as seen by ``stream`` (``tick`` or ``odometry``); on a
+        backward jump reset the time bookkeeping (odometry held, controller state, a
+        relative reference's start) and return True."""
+        latest = self._latest_ns.get(stream)
         if latest is not None and now_ns < latest - CLOCK_JUMP_NS:
             self.clock_jumps += 1
             self.last_clock_jump = (latest, now_ns)
@@ -200,10 +204,10 @@ class ControlLoop:
             self.controller.reset()
             if self.path is not None and self.path.relative:
                 self.anchor_ns = None
-            self._latest_ns = now_ns
+            self._latest_ns = {s: now_ns for s in ("tick", "odometry")}  # seen once, by one
             return True
         if latest is None or now_ns > latest:
-            self._latest_ns = now_ns
+            self._latest_ns[stream] = now_ns
         return False
 
     def on_odometry(self, odom: OdomSample, now_ns: int | None = None, *,
@@ -222,7 +226,7 @@ class ControlLoop:
         """
         cfg = self.config
         if now_ns is not None:
-            self.observe_time(now_ns)
+            self.observe_time(now_ns, "odometry")
         if sequence is not None:
             if self._last_seq is not None and sequence <= self._last_seq:
                 self.sequence_resets += 1
