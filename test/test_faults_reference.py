@@ -48,6 +48,9 @@ def test_no_reference_no_motion(ros_run):
     ScriptedRobot(ros_run.probe, publish_path=False)
     t0 = time.time_ns()
     ros_run.probe.spin_for(0.8)
+    # (the diagnostics subscription may still be discovering the controller under load)
+    assert ros_run.spin_until(lambda: watch.last_diagnostics().get("odom_received", 0) > 0,
+                              10.0), ros_run.logs()
     diag = watch.last_diagnostics()
     print(f"no reference: {watch.commands(t0).shape[0]} commands, all zero; status "
           f"{diag['status']}: {diag['_message']}")
@@ -204,6 +207,10 @@ def test_replaced_reference_out_of_reach_stops_and_reports(rig):
 def test_robot_drifting_away_is_stopped_at_dist_stop(ros_run):
     ctrl = ros_run.start("controller", params={"dist_stop": 0.5})
     watch = Watch(ros_run.probe)
+    # Drift only once this process hears the controller (discovery is slow under load):
+    # the whole approach to dist_stop is then recorded, and its last moving tick with it.
+    assert ros_run.spin_until(lambda: len(watch.cmds) and len(watch.states), 20.0), \
+        ros_run.logs()
     ScriptedRobot(ros_run.probe, lateral_speed=0.5)   # 0.5 m/s to the reference's left
     wait_log(ros_run, ctrl, r"too_far: robot farther than dist_stop", 10.0)
     ros_run.probe.spin_for(0.3)

@@ -34,6 +34,7 @@ from dwmr_stsmc.core.geometry import quaternion_to_yaw, yaw_to_quaternion
 from dwmr_stsmc.core.timed_path import PathError, TimedPath
 
 from .control_loop import OdomSample
+from .patched import PatchedMessage
 
 QUATERNION_TOLERANCE = 1e-3  # |q| may differ from 1 by this much (float32 round trips)
 
@@ -144,6 +145,77 @@ def twist_from_msg(msg) -> tuple[float, float, int | None]:
     if isinstance(msg, TwistStamped):
         return float(msg.twist.linear.x), float(msg.twist.angular.z), time_to_ns(msg.header.stamp)
     return float(msg.linear.x), float(msg.angular.z), None
+
+
+# --- the same messages as CDR bytes, for the topics published at every tick ---------------
+
+_STAMP = {"sec": ("header.stamp.sec", "int32"), "nsec": ("header.stamp.nanosec", "uint32")}
+
+
+class OdometryCdr:
+    """:func:`odometry_msg`'s bytes, built by patching a serialized template (bytes equal to
+    ``serialize_message(odometry_msg(...))``; :mod:`dwmr_stsmc.ros.patched`)."""
+
+    def __init__(self, *, frame_id: str = "odom", child_frame_id: str = "base_link") -> None:
+        self._patch = PatchedMessage(
+            odometry_msg(0, 0.0, 0.0, 0.0, 0.0, 0.0, frame_id=frame_id,
+                         child_frame_id=child_frame_id),
+            {**_STAMP, "x": ("pose.pose.position.x", float), "y": ("pose.pose.position.y", float),
+             "qz": ("pose.pose.orientation.z", float), "qw": ("pose.pose.orientation.w", float),
+             "v": ("twist.twist.linear.x", float), "w": ("twist.twist.angular.z", float)})
+
+    def __call__(self, t_ns: int, x: float, y: float, theta: float, v: float, w: float) -> bytes:
+        sec, nsec = divmod(int(t_ns), 1_000_000_000)
+        _, _, qz, qw = yaw_to_quaternion(theta)
+        return self._patch.cdr(sec=sec, nsec=nsec, x=float(x), y=float(y), qz=qz, qw=qw,
+                               v=float(v), w=float(w))
+
+
+class TwistCdr:
+    """:func:`twist_msg`'s bytes (Twist, or TwistStamped with ``stamped``)."""
+
+    def __init__(self, *, stamped: bool = False, frame_id: str = "base_link") -> None:
+        if stamped:
+            fields = {**_STAMP, "v": ("twist.linear.x", float), "w": ("twist.angular.z", float)}
+        else:
+            fields = {"v": ("linear.x", float), "w": ("angular.z", float)}
+        self._stamped = stamped
+        self._patch = PatchedMessage(twist_msg(0.0, 0.0, stamped=stamped, frame_id=frame_id),
+                                     fields)
+
+    def __call__(self, v: float, w: float, stamp_ns: int = 0) -> bytes:
+        if not self._stamped:
+            return self._patch.cdr(v=float(v), w=float(w))
+        sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
+        return self._patch.cdr(sec=sec, nsec=nsec, v=float(v), w=float(w))
+
+
+class StateCdr:
+    """:func:`controller_state_msg`'s bytes for one row of :data:`STATE_FIELDS`."""
+
+    def __init__(self) -> None:
+        n = len(STATE_FIELDS)
+        self._names = tuple(f"d{i}" for i in range(n))
+        self._patch = PatchedMessage(controller_state_msg([0.0] * n),
+                                     {name: (f"data[{i}]", float)
+                                      for i, name in enumerate(self._names)})
+
+    def __call__(self, values) -> bytes:
+        return self._patch.cdr(**{name: float(v) for name, v in zip(self._names, values)})
+
+
+class ClockCdr:
+    """rosgraph_msgs/Clock's bytes at ``t_ns``."""
+
+    def __init__(self) -> None:
+        from rosgraph_msgs.msg import Clock
+
+        self._patch = PatchedMessage(Clock(), {"sec": ("clock.sec", "int32"),
+                                               "nsec": ("clock.nanosec", "uint32")})
+
+    def __call__(self, t_ns: int) -> bytes:
+        sec, nsec = divmod(int(t_ns), 1_000_000_000)
+        return self._patch.cdr(sec=sec, nsec=nsec)
 
 
 # --- the reference path ---------------------------------------------------------------

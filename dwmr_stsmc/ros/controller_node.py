@@ -120,11 +120,14 @@ class ControllerNode(Node):
         self._clock_state = "ok"
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
-        self._cmd_pub = self._make_cmd_publisher(self.config.use_stamped)
+        self._cmd_pub = self._make_cmd_publisher(self.config)
         self._ref_pub = self.create_publisher(Odometry, "reference_sample", 100)
         self._state_pub = self.create_publisher(Float64MultiArray, "controller_state", 100)
-        self._ref_msg = Odometry()
-        self._state_msg = adapters.controller_state_msg([math.nan] * len(adapters.STATE_FIELDS))
+        # Every tick's messages as CDR bytes patched in place (adapters.OdometryCdr & co.):
+        # a message object's conversion costs more than its publication.
+        self._ref_cdr = adapters.OdometryCdr(frame_id=self.config.frame_id,
+                                             child_frame_id="reference")
+        self._state_cdr = adapters.StateCdr()
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self._odom_sub = self.create_subscription(Odometry, "odom", self._on_odom, qos.ODOMETRY)
         # Raw: the CDR is read in place (adapters.path_from_cdr); a long Path turned into
@@ -154,10 +157,13 @@ class ControllerNode(Node):
     def _set_priority(self, priority: int) -> None:
         set_realtime_priority(self.get_logger(), priority)
 
-    def _make_cmd_publisher(self, stamped: bool):
-        msg_type = TwistStamped if stamped else Twist
-        self._cmd_msg = msg_type()  # reused by every tick
-        return self.create_publisher(msg_type, "cmd_vel", 10)
+    def _make_cmd_publisher(self, config):
+        self._cmd_cdr = adapters.TwistCdr(stamped=config.use_stamped,
+                                          frame_id=config.base_frame_id)
+        return self.create_publisher(TwistStamped if config.use_stamped else Twist, "cmd_vel", 10)
+
+    def _publish_cmd(self, v: float, w: float, stamp_ns: int) -> None:
+        self._cmd_pub.publish(self._cmd_cdr(v, w, stamp_ns))
 
     # --- parameters -----------------------------------------------------------------
     def _on_set_parameters(self, params) -> SetParametersResult:
@@ -184,7 +190,13 @@ class ControllerNode(Node):
             self._set_priority(new.realtime_priority)
         if new.use_stamped != old.use_stamped:
             self.destroy_publisher(self._cmd_pub)
-            self._cmd_pub = self._make_cmd_publisher(new.use_stamped)
+            self._cmd_pub = self._make_cmd_publisher(new)
+        elif new.base_frame_id != old.base_frame_id:
+            self._cmd_cdr = adapters.TwistCdr(stamped=new.use_stamped,
+                                              frame_id=new.base_frame_id)
+        if new.frame_id != old.frame_id:
+            self._ref_cdr = adapters.OdometryCdr(frame_id=new.frame_id,
+                                                 child_frame_id="reference")
         if self._clock_watch is not None and new.clock_timeout != old.clock_timeout:
             self._clock_watch.timeout_ns = int(round(new.clock_timeout * 1e9))
         self.config = new
@@ -301,21 +313,16 @@ class ControllerNode(Node):
         if self.loop.latch is not None and latched is None:
             self._log_latch()
         cfg = self.config
-        self._cmd_pub.publish(adapters.twist_msg(tick.v, tick.w, stamped=cfg.use_stamped,
-                                                 stamp_ns=clock.now().nanoseconds,
-                                                 frame_id=cfg.base_frame_id,
-                                                 out=self._cmd_msg))
+        self._publish_cmd(tick.v, tick.w, clock.now().nanoseconds)
         published_ns = clock.now().nanoseconds
         tracking = tick.status is Status.TRACKING
         if tracking and self._was_tracking:  # loop timing while in control
             self.timing.add(tick.period - cfg.period, (published_ns - due_ns) * 1e-9)
         self._was_tracking = tracking
-        if tick.ref is not None:
-            self._ref_pub.publish(adapters.reference_sample_msg(now_ns, tick.ref,
-                                                                frame_id=cfg.frame_id,
-                                                                out=self._ref_msg))
-        self._state_pub.publish(adapters.controller_state_msg(self.loop.state_values(tick),
-                                                              out=self._state_msg))
+        ref = tick.ref
+        if ref is not None:
+            self._ref_pub.publish(self._ref_cdr(now_ns, ref.x, ref.y, ref.theta, ref.v, ref.w))
+        self._state_pub.publish(self._state_cdr(self.loop.state_values(tick)))
         if tick.status is not self._last_status:
             text = f"{tick.status.name.lower()}: {tick.status.message}"
             # (rclpy wants one severity per call site)
@@ -372,10 +379,7 @@ class ControllerNode(Node):
     def _publish_zero_for(self, status: Status) -> None:
         now = self.get_clock().now().nanoseconds
         tick = self.loop.hold(now, status)
-        cfg = self.config
-        self._cmd_pub.publish(adapters.twist_msg(0.0, 0.0, stamped=cfg.use_stamped,
-                                                 stamp_ns=now, frame_id=cfg.base_frame_id,
-                                                 out=self._cmd_msg))
+        self._publish_cmd(0.0, 0.0, now)
         self._publish_diagnostics(now, tick=tick, force=True)
 
     def _publish_diagnostics(self, now_ns: int, *, tick=None, force: bool = False) -> None:

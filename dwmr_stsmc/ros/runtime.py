@@ -13,7 +13,8 @@ to the node (:func:`dwmr_stsmc.ros.params.check_parameters`, which every node ca
 has declared its parameters; run here for a node that did not). The line is logged under
 the node's name (``[controller]: cannot start: params file x.yaml: no such file``).
 
-With ``DWMR_PROFILE=DIR`` in the environment, the spin loop runs under cProfile and its
+Nodes spin on :class:`dwmr_stsmc.ros.executor.LeanExecutor` (``DWMR_EXECUTOR=rclpy``: rclpy's
+SingleThreadedExecutor). With ``DWMR_PROFILE=DIR`` in the environment, the spin loop runs under cProfile and its
 statistics are written to ``DIR/<node>.prof`` at exit (``python -m pstats``), to see where a
 node's time goes (issue 10).
 
@@ -86,6 +87,34 @@ def set_realtime_priority(logger, priority: int) -> bool:
     return True
 
 
+PR_SET_TIMERSLACK = 29   # linux/prctl.h
+
+
+def tighten_timer_slack() -> bool:
+    """Ask Linux for 1 ns of timer slack on this thread instead of the default 50 us: every
+    timed wait of the executor (the 15 ms tick's deadline, a poll with timeout 0) otherwise
+    overruns by up to 50 us, which is the whole p99 budget of the loop (issue 10; a
+    SCHED_FIFO thread has no slack anyway). Needs no privilege; False where unavailable."""
+    try:
+        import ctypes
+
+        return ctypes.CDLL(None, use_errno=True).prctl(PR_SET_TIMERSLACK, 1, 0, 0, 0) == 0
+    except (OSError, AttributeError):
+        return False
+
+
+def make_executor():
+    """The executor the nodes spin on: :class:`dwmr_stsmc.ros.executor.LeanExecutor`, or
+    rclpy's ``SingleThreadedExecutor`` with ``DWMR_EXECUTOR=rclpy`` (to compare them)."""
+    if os.environ.get("DWMR_EXECUTOR", "lean") == "rclpy":
+        from rclpy.executors import SingleThreadedExecutor
+
+        return SingleThreadedExecutor()
+    from .executor import LeanExecutor
+
+    return LeanExecutor()
+
+
 def _profiler():
     """A running cProfile.Profile when ``DWMR_PROFILE`` names a folder, else None."""
     folder = os.environ.get("DWMR_PROFILE")
@@ -105,7 +134,7 @@ def run_node(factory, args: list[str] | None = None) -> int:
     global _command_line
     import rclpy
     from rclpy.exceptions import ParameterException
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.executors import ExternalShutdownException
     from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
     from rclpy.signals import SignalHandlerOptions
 
@@ -149,8 +178,9 @@ def run_node(factory, args: list[str] | None = None) -> int:
         except (DwmrError, ParameterException, ValueError, TypeError) as err:
             rclpy.logging.get_logger(label).fatal(f"cannot start: {err}")
             return EXIT_CONFIG
-        executor = SingleThreadedExecutor()
+        executor = make_executor()
         executor.add_node(node)
+        tighten_timer_slack()
         after_spin = getattr(node, "after_spin_once", None)
         reason = "shutdown"
         profiler = _profiler()

@@ -88,7 +88,10 @@ class SimulatorNode(Node):
         self.get_logger().info(f"profile {cfg['profile']}: {plant.uncertainty}")
 
         self._odom_pub = self.create_publisher(Odometry, "odom", qos.DATA)
-        self._odom_msg, self._truth_msg, self._clock_msg = Odometry(), Odometry(), ClockMsg()
+        # Odometry, ground truth and /clock as CDR bytes patched in place (adapters.OdometryCdr)
+        self._odom_cdr = adapters.OdometryCdr(frame_id=cfg["frame_id"],
+                                              child_frame_id=cfg["base_frame_id"])
+        self._clock_cdr = adapters.ClockCdr()
         self._truth_pub = self.create_publisher(Odometry, "ground_truth", qos.DATA)
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self._clock_pub = (self.create_publisher(ClockMsg, "/clock", 10)
@@ -179,20 +182,15 @@ class SimulatorNode(Node):
     # --- publishing -----------------------------------------------------------------
     def _publish(self, events) -> None:
         """Publish :class:`SimLoop`'s events in their order (odometry, truth, /clock)."""
-        cfg = self.cfg
         for event in events:
             kind = event.kind
             if kind == "odom":
                 self._publish_odom(event.t_ns, event.sample)
             elif kind == "truth":
                 s = event.sample
-                self._truth_pub.publish(adapters.odometry_msg(
-                    event.t_ns, s.x, s.y, s.theta, s.v, s.w, frame_id=cfg["frame_id"],
-                    child_frame_id=cfg["base_frame_id"], out=self._truth_msg))
+                self._truth_pub.publish(self._odom_cdr(event.t_ns, s.x, s.y, s.theta, s.v, s.w))
             elif kind == "clock":
-                msg = self._clock_msg
-                msg.clock.sec, msg.clock.nanosec = divmod(event.t_ns, 1_000_000_000)
-                self._clock_pub.publish(msg)
+                self._clock_pub.publish(self._clock_cdr(event.t_ns))
             elif kind == "stopped":
                 self.get_logger().info(f"stop time {event.t_ns * 1e-9:.3f} s reached "
                                        f"(real-time factor "
@@ -205,9 +203,8 @@ class SimulatorNode(Node):
 
     def _publish_odom(self, stamp_ns: int, sample) -> None:
         cfg = self.cfg
-        self._odom_pub.publish(adapters.odometry_msg(
-            stamp_ns, sample.x, sample.y, sample.theta, sample.v, sample.w,
-            frame_id=cfg["frame_id"], child_frame_id=cfg["base_frame_id"], out=self._odom_msg))
+        self._odom_pub.publish(self._odom_cdr(stamp_ns, sample.x, sample.y, sample.theta,
+                                              sample.v, sample.w))
         if self._tf_pub is not None:
             tf = TransformStamped()
             tf.header.stamp = adapters.ns_to_time(stamp_ns)

@@ -1,0 +1,175 @@
+"""A single-threaded executor that keeps its wait set: the nodes' spin loop at DDS speed.
+
+rclpy's ``SingleThreadedExecutor`` rebuilds its wait set for every callback it runs: it
+walks every node's entities through generators, enters each handle's context, allocates a
+new ``WaitSet``, and hands over one callback per ``spin_once``. With the parameter
+services, the QoS event handlers and the time source, a node here has twenty-odd entities,
+and that bookkeeping -- not DDS -- was most of a lockstep tick (issue 10: about 1.8 ms of
+a 3.6 ms tick under cProfile). :class:`LeanExecutor` keeps one wait set per set of
+entities (rebuilt only when a node gains or loses one), waits once, and runs every ready
+callback of that wait in the order rclpy would pick them (timers, subscriptions, guard
+conditions, clients, services, then waitables such as action servers and QoS events).
+
+Same contract as the standard executor for what this package's nodes use: plain and
+``async`` callbacks (the latter become tasks), services and clients (futures), guard
+conditions, waitables (action servers, QoS events), ``create_task`` tasks, ``wake()``,
+``shutdown()``; an exception raised by a callback propagates out of :meth:`spin_once`.
+Callback groups are ignored: one thread runs every callback, so none can overlap. rclpy's
+EventsExecutor is not an alternative here (DESIGN.md: its timers never fire in these
+wheels, and it ignores SIGTERM).
+"""
+
+from __future__ import annotations
+
+import inspect
+
+from rclpy.executors import Executor, ExternalShutdownException, ShutdownException
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.utilities import timeout_sec_to_nsec
+
+
+def _is_async(callback) -> bool:
+    return inspect.iscoroutinefunction(callback)
+
+
+class LeanExecutor(Executor):
+    """See the module docstring."""
+
+    def __init__(self, *, context=None) -> None:
+        super().__init__(context=context)
+        self._key = None
+        self._wait_set = None
+
+    # --- the entities, cached -----------------------------------------------------------
+    def _snapshot(self):
+        nodes = self.get_nodes()
+        return tuple((node, tuple(node._subscriptions), tuple(node._timers),
+                      tuple(node._clients), tuple(node._services), tuple(node._guards),
+                      tuple(node.waitables)) for node in nodes)
+
+    def _prepare(self):
+        key = self._snapshot()
+        if key == self._key:
+            return self._wait_set
+        self._key = key
+        self._subs = [s for k in key for s in k[1]]
+        self._timers = [t for k in key for t in k[2]]
+        self._clients = [c for k in key for c in k[3]]
+        self._services = [s for k in key for s in k[4]]
+        self._guards = [g for k in key for g in k[5]] + [self._guard, self._sigint_gc]
+        self._waitables = [w for k in key for w in k[6]]
+        counts = [len(self._subs), len(self._guards), len(self._timers), len(self._clients),
+                  len(self._services), 0]
+        for waitable in self._waitables:
+            n = waitable.get_num_entities()
+            for i, extra in enumerate((n.num_subscriptions, n.num_guard_conditions,
+                                       n.num_timers, n.num_clients, n.num_services,
+                                       n.num_events)):
+                counts[i] += extra
+        self._wait_set = _rclpy.WaitSet(*counts, self._context.handle)
+        self._async = {id(e): _is_async(e.callback)
+                       for e in (*self._subs, *self._timers, *self._services)}
+        return self._wait_set
+
+    # --- one wait, every ready callback ---------------------------------------------------
+    def spin_once(self, timeout_sec: float | None = None) -> None:
+        if self._is_shutdown:
+            return
+        self._run_tasks()
+        wait_set = self._prepare()
+        wait_set.clear_entities()
+        for sub in self._subs:
+            wait_set.add_subscription(sub.handle)
+        for timer in self._timers:
+            wait_set.add_timer(timer.handle)
+        for client in self._clients:
+            wait_set.add_client(client.handle)
+        for service in self._services:
+            wait_set.add_service(service.handle)
+        for guard in self._guards:
+            wait_set.add_guard_condition(guard.handle)
+        for waitable in self._waitables:
+            waitable.add_to_wait_set(wait_set)
+        wait_set.wait(timeout_sec_to_nsec(timeout_sec))
+        if self._is_shutdown:
+            raise ShutdownException()
+        if not self._context.ok():
+            raise ExternalShutdownException()
+        timers = wait_set.get_ready_entities("timer")
+        subs = wait_set.get_ready_entities("subscription")
+        guards = wait_set.get_ready_entities("guard_condition")
+        clients = wait_set.get_ready_entities("client")
+        services = wait_set.get_ready_entities("service")
+        waitables = [w for w in self._waitables if w.is_ready(wait_set)]
+        if timers:
+            for timer in self._timers:
+                if timer.handle.pointer in timers and timer.handle.is_timer_ready():
+                    timer.handle.call_timer()
+                    self._call(timer, timer.callback)
+        if subs:
+            for sub in self._subs:
+                if sub.handle.pointer in subs:
+                    taken = sub.handle.take_message(sub.msg_type, sub.raw)
+                    if taken is not None:
+                        args = taken if sub._callback_type is \
+                            sub.CallbackType.WithMessageInfo else taken[:1]
+                        self._call(sub, sub.callback, *args)
+        if guards:
+            for guard in self._guards:
+                if guard.handle.pointer in guards and guard.callback is not None:
+                    guard.callback()
+        if clients:
+            for client in self._clients:
+                if client.handle.pointer in clients:
+                    header, response = client.handle.take_response(client.srv_type.Response)
+                    if header is None:
+                        continue
+                    try:
+                        future = client.get_pending_request(header.request_id.sequence_number)
+                    except KeyError:
+                        continue           # the request was cancelled
+                    future._set_executor(self)
+                    future.set_result(response)
+        if services:
+            for service in self._services:
+                if service.handle.pointer in services:
+                    self._serve(service)
+        for waitable in waitables:
+            handler = self._make_handler(waitable, None, self._take_waitable)
+            handler()
+            if handler.exception() is not None:
+                raise handler.exception()
+        self._run_tasks()
+
+    def _call(self, entity, callback, *args) -> None:
+        if self._async[id(entity)]:
+            self.create_task(callback, *args)
+        else:
+            callback(*args)
+
+    def _serve(self, service) -> None:
+        request, header = service.handle.service_take_request(service.srv_type.Request)
+        if header is None:
+            return
+        if self._async[id(service)]:
+            async def respond():
+                response = await service.callback(request, service.srv_type.Response())
+                service.send_response(response, header)
+            self.create_task(respond)
+        else:
+            service.send_response(service.callback(request, service.srv_type.Response()),
+                                  header)
+
+    def _run_tasks(self) -> None:
+        """Advance the tasks in progress (``create_task``, async callbacks, actions)."""
+        with self._tasks_lock:
+            tasks = list(self._tasks)
+        if not tasks:
+            return
+        for task, _entity, _node in tasks:
+            if not task.executing() and not task.done():
+                task()
+                if task.exception() is not None:
+                    raise task.exception()
+        with self._tasks_lock:
+            self._tasks = [t for t in self._tasks if not t[0].done()]

@@ -1,0 +1,153 @@
+"""The nodes' executor (dwmr_stsmc.ros.executor.LeanExecutor): every kind of entity the nodes
+use is served, in one process over DDS on loopback, and an entity added or destroyed
+later is picked up."""
+
+import time
+
+import pytest
+from geometry_msgs.msg import Twist
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from std_srvs.srv import Trigger
+
+from dwmr_stsmc.ros.executor import LeanExecutor
+from dwmr_stsmc.rosenv import claim_domain_id, release_domain_id
+
+
+@pytest.fixture
+def rig():
+    import rclpy
+    from rclpy.context import Context
+
+    domain = claim_domain_id()
+    context = Context()
+    rclpy.init(context=context, domain_id=domain)
+    node = Node("executor_test", context=context)
+    executor = LeanExecutor(context=context)
+    executor.add_node(node)
+    yield node, executor
+    executor.shutdown()
+    node.destroy_node()
+    rclpy.try_shutdown(context=context)
+    release_domain_id(domain)
+
+
+def spin_until(executor, predicate, timeout=10.0):
+    deadline = time.monotonic() + timeout
+    while not predicate() and time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.05)
+    return predicate()
+
+
+def test_subscriptions_with_and_without_message_info(rig):
+    node, executor = rig
+    plain, with_info = [], []
+    node.create_subscription(Twist, "t", plain.append, 10)
+    node.create_subscription(Twist, "t", lambda m, info: with_info.append(info), 10)
+    pub = node.create_publisher(Twist, "t", 10)
+    assert spin_until(executor, lambda: pub.get_subscription_count() == 2)
+    for _ in range(5):
+        pub.publish(Twist())
+    assert spin_until(executor, lambda: len(plain) == 5 and len(with_info) == 5)
+    assert "publication_sequence_number" in with_info[0]
+
+
+def test_raw_subscription_gets_the_cdr_bytes(rig):
+    node, executor = rig
+    got = []
+    node.create_subscription(Twist, "raw", got.append, 10, raw=True)
+    pub = node.create_publisher(Twist, "raw", 10)
+    assert spin_until(executor, lambda: pub.get_subscription_count() == 1)
+    pub.publish(Twist())
+    assert spin_until(executor, lambda: got) and isinstance(got[0], bytes)
+
+
+def test_timers_fire_and_a_timer_made_in_a_callback_runs(rig):
+    node, executor = rig
+    ticks, later = [], []
+
+    def tick():
+        ticks.append(time.monotonic())
+        if len(ticks) == 3:
+            node.create_timer(0.01, lambda: later.append(1))
+
+    timer = node.create_timer(0.01, tick)
+    assert spin_until(executor, lambda: len(later) >= 2)
+    node.destroy_timer(timer)
+    count = len(ticks)
+    spin_until(executor, lambda: False, 0.1)
+    assert len(ticks) == count            # a destroyed timer does not fire again
+
+
+def test_services_and_clients(rig):
+    node, executor = rig
+
+    def answer(request, response):
+        response.success, response.message = True, "done"
+        return response
+
+    node.create_service(Trigger, "trigger", answer)
+    client = node.create_client(Trigger, "trigger")
+    assert spin_until(executor, client.service_is_ready)
+    future = client.call_async(Trigger.Request())
+    assert spin_until(executor, future.done)
+    assert future.result().message == "done"
+
+
+def test_async_callbacks_and_tasks(rig):
+    node, executor = rig
+    done = []
+
+    async def later():
+        done.append("task")
+
+    async def on_timer():
+        done.append("async timer")
+
+    executor.create_task(later)
+    timer = node.create_timer(0.01, on_timer)
+    assert spin_until(executor, lambda: "task" in done and "async timer" in done)
+    node.destroy_timer(timer)
+
+
+def test_parameter_services_of_the_node(rig):
+    """The parameter services (what ``ros2 param set`` calls) go through the executor."""
+    node, executor = rig
+    node.declare_parameter("k1", 1.0)
+    node.add_on_set_parameters_callback(lambda ps: SetParametersResult(successful=True))
+    from rclpy.parameter_client import AsyncParameterClient
+
+    client = AsyncParameterClient(node, node.get_name())
+    assert spin_until(executor, client.services_are_ready)
+    future = client.set_parameters([Parameter("k1", value=2.5)])
+    assert spin_until(executor, future.done) and future.result().results[0].successful
+    assert node.get_parameter("k1").value == 2.5
+
+
+def test_qos_events_reach_their_handlers(rig):
+    """An incompatible QoS pair (a waitable event) is handled: rclpy counts it."""
+    from rclpy.event_handler import SubscriptionEventCallbacks
+
+    node, executor = rig
+    events = []
+    callbacks = SubscriptionEventCallbacks(incompatible_qos=events.append)
+    node.create_subscription(Twist, "qos", lambda m: None,
+                             QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE),
+                             event_callbacks=callbacks)
+    node.create_publisher(Twist, "qos", QoSProfile(depth=1,
+                                                   reliability=ReliabilityPolicy.BEST_EFFORT))
+    assert spin_until(executor, lambda: events)
+    assert events[0].total_count >= 1
+
+
+def test_a_callback_error_propagates(rig):
+    node, executor = rig
+
+    def fail():
+        raise RuntimeError("from a callback")
+
+    node.create_timer(0.01, fail)
+    with pytest.raises(RuntimeError, match="from a callback"):
+        spin_until(executor, lambda: False, 1.0)

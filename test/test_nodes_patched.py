@@ -1,0 +1,66 @@
+"""Messages published as patched CDR bytes (dwmr_stsmc.ros.patched, adapters.*Cdr) hold
+exactly what the message builders build, for any values and frame ids."""
+
+import math
+
+import pytest
+from geometry_msgs.msg import Twist, TwistStamped
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from nav_msgs.msg import Odometry
+from rclpy.serialization import deserialize_message
+from rosgraph_msgs.msg import Clock
+from std_msgs.msg import Float64MultiArray
+
+from dwmr_stsmc.bag.state import STATE_FIELDS
+from dwmr_stsmc.ros import adapters
+from dwmr_stsmc.ros.patched import PatchedMessage, TemplateError
+
+FUZZ = settings(max_examples=300, deadline=None, derandomize=True)
+finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
+stamps = st.integers(min_value=0, max_value=(2 ** 31 - 1) * 10 ** 9 + 999_999_999)
+frames = st.sampled_from(["odom", "", "map", "a_much_longer_frame_name/with/slashes"])
+
+
+@FUZZ
+@given(t=stamps, x=finite, y=finite, theta=st.floats(-10.0, 10.0), v=finite, w=finite,
+       frame=frames, child=frames)
+def test_odometry_bytes_hold_the_odometry_message(t, x, y, theta, v, w, frame, child):
+    cdr = adapters.OdometryCdr(frame_id=frame, child_frame_id=child)
+    got = deserialize_message(cdr(t, x, y, theta, v, w), Odometry)
+    assert got == adapters.odometry_msg(t, x, y, theta, v, w, frame_id=frame,
+                                        child_frame_id=child)
+
+
+@FUZZ
+@given(v=finite, w=finite, t=stamps, stamped=st.booleans(), frame=frames)
+def test_twist_bytes_hold_the_twist_message(v, w, t, stamped, frame):
+    got = deserialize_message(adapters.TwistCdr(stamped=stamped, frame_id=frame)(v, w, t),
+                              TwistStamped if stamped else Twist)
+    assert got == adapters.twist_msg(v, w, stamped=stamped, stamp_ns=t, frame_id=frame)
+
+
+@FUZZ
+@given(values=st.lists(st.floats(width=64), min_size=len(STATE_FIELDS),
+                       max_size=len(STATE_FIELDS)))
+def test_state_bytes_hold_the_state_message(values):
+    got = deserialize_message(adapters.StateCdr()(values), Float64MultiArray)
+    want = adapters.controller_state_msg(values)
+    assert got.layout == want.layout
+    assert [math.isnan(a) and math.isnan(b) or a == b for a, b in zip(got.data, want.data)] \
+        == [True] * len(values)
+
+
+def test_clock_bytes_hold_the_time():
+    got = deserialize_message(adapters.ClockCdr()(1_797_000_000_123_456_789), Clock)
+    assert (got.clock.sec, got.clock.nanosec) == (1_797_000_000, 123_456_789)
+
+
+def test_a_field_that_is_not_there_is_refused():
+    with pytest.raises(AttributeError):
+        PatchedMessage(Twist(), {"v": ("linear.q", float)})
+
+
+def test_a_field_of_the_wrong_kind_cannot_be_located():
+    with pytest.raises(TemplateError, match="holds int"):
+        PatchedMessage(Clock(), {"sec": ("clock.sec", float)})
