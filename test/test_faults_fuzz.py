@@ -69,6 +69,31 @@ def test_odometry_is_usable_or_refused(x, y, qx, qy, qz, qw, v, w, sec, nsec):
 
 
 @FUZZ
+@given(x=any_float, y=any_float, qx=any_float, qy=any_float, qz=any_float, qw=any_float,
+       v=any_float, w=any_float, sec=stamp_sec, nsec=stamp_nsec,
+       frame=st.text(max_size=12), child=st.text(max_size=12))
+def test_odometry_read_in_place_equals_the_message_route(x, y, qx, qy, qz, qw, v, w, sec,
+                                                         nsec, frame, child):
+    """The controller's raw odometry reader (struct, where the fields lie) and the message
+    route give the same sample, or the same refusal."""
+    msg = _odometry(x, y, qx, qy, qz, qw, v, w, sec, nsec)
+    msg.header.frame_id, msg.child_frame_id = frame, child
+    fast = _convert(adapters.odometry_from_cdr, serialize_message(msg))
+    slow = _convert(adapters.odometry_from_msg, msg)
+    if isinstance(slow, BadMessage):
+        assert isinstance(fast, BadMessage) and str(fast) == str(slow)
+    else:
+        assert fast == slow
+
+
+@FUZZ
+@given(data=st.binary(max_size=800))
+def test_arbitrary_bytes_as_odometry_are_refused_or_usable(data):
+    result = _convert(adapters.odometry_from_cdr, data)
+    assert isinstance(result, (BadMessage, adapters.OdomSample))
+
+
+@FUZZ
 @given(yaw=st.floats(min_value=-1e6, max_value=1e6, allow_nan=False))
 def test_yaw_survives_the_quaternion_round_trip(yaw):
     msg = _odometry(0.0, 0.0, *yaw_to_quaternion(yaw), 0.0, 0.0, 0, 0)

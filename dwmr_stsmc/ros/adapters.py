@@ -17,6 +17,7 @@ A serialized reference Path is read in place by the bag layer's CDR reader
 from __future__ import annotations
 
 import math
+import struct
 
 import numpy as np
 from builtin_interfaces.msg import Time
@@ -65,7 +66,10 @@ def fill_header(header, t_ns: int, frame_id: str) -> None:
 
 def yaw_from_msg(q) -> float:
     """Yaw of a quaternion message; :class:`BadMessage` if it is not finite or not unit."""
-    x, y, z, w = q.x, q.y, q.z, q.w
+    return _checked_yaw(q.x, q.y, q.z, q.w)
+
+
+def _checked_yaw(x: float, y: float, z: float, w: float) -> float:
     if not all(math.isfinite(c) for c in (x, y, z, w)):
         raise BadMessage(f"non-finite quaternion {(x, y, z, w)!r}")
     norm = math.sqrt(x * x + y * y + z * z + w * w)
@@ -84,13 +88,53 @@ def odometry_from_msg(msg: OdometryMsg) -> OdomSample:
     """The pose and body-frame twist of an odometry message, checked."""
     p = msg.pose.pose.position
     tw = msg.twist.twist
-    values = (p.x, p.y, tw.linear.x, tw.angular.z)
-    if not all(math.isfinite(v) for v in values):
+    q = msg.pose.pose.orientation
+    return _odom_sample(time_to_ns(msg.header.stamp), p.x, p.y, q.x, q.y, q.z, q.w,
+                        tw.linear.x, tw.angular.z, msg.header.frame_id, msg.child_frame_id)
+
+
+def _odom_sample(t_ns, x, y, qx, qy, qz, qw, v, w, frame_id, child_frame_id) -> OdomSample:
+    values = (x, y, v, w)
+    if not all(math.isfinite(c) for c in values):
         raise BadMessage(f"non-finite odometry {values!r}")
-    theta = yaw_from_msg(msg.pose.pose.orientation)
-    return OdomSample(time_to_ns(msg.header.stamp), float(p.x), float(p.y), theta,
-                      float(tw.linear.x), float(tw.angular.z), msg.header.frame_id,
-                      msg.child_frame_id)
+    return OdomSample(t_ns, float(x), float(y), _checked_yaw(qx, qy, qz, qw), float(v),
+                      float(w), frame_id, child_frame_id)
+
+
+_ODOM_HEAD = struct.Struct("<iII")       # header stamp sec, nanosec, frame_id length
+_ODOM_POSE = struct.Struct("<7d")        # position x y z, orientation x y z w
+_ODOM_TWIST = struct.Struct("<6d")       # linear x y z, angular x y z (after 36 doubles)
+
+
+def odometry_from_cdr(data: bytes) -> OdomSample:
+    """:func:`odometry_from_msg` of a serialized nav_msgs/Odometry (a raw subscription's
+    bytes), read with ``struct`` where the fields lie: the controller takes three a tick,
+    and a message object costs 45 us to build against 3 us for this. Plain little-endian
+    CDR (what ROS 2 publishes); anything else, or bytes that do not fit, go the slow way
+    (``deserialize_message``)."""
+    try:
+        if data[:2] != b"\x00\x01":
+            raise ValueError("not little-endian CDR")
+        sec, nsec, n = _ODOM_HEAD.unpack_from(data, 4)
+        frame_id = data[16:15 + n].decode()
+        pos = 4 + ((16 + n - 4 + 3) & ~3)                   # child_frame_id, 4-aligned
+        (m,) = struct.unpack_from("<I", data, pos)
+        child = data[pos + 4:pos + 3 + m].decode()
+        pos = 4 + ((pos + 4 + m - 4 + 7) & ~7)              # the pose, 8-aligned
+        x, y, _, qx, qy, qz, qw = _ODOM_POSE.unpack_from(data, pos)
+        v, _, _, _, _, w = _ODOM_TWIST.unpack_from(data, pos + 56 + 36 * 8)
+        if pos + 56 + 36 * 8 + 48 + 36 * 8 != len(data):
+            raise ValueError("not an Odometry's length")
+    except (ValueError, struct.error, UnicodeDecodeError):
+        from rclpy.serialization import deserialize_message
+
+        try:
+            msg = deserialize_message(data, OdometryMsg)
+        except Exception as err:  # noqa: BLE001 - rclpy raises bare exceptions for bad CDR
+            raise BadMessage(f"not a valid nav_msgs/Odometry: {err}") from err
+        return odometry_from_msg(msg)
+    return _odom_sample(sec * 1_000_000_000 + nsec, x, y, qx, qy, qz, qw, v, w, frame_id,
+                        child)
 
 
 def odometry_msg(t_ns: int, x: float, y: float, theta: float, v: float, w: float, *,

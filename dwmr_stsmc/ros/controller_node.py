@@ -129,7 +129,9 @@ class ControllerNode(Node):
                                              child_frame_id="reference")
         self._state_cdr = adapters.StateCdr()
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self._odom_sub = self.create_subscription(Odometry, "odom", self._on_odom, qos.ODOMETRY)
+        # Raw: read in place (adapters.odometry_from_cdr), three samples a tick at 5 ms.
+        self._odom_sub = self.create_subscription(Odometry, "odom", self._on_odom, qos.ODOMETRY,
+                                                  raw=True)
         # Raw: the CDR is read in place (adapters.path_from_cdr); a long Path turned into
         # Python objects would hold the executor, and every tick, for tenths of a second.
         self.create_subscription(Path, "reference", self._on_reference, qos.REFERENCE,
@@ -204,10 +206,10 @@ class ControllerNode(Node):
         self.get_logger().info(f"applied {what}")
 
     # --- inputs ---------------------------------------------------------------------
-    def _on_odom(self, msg: Odometry, info) -> None:
+    def _on_odom(self, data: bytes, info) -> None:
         now = self.get_clock().now().nanoseconds
         try:
-            sample = adapters.odometry_from_msg(msg)
+            sample = adapters.odometry_from_cdr(data)
         except adapters.BadMessage as err:
             self.loop.reject_odometry()
             self.get_logger().warning(f"odometry ignored: {err}", throttle_duration_sec=1.0)
