@@ -46,6 +46,8 @@ NODE_MODULES = {
     "recorder": "dwmr_stsmc.ros.recorder_node",
     # Not an entry point: the publisher of the recorder's tests and benchmark.
     "load_publisher": "dwmr_stsmc.ros.load_publisher",
+    # Not an entry point: the bare-rclpy anchor of dwmr bench ros.
+    "pingpong": "dwmr_stsmc.ros.pingpong",
 }
 READY_PATTERN = r"\]: ready\b"
 STOP_SEQUENCE = ((signal.SIGINT, 5.0), (signal.SIGTERM, 3.0), (signal.SIGKILL, 3.0))

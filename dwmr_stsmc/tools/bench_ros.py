@@ -11,13 +11,23 @@ over DDS on loopback, commands as TwistStamped. Figures, from the nodes' own
 * ``transport_*_ms``: ``cmd_vel`` stamp (set just before publishing) to its reception in
   the simulator's callback (simulator).
 
-Both run with ``realtime_priority`` (SCHED_FIFO, ``--realtime-priority``, default 20) as
-control processes on a robot do; where that is not permitted the nodes say so and run under
-the default scheduler (``realtime_granted`` in the result).
+Both run under the default scheduler, as most users run them; ``--realtime-priority N``
+gives them SCHED_FIFO as control processes on a robot may have (where that is not
+permitted the nodes say so and run under the default scheduler: ``realtime_granted``).
 
-Phase 2 (``--lockstep-duration`` of sim time): the same nodes in lockstep, as fast as they
-go; ``lockstep_rtf`` is sim time over wall time. Targets (issue 3): p99 period deviation
-<= 0.5 ms, p99 tick-to-publish <= 1 ms, p99 transport <= 2 ms, lockstep >= 10x.
+Phase 2: the speed of lockstep (``dwmr experiment``'s loop), against what DDS allows.
+
+* ``pingpong_rtf``: two bare rclpy processes answering each other's Odometry and Twist at
+  once (:mod:`dwmr_stsmc.ros.pingpong`), round trips a second x 15 ms: the anchor,
+  measured in the same invocation (median of ``--repeat``);
+* ``lockstep_rtf``: sim time over wall time of a ``--lockstep-duration`` run of the nodes
+  (simulator, reference, controller) in lockstep, nothing recorded; and
+  ``lockstep_rtf_recorded``: the same with the recorder recording every topic of a
+  ``dwmr experiment`` run (median of ``--repeat`` each); with their ratios to the anchor.
+
+Targets (issues 3 and 10): p99 period deviation <= 0.5 ms and p99 tick-to-publish <= 0.5 ms
+under the default scheduler (``--realtime-priority 0``), p99 transport <= 2 ms; lockstep
+>= 20x and >= 0.6 of the anchor; recorded >= 15x and >= 0.45 of the anchor.
 """
 
 from __future__ import annotations
@@ -28,10 +38,12 @@ import time
 
 from dwmr_stsmc.core.errors import DwmrError
 
-TARGETS = {"period_dev_p99_ms": 0.5, "tick_to_publish_p99_ms": 1.0, "transport_p99_ms": 2.0}
-TARGET_LOCKSTEP_RTF = 10.0
+TARGETS = {"period_dev_p99_ms": 0.5, "tick_to_publish_p99_ms": 0.5, "transport_p99_ms": 2.0}
+# Lockstep speed: at least (absolute, fraction of pingpong_rtf)
+TARGET_RTF = {"lockstep_rtf": (20.0, 0.6), "lockstep_rtf_recorded": (15.0, 0.45)}
+PINGPONG_S = 5.0
 WARMUP_S = 3.0        # reference delay before tracking starts
-DEFAULT_PRIORITY = 20  # SCHED_FIFO, as a robot's control processes run (nodes fall back if denied)
+DEFAULT_PRIORITY = 0   # the default scheduler, as most users run (issue 10); 20: SCHED_FIFO
 READY_TIMEOUT = 60.0
 
 
@@ -47,6 +59,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--realtime-priority", type=int, default=DEFAULT_PRIORITY,
                         help="realtime_priority of the controller and the simulator (SCHED_FIFO "
                              f"as on a robot; default {DEFAULT_PRIORITY}; 0: default scheduler)")
+    parser.add_argument("--repeat", type=int, default=3,
+                        help="runs of each lockstep figure and of the anchor (median; 3)")
     parser.add_argument("--out", default=None, help="folder for the node logs (default: temp)")
 
 
@@ -111,6 +125,35 @@ def _wall_phase(duration: float, out: str, priority: int = 0) -> dict:
     return result
 
 
+def pingpong_rtf(out: str) -> float:
+    """Round trips a second x 15 ms of two bare rclpy processes (:mod:`..ros.pingpong`)."""
+    from dwmr_stsmc.ros.procs import NodeGroup
+    from dwmr_stsmc.rosenv import claim_domain_id, release_domain_id
+
+    domain = claim_domain_id()
+    try:
+        with NodeGroup(out, domain) as nodes:
+            nodes.start("pingpong", name="pingpong_odom", args=["odom"])
+            twist = nodes.start("pingpong", name="pingpong_twist",
+                                args=["twist", "--seconds", str(PINGPONG_S)])
+            deadline = time.monotonic() + READY_TIMEOUT + PINGPONG_S
+            while time.monotonic() < deadline:
+                found = [e for e in twist.json_events() if e.get("event") == "result"]
+                if found:
+                    return float(found[0]["rtf"])
+                nodes.check_alive()
+                time.sleep(0.1)
+            raise BenchRosError(f"the pingpong anchor gave no result; logs in {out}")
+    finally:
+        release_domain_id(domain)
+
+
+def _median(values) -> float:
+    values = sorted(values)
+    return float(values[len(values) // 2]) if len(values) % 2 else \
+        float(sum(values[len(values) // 2 - 1:len(values) // 2 + 1]) / 2)
+
+
 def run_bench(args: argparse.Namespace) -> dict:
     from dwmr_stsmc.rosenv import isolate_this_process
     from dwmr_stsmc.tools.bench import check_options
@@ -118,21 +161,36 @@ def run_bench(args: argparse.Namespace) -> dict:
     from dwmr_stsmc.tools.ros_experiment import RunSpec, run_experiment
 
     check_options(positive={"duration": args.duration,
-                            "lockstep_duration": args.lockstep_duration})
+                            "lockstep_duration": args.lockstep_duration,
+                            "repeat": args.repeat})
 
     isolate_this_process()
     out = args.out or tempfile.mkdtemp(prefix="dwmr_bench_ros_")
     result = _wall_phase(args.duration, f"{out}/wall", args.realtime_priority)
     result["realtime_priority"] = args.realtime_priority
-    lock = run_experiment(RunSpec(Experiment.of("C1", "stsmc", duration=args.lockstep_duration)),
-                          f"{out}/lockstep", collect=False)
-    result["lockstep_rtf"] = float(lock["rtf"])
+    spec = RunSpec(Experiment.of("C1", "stsmc", duration=args.lockstep_duration))
+    runs: dict[str, list] = {"pingpong_rtf": [], "lockstep_rtf": [], "lockstep_rtf_recorded": []}
+    timeouts = 0
+    for i in range(args.repeat):       # interleaved, so a busy spell hits them alike
+        runs["pingpong_rtf"].append(pingpong_rtf(f"{out}/pingpong_{i}"))
+        for key, collect in (("lockstep_rtf", False), ("lockstep_rtf_recorded", True)):
+            lock = run_experiment(spec, f"{out}/{key}_{i}", collect=collect, overwrite=True)
+            runs[key].append(float(lock["rtf"]))
+            timeouts += int(lock["lockstep_timeouts"] or 0)
+    for key, values in runs.items():
+        result[key] = _median(values)
+        result[f"{key}_runs"] = values
+    for key in TARGET_RTF:
+        result[f"{key}_vs_pingpong"] = result[key] / result["pingpong_rtf"]
     result["lockstep_sim_s"] = args.lockstep_duration
-    result["lockstep_timeouts"] = lock["lockstep_timeouts"]
+    result["lockstep_timeouts"] = timeouts
     result["logs"] = out
-    result["targets"] = {**TARGETS, "lockstep_rtf": TARGET_LOCKSTEP_RTF}
-    result["within_targets"] = (all(result[k] <= v for k, v in TARGETS.items())
-                                and result["lockstep_rtf"] >= TARGET_LOCKSTEP_RTF)
+    result["targets"] = {**TARGETS, **{k: {"at_least": a, "vs_pingpong_at_least": f}
+                                       for k, (a, f) in TARGET_RTF.items()}}
+    result["within_targets"] = (
+        all(result[k] <= v for k, v in TARGETS.items())
+        and all(result[k] >= a and result[f"{k}_vs_pingpong"] >= f
+                for k, (a, f) in TARGET_RTF.items()))
     if args.duration < 60.0:
         result["note"] = "shorter than the 60 s the targets are stated for"
     return result
