@@ -125,7 +125,7 @@ def _wall_phase(duration: float, out: str, priority: int = 0) -> dict:
     return result
 
 
-def pingpong_rtf(out: str) -> float:
+def pingpong_rtf(out: str, seconds: float = PINGPONG_S) -> float:
     """Round trips a second x 15 ms of two bare rclpy processes (:mod:`..ros.pingpong`)."""
     from dwmr_stsmc.ros.procs import NodeGroup
     from dwmr_stsmc.rosenv import claim_domain_id, release_domain_id
@@ -135,8 +135,8 @@ def pingpong_rtf(out: str) -> float:
         with NodeGroup(out, domain) as nodes:
             nodes.start("pingpong", name="pingpong_odom", args=["odom"])
             twist = nodes.start("pingpong", name="pingpong_twist",
-                                args=["twist", "--seconds", str(PINGPONG_S)])
-            deadline = time.monotonic() + READY_TIMEOUT + PINGPONG_S
+                                args=["twist", "--seconds", str(seconds)])
+            deadline = time.monotonic() + READY_TIMEOUT + seconds
             while time.monotonic() < deadline:
                 found = [e for e in twist.json_events() if e.get("event") == "result"]
                 if found:
