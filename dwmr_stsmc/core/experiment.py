@@ -35,8 +35,8 @@ from .trajectories import DEFAULT_ACCEL_LIMIT, SHAPES, make_trajectory
 # Options of the analytic shapes (make_trajectory's), with what they allow. 0 for v and w
 # means the shape's own (C1: 0.5 m/s, pi/10 rad/s; C2: 1 m/s, pi/5 rad/s; line 0.5 m/s).
 TRAJECTORY_PARAMETERS: dict[str, Param] = {
-    "v": Param(0.0, "speed of a circle or line, m/s (0: the shape's default; < 0 for a line "
-                    "driven backward)", -10.0, 10.0),
+    "v": Param(0.0, "speed of a circle or line, top speed of an untimed x,y CSV path, m/s (0: "
+                    "the shape's default; < 0 for a line driven backward)", -10.0, 10.0),
     "w": Param(0.0, "turn rate of a circle, rad/s (0: the shape's default)", -20.0, 20.0),
     "size": Param(2.0, "figure8 amplitude, m", 1e-3, 1e3),
     "period": Param(30.0, "figure8 period, s", 0.1, 1e5),

@@ -296,7 +296,9 @@ def make_trajectory(name: str, *, v: float | None = None, w: float | None = None
 
     ``v``, ``w`` override the circle's speed and turn rate (C1: 0.5 m/s, pi/10 rad/s;
     C2: 1 m/s, pi/5 rad/s); ``size`` and ``period`` shape the figure-eight; ``file`` is the
-    CSV for ``csv``. ``ramp_in`` limits the start-up acceleration to ``accel_limit``.
+    CSV for ``csv``: timed ``t,x,y`` waypoints, or an untimed ``x,y`` path, time-parameterised
+    by :mod:`dwmr_stsmc.core.timeparam` with ``v`` as its top speed and ``accel_limit`` as its
+    acceleration limit. ``ramp_in`` limits the start-up acceleration to ``accel_limit``.
     """
     key = name.strip()
     lowered = key.lower()
@@ -325,5 +327,10 @@ def make_trajectory(name: str, *, v: float | None = None, w: float | None = None
         return Trajectory("figure8", _figure_eight(size, period), start=start, ramp=ramp,
                           duration=duration, x0=x0, y0=y0, theta0=theta0)
     if lowered == "csv" or lowered.endswith(".csv"):
+        from .timeparam import Limits, load_path, read_path_csv   # (it imports this module)
+
+        if read_path_csv(file or key) is not None:   # untimed x,y: time-parameterised
+            limits = Limits(v_max=abs(v) if v else Limits.v_max, a_max=accel_limit)
+            return load_path(file or key, limits, start=start)
         return load_waypoints(file or key, start=start)
     raise TrajectoryError(f"unknown trajectory {name!r}; known: {', '.join(SHAPES)} or a .csv file")
