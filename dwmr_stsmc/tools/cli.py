@@ -19,6 +19,7 @@ SUBCOMMANDS = (
     ("table", "table", "reproduce the paper's Table 1 with the offline closed loop"),
     ("fields", "fields", "list the fields of a run that --set sets, with defaults and ranges"),
     ("gains", "gains", "check STSMC gains against condition (26) on a trajectory"),
+    ("timeparam", "timeparam", "time-parameterise an untimed path (a CSV of x,y) within limits"),
     ("experiment", "experiment", "run the paper's experiments through ROS, record, evaluate"),
     ("eval", "evaluate", "RMS table and plots from recorded bags"),
     ("replay", "replay", "feed a bag's odometry and reference through a controller offline"),

@@ -108,3 +108,40 @@ def plot_comparison(runs, out_dir: str | Path, *, labels=None) -> Path:
     ax_e.legend(loc="best", fontsize=9)
     fig.suptitle("Tracking errors")
     return _save(fig, Path(out_dir) / "comparison_errors.png")
+
+
+def plot_timed_path(rows, path: Path, *, title: str) -> Path:
+    """A time-parameterised path (``dwmr timeparam``): the path in the plane, forward and
+    reverse legs apart, and its speed ``v_r(t)`` and turn rate ``w_r(t)``; ``rows`` are
+    ``t, x, y, theta, v, w``."""
+    import numpy as np
+
+    plt = _pyplot()
+    rows = np.asarray(rows)
+    t, x, y, v, w = rows[:, 0], rows[:, 1], rows[:, 2], rows[:, 4], rows[:, 5]
+    fig = plt.figure(figsize=(11, 5.5), constrained_layout=True)
+    grid = fig.add_gridspec(2, 2, width_ratios=(1, 1.3))
+    ax_p = fig.add_subplot(grid[:, 0])
+    for mask, color, label in ((v > 1e-9, "tab:blue", "forward"),
+                               (v < -1e-9, "tab:orange", "reverse")):
+        ax_p.plot(np.where(mask, x, np.nan), np.where(mask, y, np.nan), color=color, lw=1.6,
+                  label=label)
+    ax_p.plot(x[:1], y[:1], "o", color="0.3", ms=6, label="start")
+    ax_p.plot(x[-1:], y[-1:], "s", color="0.3", ms=6, label="end (at rest)")
+    ax_p.set_aspect("equal", adjustable="datalim")
+    ax_p.set_xlabel("x (m)")
+    ax_p.set_ylabel("y (m)")
+    ax_p.grid(True, alpha=0.3)
+    ax_p.legend(loc="best", fontsize=9)
+    ax_v = fig.add_subplot(grid[0, 1])
+    ax_w = fig.add_subplot(grid[1, 1], sharex=ax_v)
+    ax_v.plot(t, v, color="tab:green", lw=1.2)
+    ax_v.set_ylabel(r"$v_r$ (m/s)")
+    ax_w.plot(t, w, color="tab:purple", lw=1.2)
+    ax_w.set_ylabel(r"$w_r$ (rad/s)")
+    ax_w.set_xlabel("time (s)")
+    for ax in (ax_v, ax_w):
+        ax.axhline(0.0, color="0.6", lw=0.8)
+        ax.grid(True, alpha=0.3)
+    fig.suptitle(title)
+    return _save(fig, path)
