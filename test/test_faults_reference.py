@@ -119,7 +119,8 @@ def test_reference_that_ends_holds_still_after_its_end(rig):
     log_at = len(ctrl.log_text())
     robot.replace_reference("line", duration=0.6, ramp_in=False, here=True)  # lasts 0.6 s
     end_ns = robot.start_ns + int(0.6 * 1e9)
-    wait_log(run, ctrl, r"ended: reference ended: holding still", 5.0, since=log_at)
+    # The scripted robot stays 2 cm behind the last pose: within the goal tolerance.
+    wait_log(run, ctrl, r"goal_reached: goal reached", 5.0, since=log_at)
     run.probe.spin_for(0.4)
     before_end = watch.commands(end_ns - int(0.3 * 1e9))
     before_end = before_end[before_end[:, 0] < end_ns]
@@ -127,7 +128,7 @@ def test_reference_that_ends_holds_still_after_its_end(rig):
           f"from {(watch.first_zero_after(end_ns) - end_ns) * 1e-6:.1f} ms after its end")
     assert before_end.shape[0] > 5 and np.all(before_end[:, 1] != 0.0)
     assert _held_still(watch, end_ns)
-    assert watch.last_diagnostics()["status"] == "ENDED"
+    assert watch.last_diagnostics()["status"] == "GOAL_REACHED"
 
 
 def test_reference_not_started_yet_holds_still(rig):

@@ -52,7 +52,7 @@ def test_tracks_with_fresh_odometry_on_the_reference():
 @pytest.mark.parametrize("case, status", [
     ("no-reference", Status.NO_REFERENCE),
     ("before-start", Status.NOT_STARTED),
-    ("after-end", Status.ENDED),
+    ("after-end", Status.GOAL_REACHED),
     ("no-odometry", Status.NO_ODOMETRY),
     ("stale-odometry", Status.ODOMETRY_STALE),
     ("far-away", Status.TOO_FAR),
@@ -75,6 +75,66 @@ def test_zero_command_when_tracking_is_impossible(case, status):
     tick = loop.tick(t)
     assert tick.status is status
     assert (tick.v, tick.w) == (0.0, 0.0)
+
+
+def _ended_loop(**params):
+    """A loop on a 2 s line, past its end; odometry given by the caller."""
+    loop = ControlLoop(controller_config({"dist_stop": 0.0, **params}))
+    traj = make_trajectory("line", ramp_in=False, duration=2.0)
+    times = sample_times(traj, horizon=2.0)
+    x, y, yaw = sample_trajectory(traj, times)
+    loop.set_reference(TimedPath(times + START, x, y, yaw))
+    return loop, traj, loop.path.end_ns
+
+
+def test_the_goal_is_reached_within_the_tolerance_and_held():
+    loop, traj, end = _ended_loop()
+    t = end + T_NS
+    loop.on_odometry(OdomSample(t, 1.0 - 0.03, 0.01, 0.05, 0.0, 0.0, *FRAMES))
+    tick = loop.tick(t)
+    assert tick.status is Status.GOAL_REACHED and (tick.v, tick.w) == (0.0, 0.0)
+    assert loop.goal_error == pytest.approx((math.hypot(0.03, 0.01), 0.05))
+    # Held: pushed 10 cm away afterwards (outside the tolerance), it still holds still.
+    loop.on_odometry(OdomSample(t + 5 * T_NS, 0.87, 0.0, 0.0, 0.0, 0.0, *FRAMES))
+    tick = loop.tick(t + 6 * T_NS)
+    assert tick.status is Status.GOAL_REACHED and (tick.v, tick.w) == (0.0, 0.0)
+
+
+def test_outside_the_tolerance_it_closes_on_the_goal_then_holds_still():
+    loop, traj, end = _ended_loop(goal_settle_time=0.5, goal_xy_tolerance=0.02)
+    t = end + T_NS
+    loop.on_odometry(OdomSample(t, 0.9, 0.0, 0.0, 0.0, 0.0, *FRAMES))   # 10 cm short
+    tick = loop.tick(t)
+    assert tick.status is Status.SETTLING and tick.v > 0.0        # drives on to the goal
+    t = end + int(0.6e9)
+    loop.on_odometry(OdomSample(t, 0.9, 0.0, 0.0, 0.0, 0.0, *FRAMES))
+    tick = loop.tick(t)
+    assert tick.status is Status.ENDED and (tick.v, tick.w) == (0.0, 0.0)
+
+
+def test_no_goal_check_ends_at_the_end():
+    loop, traj, end = _ended_loop(goal_xy_tolerance=0.0)
+    t = end + T_NS
+    loop.on_odometry(OdomSample(t, 0.9, 0.0, 0.0, 0.0, 0.0, *FRAMES))
+    assert loop.tick(t).status is Status.ENDED
+
+
+def test_a_path_with_a_cusp_needs_the_k2_sign_rule():
+    """Theorem 2: k2 must follow the sign of v_r, so a path driven both ways is refused with
+    the sign rule off (either sign of k2 is wrong on one of its legs)."""
+    from dwmr_stsmc.core.timeparam import time_parameterise
+
+    traj = time_parameterise([[0, 0], [2, 0], [1, 0]])
+    times = sample_times(traj, horizon=traj.duration)
+    x, y, yaw = sample_trajectory(traj, times)
+    path = TimedPath(times + START, x, y, yaw)
+    assert path.directions == {1, -1}
+    for rule, status in ((False, Status.K2_SIGN), (True, Status.TRACKING)):
+        loop = ControlLoop(controller_config({"k2_sign_rule": rule, "k2": 5.0}))
+        loop.set_reference(path)
+        t = START + 100 * T_NS
+        loop.on_odometry(_odom_on(traj, t))
+        assert loop.tick(t).status is status
 
 
 def test_odometry_just_within_the_timeout_is_used():

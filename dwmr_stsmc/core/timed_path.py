@@ -119,6 +119,7 @@ class TimedPath:
             self.s = np.zeros(1)
             self.kappa = np.zeros(0)
             self.direction = 1
+            self.directions = frozenset({1})
             return
         dx, dy, dth = np.diff(x), np.diff(y), np.diff(self.theta)
         chord = np.hypot(dx, dy)
@@ -134,6 +135,9 @@ class TimedPath:
             self.kappa = np.where(np.abs(length) > 1e-12, dth / length, 0.0)
         total = float(np.sum(length))
         self.direction = -1 if total < 0.0 else 1
+        # Both, for a path with cusps (Theorem 2 then needs the k2 sign rule).
+        self.directions = frozenset({-1 if b else 1 for b in backward[chord > 0.0]}) \
+            or frozenset({self.direction})
 
     @property
     def span(self) -> PathSpan:

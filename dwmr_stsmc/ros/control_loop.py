@@ -18,6 +18,13 @@ reference (``TOO_FAR``) and odometry that jumps (``ODOMETRY_JUMP``: two sources 
 afterwards, until :meth:`ControlLoop.release` (the node's ``~/reset`` service) or a new
 reference; if the cause persists, the next tick latches again.
 
+The goal. Once the reference has ended, its last pose is the goal: within
+``goal_xy_tolerance`` and ``goal_theta_tolerance`` of it the controller commands zero and
+reports ``GOAL_REACHED`` until a new reference comes (it holds the goal: a later push does
+not make it drive again). Outside the tolerance it keeps closing on the goal (the reference
+at rest there, ``SETTLING``) for up to ``goal_settle_time``, then holds still (``ENDED``).
+``goal_xy_tolerance: 0`` turns this off: zero command from the end on (``ENDED``).
+
 Reference timing. A Path stamped absolutely is due at its stamps. A Path whose first stamp
 is zero is *relative*: it starts at the first tick at which the controller holds it and
 fresh odometry, i.e. when it can first be tracked (not on reception, which would let it run
@@ -37,7 +44,7 @@ from typing import NamedTuple
 from dwmr_stsmc.core.closed_loop import control_step, predict_pose
 from dwmr_stsmc.core.controllers import ControlOutput, gains_for, make_controller
 from dwmr_stsmc.core.errors import ConfigError, NonFiniteInputError, TrajectoryError
-from dwmr_stsmc.core.geometry import TrackingError, wrap_angle
+from dwmr_stsmc.core.geometry import Pose, TrackingError, tracking_error, wrap_angle
 from dwmr_stsmc.core.plant import Odometry
 from dwmr_stsmc.core.trajectories import RefSample
 
@@ -75,6 +82,8 @@ class Status(enum.Enum):
     """Why the controller commands what it does; value = (diagnostic level, message)."""
 
     TRACKING = ("OK", "tracking the reference")
+    SETTLING = ("OK", "reference ended: closing on its last pose (the goal)")
+    GOAL_REACHED = ("OK", "goal reached (within the goal tolerance): holding still")
     NO_REFERENCE = ("WARN", "no reference yet: holding still")
     NOT_STARTED = ("OK", "reference not started yet: holding still")
     ENDED = ("OK", "reference ended: holding still")
@@ -100,6 +109,7 @@ class Status(enum.Enum):
 
 
 LATCHING = frozenset({Status.TOO_FAR, Status.ODOMETRY_JUMP})
+CONTROLLING = frozenset({Status.TRACKING, Status.SETTLING})   # the controller's state runs on
 
 
 @dataclass(frozen=True)
@@ -154,6 +164,8 @@ class ControlLoop:
         self.sequence_resets = 0                # publication numbers that went back
         self.clock_jumps = 0
         self.last_clock_jump: tuple[int, int] | None = None   # (from_ns, to_ns)
+        self.goal_reached_ns: int | None = None  # when the goal of this reference was reached
+        self.goal_error: tuple[float, float] | None = None   # (m, rad) from it, after the end
         self.status = Status.NO_REFERENCE
 
     # --- inputs ---------------------------------------------------------------------
@@ -177,6 +189,8 @@ class ControlLoop:
         trajectory republished), and is reset by the stop that an unusable one causes."""
         self.path = path
         self.anchor_ns = None
+        self.goal_reached_ns = None
+        self.goal_error = None
         released, self.latch = self.latch, None
         return released
 
@@ -290,7 +304,7 @@ class ControlLoop:
     def _record(self, result: Tick) -> Tick:
         self.status = result.status
         self.counts[result.status] += 1
-        if result.status is not Status.TRACKING:
+        if result.status not in CONTROLLING:
             self.controller.reset()
             self._last_tick_ns = None
         return result
@@ -308,7 +322,7 @@ class ControlLoop:
             return self._stop(t_ns, Status.NO_REFERENCE, period)
         if self.latch is not None:      # the reference is still shown (reference_sample)
             return self._stop(t_ns, self.latch.status, period, ref=self._sample(t_ns))
-        if self.controller.k2_conflicts(path.direction):
+        if any(self.controller.k2_conflicts(d) for d in path.directions):
             return self._stop(t_ns, Status.K2_SIGN, period)
         if path.relative and self.anchor_ns is None:
             if not self._fresh(t_ns):       # it starts when it can first be tracked
@@ -319,8 +333,11 @@ class ControlLoop:
         start_ns, end_ns = path.start_ns + offset, path.end_ns + offset
         if t_ns < start_ns:
             return self._stop(t_ns, Status.NOT_STARTED, period)
-        if t_ns > end_ns:
-            return self._stop(t_ns, Status.ENDED, period)
+        settling = t_ns > end_ns
+        if settling:
+            done = self._at_goal(t_ns, end_ns, offset, period)
+            if done is not None:
+                return done
         # Times relative to the path's start keep the float seconds small and exact.
         t = (t_ns - start_ns) * 1e-9
         try:
@@ -355,8 +372,30 @@ class ControlLoop:
             return self._stop(t_ns, Status.NON_FINITE, period, ref=ref, err=err, odom_age=age)
         self._last_tick_ns = t_ns
         self._last_cmd = (v, w)
-        return Tick(t_ns, Status.TRACKING, max(-v_max, min(v_max, v)), max(-w_max, min(w_max, w)),
+        status = Status.SETTLING if settling else Status.TRACKING
+        return Tick(t_ns, status, max(-v_max, min(v_max, v)), max(-w_max, min(w_max, w)),
                     ref=ref, err=err, out=out, odom_age=age, period=period, distance=distance)
+
+    def _at_goal(self, t_ns: int, end_ns: int, offset: int, period: float) -> Tick | None:
+        """After the reference's end: the stop at the goal (``GOAL_REACHED``) or after the
+        settle time (``ENDED``), or None to keep closing on the goal (see the module doc)."""
+        cfg, odom = self.config, self.odom
+        if cfg.goal_xy_tolerance <= 0.0:
+            return self._stop(t_ns, Status.ENDED, period)
+        goal = self.path.sample(end_ns - offset, (end_ns - self.path.start_ns - offset) * 1e-9)
+        if self.goal_reached_ns is not None:
+            return self._stop(t_ns, Status.GOAL_REACHED, period, ref=goal)
+        if self._fresh(t_ns):
+            err = tracking_error(Pose(odom.x, odom.y, odom.theta), goal.pose)
+            self.goal_error = (err.distance, abs(err.theta_e))
+            if (err.distance <= cfg.goal_xy_tolerance
+                    and abs(err.theta_e) <= cfg.goal_theta_tolerance):
+                self.goal_reached_ns = t_ns
+                return self._stop(t_ns, Status.GOAL_REACHED, period, ref=goal, err=err,
+                                  distance=err.distance)
+        if t_ns > end_ns + int(round(cfg.goal_settle_time * 1e9)):
+            return self._stop(t_ns, Status.ENDED, period, ref=goal)
+        return None
 
     def _sample(self, t_ns: int) -> RefSample | None:
         """The reference at ``t_ns`` if it has started and not ended, else None."""

@@ -12,7 +12,10 @@ own (:data:`dwmr_stsmc.ros.params.CONTROLLER_NODE_PARAMETERS`). A set is checked
 callback and applied at the next tick, or refused with the reason and the old values kept.
 Safety decisions live in :class:`dwmr_stsmc.ros.control_loop.ControlLoop` (latched stops,
 when a relative reference starts, clock jumps). Service ``~/reset`` (std_srvs/Trigger)
-releases a latched stop. With ``use_sim_time`` a wall-clock watchdog publishes a zero
+releases a latched stop. Once the reference has ended the controller closes on its last
+pose (the goal) until it is within ``goal_xy_tolerance`` / ``goal_theta_tolerance`` (or
+``goal_settle_time`` has passed), then commands zero and reports ``GOAL_REACHED`` on
+``/diagnostics`` (``goal_reached``, ``goal_distance_m``). With ``use_sim_time`` a wall-clock watchdog publishes a zero
 command when ``/clock`` never comes or stops (``clock_timeout``), since no tick runs then.
 SIGINT, SIGTERM and destruction publish a zero command first.
 """
@@ -231,11 +234,13 @@ class ControllerNode(Node):
             self.get_logger().error(f"reference refused, holding still: {err}")
             self._publish_diagnostics(now, force=True)
             return
-        if self.loop.controller.k2_conflicts(path.direction):
-            self.get_logger().error("reference drives "
-                                    f"{'backward' if path.direction < 0 else 'forward'} but "
-                                    f"k2 = {self.loop.controller.gains.k2}: holding still "
-                                    "(Theorem 2)")
+        conflicts = [d for d in sorted(path.directions) if self.loop.controller.k2_conflicts(d)]
+        if conflicts:
+            way = ("forward and backward (a cusp)" if len(path.directions) > 1 else
+                   "backward" if conflicts[0] < 0 else "forward")
+            self.get_logger().error(f"reference drives {way} but k2 = "
+                                    f"{self.loop.controller.gains.k2} with k2_sign_rule off: "
+                                    "holding still (Theorem 2)")
         released = self.loop.set_reference(path)
         self._reference_poses = path.size
         del data
@@ -317,6 +322,9 @@ class ControllerNode(Node):
                                                               out=self._state_msg))
         if tick.status is not self._last_status:
             text = f"{tick.status.name.lower()}: {tick.status.message}"
+            if tick.status in (Status.GOAL_REACHED, Status.ENDED) and self.loop.goal_error:
+                dist, dth = self.loop.goal_error
+                text += f" ({dist * 1e3:.1f} mm, {dth:.4f} rad from the goal)"
             # (rclpy wants one severity per call site)
             if tick.status.level == "OK":
                 self.get_logger().info(text)
@@ -402,6 +410,11 @@ class ControllerNode(Node):
                            f"{self.loop.latch.status.name}: {self.loop.latch.detail}",
                   "clock": self._clock_state if self._sim_time else "system",
                   "clock_jumps": self.loop.clock_jumps,
+                  "goal_reached": self.loop.goal_reached_ns is not None,
+                  "goal_distance_m": math.nan if self.loop.goal_error is None
+                                     else self.loop.goal_error[0],
+                  "goal_heading_error_rad": math.nan if self.loop.goal_error is None
+                                            else self.loop.goal_error[1],
                   "predict_odometry": self.config.predict_odometry}
         values.update({f"count_{s.name.lower()}": n for s, n in self.loop.counts.items() if n})
         values.update(self.timing.summary)

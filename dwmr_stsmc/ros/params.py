@@ -67,6 +67,14 @@ CONTROLLER_NODE_PARAMETERS: dict[str, Param] = {
                              0.0, 10.0),
     "clock_timeout": Param(0.5, "with use_sim_time: zero command when /clock has not advanced "
                                 "for this long of wall time, s", 0.01, 60.0),
+    "goal_xy_tolerance": Param(0.05, "after the reference ends: the goal (its last pose) is "
+                                     "reached within this distance, m (0: no goal check, "
+                                     "zero command at the end)", 0.0, 10.0),
+    "goal_theta_tolerance": Param(0.1, "after the reference ends: the goal is reached within "
+                                       "this heading error, rad", 0.0, 3.15),
+    "goal_settle_time": Param(1.0, "after the reference ends outside the goal tolerance: keep "
+                                   "closing on its last pose this long, s, then hold still",
+                              0.0, 60.0),
 }
 
 # --- simulator node -------------------------------------------------------------------
@@ -407,6 +415,9 @@ class ControllerConfig:
     odom_jump_xy: float
     odom_jump_theta: float
     clock_timeout: float
+    goal_xy_tolerance: float
+    goal_theta_tolerance: float
+    goal_settle_time: float
     gains: tuple[tuple[str, object], ...]
 
     @property
