@@ -182,8 +182,9 @@ def sample_times(trajectory, *, horizon: float, sample_period: float = SAMPLE_PE
     """Due times (integer nanoseconds after the trajectory's start) of the poses to publish.
 
     Covers the trajectory up to its end, or ``horizon`` seconds for endless ones;
-    ``ramp_sample_period`` during the ramp-in with a pose exactly at its end, and the
-    knots of a waypoint trajectory.
+    ``ramp_sample_period`` during the ramp-in with a pose exactly at its end, the knots of a
+    waypoint trajectory, and ``ramp_sample_period`` poses around the ``kinks`` (the changes
+    of acceleration) of a time-parameterised path.
     """
     for label, value in (("sample_period", sample_period), ("horizon", horizon),
                          ("ramp_sample_period", ramp_sample_period)):
@@ -207,6 +208,14 @@ def sample_times(trajectory, *, horizon: float, sample_period: float = SAMPLE_PE
     knots = getattr(trajectory, "t", None)
     if knots is not None and warp is None:
         parts.append(np.round(np.asarray(knots, dtype=float) * 1e9).astype(np.int64))
+    # Where the acceleration jumps (a time-parameterised path's phases): fine poses either
+    # side, as at the end of a ramp-in, so no stencil straddles the kink with a coarse step.
+    kinks = getattr(trajectory, "kinks", None)
+    if kinks is not None:
+        fine_ns = max(int(round(ramp_sample_period * 1e9)), 1)
+        at = np.round(np.asarray(kinks, dtype=float) * 1e9).astype(np.int64)
+        offsets = np.arange(-RAMP_MARGIN, RAMP_MARGIN + 1, dtype=np.int64) * fine_ns
+        parts.append((at[:, None] + offsets[None, :]).ravel())
     times = np.unique(np.concatenate(parts))
     times = times[(times >= 0) & (times <= end_ns)]
     if times.size > MAX_POSES:

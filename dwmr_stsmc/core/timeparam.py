@@ -544,6 +544,7 @@ class TimedTrajectory:
             if not knots or p.t0 - knots[-1] > 2e-3:
                 knots.append(p.t0)
         self.t = np.array(knots + [self.duration])
+        self.kinks = self.t     # the acceleration jumps there: publishers sample around them
 
     @property
     def start(self) -> float:
@@ -552,6 +553,12 @@ class TimedTrajectory:
     @property
     def end(self) -> float:
         return self._start + self.duration
+
+    def shift(self, start: float) -> None:
+        """Start at ``start`` instead (absolute time): the same motion, later or earlier."""
+        if not math.isfinite(start):
+            raise ConfigError(f"start must be finite, got {start!r}")
+        self._start = float(start)
 
     @property
     def length(self) -> float:

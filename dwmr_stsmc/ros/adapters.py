@@ -209,6 +209,24 @@ def path_from_msg(msg: Path) -> TimedPath:
     return _timed_path(stamps, xs, ys, yaws, msg.header.frame_id)
 
 
+def plan_from_msg(msg: Path):
+    """The poses of an untimed plan (their stamps ignored) as a
+    :class:`dwmr_stsmc.ros.follow_logic.Plan`; :class:`BadMessage` names a pose whose
+    orientation is not a rotation (non-finite positions are the plan check's to refuse)."""
+    from .follow_logic import Plan
+
+    n = len(msg.poses)
+    xy = np.empty((n, 2))
+    yaw = np.empty(n)
+    for i, p in enumerate(msg.poses):
+        xy[i] = (p.pose.position.x, p.pose.position.y)
+        try:
+            yaw[i] = quaternion_to_yaw(p.pose.orientation)
+        except BadMessage as err:
+            raise BadMessage(f"pose {i} of the plan: {err}") from err
+    return Plan(msg.header.frame_id, xy, yaw)
+
+
 _U32 = struct.Struct("<I")
 _POSE_HEAD = struct.Struct("<iII")   # PoseStamped: stamp sec, nanosec, frame_id length
 _POSE_DOUBLES = struct.Struct("<7d")  # position x, y, z; orientation x, y, z, w

@@ -3,7 +3,10 @@
 ``REFERENCE`` is the latched reference: reliable and transient-local, depth 1, so a late
 subscriber (a restarted controller, the recorder) gets the current Path. ``ODOMETRY`` is how
 the controller listens to a driver: best effort, which matches reliable and best-effort
-publishers alike. ``DATA`` is what the simulator publishes (reliable, 100 deep).
+publishers alike. ``DATA`` is what the simulator publishes (reliable, 100 deep). ``PLAN`` is
+how the reference node listens to a planner's ``plan``: reliable and volatile, depth 1 (the
+newest plan is what counts), which matches nav2's planner server (reliable, volatile) and
+transient-local publishers alike.
 """
 
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -12,3 +15,5 @@ REFERENCE = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
 ODOMETRY = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
 DATA = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+PLAN = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                  durability=DurabilityPolicy.VOLATILE)

@@ -1,0 +1,76 @@
+"""nav2_msgs for the tests: the test interface package built by scripts/build-test-interfaces.
+
+:func:`require_nav2_msgs` makes ``from nav2_msgs.action import FollowPath`` work in this
+process and in the node processes it starts, and returns the prefix. A real nav2_msgs (ROS
+from apt) is used as it is. Otherwise the built prefix is found by ``DWMR_TEST_INTERFACES``
+or at ``build/test_interfaces/install``; the test is skipped only when it is absent and not
+in CI: with ``CI=true`` (``.ci/run`` builds it before the tests) a missing build fails.
+
+The generated Python extensions link the package's C libraries by name, which the dynamic
+loader looks up in ``LD_LIBRARY_PATH`` as it was when the process started: this process
+loads them by path first (ctypes, ``RTLD_GLOBAL``), and the node processes get the three
+variables (PYTHONPATH, LD_LIBRARY_PATH, AMENT_PREFIX_PATH) in their environment.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import importlib
+import os
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+PREFIX_ENV = "DWMR_TEST_INTERFACES"
+DEFAULT_PREFIX = ROOT / "build" / "test_interfaces" / "install"
+BUILD_HINT = "run scripts/build-test-interfaces (.ci/run does, before the tests)"
+
+
+def _prepend(name: str, value: str) -> None:
+    parts = [p for p in os.environ.get(name, "").split(os.pathsep) if p]
+    if value not in parts:
+        os.environ[name] = os.pathsep.join([value, *parts])
+
+
+def _preload(lib_dir: Path) -> None:
+    """Load the package's C libraries by path, retrying until their dependencies are in."""
+    pending = sorted(lib_dir.glob("libnav2_msgs__*.so"))
+    while pending:
+        failed = []
+        for lib in pending:
+            try:
+                ctypes.CDLL(str(lib), mode=ctypes.RTLD_GLOBAL)
+            except OSError:
+                failed.append(lib)
+        if len(failed) == len(pending):
+            raise OSError(f"cannot load {', '.join(p.name for p in failed)}")
+        pending = failed
+
+
+def require_nav2_msgs() -> Path | None:
+    """Make nav2_msgs importable here and in child processes (see the module docstring);
+    the prefix used (None for an installed nav2_msgs)."""
+    prefix = Path(os.environ.get(PREFIX_ENV, DEFAULT_PREFIX))
+    built = (prefix / ".dwmr-built").is_file()
+    if not built:
+        try:
+            importlib.import_module("nav2_msgs.action")
+            return None
+        except ImportError:
+            pass
+        message = f"nav2_msgs is not importable and the test build {prefix} is absent: {BUILD_HINT}"
+        if os.environ.get("CI", "").lower() == "true":
+            pytest.fail(message)
+        pytest.skip(message)
+    site = next((prefix / "lib").glob("python3*/site-packages"))
+    _preload(prefix / "lib")
+    if str(site) not in sys.path:
+        sys.path.insert(0, str(site))
+    _prepend("PYTHONPATH", str(site))
+    _prepend("LD_LIBRARY_PATH", str(prefix / "lib"))
+    _prepend("AMENT_PREFIX_PATH", str(prefix))
+    importlib.invalidate_caches()
+    importlib.import_module("nav2_msgs.action")
+    return prefix
