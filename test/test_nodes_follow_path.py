@@ -21,6 +21,7 @@ from nav_msgs.msg import Odometry, Path
 from std_msgs.msg import Float64MultiArray
 
 from dwmr_stsmc.core.controllers import PARAMETERS
+from dwmr_stsmc.core.timeparam import time_parameterise
 from dwmr_stsmc.ros import adapters
 from dwmr_stsmc.ros.follow_logic import FOLLOW_PARAMETERS
 from nav2_support import require_nav2_msgs
@@ -34,18 +35,26 @@ GOAL_XY, GOAL_THETA = 0.05, 0.1            # the controller's and the action's g
 PERIOD = 0.015
 ACCEL_V, ACCEL_W = PARAMETERS["accel_v_max"].default, PARAMETERS["accel_w_max"].default
 WALL_TIMEOUT = 90.0
-SPEED_UP = 4.0        # sim seconds a wall second: what the probe's inboxes keep up with
+SPEED_UP = 2.0        # sim seconds a wall second: what the probe's inboxes keep up with
 
 
-def plan_msg(points, *, frame="odom", yaws=None) -> Path:
-    """An untimed Path (zero stamps) through ``points``; orientations ``yaws`` or identity."""
+def plan_msg(points, *, frame="odom", final_yaw=None) -> Path:
+    """An untimed Path (zero stamps) through ``points``, as a planner gives it: identity
+    orientations but the last, the goal's (``final_yaw``; default: the path's own end
+    heading, so the robot does not turn at the end)."""
     msg = Path()
     msg.header.frame_id = frame
-    for i, (x, y) in enumerate(np.asarray(points, dtype=float).reshape(-1, 2).tolist()):
+    pts = np.asarray(points, dtype=float).reshape(-1, 2)
+    if final_yaw is None and len(pts) >= 2 and np.all(np.isfinite(pts)):
+        try:
+            final_yaw = time_parameterise(pts).last_pose.theta
+        except Exception:   # noqa: BLE001 - a path the node is to refuse
+            final_yaw = 0.0
+    for i, (x, y) in enumerate(pts.tolist()):
         pose = PoseStamped()
         pose.header.frame_id = frame
         pose.pose.position.x, pose.pose.position.y = x, y
-        yaw = 0.0 if yaws is None else float(yaws[i])
+        yaw = float(final_yaw or 0.0) if i == len(pts) - 1 else 0.0
         pose.pose.orientation.z, pose.pose.orientation.w = math.sin(yaw / 2), math.cos(yaw / 2)
         msg.poses.append(pose)
     return msg
@@ -136,11 +145,21 @@ class Rig:
         return self.probe.spin_until(lambda: status in self.statuses_since(since_ns), timeout,
                                      check=self.run.nodes.check_alive)
 
-    def settle(self, timeout: float = 20.0) -> None:
-        """Until the robot stands (the controller holding still)."""
-        assert self.probe.spin_until(
-            lambda: self.status() in ("GOAL_REACHED", "ENDED", "NO_REFERENCE")
-            and abs(self.truth.last.twist.twist.linear.x) < 1e-3, timeout), self.run.logs()
+    def current(self) -> bool:
+        """The probe has caught up: its newest ground truth is within 50 ms (sim) of the
+        controller's newest reference sample (it can fall behind the lockstep)."""
+        if not (self.truth.items and self.refs.items):
+            return True
+        return (adapters.time_to_ns(self.refs.last.header.stamp)
+                - adapters.time_to_ns(self.truth.last.header.stamp)) < 50_000_000
+
+    def settle(self, timeout: float = 30.0) -> None:
+        """Until the robot stands (the controller holding still) in the probe's view."""
+        def still():
+            tw = self.truth.last.twist.twist
+            return (self.status() in ("GOAL_REACHED", "ENDED", "NO_REFERENCE") and self.current()
+                    and abs(tw.linear.x) < 1e-3 and abs(tw.angular.z) < 1e-3)
+        assert self.probe.spin_until(still, timeout), self.run.logs()
 
     # --- the action -------------------------------------------------------------------
     def send(self, path: Path, *, feedback=None):
@@ -181,7 +200,9 @@ def _check_reference_limits(refs: np.ndarray, label: str) -> None:
     assert lat.max() <= LIMITS["a_lat_max"] * 1.005
     t = refs[:, 0] * 1e-9
     dt = np.diff(t)
-    ok = dt > 1e-4
+    # Consecutive ticks while moving (a relative reference starts at the controller's first
+    # tick that can track it: the tick before it is the previous reference at rest).
+    ok = (dt > 1e-4) & (dt < 1.5 * PERIOD) & (np.abs(v[:-1]) > 0.05) & (np.abs(v[1:]) > 0.05)
     accel = np.diff(np.abs(v))[ok] / dt[ok]
     k = int(np.argmax(np.abs(accel)))
     print(f"{label}: d|v_r|/dt {accel.min():.4f} .. {accel.max():.4f} m/s^2 (largest at "
@@ -209,7 +230,7 @@ def test_plan_topic_path_with_corners_and_a_cusp_is_followed_to_rest(rig):
     rig.plan_pub.publish(plan_msg(points))
     assert rig.wait_status("TRACKING", since, 20.0), rig.run.logs()
     assert rig.wait_status("GOAL_REACHED", since), rig.run.logs()
-    rig.probe.spin_for(0.3)
+    rig.settle()
     refs = rig.references(since)
     _check_reference_limits(refs, "plan topic")
     _check_commands(rig.commands(since), "plan topic")
@@ -234,7 +255,7 @@ def test_follow_path_succeeds_with_none_and_the_robot_at_rest_within_tolerance(r
     handle = rig.send(plan_msg(points), feedback=lambda f: feedback.append(
         (f.feedback.distance_to_goal, f.feedback.speed)))
     answer = rig.result(handle)
-    rig.probe.spin_for(0.3)
+    rig.settle()
     fb = np.array(feedback)
     x, y, th = rig.pose()
     dist = math.hypot(x - points[-1, 0], y - points[-1, 1])
@@ -256,7 +277,7 @@ def test_follow_path_succeeds_with_none_and_the_robot_at_rest_within_tolerance(r
     ("nan", "pose 1 of the plan is not finite"),
     ("duplicates", "at least two distinct points, got 1"),
     ("other-frame", "the plan is in frame 'map', not 'odom'"),
-    ("far-away", "the plan starts"),
+    ("far-away", "m from the robot, more than plan_start_tolerance 0.5 m"),
 ], ids=lambda v: v if isinstance(v, str) and " " not in v else None)
 def test_follow_path_refuses_a_bad_path_with_invalid_path_and_a_zero_command(rig, kind, expect):
     from action_msgs.msg import GoalStatus
@@ -296,7 +317,7 @@ def test_a_bad_plan_on_the_topic_is_refused_and_the_robot_held(rig):
     assert len(cmds) > 10 and np.all(cmds[:, 1:] == 0.0)
 
 
-def _straight(rig, length=6.0):
+def _straight(rig, length=8.0):
     return plan_msg(rig.on_robot([[0.0, 0.0], [length, 0.0]]))
 
 
@@ -339,7 +360,9 @@ def test_a_new_path_mid_run_takes_over_without_a_jump(rig, via):
         rig.plan_pub.publish(_straight(rig))
     _wait_moving(rig, 0.6)
     since = time.time_ns()
-    path = plan_msg(rig.on_robot([[0.0, 0.0], [1.5, 0.0], [1.5, 1.5]]))
+    # Its first leg is long: the probe's view of the robot may lag (it keeps up with the
+    # lockstep at SPEED_UP) and the robot joins the path where it is.
+    path = plan_msg(rig.on_robot([[0.0, 0.0], [3.0, 0.0], [3.0, 1.5]]))
     second = rig.send(path) if via == "follow_path" else None
     if second is None:
         rig.plan_pub.publish(path)
@@ -355,12 +378,7 @@ def test_a_new_path_mid_run_takes_over_without_a_jump(rig, via):
     dv_ref = np.abs(np.diff(refs[:, 4]))
     e = rig.errors(since)
     k = int(np.argmax(dv_ref))
-    print(rig.ref.log_tail(8))
-    print(rig.ctrl.log_tail(8))
-    rows = [adapters.controller_state_from_msg(m) for t, m in rig.states.items]
-    rows = [r for r in rows if math.isfinite(r["e"])]
-    for r in rows[:3] + rows[90:93]:
-        print({q: round(r[q], 4) for q in ("t", "x_e", "y_e", "v_cmd", "odom_age")})
+    print(rig.ref.log_tail(5))
     print(f"take-over at {refs[k, 0] * 1e-9:.3f} s: v_r {refs[k, 4]:.4f} -> {refs[k + 1, 4]:.4f}, "
           f"x {refs[k, 1]:.4f} -> {refs[k + 1, 1]:.4f}")
     print(f"take-over via {via}: reference speed step max {dv_ref.max() * 1e3:.2f} mm/s per "

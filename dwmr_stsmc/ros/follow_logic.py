@@ -161,6 +161,8 @@ def timed_plan(plan: Plan, robot: RobotState | None, values: dict, *, frame_id: 
                         f"{values['robot_odom_timeout']} s): the robot's pose is unknown",
                         TF_ERROR)
     here = splice_state(robot, current, start_ns)
+    spliced = here.t_ns == start_ns and here is not robot and current is not None and \
+        here.v != robot.v
     xy = np.asarray(plan.xy, dtype=float)
     yaw = np.asarray(plan.yaw, dtype=float)
     tol = values["plan_start_tolerance"]
@@ -190,6 +192,9 @@ def timed_plan(plan: Plan, robot: RobotState | None, values: dict, *, frame_id: 
             start=start_ns * 1e-9, name="plan")
     except TrajectoryError as err:
         raise PlanError(f"the plan cannot be followed: {err}") from err
+    if spliced:
+        notes.append(f"continues the running reference at {here.v:+.3f} m/s (the robot "
+                     f"measures {robot.v:+.3f} m/s)")
     return traj, notes + traj.notes
 
 
