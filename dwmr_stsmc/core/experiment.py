@@ -223,7 +223,10 @@ class Experiment:
     @property
     def name(self) -> str:
         """A file-system name: ``C1_stsmc[_profile][_nopredict][_<settings>]``."""
-        base = f"{self.trajectory.name}_{self.controller}"
+        shape = self.trajectory.name
+        if shape.lower().endswith(".csv"):      # a file: its stem, not a path of folders
+            shape = shape.replace("\\", "/").rsplit("/", 1)[-1][:-4]
+        base = f"{shape}_{self.controller}"
         if self.profile != "nominal":
             base += f"_{self.profile}"
         if not self.predict:
