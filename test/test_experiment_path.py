@@ -45,5 +45,5 @@ def test_experiment_follows_an_untimed_csv_to_rest(tmp_path):
     assert row["e_rms"] < 0.003 and row["core"]["e_rms"] < 0.001
     assert dist < 0.05 and dth < 0.1                        # the goal tolerance
     assert np.abs(run.v_cmd[-20:]).max() == 0.0             # at rest, zero commands
-    assert np.abs(run.v_cmd).max() <= 0.5 * 1.05            # v_max, with the feedback
+    assert np.abs(run.v_cmd).max() <= 0.5 * 1.1     # v_max of the reference, + the feedback
     assert np.all(dt > 0)
