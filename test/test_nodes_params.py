@@ -3,6 +3,8 @@
 import dataclasses
 
 import pytest
+
+from dwmr_stsmc.ros.follow_logic import FOLLOW_PARAMETERS
 import yaml
 from rcl_interfaces.msg import ParameterDescriptor
 
@@ -84,7 +86,7 @@ def test_simulator_uncertainty_defaults_are_the_profiles(profile):
     ("controller", {**CONTROLLER_NODE_PARAMETERS, **PARAMETERS}),
     ("simulator", {**SIMULATOR_NODE_PARAMETERS, **simulator_tables("nominal")[0],
                    **simulator_tables("nominal")[1]}),
-    ("reference", REFERENCE_NODE_PARAMETERS),
+    ("reference", {**REFERENCE_NODE_PARAMETERS, **FOLLOW_PARAMETERS}),
     ("recorder", RECORDER_NODE_PARAMETERS),
 ], ids=["controller", "simulator", "reference", "recorder"])
 def test_config_files_name_declared_parameters_of_the_right_type(node, table):
