@@ -14,7 +14,7 @@ controller's command is rate-limited besides.
 
 :class:`GoalMonitor` follows one goal: feedback (``distance_to_goal`` along what remains of
 the reference, the robot's ``speed``), success once the reference has ended and the robot is
-within the goal tolerance (the controller's own, :mod:`dwmr_stsmc.ros.control_loop`), and
+about at rest within the goal tolerance (the controller's own, :mod:`dwmr_stsmc.ros.control_loop`), and
 nav2's progress checker: ``FAILED_TO_MAKE_PROGRESS`` when the robot has moved less than
 ``progress_distance`` and turned less than ``progress_angle`` for ``progress_time``.
 """
@@ -67,6 +67,9 @@ FOLLOW_PARAMETERS: dict[str, Param] = {
     "progress_angle": Param(0.1, "turning this far is progress, rad", 1e-4, 6.3),
     "feedback_period": Param(0.1, "time between FollowPath feedback messages, s", 0.01, 10.0),
 }
+
+
+REST_V, REST_W = 0.02, 0.05   # m/s, rad/s: FollowPath succeeds with the robot about at rest
 
 
 class PlanError(DwmrError, ValueError):
@@ -127,6 +130,7 @@ def check_plan(plan: Plan, *, frame_id: str) -> None:
 
 
 SPLICE_DISTANCE = 0.1   # m: a robot this close to the running reference is taken to be on it
+SPLICE_WINDOW = 2.0     # s either side of where the running reference should be
 
 
 def splice_state(robot: RobotState, current, start_ns: int) -> RobotState:
@@ -138,12 +142,22 @@ def splice_state(robot: RobotState, current, start_ns: int) -> RobotState:
     if current is None:
         return here
     t = start_ns * 1e-9
-    if not current.start <= t < current.end:
+    if t >= current.end:
         return here
-    ref = current.sample(t)
-    if math.hypot(ref.x - here.x, ref.y - here.y) > SPLICE_DISTANCE:
+    # The running reference where the robot is: its nearest point within 2 s of where it
+    # should be now (the controller may have started it a little later than this node
+    # thinks: a plan from rest is published relative).
+    times = np.arange(max(t - SPLICE_WINDOW, current.start), min(t + SPLICE_WINDOW, current.end),
+                      0.01)
+    if times.size == 0:
         return here
-    return RobotState(start_ns, ref.x, ref.y, ref.theta, ref.v, ref.w)
+    rows = sample_many(current, times)
+    d = np.hypot(rows[:, 1] - here.x, rows[:, 2] - here.y)
+    k = int(np.argmin(d))
+    if d[k] > SPLICE_DISTANCE:
+        return here
+    _, x, y, theta, v, w, _, _ = rows[k]
+    return RobotState(start_ns, float(x), float(y), float(theta), float(v), float(w))
 
 
 def timed_plan(plan: Plan, robot: RobotState | None, values: dict, *, frame_id: str,
@@ -278,7 +292,7 @@ class GoalMonitor:
         v = self.values
         if robot is not None and now_ns > self.end_ns:
             done, dist, dth = self.at_goal(robot)
-            if done:
+            if done and abs(robot.v) <= REST_V and abs(robot.w) <= REST_W:
                 return Outcome(True, NONE, f"goal reached: {dist * 1e3:.1f} mm, {dth:.4f} rad "
                                            "from the end of the plan")
         if robot is not None:

@@ -56,7 +56,6 @@ from .params import REFERENCE_NODE_PARAMETERS, check_parameters, coerce, declare
 from .runtime import run_node
 
 NO_TRAJECTORY = "none"
-AT_REST_MARGIN_NS = 50_000_000   # a plan from rest is due this long after its publication
 
 
 def build_trajectory(values: dict):
@@ -197,10 +196,11 @@ class ReferenceNode(Node):
     def _start_plan(self, plan, source: str) -> GoalMonitor:
         """Time-parameterise ``plan`` from the robot and publish it when due (PlanError).
 
-        From a robot at rest (and no reference of this node running) the Path is due
-        :data:`AT_REST_MARGIN_NS` after it is published, however long the
-        time-parameterisation took. Otherwise it is due ``plan_lead`` from now, from the
-        robot's state then (:func:`splice_state`), and published at that time."""
+        From a robot at rest (and no reference of this node running) the Path is relative
+        (stamps from zero): the controller starts it at its first tick that can track it,
+        however long the time-parameterisation took or the Path travelled. Otherwise it is
+        due ``plan_lead`` from now, from the robot's state then, on the running reference
+        where the robot is (:func:`splice_state`), and published at that time."""
         now = self._now()
         lead_ns = int(round(self.follow["plan_lead"] * 1e9))
         current = self._current if self._current is not None and \
@@ -218,11 +218,9 @@ class ReferenceNode(Node):
         msg = adapters.path_msg(stamps + (0 if at_rest else start_ns), x, y, yaw,
                                 frame_id=self.values["frame_id"], stamp_ns=now)
         if at_rest:
-            # However long the above took, the robot has not moved: due just after now.
-            start_ns = self._now() + AT_REST_MARGIN_NS
-            for pose, rel in zip(msg.poses, stamps.tolist()):
-                pose.header.stamp.sec, pose.header.stamp.nanosec = divmod(rel + start_ns,
-                                                                          1_000_000_000)
+            # Relative: the controller starts it at its first tick that can track it,
+            # however long the above took or the Path travelled; about now, for this node.
+            start_ns = self._now()
             traj.shift(start_ns * 1e-9)
         self._current = traj
         for note in notes:
@@ -231,7 +229,7 @@ class ReferenceNode(Node):
             f"{source}: {len(plan.xy)} poses time-parameterised into {len(stamps)}: "
             f"{traj.length:.2f} m in {traj.duration:.2f} s, {traj.cusps} cusp(s), from "
             f"{self.robot.v:+.3f} m/s, "
-            + f"due at {start_ns * 1e-9:.3f} s" + (" (the robot at rest)" if at_rest else ""))
+            + ("relative (the robot at rest)" if at_rest else f"due at {start_ns * 1e-9:.3f} s"))
         self._schedule(msg, 0 if at_rest else start_ns)   # at rest: publish at once
         return GoalMonitor(traj, self.follow, start_ns=start_ns)
 
