@@ -136,7 +136,9 @@ class TimedPath:
         total = float(np.sum(length))
         self.direction = -1 if total < 0.0 else 1
         # Both, for a path with cusps (Theorem 2 then needs the k2 sign rule).
-        self.directions = frozenset({-1 if b else 1 for b in backward[chord > 0.0]}) \
+        moved = chord > 0.0
+        self.directions = frozenset(
+            ([1] if np.any(moved & ~backward) else []) + ([-1] if np.any(backward) else [])) \
             or frozenset({self.direction})
 
     @property
