@@ -16,7 +16,8 @@ PURE_MODULES = ["dwmr_stsmc.core.closed_loop", "dwmr_stsmc.core.gains", "dwmr_st
                 "dwmr_stsmc.tools.bench_core", "dwmr_stsmc.rosenv", "dwmr_stsmc.ros.control_loop",
                 "dwmr_stsmc.ros.sim_loop", "dwmr_stsmc.ros.params", "dwmr_stsmc.bag",
                 "dwmr_stsmc.core.batch", "dwmr_stsmc.tools.batch_pool",
-                "dwmr_stsmc.tools.bench_study"]
+                "dwmr_stsmc.tools.bench_study", "dwmr_stsmc.core.timeparam",
+                "dwmr_stsmc.ros.follow_logic"]
 CHECK = """
 import importlib, sys
 for name in sys.argv[1:]:
