@@ -26,6 +26,23 @@ class Pose(NamedTuple):
     theta: float
 
 
+class RefSample(NamedTuple):
+    """The reference robot at time ``t``: posture, velocities (8) and their derivatives."""
+
+    t: float
+    x: float
+    y: float
+    theta: float
+    v: float
+    w: float
+    dv: float
+    dw: float
+
+    @property
+    def pose(self) -> Pose:
+        return Pose(self.x, self.y, self.theta)
+
+
 class TrackingError(NamedTuple):
     """Posture error ``xi_e = (x_e, y_e, theta_e)`` of (10), in the robot frame."""
 

@@ -58,9 +58,8 @@ from pathlib import Path
 import numpy as np
 
 from .errors import ConfigError, TrajectoryError
-from .geometry import Pose, wrap_angle
+from .geometry import Pose, RefSample, wrap_angle
 from .params import Param, coerce
-from .trajectories import RefSample
 
 # The limits and the tolerance, with their ranges: the CLI, the reference node and the
 # offline tools share this table.

@@ -21,29 +21,12 @@ import itertools
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, NamedTuple
+from typing import Callable
 
 import numpy as np
 
 from .errors import TrajectoryError
-from .geometry import Pose, apply_math, wrap_angle, wrap_angles
-
-
-class RefSample(NamedTuple):
-    """The reference robot at time ``t``: posture, velocities (8) and their derivatives."""
-
-    t: float
-    x: float
-    y: float
-    theta: float
-    v: float
-    w: float
-    dv: float
-    dw: float
-
-    @property
-    def pose(self) -> Pose:
-        return Pose(self.x, self.y, self.theta)
+from .geometry import Pose, RefSample, apply_math, wrap_angle, wrap_angles  # noqa: F401
 
 
 # A curve: tau -> (p, p', p'', p''') with each a pair (x, y).
@@ -400,7 +383,7 @@ def make_trajectory(name: str, *, v: float | None = None, w: float | None = None
         return Trajectory("figure8", FigureEight(size, period), start=start, ramp=ramp,
                           duration=duration, x0=x0, y0=y0, theta0=theta0)
     if lowered == "csv" or lowered.endswith(".csv"):
-        from .timeparam import Limits, load_path, read_path_csv   # (it imports this module)
+        from .timeparam import Limits, load_path, read_path_csv   # (above this module)
 
         if read_path_csv(file or key) is not None:   # untimed x,y: time-parameterised
             limits = Limits(v_max=abs(v) if v else Limits.v_max, a_max=accel_limit)
