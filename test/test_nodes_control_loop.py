@@ -9,7 +9,8 @@ from dwmr_stsmc.core.closed_loop import CONTROL_PERIOD
 from dwmr_stsmc.core.experiment import Experiment
 from dwmr_stsmc.core.trajectories import make_trajectory
 from dwmr_stsmc.ros.adapters import OdomSample
-from dwmr_stsmc.ros.control_loop import ClockWatch, ControlLoop, Status
+from dwmr_stsmc.ros.control_loop import ControlLoop
+from dwmr_stsmc.ros.control_status import ClockWatch, Status
 from dwmr_stsmc.ros.params import controller_config
 from dwmr_stsmc.core.timed_path import TimedPath, sample_times, sample_trajectory
 

@@ -34,7 +34,7 @@ from dwmr_stsmc.core.errors import DwmrError
 from dwmr_stsmc.core.geometry import quaternion_to_yaw, yaw_to_quaternion
 from dwmr_stsmc.core.timed_path import PathError, TimedPath
 
-from .control_loop import OdomSample
+from .control_status import OdomSample
 from .patched import PatchedMessage
 
 QUATERNION_TOLERANCE = 1e-3  # |q| may differ from 1 by this much (float32 round trips)

@@ -25,7 +25,6 @@ from __future__ import annotations
 import gc
 import math
 
-import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Twist, TwistStamped
 from nav_msgs.msg import Odometry, Path
@@ -40,63 +39,17 @@ from dwmr_stsmc.core.controllers import PARAMETERS
 from dwmr_stsmc.core.errors import ConfigError
 
 from . import adapters, qos
-from .control_loop import (REJECT_REASONS, ClockWatch, ControlLoop, Status,
-                           frame_without_slash)
+from .control_loop import ControlLoop
+from .control_status import REJECT_REASONS, ClockWatch, Status, frame_without_slash
+from .executor import drain
+from .loop_timing import LoopTiming
 from .param_files import check_parameters
 from .params import CONTROLLER_NODE_PARAMETERS, controller_config, declare
 from .runtime import run_node, set_realtime_priority
 
-STATS_WINDOW = 16384      # ticks kept for the timing percentiles (4 min at 15 ms)
 STATS_EVERY_NS = 1_000_000_000
 HEARTBEAT_S = 1.0         # /diagnostics at least this often in wall time, even if time stands
 CLOCK_CHECK_S = 0.05      # wall time between checks of the node's clock (use_sim_time)
-DRAIN_LIMIT = 1000
-
-
-def drain(subscription, callback) -> int:
-    """Run ``callback(msg, info)`` on every message already queued for ``subscription``;
-    their number.
-
-    The executor takes one message per subscription per wait and serves timers first,
-    so a tick could otherwise act on the first of several odometry samples that arrived
-    together (three per control period at 5 ms odometry). Mirrors the executor's
-    ``_take_subscription``.
-    """
-    for count in range(DRAIN_LIMIT):
-        with subscription.handle:
-            taken = subscription.handle.take_message(subscription.msg_type, subscription.raw)
-        if taken is None:
-            return count
-        callback(*taken)
-    return DRAIN_LIMIT
-
-
-class LoopTiming:
-    """Period deviation and tick-to-publish times of the last :data:`STATS_WINDOW` ticks
-    spent tracking (the ticks that move the robot), in ms on /diagnostics."""
-
-    def __init__(self) -> None:
-        self.dev = np.full(STATS_WINDOW, np.nan)
-        self.lat = np.full(STATS_WINDOW, np.nan)
-        self.count = 0
-        self.summary: dict = {}
-
-    def add(self, period_dev_s: float, tick_to_publish_s: float) -> None:
-        i = self.count % STATS_WINDOW
-        self.dev[i] = abs(period_dev_s)
-        self.lat[i] = tick_to_publish_s
-        self.count += 1
-
-    def summarize(self) -> dict:
-        out = {"timing_ticks": min(self.count, STATS_WINDOW)}
-        for key, arr in (("period_dev", self.dev), ("tick_to_publish", self.lat)):
-            a = arr[np.isfinite(arr)]
-            if a.size:
-                p50, p99 = np.percentile(a, (50, 99))
-                out.update({f"{key}_p50_ms": p50 * 1e3, f"{key}_p99_ms": p99 * 1e3,
-                            f"{key}_max_ms": float(a.max()) * 1e3})
-        self.summary = out
-        return out
 
 
 class ControllerNode(Node):

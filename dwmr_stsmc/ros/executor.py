@@ -173,3 +173,24 @@ class LeanExecutor(Executor):
                     raise task.exception()
         with self._tasks_lock:
             self._tasks = [t for t in self._tasks if not t[0].done()]
+
+
+DRAIN_LIMIT = 1000
+
+
+def drain(subscription, callback) -> int:
+    """Run ``callback(msg, info)`` on every message already queued for ``subscription``;
+    their number.
+
+    The executor takes one message per subscription per wait and serves timers first,
+    so a tick could otherwise act on the first of several odometry samples that arrived
+    together (three per control period at 5 ms odometry). Mirrors the executor's
+    ``_take_subscription``.
+    """
+    for count in range(DRAIN_LIMIT):
+        with subscription.handle:
+            taken = subscription.handle.take_message(subscription.msg_type, subscription.raw)
+        if taken is None:
+            return count
+        callback(*taken)
+    return DRAIN_LIMIT
