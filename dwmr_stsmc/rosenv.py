@@ -46,19 +46,35 @@ def release_domain_id(domain: int) -> None:
         handle.close()
 
 
+# Faster DDS discovery for the processes this package starts (see the file's comment).
+DISCOVERY_PROFILE = Path(__file__).resolve().parent / "ros" / "fastdds_discovery.xml"
+PROFILE_VARIABLES = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
+
+
 def isolated_env(domain_id: int | None = None, base: dict | None = None) -> dict:
-    """A copy of the environment with localhost-only discovery and its own domain id."""
+    """A copy of the environment with localhost-only discovery and its own domain id (and
+    :data:`DISCOVERY_PROFILE`, unless the environment names a Fast DDS profile already)."""
     env = dict(os.environ if base is None else base)
     env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
     env["ROS_DOMAIN_ID"] = str(claim_domain_id() if domain_id is None else domain_id)
+    if DISCOVERY_PROFILE.is_file() and not any(env.get(v) for v in PROFILE_VARIABLES):
+        env["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(DISCOVERY_PROFILE)
     env.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")
     env["PYTHONUNBUFFERED"] = "1"
     return env
 
 
+def use_discovery_profile() -> None:
+    """Point this process's Fast DDS at :data:`DISCOVERY_PROFILE` (unless a profile is named
+    already); it takes effect at the process's first DDS participant."""
+    if DISCOVERY_PROFILE.is_file() and not any(os.environ.get(v) for v in PROFILE_VARIABLES):
+        os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(DISCOVERY_PROFILE)
+
+
 def isolate_this_process(domain_id: int | None = None) -> int:
     """Apply :func:`isolated_env` to ``os.environ`` (call before ``rclpy.init``)."""
     env = isolated_env(domain_id)
-    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = env["ROS_AUTOMATIC_DISCOVERY_RANGE"]
-    os.environ["ROS_DOMAIN_ID"] = env["ROS_DOMAIN_ID"]
+    for name in ("ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_DOMAIN_ID", *PROFILE_VARIABLES):
+        if name in env:
+            os.environ[name] = env[name]
     return int(env["ROS_DOMAIN_ID"])

@@ -23,6 +23,7 @@ from rclpy.qos import QoSProfile
 from rclpy.signals import SignalHandlerOptions
 
 from dwmr_stsmc.core.errors import DwmrError
+from dwmr_stsmc.rosenv import use_discovery_profile
 
 
 class ProbeError(DwmrError, RuntimeError):
@@ -53,6 +54,7 @@ class Probe:
 
     def __init__(self, domain_id: int, *, name: str = "probe", use_sim_time: bool = False) -> None:
         os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+        use_discovery_profile()     # the same discovery settings as the nodes it talks to
         self.domain_id = domain_id
         self.context = Context()
         rclpy.init(context=self.context, domain_id=domain_id,
@@ -114,12 +116,18 @@ class Probe:
         return future.result()
 
     # --- services -------------------------------------------------------------------
-    def call(self, service: str, srv_type, request=None, timeout: float = 10.0):
-        """Call ``service`` (e.g. ``/controller/reset``) and return its response."""
+    def client(self, service: str, srv_type):
+        """The client of ``service``, made once: make it early, and DDS discovers the
+        service while other things happen (that took seconds on a loaded machine)."""
         client = self._clients.get(service)
         if client is None:
             client = self.node.create_client(srv_type, service)
             self._clients[service] = client
+        return client
+
+    def call(self, service: str, srv_type, request=None, timeout: float = 10.0):
+        """Call ``service`` (e.g. ``/controller/reset``) and return its response."""
+        client = self.client(service, srv_type)
         if not self.spin_until(client.service_is_ready, timeout):
             raise ProbeError(f"service {service} not available within {timeout} s")
         request = srv_type.Request() if request is None else request

@@ -26,10 +26,13 @@ through :func:`dwmr_stsmc.ros.runtime.run_node`). While it records, the bag dire
 the writer's lock (``.dwmr-recording.lock``, :class:`~dwmr_stsmc.bag.writer.McapBagWriter`):
 ``dwmr repair`` refuses the bag and ``dwmr eval`` says that it is being recorded.
 
-Ready when subscribed: the node logs ``recording <topic> [<type>]`` per topic and reports
-``recording`` / ``waiting_for`` (comma-separated topics) on ``/diagnostics`` at once. A
-tool that runs an experiment should start the recorder first and wait for those before
-it lets time run (a lockstep simulation at 20x real time is over in seconds).
+Ready when matched: the node logs ``recording <topic> [<type>]`` when it subscribes to a
+topic and ``matched <topic> (<n> publishers)`` once DDS has matched that subscription with
+the topic's publishers (a subscription made is not yet one that receives: what is published
+in between is not recorded), and reports ``recording`` / ``waiting_for`` on
+``/diagnostics``. A tool that runs an experiment should start the recorder first and wait
+for the ``matched`` lines before it lets time run (a lockstep simulation at 20x real time
+is over in seconds).
 
 Log times are the node's clock: sim time under ``use_sim_time`` (so they line up with the
 header stamps of a simulated run; messages are taken in batches, so a log time may be a
@@ -63,6 +66,7 @@ from .runtime import run_node
 
 BATCH_PAUSE_S = 0.005   # pause after a callback that took fewer than BATCH_MIN messages
 BATCH_MIN = 20
+MATCH_CHECK_S = 0.02    # how often new subscriptions are checked for a matched publisher
 # Types whose definitions are built at start-up, not when their topic first shows up (that
 # first build loads rosbags' type store, long enough to overflow a queue at 10 kHz).
 PRELOAD_TYPES = ("nav_msgs/msg/Odometry", "nav_msgs/msg/Path", "geometry_msgs/msg/Twist",
@@ -164,6 +168,8 @@ class Recorder(Node):
         self.finished = False
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(discovery, self.discover, clock=steady)
+        self._unmatched: set[str] = set()
+        self.create_timer(MATCH_CHECK_S, self._check_matched, clock=steady)
         self.create_timer(self.flush_period, self.flush, clock=steady)
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_timer(diag_period, self.publish_diagnostics, clock=steady)
@@ -212,8 +218,17 @@ class Recorder(Node):
             self._drain(stats, self._subs[stats.name], cls)
 
         self._subs[name] = self.create_subscription(cls, name, callback, qos, raw=True)
+        self._unmatched.add(name)
         self.get_logger().info(f"recording {name} [{msgtype}]")
         self.publish_diagnostics()   # tell whoever waits for the recorder at once
+
+    def _check_matched(self) -> None:
+        """Log each subscription once it is matched with a publisher (see the docstring)."""
+        for name in sorted(self._unmatched):
+            count = self._subs[name].get_publisher_count()
+            if count:
+                self._unmatched.discard(name)
+                self.get_logger().info(f"matched {name} ({count} publishers)")
 
     # -- data path
     def on_message(self, stats: TopicStats, data: bytes, info: dict) -> None:

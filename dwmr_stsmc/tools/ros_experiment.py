@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import shutil
 import time
 from dataclasses import dataclass, field, replace
@@ -191,27 +192,33 @@ def run_experiment(spec: RunSpec, out_dir: str | Path, *, domain_id: int | None 
                     "use_sim_time": True, "output": str(bag), "topics": RECORDED_TOPICS,
                 }) if collect else None
                 sim = nodes.start("simulator", params=sim_params)
+                unpause = _unpause_request(probe)    # discovered while the nodes start
                 ref = nodes.start("reference", params=ref_params)
                 ctrl = nodes.start("controller", params=ctrl_params)
                 for node in (sim, ref, ctrl):
                     node.wait_ready(READY_TIMEOUT)
                 for topic in EVALUATED_TOPICS if collect else ():
-                    recorder.wait_for_log(rf"recording {topic} \[", READY_TIMEOUT)
+                    recorder.wait_for_log(rf"matched {topic} \(", READY_TIMEOUT)
 
-                def ready():
-                    return ((collector.status("controller", "reference_poses") or 0) > 0
-                            and (collector.status("controller", "odom_received") or 0) > 0)
+                # Ready when the controller has said, in its log, that it holds the
+                # reference and the odometry (its /diagnostics would reach this process only
+                # once discovery is done, which took seconds on a loaded machine).
+                def said(pattern):
+                    return re.search(pattern, ctrl.log_text()) is not None
 
-                if not probe.spin_until(ready, READY_TIMEOUT, check=nodes.check_alive):
+                if not probe.spin_until(lambda: said(r"\]: reference: \d+ poses")
+                                        and said(r"\]: first odometry received"),
+                                        READY_TIMEOUT, check=nodes.check_alive):
                     raise ExperimentError("the controller did not receive the reference and the "
                                           f"odometry within {READY_TIMEOUT} s; logs in {out}")
                 wall0 = time.monotonic()
-                result = probe.set_parameters("simulator", {"paused": False})
-                if not result[0].successful:
-                    raise ExperimentError(f"cannot unpause the simulator: {result[0].reason}")
+                result = unpause().results[0]
+                if not result.successful:
+                    raise ExperimentError(f"cannot unpause the simulator: {result.reason}")
                 progress = _Progress(log, spec, collector, start_ns)
-                if not probe.spin_until(lambda: progress() and collector.status(
-                        "simulator", "stopped") == "True", timeout, check=nodes.check_alive):
+                if not probe.spin_until(lambda: progress() and re.search(
+                        r"\]: stop time [\d.]+ s reached", sim.log_text()) is not None,
+                        timeout, check=nodes.check_alive):
                     raise ExperimentError(f"{spec.name} did not finish within {timeout} s of "
                                           f"wall time; logs in {out}")
                 wall = time.monotonic() - wall0
@@ -236,6 +243,18 @@ def run_experiment(spec: RunSpec, out_dir: str | Path, *, domain_id: int | None 
     result.update(meta, bag=str(bag))
     (out / "figures.json").write_text(json.dumps(result, indent=2, default=float))
     return result
+
+
+def _unpause_request(probe):
+    """A call of the simulator's ``set_parameters`` service (only that one: the six of a
+    parameter client take longer to discover) for ``paused: false``, its client made now."""
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.parameter import Parameter
+
+    service = "/simulator/set_parameters"
+    probe.client(service, SetParameters)
+    request = SetParameters.Request(parameters=[Parameter("paused", value=False).to_parameter_msg()])
+    return lambda: probe.call(service, SetParameters, request, timeout=READY_TIMEOUT)
 
 
 class _Progress:
