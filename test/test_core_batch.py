@@ -108,6 +108,22 @@ MIXED = {
                                                    uncertainty_params=(("command_latency", 0.2),
                                                                        ("odom_period", 2.0)),
                                                    plant_params=(("command_timeout", 0.1),)),
+    # Pure switching (eps = 0: rho sign(sigma), sign(0) = 0) beside a boundary layer in the
+    # same batch, and the baselines with and without the reference feed-forward.
+    "C1-fosmc-pure-switching": run_config("C1", "fosmc_bl", "nominal", 20.0,
+                                          controller_params=(("eps_v", 0.0), ("eps_w", 0.0))),
+    "C2-fosmc-pure-switching-w-harsh": run_config("C2", "fosmc_bl", "harsh", 20.0,
+                                                  controller_params=(("eps_w", 0.0),)),
+    "C2-fosmc-feedforward-harsh": run_config("C2", "fosmc_bl", "harsh", 20.0,
+                                             controller_params=(("feedforward_bl", "reference"),)),
+    "figure8-fosmc-feedforward-pure-switching": run_config(
+        "figure8", "fosmc_bl", "nominal", 20.0,
+        controller_params=(("feedforward_bl", "reference"), ("eps_v", 0.0), ("eps_w", 0.0))),
+    "C1-kanayama-no-feedforward-harsh": run_config(
+        "C1", "kanayama", "harsh", 20.0, controller_params=(("feedforward_kanayama", "none"),)),
+    "backward-kanayama-no-feedforward": run_config(
+        "backward_circle", "kanayama", "nominal", 20.0,
+        controller_params=(("feedforward_kanayama", "none"),)),
 }
 
 

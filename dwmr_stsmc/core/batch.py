@@ -282,6 +282,8 @@ class _Group:
         self.st_b = pair((g["b_v"] for g in G), (g["b_w"] for g in G))
         self.rho = pair((g["rho_v"] for g in G), (g["rho_w"] for g in G))
         self.eps = pair((g["eps_v"] for g in G), (g["eps_w"] for g in G))
+        self.eps_zero = self.eps == 0.0                    # pure switching (eps = 0)
+        self.any_eps_zero = bool(np.any(self.eps_zero))
         self.kx, self.ky = c(g["kx"] for g in G), c(g["ky"] for g in G)
         self.ktheta = c(g["ktheta"] for g in G)
         self.limit = pair((g["v_max"] for g in G), (g["w_max"] for g in G))
@@ -413,9 +415,13 @@ class _Group:
 
 
 def _law_key(ctrl) -> tuple:
+    """(order, kind, feed-forward): each kind's feed-forward option by its own name."""
+    p = ctrl.p
     if ctrl.kind == "stsmc":
-        return (0, ctrl.kind, ctrl.p["feedforward"])
-    return (1 if ctrl.kind == "fosmc_bl" else 2, ctrl.kind, "")
+        return (0, ctrl.kind, p["feedforward"])
+    if ctrl.kind == "fosmc_bl":
+        return (1, ctrl.kind, p["feedforward_bl"])
+    return (2, ctrl.kind, p["feedforward_kanayama"])
 
 
 def _segments(keys: list[tuple]) -> list[tuple[str, bool, slice]]:
@@ -567,15 +573,29 @@ class _State:
                                                theta_e[sl], pair(eta_r, sl), pair(sigma, sl),
                                                pair(lo, sl), pair(hi, sl))
             elif kind == "fosmc_bl":
-                # FOSMC with boundary layer (27): rho sigma / (|sigma| + eps).
-                sig = pair(sigma, sl)
-                pair(raw, sl)[:] = pair(g.rho, sl) * sig / (np.abs(sig) + pair(g.eps, sl))
+                # FOSMC with boundary layer (27): rho sigma / (|sigma| + eps); eps = 0 is
+                # rho sign(sigma) (controllers.boundary_layer); the feed-forward first.
+                sig, rho = pair(sigma, sl), pair(g.rho, sl)
+                law = rho * sig / (np.abs(sig) + pair(g.eps, sl))
+                if g.any_eps_zero:
+                    law = np.where(pair(g.eps_zero, sl), rho * np.sign(sig), law)
+                if feedforward:
+                    ff = eta_r.copy()
+                    ff.reshape(2, -1)[0] *= np.cos(theta_e)
+                    law = pair(ff, sl) + law
+                pair(raw, sl)[:] = law
             else:
-                # Kanayama et al. 1990 (controllers.kanayama_law).
+                # Kanayama et al. 1990 (controllers.kanayama_law), with or without its
+                # reference terms.
                 v_r, w_r, te = eta_r[:n][sl], eta_r[n:][sl], theta_e[sl]
-                raw[:n][sl] = v_r * np.cos(te) + g.kx[sl] * x_e[sl]
-                raw[n:][sl] = (w_r + v_r * g.ky[sl] * y_e[sl]
-                               + np.abs(v_r) * g.ktheta[sl] * np.sin(te))
+                if feedforward:
+                    raw[:n][sl] = v_r * np.cos(te) + g.kx[sl] * x_e[sl]
+                    raw[n:][sl] = (w_r + v_r * g.ky[sl] * y_e[sl]
+                                   + np.abs(v_r) * g.ktheta[sl] * np.sin(te))
+                else:
+                    raw[:n][sl] = g.kx[sl] * x_e[sl]
+                    raw[n:][sl] = (v_r * g.ky[sl] * y_e[sl]
+                                   + np.abs(v_r) * g.ktheta[sl] * np.sin(te))
         out = np.maximum(lo, np.minimum(hi, raw))
         self.prev = out
         self.hist_c[k] = out
