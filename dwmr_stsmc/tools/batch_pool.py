@@ -8,17 +8,29 @@ experiments. A chunk's result depends on its runs only (every operation of the e
 element-wise over runs), so the split and the number of processes never change a bit;
 ``workers=1`` runs in this process. Any executor with ``map`` semantics (a Dask
 ``Client.get_executor()``, for one) can take the same chunks.
+
+Backends (:func:`open_backend`) run chunks of a study or a tuning round as they complete,
+so that each result can be stored the moment it arrives: :class:`LocalBackend` (this
+process, or a process pool whose workers ignore SIGINT, so an interrupt reaches only the
+caller) and :class:`DaskBackend` (an existing Dask cluster, ``distributed.Client``,
+tasks keyed by the chunk's content hash). Every task returns the :func:`code_tag` of the
+core it ran beside its metrics, so a worker running other code is an error, not a silent
+difference: same chunks, same bits, whichever machine runs them.
 """
 
 from __future__ import annotations
 
+import hashlib
 import math
 import os
-from concurrent.futures import Executor, ProcessPoolExecutor
-from typing import TYPE_CHECKING, Sequence
+import signal
+from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
+from functools import lru_cache
+from pathlib import Path
+from typing import TYPE_CHECKING, Callable, Sequence
 
 from dwmr_stsmc.core.batch import run_chunk, split_chunks
-from dwmr_stsmc.core.errors import ConfigError
+from dwmr_stsmc.core.errors import ConfigError, DwmrError
 
 if TYPE_CHECKING:
     from dwmr_stsmc.core.experiment import Experiment
@@ -40,10 +52,24 @@ def chunk_size(runs: int, workers: int, *, max_chunk: int = MAX_CHUNK) -> int:
 
 
 def run_pool(experiments: Sequence[Experiment], *, workers: int | None = None,
-             chunk: int | None = None, executor: Executor | None = None) -> list[dict]:
+             chunk: int | None = None, executor: Executor | None = None,
+             scheduler: str | None = None) -> list[dict]:
     """Metrics of every experiment, in order, computed in chunks on ``workers`` processes
-    (default: the CPUs), or on ``executor`` if given (it is not shut down here)."""
+    (default: the CPUs), on ``executor`` if given (it is not shut down here), or on the
+    Dask cluster at ``scheduler`` (``tcp://HOST:PORT``; chunks of ``chunk`` runs, default
+    an equal share per worker)."""
     experiments = list(experiments)
+    if scheduler is not None:
+        with DaskBackend(scheduler) as dask:
+            chunks = split_chunks(experiments,
+                                  chunk or chunk_size(len(experiments), dask.workers))
+            parts: list = [None] * len(chunks)
+
+            def keep(index, result):
+                parts[index] = result
+
+            dask.run(engine_task, chunks, keep, engine="batch")
+        return [m for part in parts for m in part]
     workers = default_workers() if workers is None else int(workers)
     if workers < 1:
         raise ConfigError(f"workers must be >= 1, got {workers}")
@@ -58,3 +84,162 @@ def run_pool(experiments: Sequence[Experiment], *, workers: int | None = None,
         with ProcessPoolExecutor(max_workers=min(workers, len(chunks))) as pool:
             return [m for part in pool.map(run_chunk, chunks) for m in part]
     return [m for part in parts for m in part]
+
+
+# --- engines and backends: chunks as they complete ---------------------------------------
+
+class BackendError(DwmrError, RuntimeError):
+    """A backend cannot run the chunks (no cluster at the address, a worker running other
+    code, distributed not installed)."""
+
+
+@lru_cache(maxsize=1)
+def code_tag() -> str:
+    """A hash of the core's sources (``dwmr_stsmc/core/*.py``): what a run's figures depend
+    on. Chunk results are stored and compared under it, so a changed core never reuses a
+    stale result and a worker running other code is refused."""
+    digest = hashlib.sha256()
+    core = Path(__file__).resolve().parent.parent / "core"
+    for path in sorted(core.glob("*.py")):
+        digest.update(path.name.encode() + b"\0" + path.read_bytes() + b"\0")
+    return digest.hexdigest()[:16]
+
+
+def run_chunk_scalar(chunk: Sequence[Experiment]) -> tuple[dict, ...]:
+    """The same task as :func:`run_chunk`, one run at a time through the scalar closed loop
+    (``Experiment.run()``): slow, for cross-checking the batch engine."""
+    return tuple(exp.run().metrics for exp in chunk)
+
+
+ENGINES: dict[str, Callable] = {"batch": run_chunk, "scalar": run_chunk_scalar}
+
+
+def engine_task(chunk: Sequence[Experiment], engine: str = "batch") -> dict:
+    """One task of a backend: ``{"code": code_tag(), "metrics": (...)}`` of the chunk's runs
+    through ``engine`` (``batch`` or ``scalar``)."""
+    return {"code": code_tag(), "metrics": ENGINES[engine](chunk)}
+
+
+def _checked(result: dict) -> tuple[dict, ...]:
+    if result["code"] != code_tag():
+        raise BackendError(f"a worker runs other dwmr_stsmc core code (hash {result['code']}, "
+                           f"here {code_tag()}): install the same version on every machine")
+    return result["metrics"]
+
+
+def _ignore_sigint() -> None:
+    """Pool workers leave Ctrl-C to the caller, which stores what is done and stops them."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+OnResult = Callable[[int, tuple], None]
+
+
+class LocalBackend:
+    """Chunks in this process (``workers=1``) or on a pool of ``workers`` processes, kept
+    open across calls of :meth:`run` (a tuning run sends a round of trials per call)."""
+
+    def __init__(self, workers: int | None = None) -> None:
+        self.workers = default_workers() if workers is None else int(workers)
+        if self.workers < 1:
+            raise ConfigError(f"workers must be >= 1, got {self.workers}")
+        self._pool: ProcessPoolExecutor | None = None
+
+    @property
+    def name(self) -> str:
+        return "inline" if self.workers == 1 else f"pool ({self.workers} processes)"
+
+    def __enter__(self) -> "LocalBackend":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+
+    def run(self, fn: Callable, chunks: Sequence, on_result: OnResult, *,
+            keys: Sequence[str] | None = None, **kwargs) -> None:
+        """``on_result(index, fn(chunk, **kwargs)["metrics"])`` for each chunk as it
+        completes (in order when inline). An exception in ``on_result`` (an interrupt)
+        cancels the chunks not started; the running ones finish first."""
+        if self.workers == 1 or len(chunks) <= 1:
+            for index, chunk in enumerate(chunks):
+                on_result(index, _checked(fn(chunk, **kwargs)))
+            return
+        if self._pool is None:
+            self._pool = ProcessPoolExecutor(max_workers=self.workers, initializer=_ignore_sigint)
+        futures = {self._pool.submit(fn, chunk, **kwargs): index
+                   for index, chunk in enumerate(chunks)}
+        try:
+            for future in as_completed(futures):
+                on_result(futures[future], _checked(future.result()))
+        except BaseException:
+            for future in futures:
+                future.cancel()
+            raise
+
+
+class DaskBackend:
+    """Chunks on an existing Dask cluster (``dask scheduler`` and ``dask worker``
+    processes; README, "A cluster"). Each task's key carries its chunk's content hash
+    (``keys``), so resubmitting a chunk is the same task; results come as they complete."""
+
+    def __init__(self, address: str, *, timeout: float = 10.0) -> None:
+        try:
+            from distributed import Client
+        except ImportError as err:
+            raise BackendError("--scheduler needs Dask's distributed: pip install "
+                               "'dwmr_stsmc[study]'") from err
+        try:
+            self.client = Client(address, timeout=timeout, set_as_default=False)
+        except (OSError, TimeoutError, ValueError) as err:
+            raise BackendError(f"no Dask scheduler at {address}: "
+                               f"{' '.join(str(err).split()) or type(err).__name__}") from None
+        self.address = address
+
+    @property
+    def workers(self) -> int:
+        """Threads of the cluster's workers (at least 1)."""
+        info = self.client.scheduler_info()
+        return max(1, sum(w.get("nthreads", 1) for w in info.get("workers", {}).values()))
+
+    @property
+    def name(self) -> str:
+        return f"dask ({self.address}, {self.workers} worker threads)"
+
+    def __enter__(self) -> "DaskBackend":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        self.client.close()
+
+    def run(self, fn: Callable, chunks: Sequence, on_result: OnResult, *,
+            keys: Sequence[str] | None = None, **kwargs) -> None:
+        from distributed import as_completed as dask_completed
+
+        futures = {}
+        for index, chunk in enumerate(chunks):
+            # The content hash names the task (its place too: two equal chunks of a study
+            # are two tasks); without keys, every submission is a new task.
+            key = f"dwmr-{index}-{keys[index]}" if keys is not None else None
+            future = self.client.submit(fn, chunk, key=key, pure=False, **kwargs)
+            futures[future] = index
+        try:
+            for future in dask_completed(list(futures), loop=self.client.loop):
+                on_result(futures[future], _checked(future.result()))
+        except BaseException:
+            self.client.cancel(list(futures))
+            raise
+
+
+def open_backend(*, workers: int | None = None, scheduler: str | None = None):
+    """The backend for ``--scheduler`` (Dask) or ``--workers`` (a local pool)."""
+    if scheduler:
+        return DaskBackend(scheduler)
+    return LocalBackend(workers)

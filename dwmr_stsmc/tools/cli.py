@@ -23,7 +23,9 @@ SUBCOMMANDS = (
     ("eval", "evaluate", "RMS table and plots from recorded bags"),
     ("replay", "replay", "feed a bag's odometry and reference through a controller offline"),
     ("repair", "repair", "make a bag whole again after its recorder was killed"),
-    ("bench", "bench", "benchmarks that print figures (core, ros, eval)"),
+    ("bench", "bench", "benchmarks that print figures (core, ros, eval, study)"),
+    ("study", "study", "Monte Carlo study of the controllers on sampled robots"),
+    ("tune", "tune", "search a controller's gains with Optuna against sampled robots"),
 )
 
 
@@ -46,8 +48,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except KeyboardInterrupt:
-        print("dwmr: interrupted", file=sys.stderr)
+    except KeyboardInterrupt as err:     # a study says what it kept
+        print(f"dwmr {args.command}: {err}" if str(err) else "dwmr: interrupted",
+              file=sys.stderr)
         return 130
     except BrokenPipeError:      # `dwmr fields | head`: the reader has what it wanted
         sys.stderr.close()
