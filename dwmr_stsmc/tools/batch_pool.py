@@ -193,6 +193,7 @@ class DaskBackend:
         except ImportError as err:
             raise BackendError("--scheduler needs Dask's distributed: pip install "
                                "'dwmr_stsmc[study]'") from err
+        _probe(address, timeout)
         try:
             self.client = Client(address, timeout=timeout, set_as_default=False)
         except (OSError, TimeoutError, ValueError) as err:
@@ -236,6 +237,28 @@ class DaskBackend:
         except BaseException:
             self.client.cancel(list(futures))
             raise
+
+
+def _probe(address: str, timeout: float) -> None:
+    """A refused ``tcp://HOST:PORT`` fails at once (distributed would retry until its
+    timeout); other addresses are left to distributed."""
+    import socket
+    from urllib.parse import urlsplit
+
+    if not address.startswith("tcp://"):
+        return
+    try:
+        parts = urlsplit(address)
+        host, port = parts.hostname, parts.port
+    except ValueError:
+        raise BackendError(f"no Dask scheduler at {address}: not tcp://HOST:PORT") from None
+    if not host or not port:
+        raise BackendError(f"no Dask scheduler at {address}: not tcp://HOST:PORT")
+    try:
+        socket.create_connection((host, port), timeout=timeout).close()
+    except OSError as err:
+        reason = err.strerror or type(err).__name__
+        raise BackendError(f"no Dask scheduler at {address}: {reason}") from None
 
 
 def open_backend(*, workers: int | None = None, scheduler: str | None = None):

@@ -148,6 +148,7 @@ def run_study(spec: StudySpec, out: Path, *, workers: int | None = None,
     """
     out = Path(out)
     rows = spec.rows()                          # every run built and checked first
+    backend = open_backend(workers=workers, scheduler=scheduler)   # a cluster reached
     out.mkdir(parents=True, exist_ok=True)
     write_spec(spec, out / "study.yaml")
     experiments = [exp for *_, exp in rows]
@@ -161,7 +162,6 @@ def run_study(spec: StudySpec, out: Path, *, workers: int | None = None,
     meter = Progress(len(experiments), kept_runs, progress)
     t0 = time.perf_counter()
     computed = 0
-    backend = open_backend(workers=workers, scheduler=scheduler)
     backend_name = backend.name
     try:
         with backend:
