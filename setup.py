@@ -26,7 +26,9 @@ setup(
                       "rosbags>=0.10", "matplotlib"],
     extras_require={
         "ros": ["ros-jazzy-rclpy[fastrtps]", "ros-jazzy-common-interfaces"],
-        "test": ["pytest", "hypothesis", "psutil"],
+        "test": ["pytest", "hypothesis", "psutil", "pandas"],
+        # dwmr study / dwmr tune: Dask clusters, Optuna, runs.parquet, pandas for runs.csv
+        "study": ["dask", "distributed", "optuna>=4.0", "pyarrow", "pandas"],
     },
     zip_safe=True,
     maintainer="dwmr_stsmc developers",

@@ -93,6 +93,10 @@ class BackendError(DwmrError, RuntimeError):
     code, distributed not installed)."""
 
 
+class BenchMismatch(BackendError):
+    """Two backends gave different bits for the same runs."""
+
+
 @lru_cache(maxsize=1)
 def code_tag() -> str:
     """A hash of the core's sources (``dwmr_stsmc/core/*.py``): what a run's figures depend

@@ -6,6 +6,12 @@ seeded numpy Generator, run by the local process pool (:mod:`batch_pool`). Repor
 (median of a sample of the same runs through ``Experiment.run()``, one process, the same
 invocation) and ``speedup_vs_scalar`` (runs x scalar_60s_s / batch time). Targets on the
 2-core reference machine: batch at most 5 s, speed-up at least 25.
+
+``dask_local_s``: the same runs, in the same chunks, through a Dask cluster of a scheduler and
+2 single-threaded workers on 127.0.0.1 that the bench starts (:mod:`dask_local`; median
+over ``--repeat``, after one untimed warm-up chunk that imports the core on the workers,
+as a cluster that is already running has), and ``dask_vs_pool``, its ratio to the pool's
+time: at most 1.5. ``--no-dask`` leaves it out.
 """
 
 from __future__ import annotations
@@ -17,7 +23,7 @@ import numpy as np
 
 from dwmr_stsmc.core.experiment import Experiment
 
-TARGETS = {"batch_1000x60s_s": 5.0, "speedup_vs_scalar": 25.0}
+TARGETS = {"batch_1000x60s_s": 5.0, "speedup_vs_scalar": 25.0, "dask_vs_pool": 1.5}
 
 # Sampling ranges of the harsh class: (field, low, high), uniform. The old fields span
 # nominal to beyond the "harsh" profile (plant.PROFILES); the new ones plausible values
@@ -68,6 +74,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--workers", type=int, default=None, help="pool processes (CPUs)")
     parser.add_argument("--chunk", type=int, default=None, help="runs per task")
     parser.add_argument("--seed", type=int, default=0, help="seed of the sampling (0)")
+    parser.add_argument("--dask", action=argparse.BooleanOptionalAction, default=True,
+                        help="also time a local Dask cluster of 2 workers (dask_local_s)")
 
 
 def run_bench(args: argparse.Namespace) -> dict:
@@ -100,7 +108,34 @@ def run_bench(args: argparse.Namespace) -> dict:
               "workers": workers,
               "diverged": int(sum(bool(m["diverged"]) for m in metrics))}
     result["speedup_vs_scalar"] = args.runs * result[skey] / result[key]
+    within = (key in TARGETS and result[key] <= TARGETS[key]
+              and result["speedup_vs_scalar"] >= TARGETS["speedup_vs_scalar"])
+    if args.dask:
+        dask = dask_times(exps, workers=2, chunk=args.chunk, repeat=args.repeat,
+                          reference=metrics)
+        result["dask_local_s"] = float(np.median(dask))
+        result["dask_local_all_s"] = dask
+        result["dask_vs_pool"] = result["dask_local_s"] / result[key]
+        within = within and result["dask_vs_pool"] <= TARGETS["dask_vs_pool"]
     result["targets"] = TARGETS
-    result["within_targets"] = (key in TARGETS and result[key] <= TARGETS[key]
-                                and result["speedup_vs_scalar"] >= TARGETS["speedup_vs_scalar"])
+    result["within_targets"] = within
     return result
+
+
+def dask_times(exps, *, workers: int, chunk: int | None, repeat: int, reference) -> list[float]:
+    """Wall times of the runs through a local Dask cluster (the pool's chunks), checking
+    that every run's metrics are the pool's."""
+    from .batch_pool import BenchMismatch, chunk_size, run_pool
+    from .dask_local import local_cluster
+
+    size = chunk or chunk_size(len(exps), workers)
+    times = []
+    with local_cluster(workers) as address:
+        run_pool(exps[:1], scheduler=address, chunk=1)          # warm-up: imports
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            metrics = run_pool(exps, scheduler=address, chunk=size)
+            times.append(time.perf_counter() - t0)
+    if [repr(m) for m in metrics] != [repr(m) for m in reference]:
+        raise BenchMismatch("the Dask cluster's metrics differ from the pool's")
+    return times
