@@ -163,6 +163,9 @@ def vary_from_yaml(name: str, value) -> Vary:
         return _uniform(f, bounds[0], bounds[1], context)
     if isinstance(value, dict) and set(value) == {"grid"} and isinstance(value["grid"], list):
         return _grid(f, value["grid"], context)
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        raise ConfigError(f"{context}: quote a range in YAML (\"0:0.05\"): unquoted, YAML "
+                          f"reads 0:0.05 as the number {value!r}")
     raise ConfigError(f"{context}: give \"LO:HI\", [a, b, c], {{uniform: [LO, HI]}} or "
                       f"{{grid: [a, b, c]}}, got {value!r}")
 
