@@ -10,8 +10,9 @@ invocation) and ``speedup_vs_scalar`` (runs x scalar_60s_s / batch time). Target
 ``dask_local_s``: the same runs, in the same chunks, through a Dask cluster of a scheduler and
 2 single-threaded workers on 127.0.0.1 that the bench starts (:mod:`dask_local`; median
 over ``--repeat``, after one untimed warm-up chunk that imports the core on the workers,
-as a cluster that is already running has), and ``dask_vs_pool``, its ratio to the pool's
-time: at most 1.5. ``--no-dask`` leaves it out.
+as a cluster that is already running has), each run checked bit for bit against the
+pool's; the pool and the cluster run in turn, and ``dask_vs_pool`` is the median of each
+cluster run's time over the pool run's before it: at most 1.5. ``--no-dask`` leaves it out.
 """
 
 from __future__ import annotations
@@ -79,7 +80,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run_bench(args: argparse.Namespace) -> dict:
-    from .batch_pool import default_workers, run_pool
+    from contextlib import nullcontext
+
+    from .batch_pool import BenchMismatch, chunk_size, default_workers, run_pool
     from .bench import check_options
 
     optional = {name: value for name, value in (("workers", args.workers), ("chunk", args.chunk))
@@ -89,11 +92,27 @@ def run_bench(args: argparse.Namespace) -> dict:
                             **optional})
     exps = harsh_class_experiments(args.runs, duration=args.duration, seed=args.seed)
     workers = args.workers or default_workers()
-    batch = []
-    for _ in range(args.repeat):
-        t0 = time.perf_counter()
-        metrics = run_pool(exps, workers=workers, chunk=args.chunk)
-        batch.append(time.perf_counter() - t0)
+    if args.dask:
+        from .dask_local import local_cluster
+        cluster = local_cluster(2)
+    else:
+        cluster = nullcontext()
+    batch, dask, metrics = [], [], None
+    with cluster as address:
+        if address:
+            run_pool(exps[:1], scheduler=address, chunk=1)      # warm-up: imports
+        # The pool and the cluster in turn, so that both see the same load on a shared machine.
+        for _ in range(args.repeat):
+            t0 = time.perf_counter()
+            metrics = run_pool(exps, workers=workers, chunk=args.chunk)
+            batch.append(time.perf_counter() - t0)
+            if address:
+                t0 = time.perf_counter()
+                got = run_pool(exps, scheduler=address,
+                               chunk=args.chunk or chunk_size(len(exps), 2))
+                dask.append(time.perf_counter() - t0)
+                if [repr(m) for m in got] != [repr(m) for m in metrics]:
+                    raise BenchMismatch("the Dask cluster's metrics differ from the pool's")
     step = max(1, args.runs // args.scalar_sample)
     sample = exps[::step][:args.scalar_sample]
     scalar = []
@@ -110,32 +129,12 @@ def run_bench(args: argparse.Namespace) -> dict:
     result["speedup_vs_scalar"] = args.runs * result[skey] / result[key]
     within = (key in TARGETS and result[key] <= TARGETS[key]
               and result["speedup_vs_scalar"] >= TARGETS["speedup_vs_scalar"])
-    if args.dask:
-        dask = dask_times(exps, workers=2, chunk=args.chunk, repeat=args.repeat,
-                          reference=metrics)
+    if dask:
         result["dask_local_s"] = float(np.median(dask))
         result["dask_local_all_s"] = dask
-        result["dask_vs_pool"] = result["dask_local_s"] / result[key]
+        # Each cluster run against the pool run just before it, the median of the ratios.
+        result["dask_vs_pool"] = float(np.median(np.array(dask) / np.array(batch)))
         within = within and result["dask_vs_pool"] <= TARGETS["dask_vs_pool"]
     result["targets"] = TARGETS
     result["within_targets"] = within
     return result
-
-
-def dask_times(exps, *, workers: int, chunk: int | None, repeat: int, reference) -> list[float]:
-    """Wall times of the runs through a local Dask cluster (the pool's chunks), checking
-    that every run's metrics are the pool's."""
-    from .batch_pool import BenchMismatch, chunk_size, run_pool
-    from .dask_local import local_cluster
-
-    size = chunk or chunk_size(len(exps), workers)
-    times = []
-    with local_cluster(workers) as address:
-        run_pool(exps[:1], scheduler=address, chunk=1)          # warm-up: imports
-        for _ in range(repeat):
-            t0 = time.perf_counter()
-            metrics = run_pool(exps, scheduler=address, chunk=size)
-            times.append(time.perf_counter() - t0)
-    if [repr(m) for m in metrics] != [repr(m) for m in reference]:
-        raise BenchMismatch("the Dask cluster's metrics differ from the pool's")
-    return times
