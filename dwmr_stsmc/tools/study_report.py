@@ -43,10 +43,24 @@ def _pyplot():
 
 
 def _save(fig, path: Path) -> str:
+    """The figure as a PNG of at most 256 colours (a scatter of thousands of anti-aliased
+    dots compresses three to four times better so); plain matplotlib output without
+    Pillow."""
+    import io
+
     import matplotlib.pyplot as plt
 
-    fig.savefig(path, dpi=DPI)
+    buffer = io.BytesIO()
+    fig.savefig(buffer, dpi=DPI, format="png")
     plt.close(fig)
+    try:
+        from PIL import Image
+    except ImportError:          # pragma: no cover - matplotlib depends on Pillow
+        path.write_bytes(buffer.getvalue())
+        return path.name
+    buffer.seek(0)
+    with Image.open(buffer) as image:
+        image.convert("RGB").quantize(colors=256).save(path, format="PNG", optimize=True)
     return path.name
 
 
