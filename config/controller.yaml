@@ -36,12 +36,14 @@ controller:
     # FOSMC-BL (27)
     rho_v: 1.0
     rho_w: 1.0
-    eps_v: 0.1
+    eps_v: 0.1                 # 0: pure switching rho sign(sigma)
     eps_w: 0.1
+    feedforward_bl: "none"     # none: the printed law (27); reference: + STSMC's feed-forward
     # Kanayama 1990
     kx: 2.0
     ky: 4.0
     ktheta: 4.0
+    feedforward_kanayama: "reference"   # reference: the 1990 law; none: its feedback terms alone
     # Powerbot limits (paper Section 4.1) and the command's rate limits (a stop is immediate)
     v_max: 2.1
     w_max: 5.24

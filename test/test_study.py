@@ -405,3 +405,28 @@ def test_table_reads_a_params_file(tmp_path, capsys):
     assert cli.main(["table", "--json", "--profile", "nominal", "--duration", "3",
                      "--set", "a_v=0.9"]) == 0
     assert json.loads(capsys.readouterr().out)["C1"] == with_file["C1"]
+
+
+def test_the_dwmr_command_loads_no_cluster_optimiser_or_plotting_library():
+    """``dwmr`` imports every subcommand to build its parser: the heavy libraries of the
+    study and the tuner load only when they run."""
+    code = ("import sys, dwmr_stsmc.tools.cli; cli = dwmr_stsmc.tools.cli; cli.build_parser(); "
+            "print(','.join(sorted(m for m in ('distributed', 'dask', 'optuna', 'matplotlib', "
+            "'pyarrow', 'pandas', 'rclpy') if m in sys.modules)))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True)
+    assert out.stdout.strip() == ""
+
+
+def test_experiment_reads_a_params_file_before_anything_starts(tmp_path):
+    from dwmr_stsmc.tools.experiment import specs_from_args
+
+    path = tmp_path / "gains.yaml"
+    path.write_text("controller:\n  ros__parameters:\n    a_w: 0.8\n    k2: 4.0\n")
+    parser = __import__("argparse").ArgumentParser()
+    from dwmr_stsmc.tools import experiment
+
+    experiment.add_arguments(parser)
+    specs = specs_from_args(parser.parse_args(["--trajectory", "C1", "--controller", "stsmc",
+                                               "--params-file", str(path)]))
+    assert (specs[0].experiment.gains.a_w, specs[0].experiment.gains.k2) == (0.8, 4.0)

@@ -62,3 +62,15 @@ def test_the_cli_runs_a_study_on_the_cluster(scheduler, tmp_path, capsys):
                      "--no-plots", "--out", str(tmp_path)]) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["backend"].startswith("dask") and summary["rows"] == 8
+
+
+def test_tune_on_the_cluster_finds_the_local_trials(scheduler, tmp_path):
+    from dwmr_stsmc.tools.tune import tune
+
+    kwargs = dict(trajectory="C2", kind="stsmc", trials=6, runs_per_trial=3, duration=2.0,
+                  vary=(parse_vary("payload=0:100"),), parallel=3, compare_runs=0)
+    local = tune(out=tmp_path / "local", workers=1, **kwargs)
+    cluster = tune(out=tmp_path / "cluster", scheduler=scheduler, **kwargs)
+    assert cluster["backend"].startswith("dask")
+    assert (tmp_path / "cluster" / "trials.csv").read_text() == \
+        (tmp_path / "local" / "trials.csv").read_text()

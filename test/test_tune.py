@@ -105,3 +105,17 @@ def test_bad_tune_input_is_one_line(tmp_path, capsys, args, message):
     err = capsys.readouterr().err.strip()
     assert code == 1 and "\n" not in err and message in err, err
     assert not (tmp_path / "t").exists()
+
+
+def test_gains_violating_26_raise_trial_pruned():
+    import optuna
+
+    from dwmr_stsmc.core.experiment import Experiment
+    from dwmr_stsmc.tools.tune import _Samples, prune_unless_26
+
+    samples = _Samples(make_trajectory("C2", ramp_in=False), [0.0, 10.0])
+    bad = Experiment.of("C2", "stsmc", settings={f"controller.{k}": v for k, v in VIOLATING.items()})
+    with pytest.raises(optuna.TrialPruned, match=r"condition \(26\): w: b >= 0\.01"):
+        prune_unless_26(bad, samples)
+    prune_unless_26(Experiment.of("C2", "stsmc"), samples)     # the paper's gains pass
+    prune_unless_26(Experiment.of("C2", "fosmc_bl"), samples)  # no condition for the baselines

@@ -101,6 +101,18 @@ def condition_26(exp, samples: _Samples) -> dict | None:
     return bad or None
 
 
+def prune_unless_26(exp, samples: _Samples) -> None:
+    """``optuna.TrialPruned`` (saying which channel needs what) if the gains of ``exp``
+    violate (26) on :data:`ENVELOPE`."""
+    bad = condition_26(exp, samples)
+    if bad:
+        import optuna
+
+        reasons = "; ".join(f"{ch}: b >= {c.b_min:.3g}, a >= {c.a_min:.3g}"
+                            for ch, c in bad.items())
+        raise optuna.TrialPruned(f"condition (26): {reasons}")
+
+
 def objective(metrics, weight: float) -> tuple[float, float, float]:
     """``(value, p95 e_rms, median chattering)`` of a trial's runs (module docstring)."""
     e = np.array([m["e_rms"] for m in metrics], dtype=float)
@@ -185,6 +197,7 @@ def tune(*, trajectory: str, kind: str, trials: int, runs_per_trial: int, out: P
         return sum(t.state in (TrialState.COMPLETE, TrialState.PRUNED)
                    for t in study.get_trials(deepcopy=False))
 
+    backend_name = backend.name      # while the backend is open (a cluster's client)
     with backend:
         while finished() < trials:
             batch = []
@@ -196,11 +209,10 @@ def tune(*, trajectory: str, kind: str, trials: int, runs_per_trial: int, out: P
                                                     for n, v in params.items()))
                 spec = replace(base, controllers=(variant,))
                 exps = [row[3] for row in spec.rows()]
-                bad = condition_26(exps[0], samples)
-                if bad:
-                    reasons = "; ".join(f"{ch}: b >= {c.b_min:.3g}, a >= {c.a_min:.3g}"
-                                        for ch, c in bad.items())
-                    trial.set_user_attr("pruned", f"condition (26): {reasons}")
+                try:
+                    prune_unless_26(exps[0], samples)
+                except optuna.TrialPruned as pruned:
+                    trial.set_user_attr("pruned", str(pruned))
                     study.tell(trial, state=TrialState.PRUNED)
                     continue
                 batch.append((trial, exps))
@@ -251,7 +263,7 @@ def tune(*, trajectory: str, kind: str, trials: int, runs_per_trial: int, out: P
                "best": {"number": best.number, "value": best.value, "params": best.params,
                         **best.user_attrs},
                "paper": _paper_trial(trials_all), "weight": weight,
-               "envelope": asdict(ENVELOPE), "wall_s": wall, "backend": backend.name,
+               "envelope": asdict(ENVELOPE), "wall_s": wall, "backend": backend_name,
                "gains": str(gains_path), "config": clean_json(config)}
     if compare_runs:
         compare = replace(base, runs=compare_runs, seed=seed + COMPARE_SEED_OFFSET,
