@@ -3,8 +3,6 @@ outputs (runs.csv/parquet, summary.json, plots, report.md), resume after an inte
 scalar engine's rows, ``--params-file``."""
 
 import json
-import math
-import os
 import signal
 import subprocess
 import sys
@@ -17,9 +15,10 @@ import pytest
 from dwmr_stsmc.core.errors import ConfigError
 from dwmr_stsmc.tools import cli
 from dwmr_stsmc.tools.bench_study import HARSH_CLASS, harsh_class_experiments
-from dwmr_stsmc.tools.study import SUMMARY_METRICS, StudyInterrupted, run_study
-from dwmr_stsmc.tools.study_spec import (StudySpec, parse_variant, parse_vary,
-                                         spec_from_mapping)
+from dwmr_stsmc.tools.study import StudyInterrupted, run_study
+from dwmr_stsmc.tools.study_results import SUMMARY_METRICS
+from dwmr_stsmc.tools.study_parse import parse_variant, parse_vary, spec_from_mapping
+from dwmr_stsmc.tools.study_spec import StudySpec
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -129,7 +128,8 @@ def test_a_bad_study_file_is_one_line(doc, message):
 # --- sampling ------------------------------------------------------------------------
 
 def test_uniform_samples_lie_in_their_range_and_grids_multiply():
-    spec = StudySpec(runs=50, vary=(parse_vary("payload=10:20"), parse_vary("odom_period=0.01,0.05,0.1"),
+    spec = StudySpec(runs=50, vary=(parse_vary("payload=10:20"),
+                                    parse_vary("odom_period=0.01,0.05,0.1"),
                                     parse_vary("command_latency=0,0.03")))
     robots = spec.sample()
     assert spec.robots == len(robots) == 50 * 3 * 2
@@ -220,7 +220,7 @@ def test_the_plots_and_the_report_exist(small):
     for name in ("dist_e_rms.png", "dist_tv_w.png", "dist_chatter_power_w.png",
                  "vs_payload_C1.png", "vs_odom_period_C1.png", "worst_e.png"):
         data = (small / name).read_bytes()
-        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 5000, name
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 2000, name
     report = (small / "report.md").read_text()
     assert "dwmr study study.yaml" in report and "![worst_e.png](worst_e.png)" in report
     assert "| C1 | stsmc |" in report

@@ -11,7 +11,8 @@ import pytest
 
 from dwmr_stsmc.tools.dask_local import cluster_from_env_or_local
 from dwmr_stsmc.tools.study import run_study
-from dwmr_stsmc.tools.study_spec import StudySpec, parse_variant, parse_vary
+from dwmr_stsmc.tools.study_parse import parse_variant, parse_vary
+from dwmr_stsmc.tools.study_spec import StudySpec
 
 SPEC = StudySpec(trajectories=("C1", "C2"),
                  controllers=(parse_variant("stsmc"), parse_variant("fosmc_bl"),
@@ -69,7 +70,7 @@ def test_tune_on_the_cluster_finds_the_local_trials(scheduler, tmp_path):
 
     kwargs = dict(trajectory="C2", kind="stsmc", trials=6, runs_per_trial=3, duration=2.0,
                   vary=(parse_vary("payload=0:100"),), parallel=3, compare_runs=0)
-    local = tune(out=tmp_path / "local", workers=1, **kwargs)
+    tune(out=tmp_path / "local", workers=1, **kwargs)
     cluster = tune(out=tmp_path / "cluster", scheduler=scheduler, **kwargs)
     assert cluster["backend"].startswith("dask")
     assert (tmp_path / "cluster" / "trials.csv").read_text() == \

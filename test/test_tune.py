@@ -13,7 +13,7 @@ from dwmr_stsmc.core.trajectories import make_trajectory
 from dwmr_stsmc.ros.params import CONTROLLER_NODE_PARAMETERS, controller_config
 from dwmr_stsmc.tools import cli
 from dwmr_stsmc.tools.tune import ENVELOPE, tune
-from dwmr_stsmc.tools.study_spec import parse_vary
+from dwmr_stsmc.tools.study_parse import parse_vary
 
 # b_w far below C_w on C2's envelope: (26) fails on the w channel.
 VIOLATING = {"k1": 1.0, "k2": 5.0, "k3": 2.0, "a_v": 0.7, "b_v": 0.1, "a_w": 0.5, "b_w": 0.011}
@@ -114,7 +114,8 @@ def test_gains_violating_26_raise_trial_pruned():
     from dwmr_stsmc.tools.tune import _Samples, prune_unless_26
 
     samples = _Samples(make_trajectory("C2", ramp_in=False), [0.0, 10.0])
-    bad = Experiment.of("C2", "stsmc", settings={f"controller.{k}": v for k, v in VIOLATING.items()})
+    bad = Experiment.of("C2", "stsmc",
+                        settings={f"controller.{k}": v for k, v in VIOLATING.items()})
     with pytest.raises(optuna.TrialPruned, match=r"condition \(26\): w: b >= 0\.01"):
         prune_unless_26(bad, samples)
     prune_unless_26(Experiment.of("C2", "stsmc"), samples)     # the paper's gains pass

@@ -65,12 +65,8 @@ PARAMETERS: dict[str, Param] = {
     "b_w": Param(0.1, "STSMC integral gain of the w channel (25)", 1e-6, 100.0),
     "rho_v": Param(1.0, "FOSMC-BL gain of the v channel (27), m/s", 1e-6, 100.0),
     "rho_w": Param(1.0, "FOSMC-BL gain of the w channel (27), rad/s", 1e-6, 100.0),
-    # eps = 0 is the first-order law without its boundary layer, rho sign(sigma) (pure
-    # switching), for the chattering study (README, Robustness).
-    "eps_v": Param(0.1, "FOSMC-BL boundary layer of the v channel (27); 0: pure switching "
-                        "rho_v sign(sigma_v)", 0.0, 100.0),
-    "eps_w": Param(0.1, "FOSMC-BL boundary layer of the w channel (27); 0: pure switching "
-                        "rho_w sign(sigma_w)", 0.0, 100.0),
+    "eps_v": Param(0.1, "FOSMC-BL boundary layer, v channel (27); 0: pure switching", 0.0, 100.0),
+    "eps_w": Param(0.1, "FOSMC-BL boundary layer, w channel (27); 0: pure switching", 0.0, 100.0),
     "kx": Param(2.0, "Kanayama 1990 gain on x_e, 1/s", 1e-6, 100.0),
     "ky": Param(4.0, "Kanayama 1990 gain on y_e, 1/m^2", 1e-6, 1000.0),
     "ktheta": Param(4.0, "Kanayama 1990 gain on sin(theta_e), 1/m", 1e-6, 100.0),
@@ -87,15 +83,10 @@ PARAMETERS: dict[str, Param] = {
     "feedforward": Param("reference", "STSMC velocity feed-forward added to (25): none (the "
                          "paper's printed law) or reference (v_r cos theta_e, w_r); FOSMC-BL "
                          "has its own (feedforward_bl)", choices=("none", "reference")),
-    # The same feed-forward for the baselines, so that a comparison can give every law the
-    # reference's velocities or none (README, Robustness). The defaults are the published
-    # laws: FOSMC-BL without (27), Kanayama with (its v_r cos theta_e and w_r terms).
-    "feedforward_bl": Param("none", "FOSMC-BL velocity feed-forward added to (27): none (the "
-                            "paper's printed law) or reference (v_r cos theta_e, w_r)",
-                            choices=("none", "reference")),
-    "feedforward_kanayama": Param("reference", "Kanayama's reference terms: reference (the "
-                                  "1990 law, v_r cos theta_e and w_r) or none (its feedback "
-                                  "terms alone)", choices=("none", "reference")),
+    "feedforward_bl": Param("none", "FOSMC-BL feed-forward added to (27): none (the printed "
+                            "law) or reference (as STSMC's)", choices=("none", "reference")),
+    "feedforward_kanayama": Param("reference", "Kanayama's v_r cos theta_e and w_r: reference "
+                                  "(the 1990 law) or none", choices=("none", "reference")),
     "integral_init": Param("zero", "STSMC integral terms at start or reset: zero, or "
                            "reference (v_2 = v_r, w_2 = w_r at the first step)",
                            choices=("zero", "reference")),
@@ -274,28 +265,21 @@ def super_twisting(sigma: float, a: float) -> float:
 
 
 def boundary_layer(sigma: float, rho: float, eps: float) -> float:
-    """FOSMC with boundary layer (27): ``rho sigma / (|sigma| + eps)``; ``eps = 0`` is the
-    first-order law without its layer, ``rho sign(sigma)`` (``sign(0) = 0``)."""
+    """FOSMC with boundary layer (27): ``rho sigma / (|sigma| + eps)``; eps = 0: rho sign(sigma)."""
     if eps == 0.0 or math.isinf(sigma):  # no layer; or a surface that overflowed: the
         return rho * sign(sigma)          # law's limit, not inf / inf
     return rho * sigma / (abs(sigma) + eps)
 
 
 def kanayama_law(err: TrackingError, v_r: float, w_r: float,
-                 kx: float, ky: float, ktheta: float, *,
-                 feedforward: bool = True) -> tuple[float, float]:
+                 kx: float, ky: float, ktheta: float) -> tuple[float, float]:
     """Kanayama et al. 1990: ``v = v_r cos theta_e + kx x_e``,
     ``w = w_r + v_r ky y_e + |v_r| ktheta sin theta_e``.
 
     The paper prints ``v_r ktheta``; its Lyapunov function
     ``(x_e^2 + y_e^2)/2 + (1 - cos theta_e)/ky`` decreases for either direction only with
-    ``|v_r|`` there, this package's counterpart of Theorem 2's sign rule. Without
-    ``feedforward`` the reference terms ``v_r cos theta_e`` and ``w_r`` are left out (the
-    feedback alone, to compare the laws on equal terms).
+    ``|v_r|`` there, this package's counterpart of Theorem 2's sign rule.
     """
-    if not feedforward:
-        return (kx * err.x_e,
-                v_r * ky * err.y_e + abs(v_r) * ktheta * math.sin(err.theta_e))
     return (v_r * math.cos(err.theta_e) + kx * err.x_e,
             w_r + v_r * ky * err.y_e + abs(v_r) * ktheta * math.sin(err.theta_e))
 
@@ -443,8 +427,7 @@ class FosmcBl(Controller):
 
     def _law(self, err, ref, sigma_v, sigma_w, dt, box):
         g = self.gains
-        v = boundary_layer(sigma_v, g.rho_v, g.eps_v)
-        w = boundary_layer(sigma_w, g.rho_w, g.eps_w)
+        v, w = boundary_layer(sigma_v, g.rho_v, g.eps_v), boundary_layer(sigma_w, g.rho_w, g.eps_w)
         if g.feedforward_bl == "reference":
             return ref.v * math.cos(err.theta_e) + v, ref.w + w
         return v, w
@@ -457,8 +440,10 @@ class Kanayama(Controller):
 
     def _law(self, err, ref, sigma_v, sigma_w, dt, box):
         g = self.gains
-        return kanayama_law(err, ref.v, ref.w, g.kx, g.ky, g.ktheta,
-                            feedforward=g.feedforward_kanayama == "reference")
+        if g.feedforward_kanayama == "none":    # the law's feedback terms alone
+            return g.kx * err.x_e, ref.v * g.ky * err.y_e + abs(ref.v) * g.ktheta * math.sin(
+                err.theta_e)
+        return kanayama_law(err, ref.v, ref.w, g.kx, g.ky, g.ktheta)
 
 
 _KINDS = {cls.kind: cls for cls in (Stsmc, FosmcBl, Kanayama)}

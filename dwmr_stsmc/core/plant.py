@@ -34,6 +34,7 @@ from typing import NamedTuple
 
 from .errors import ConfigError
 from .geometry import Pose, sign, unicycle_step, wrap_angle
+from .paper import PAPER_LAB
 
 
 @dataclass(frozen=True)
@@ -163,21 +164,8 @@ PROFILES: dict[str, Uncertainty] = {
     "harsh": Uncertainty(payload=100.0, disturbance_force=30.0, disturbance_moment=5.0,
                          disturbance_freq=0.2, actuator_lag=0.02, command_latency=0.03,
                          odom_period=0.1, odom_noise_xy=0.002, odom_noise_theta=0.002, seed=1),
-    # Found by study (README, Robustness): the setting under which the simulated STSMC and
-    # FOSMC-BL both land within 15 % of the paper's real-robot Table 1 in all eight cells
-    # (within 11 %, 60 s runs): `python -m dwmr_stsmc.tools.paper_lab --out DIR --trials
-    # 3072` (search seed 0, noise seed 1), a seeded evolution strategy over 18 fields of
-    # Uncertainty, took it as the 564th of 576 candidates. Its noise seed matters: 22 of 40
-    # seeds hold every cell within 15 % (test/test_paper_lab.py).
-    "paper_lab": Uncertainty(payload=31.1, odom_period=0.0577, command_latency=0.0568,
-                             actuator_lag=0.0322, disturbance_force=19.4,
-                             disturbance_freq=0.498, odom_noise_xy=0.000844,
-                             odom_noise_theta=0.00283, friction_coulomb=15.9,
-                             friction_viscous=3.11, start_offset_x=-0.00347,
-                             start_offset_y=0.000657, start_offset_theta=0.0182,
-                             torque_reduction=0.245, wheel_slip=0.000419,
-                             odom_radius_error=-0.000562, odom_track_error=6.43e-05,
-                             seed=1)
+    # Found by study (`python -m dwmr_stsmc.tools.paper_lab`; README, Robustness): core.paper
+    "paper_lab": Uncertainty(**PAPER_LAB),
 }
 
 

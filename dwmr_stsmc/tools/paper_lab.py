@@ -33,9 +33,8 @@ import numpy as np
 
 from dwmr_stsmc.core import paper
 from dwmr_stsmc.core.errors import DwmrError
-from dwmr_stsmc.core.experiment import Experiment
+from dwmr_stsmc.core.experiment import Experiment, field_named
 
-from .study_spec import field_named
 
 # The fields searched and their ranges: a Powerbot in a lab, from nominal to beyond
 # "harsh". Commands reach the motors in the next SIP cycle (DESIGN.md, section 2), so the

@@ -1,12 +1,8 @@
-"""What a Monte Carlo study runs: :class:`StudySpec`, its parsing, and its sampled robots.
+"""What a Monte Carlo study runs: :class:`StudySpec` and its sampled robots.
 
 A study runs every trajectory with every controller variant on the same sampled robots
-(common random numbers). Its configuration is the command line of ``dwmr study`` or a YAML
-file of the same keys (:func:`spec_from_mapping`, :meth:`StudySpec.to_mapping`; ``dwmr
-study DIR/study.yaml`` reproduces a study). Every name and value is checked by the run
-configuration's own checks (:func:`dwmr_stsmc.core.experiment.field_named`, the fields'
-:class:`~dwmr_stsmc.core.params.Param` ranges), so a bad input is one
-:class:`~dwmr_stsmc.core.errors.ConfigError` line before anything runs.
+(common random numbers). :mod:`dwmr_stsmc.tools.study_parse` reads it from the command
+line or a study file, checking every name and value.
 
 - ``--vary NAME=LO:HI``: ``NAME`` uniform on ``[LO, HI)``, a real-valued field whose range
   holds both ends (``LO < HI``); ``--vary NAME=a,b,c``: a grid. The grids form a full
@@ -28,40 +24,25 @@ from __future__ import annotations
 import itertools
 import math
 from dataclasses import dataclass, field
-from typing import Mapping, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 
 from dwmr_stsmc.core import paper
-from dwmr_stsmc.core.controllers import check_k2_direction, controller_kind
+from dwmr_stsmc.core.controllers import check_k2_direction
 from dwmr_stsmc.core.errors import ConfigError, DwmrError
 from dwmr_stsmc.core.experiment import Experiment, Field, field_named
-from dwmr_stsmc.core.params import coerce, parse
 from dwmr_stsmc.core.plant import PROFILES
 
 ENGINES = ("batch", "scalar")
+
 SEED_FIELD = "uncertainty.seed"
+
 # The kind's own name for the reference feed-forward (core.controllers.PARAMETERS).
 FEEDFORWARD = {"stsmc": "feedforward", "fosmc_bl": "feedforward_bl",
                "kanayama": "feedforward_kanayama"}
+
 MAX_ROBOTS = 10_000_000
-
-
-def _value(f: Field, value, context: str):
-    """``value`` (text from the command line, or a YAML scalar) checked for field ``f``."""
-    try:
-        if isinstance(value, str):
-            return parse(f.qualified, f.spec, value)
-        return coerce(f.qualified, f.spec, value)
-    except ConfigError as err:
-        raise ConfigError(f"{context}: {err}") from None
-
-
-def _field(name: str, context: str) -> Field:
-    try:
-        return field_named(str(name).strip())
-    except ConfigError as err:
-        raise ConfigError(f"{context}: {err}") from None
 
 
 def column_name(f: Field) -> str:
@@ -71,8 +52,6 @@ def column_name(f: Field) -> str:
     except ConfigError:
         return f.qualified
 
-
-# --- varied fields -------------------------------------------------------------------
 
 @dataclass(frozen=True)
 class Vary:
@@ -108,70 +87,6 @@ def _text(value) -> str:
     return repr(value) if isinstance(value, float) else str(value)
 
 
-def _uniform(f: Field, low, high, context: str) -> Vary:
-    spec = f.spec
-    if isinstance(spec.default, bool) or not isinstance(spec.default, float):
-        raise ConfigError(f"{context}: {f.qualified} is not a real number; give a grid "
-                          f"(NAME=a,b,c) of {spec.range_text}")
-    lo, hi = _value(f, low, context), _value(f, high, context)
-    if lo == hi:
-        raise ConfigError(f"{context}: the range is empty ({lo:g} to {hi:g}); fix the value "
-                          "with --set instead")
-    if lo > hi:
-        raise ConfigError(f"{context}: the range is inverted ({lo:g} > {hi:g}); give LO:HI")
-    return Vary(f.qualified, lo, hi)
-
-
-def _grid(f: Field, values, context: str) -> Vary:
-    values = [v for v in values if not (isinstance(v, str) and not v.strip())]
-    if not values:
-        raise ConfigError(f"{context}: no values; give NAME=LO:HI or NAME=a,b,c")
-    return Vary(f.qualified, values=tuple(_value(f, v, context) for v in values))
-
-
-def parse_vary(text: str) -> Vary:
-    """``--vary NAME=LO:HI`` (uniform) or ``NAME=a,b,c`` (a grid), checked."""
-    name, sep, raw = str(text).partition("=")
-    context = f"--vary {text}"
-    if not sep or not name.strip():
-        raise ConfigError(f"--vary needs NAME=LO:HI or NAME=a,b,c, got {text!r}")
-    f = _field(name, context)
-    raw = raw.strip()
-    if not raw:
-        raise ConfigError(f"{context}: the range is empty; give NAME=LO:HI or NAME=a,b,c")
-    if ":" in raw:
-        low, sep2, high = raw.partition(":")
-        if not low.strip() or not high.strip() or ":" in high:
-            raise ConfigError(f"{context}: a range is LO:HI, got {raw!r}")
-        return _uniform(f, low, high, context)
-    return _grid(f, raw.split(","), context)
-
-
-def vary_from_yaml(name: str, value) -> Vary:
-    """A ``vary:`` entry of a study file: ``"LO:HI"``, ``"a,b,c"``, ``[a, b, c]``,
-    ``{uniform: [LO, HI]}`` or ``{grid: [a, b, c]}``."""
-    context = f"vary {name}"
-    f = _field(name, context)
-    if isinstance(value, str):
-        return parse_vary(f"{name}={value}")
-    if isinstance(value, list):
-        return _grid(f, value, context)
-    if isinstance(value, dict) and set(value) == {"uniform"}:
-        bounds = value["uniform"]
-        if not (isinstance(bounds, list) and len(bounds) == 2):
-            raise ConfigError(f"{context}: uniform needs [LO, HI], got {bounds!r}")
-        return _uniform(f, bounds[0], bounds[1], context)
-    if isinstance(value, dict) and set(value) == {"grid"} and isinstance(value["grid"], list):
-        return _grid(f, value["grid"], context)
-    if isinstance(value, (int, float)) and not isinstance(value, bool):
-        raise ConfigError(f"{context}: quote a range in YAML (\"0:0.05\"): unquoted, YAML "
-                          f"reads 0:0.05 as the number {value!r}")
-    raise ConfigError(f"{context}: give \"LO:HI\", [a, b, c], {{uniform: [LO, HI]}} or "
-                      f"{{grid: [a, b, c]}}, got {value!r}")
-
-
-# --- controller variants -------------------------------------------------------------
-
 @dataclass(frozen=True)
 class Variant:
     """A controller kind with settings of its own, under a label (the ``controller``
@@ -190,56 +105,6 @@ class Variant:
         return self.kind + "".join(f":{column_name(field_named(k))}={_text(v)}"
                                    for k, v in self.settings)
 
-
-def _variant_setting(kind: str, name: str, value, context: str) -> tuple[str, object]:
-    name = name.strip()
-    if name == "ff":
-        name = f"controller.{FEEDFORWARD[kind]}"
-    f = _field(name, context)
-    return f.qualified, _value(f, value, context)
-
-
-def parse_variant(text: str) -> Variant:
-    """``[LABEL=]KIND[:NAME=VALUE...]`` (``ff`` names the kind's feed-forward option)."""
-    text = str(text).strip()
-    context = f"--controller {text}"
-    head, _, rest = text.partition(":")
-    label = None
-    if "=" in head:
-        label, _, head = head.partition("=")
-        label = label.strip()
-        if not label:
-            raise ConfigError(f"{context}: an empty label")
-    kind = controller_kind(head)
-    settings = []
-    for part in (p for p in rest.split(":") if p.strip()) if rest else ():
-        name, sep, raw = part.partition("=")
-        if not sep or not name.strip():
-            raise ConfigError(f"{context}: a setting is NAME=VALUE, got {part!r}")
-        settings.append(_variant_setting(kind, name, raw, context))
-    if rest and not settings:
-        raise ConfigError(f"{context}: nothing after ':'")
-    return Variant(label or kind + (":" + rest.strip() if settings else ""), kind,
-                   tuple(settings))
-
-
-def variant_from_yaml(item) -> Variant:
-    """A ``controllers:`` entry: the ``--controller`` text, or ``{kind, name, set}``."""
-    if isinstance(item, str):
-        return parse_variant(item)
-    if isinstance(item, dict) and "kind" in item and set(item) <= {"kind", "name", "set"}:
-        kind = controller_kind(str(item["kind"]))
-        context = f"controller {item.get('name', kind)}"
-        settings = item.get("set") or {}
-        if not isinstance(settings, dict):
-            raise ConfigError(f"{context}: set must be a mapping of NAME: VALUE")
-        pairs = tuple(_variant_setting(kind, str(k), v, context) for k, v in settings.items())
-        return Variant(str(item.get("name") or kind), kind, pairs)
-    raise ConfigError(f"controllers: an entry is KIND[:NAME=VALUE...] or {{kind, name, set}}, "
-                      f"got {item!r}")
-
-
-# --- the study -----------------------------------------------------------------------
 
 class Robot(NamedTuple):
     """One sampled robot: its index (``run``), its varied values by qualified name, and the
@@ -412,67 +277,6 @@ def _check_runnable(exp: Experiment, checked: set) -> None:
     checked.add(key)
 
 
-STUDY_KEYS = ("trajectories", "controllers", "runs", "duration", "seed", "profile", "vary",
-              "set", "engine", "chunk", "out", "params_file")
-
-
-def settings_pairs(settings: Mapping[str, object], context: str = "set") -> tuple:
-    """``{name: value}`` (names short or qualified, values text or YAML scalars) checked, as
-    ``((qualified, value), ...)``."""
-    out = {}
-    for name, value in settings.items():
-        f = _field(name, f"{context} {name}")
-        out[f.qualified] = _value(f, value, f"{context} {name}")
-    return tuple(out.items())
-
-
-def spec_from_mapping(doc: Mapping, *, source: str = "study file") -> StudySpec:
-    """A :class:`StudySpec` from a study file's mapping (unknown keys are an error)."""
-    if not isinstance(doc, Mapping):
-        raise ConfigError(f"{source}: a study file is a mapping of "
-                          f"{', '.join(STUDY_KEYS)}")
-    unknown = sorted(set(map(str, doc)) - set(STUDY_KEYS))
-    if unknown:
-        import difflib
-
-        close = difflib.get_close_matches(unknown[0], STUDY_KEYS, n=1)
-        hint = f" (did you mean {close[0]}?)" if close else ""
-        raise ConfigError(f"{source}: unknown key {unknown[0]!r}{hint}; the keys are "
-                          f"{', '.join(STUDY_KEYS)}")
-    kwargs: dict = {}
-    if "trajectories" in doc:
-        items = doc["trajectories"]
-        items = [items] if isinstance(items, str) else items
-        if not isinstance(items, list) or not all(isinstance(t, str) for t in items):
-            raise ConfigError(f"{source}: trajectories is a list of names")
-        kwargs["trajectories"] = tuple(items)
-    if "controllers" in doc:
-        items = doc["controllers"]
-        items = [items] if isinstance(items, (str, dict)) else items
-        if not isinstance(items, list):
-            raise ConfigError(f"{source}: controllers is a list")
-        kwargs["controllers"] = tuple(variant_from_yaml(c) for c in items)
-    for key, kind in (("runs", int), ("seed", int), ("chunk", int), ("duration", float),
-                      ("profile", str), ("engine", str)):
-        if key in doc:
-            value = doc[key]
-            ok = (isinstance(value, (int, float)) and not isinstance(value, bool)
-                  if kind is float else isinstance(value, kind) and not isinstance(value, bool))
-            if not ok:
-                raise ConfigError(f"{source}: {key} must be {'a number' if kind is float else kind.__name__}, "
-                                  f"got {value!r}")
-            kwargs[key] = float(value) if kind is float else value
-    if "vary" in doc:
-        if not isinstance(doc["vary"], Mapping):
-            raise ConfigError(f"{source}: vary is a mapping of NAME: RANGE")
-        kwargs["vary"] = tuple(vary_from_yaml(k, v) for k, v in doc["vary"].items())
-    if "set" in doc:
-        if not isinstance(doc["set"], Mapping):
-            raise ConfigError(f"{source}: set is a mapping of NAME: VALUE")
-        kwargs["settings"] = settings_pairs(doc["set"])
-    return StudySpec(**kwargs)
-
-
 def chunk_for(total: int, max_chunk: int) -> int:
     """Runs per task when the study does not say: ``max_chunk`` (wide arrays pay for the
     engine's per-step overhead), or half the study when it is smaller than two chunks.
@@ -482,4 +286,4 @@ def chunk_for(total: int, max_chunk: int) -> int:
 
 
 __all__ = ["ENGINES", "FEEDFORWARD", "Robot", "StudySpec", "Variant", "Vary", "chunk_for",
-           "column_name", "parse_variant", "parse_vary", "settings_pairs", "spec_from_mapping"]
+           "column_name"]

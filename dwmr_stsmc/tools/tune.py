@@ -55,7 +55,8 @@ from dwmr_stsmc.core.plant import PROFILES
 from .batch_pool import MAX_CHUNK, chunk_size, engine_task, open_backend
 from .options import add_settings_argument, settings_from_args
 from .study import chunk_key, clean_json, run_study
-from .study_spec import StudySpec, Variant, parse_vary
+from .study_parse import parse_vary
+from .study_spec import StudySpec, Variant
 
 # Search ranges, log-uniform (the gains are scale parameters): generous around the paper's.
 SEARCH_SPACES: dict[str, dict[str, tuple[float, float]]] = {
