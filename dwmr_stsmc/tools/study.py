@@ -172,6 +172,8 @@ def run_study(spec: StudySpec, out: Path, *, workers: int | None = None,
                 backend.run(engine_task, [chunks[i] for i in todo], keep,
                             keys=[keys[i] for i in todo], engine=spec.engine)
     except KeyboardInterrupt:
+        if meter.tty and meter.lines:
+            progress.write("\n")                # end the progress line being rewritten
         stored = sum(r is not None for r in results)
         raise StudyInterrupted(f"interrupted: {stored} of {len(chunks)} chunks are stored in "
                                f"{out / 'chunks'}; rerun the same study to compute the "
