@@ -35,7 +35,7 @@ BAD_SETS = {
     "a_w-zero": ({"a_w": 0.0}, "a_w out of range"),
     "b_w-negative": ({"b_w": -0.1}, "b_w out of range"),
     "rho_v-negative": ({"rho_v": -1.0}, "rho_v out of range"),
-    "eps_w-zero": ({"eps_w": 0.0}, "eps_w out of range"),
+    "eps_w-negative": ({"eps_w": -0.1}, "eps_w out of range"),   # 0 is pure switching
     "period-zero": ({"period": 0.0}, "period out of range"),
     "period-negative": ({"period": -0.015}, "period out of range"),
     "odom_timeout-zero": ({"odom_timeout": 0.0}, "odom_timeout out of range"),

@@ -289,8 +289,10 @@ def test_ctrl_c_stops_a_running_study_which_resumes(tmp_path):
     """A real SIGINT to `dwmr study` on a 2-process pool: exit 130 with what was kept;
     the rerun computes the rest and gives the rows of an uninterrupted study."""
     out = tmp_path / "ctrl-c"
+    # 60 one-run chunks of 10 s: seconds of work, so the signal finds the study running
+    # even on a loaded machine.
     args = [sys.executable, "-m", "dwmr_stsmc.tools.cli", "study", "--trajectory", "C1",
-            "--controller", "stsmc", "--runs", "24", "--duration", "3", "--chunk", "1",
+            "--controller", "stsmc", "--runs", "60", "--duration", "10", "--chunk", "1",
             "--vary", "payload=0:100", "--workers", "2", "--no-plots", "--out", str(out)]
     proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 60
@@ -301,14 +303,14 @@ def test_ctrl_c_stops_a_running_study_which_resumes(tmp_path):
     kept = len(list(out.glob("chunks/*.json")))
     assert proc.returncode == 130, err
     assert "chunks are stored" in err and "Traceback" not in err, err
-    assert 3 <= kept < 24
+    assert 3 <= kept < 60
     done = subprocess.run(args + ["--json", "--quiet"], capture_output=True, text=True,
                           check=True)
     summary = json.loads(done.stdout)
-    assert summary["chunks"]["kept"] == kept and summary["chunks"]["computed"] == 24 - kept
-    fresh = tmp_path / "fresh"
-    run_study(StudySpec(trajectories=("C1",), controllers=(parse_variant("stsmc"),), runs=24,
-                        duration=3.0, vary=(parse_vary("payload=0:100"),), chunk=1),
+    assert summary["chunks"]["kept"] == kept and summary["chunks"]["computed"] == 60 - kept
+    fresh = tmp_path / "fresh"    # in one chunk: any split gives the same bits
+    run_study(StudySpec(trajectories=("C1",), controllers=(parse_variant("stsmc"),), runs=60,
+                        duration=10.0, vary=(parse_vary("payload=0:100"),), chunk=60),
               fresh, workers=1, plots=False)
     assert (out / "runs.csv").read_bytes() == (fresh / "runs.csv").read_bytes()
 
