@@ -34,6 +34,7 @@ from typing import NamedTuple
 
 from .errors import ConfigError
 from .geometry import Pose, sign, unicycle_step, wrap_angle
+from .paper import PAPER_LAB
 
 
 @dataclass(frozen=True)
@@ -163,6 +164,8 @@ PROFILES: dict[str, Uncertainty] = {
     "harsh": Uncertainty(payload=100.0, disturbance_force=30.0, disturbance_moment=5.0,
                          disturbance_freq=0.2, actuator_lag=0.02, command_latency=0.03,
                          odom_period=0.1, odom_noise_xy=0.002, odom_noise_theta=0.002, seed=1),
+    # Found by study (`python -m dwmr_stsmc.tools.paper_lab`; README, Robustness): core.paper
+    "paper_lab": Uncertainty(**PAPER_LAB),
 }
 
 
