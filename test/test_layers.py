@@ -14,13 +14,8 @@ PACKAGE = Path(__file__).resolve().parent.parent / "dwmr_stsmc"
 ALLOWED = {"core": set(), "bag": {"core"}, "ros": {"core", "bag", "rosenv"},
            "tools": {"core", "bag", "ros", "rosenv"}, "rosenv": set()}
 MAX_LINES = 460   # "about 450": no module of the package much over it
-# Known, and other work's to change (issue 8 on main: ros/param_files.py splits params.py,
-# but runtime and the params checks still import each other inside functions; the batch
-# engine core/batch.py came to 719 lines): reported as xfail, not failed.
-ELSEWHERE = {"dwmr_stsmc.ros.params": "params.py is split by the run-configuration work",
-             "dwmr_stsmc.core.batch": "the batch engine's own split (another worktree)",
-             "dwmr_stsmc.ros.param_files": "runtime and the params checks import each other",
-             "dwmr_stsmc.ros.runtime": "runtime and the params checks import each other"}
+# Known exceptions, each with its reason (reported as xfail, not failed); none today.
+ELSEWHERE: dict[str, str] = {}
 
 
 def _module(path: Path) -> str:
@@ -80,8 +75,6 @@ def test_no_import_cycle():
     cyclic = sorted(m for m in edges if m in _reachable(m, edges))
     outside = [m for m in cyclic if m not in ELSEWHERE]
     assert not outside, f"modules on an import cycle: {outside}"
-    if cyclic:
-        pytest.xfail(f"known: {cyclic} ({ELSEWHERE['dwmr_stsmc.ros.runtime']})")
 
 
 @pytest.mark.parametrize("module", sorted(MODULES))

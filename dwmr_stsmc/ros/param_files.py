@@ -13,12 +13,26 @@ from __future__ import annotations
 
 import difflib
 import re
+import sys
 
 import yaml
 
 from dwmr_stsmc.core.errors import ConfigError
 
 from .params import STRICT_PARAMETERS, declare
+
+_command_line: list[str] | None = None   # what run_node gave rclpy.init() (sys.argv if None)
+
+
+def remember_command_line(argv: list[str]) -> None:
+    """Keep the command line :func:`dwmr_stsmc.ros.runtime.run_node` starts rclpy with."""
+    global _command_line
+    _command_line = list(argv)
+
+
+def command_line() -> list[str]:
+    """The command line this process's node was started with (its ROS arguments)."""
+    return list(sys.argv if _command_line is None else _command_line)
 
 
 # --- parameters given but not declared, params files for other nodes ------------------
@@ -124,7 +138,7 @@ def check_parameters(node, argv=None) -> list[str]:
 
     Every parameter override (params files, ``-p``) the node does not declare, and every
     params file of ``argv`` (default: the command line the node runs with,
-    :func:`dwmr_stsmc.ros.runtime.command_line`) none of whose sections applies to it, is
+    :func:`command_line`) none of whose sections applies to it, is
     one warning line ending in ``ignored``. With the node's ``strict_parameters`` (declared
     here, read-only) they are one :class:`ConfigError` instead: the node does not start.
     Returns the messages.
@@ -133,8 +147,6 @@ def check_parameters(node, argv=None) -> list[str]:
         declare(node, {"strict_parameters": STRICT_PARAMETERS}, read_only={"strict_parameters"})
     strict = bool(node.get_parameter("strict_parameters").value)
     if argv is None:
-        from .runtime import command_line
-
         argv = command_line()
     declared = node.list_parameters([], 0).names
     problems = unknown_parameters(getattr(node, "_parameter_overrides", {}), declared)

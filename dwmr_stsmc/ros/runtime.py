@@ -37,12 +37,6 @@ from dwmr_stsmc.core.errors import DwmrError
 EXIT_CONFIG = 2
 EXIT_FAILURE = 1
 SPIN_TIMEOUT_S = 0.05  # how long a signal can wait for the spin loop to notice it
-_command_line: list[str] | None = None   # what run_node gave rclpy.init() (sys.argv if None)
-
-
-def command_line() -> list[str]:
-    """The command line this process's node was started with (its ROS arguments)."""
-    return list(sys.argv if _command_line is None else _command_line)
 
 
 def node_label(argv: list[str]) -> str:
@@ -131,17 +125,17 @@ def _profiler():
 def run_node(factory, args: list[str] | None = None) -> int:
     """Create the node with ``factory()``, spin it on a SingleThreadedExecutor until
     SIGINT/SIGTERM or shutdown, call its ``on_shutdown(reason)``, destroy, return a status."""
-    global _command_line
     import rclpy
     from rclpy.exceptions import ParameterException
     from rclpy.executors import ExternalShutdownException
     from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
     from rclpy.signals import SignalHandlerOptions
 
-    from .param_files import check_parameters, load_params_file, params_files
+    from .param_files import (check_parameters, load_params_file, params_files,
+                              remember_command_line)
 
     argv = list(sys.argv if args is None else args)
-    _command_line = argv
+    remember_command_line(argv)
     label = node_label(argv)
     # rcl logs its own "Failed to parse global arguments" line before raising: quiet it
     # during rclpy.init(), so that the refusal is the one line below.
