@@ -141,12 +141,12 @@ class BatchState:
         else:
             ff = 0.0
         if first:
-            integral[:] = np.where(pair(g.init_ref2, sl), _clip(eta_r - ff, limit), integral)
+            integral[:] = np.where(pair(g.init_ref2, sl), _saturate(eta_r - ff, limit), integral)
         sgn = np.sign(sigma)
         raw = ff + pair(g.st_a, sl) * np.sqrt(np.abs(sigma)) * sgn + integral
         rate = pair(g.st_b, sl) * sgn
         frozen = ((raw >= hi) & (rate > 0.0)) | ((raw <= lo) & (rate < 0.0))
-        integral[:] = np.where(frozen, integral, _clip(integral + rate * dt, limit))
+        integral[:] = np.where(frozen, integral, _saturate(integral + rate * dt, limit))
         return raw
 
     # --- one 5 ms velocity loop (Powerbot._loop) ----------------------------------------
@@ -245,13 +245,13 @@ def _pairs(n: int):
     return pair
 
 
-def _clip(value, limit):
-    """controllers._clip: ``max(-limit, min(limit, value))``."""
+def _saturate(value, limit):
+    """geometry.saturate, element-wise: ``max(-limit, min(limit, value))``."""
     return np.maximum(-limit, np.minimum(limit, value))
 
 
 def _window(prev, limit, neg_limit, accel, dt):
-    """controllers._window: ``[-limit, limit]`` intersected with ``prev +- accel dt``."""
+    """controllers._window, element-wise: ``[-limit, limit]`` intersected with ``prev +- accel dt``."""
     prev = np.maximum(neg_limit, np.minimum(limit, prev))
     step = accel * dt
     return np.maximum(neg_limit, prev - step), np.minimum(limit, prev + step)

@@ -19,7 +19,7 @@ from dataclasses import asdict, dataclass, fields
 from typing import ClassVar, Literal, NamedTuple, Union
 
 from .errors import ConfigError, NonFiniteInputError
-from .geometry import TrackingError, sign
+from .geometry import TrackingError, saturate, sign
 from .params import Param, coerce
 from .plant import PowerbotParams
 from .trajectories import RefSample
@@ -284,13 +284,9 @@ def kanayama_law(err: TrackingError, v_r: float, w_r: float,
             w_r + v_r * ky * err.y_e + abs(v_r) * ktheta * math.sin(err.theta_e))
 
 
-def _clip(value: float, limit: float) -> float:
-    return max(-limit, min(limit, value))
-
-
 def _window(prev: float, limit: float, accel: float, dt: float) -> tuple[float, float]:
     """``[-limit, limit]`` intersected with ``prev +- accel dt`` (``prev`` clipped first)."""
-    prev = _clip(prev, limit)
+    prev = saturate(prev, limit)
     step = accel * dt
     return max(-limit, prev - step), min(limit, prev + step)
 
@@ -396,8 +392,8 @@ class Stsmc(Controller):
                 ff_v, ff_w = self._feedforward(err, ref)
                 # Clipped like every later integral state (a huge v_r less a feed-forward
                 # of the other sign would overflow to inf).
-                self.int_v = _clip(ref.v - ff_v, g.v_max)
-                self.int_w = _clip(ref.w - ff_w, g.w_max)
+                self.int_v = saturate(ref.v - ff_v, g.v_max)
+                self.int_w = saturate(ref.w - ff_w, g.w_max)
         ff_v, ff_w = self._feedforward(err, ref)
         v_raw = ff_v + super_twisting(sigma_v, g.a_v) + self.int_v
         w_raw = ff_w + super_twisting(sigma_w, g.a_w) + self.int_w
@@ -414,7 +410,7 @@ class Stsmc(Controller):
         (``raw`` at or beyond the edge of ``[lo, hi]`` it pushes towards)."""
         if (raw >= hi and rate > 0.0) or (raw <= lo and rate < 0.0):
             return state
-        return _clip(state + rate * dt, limit)
+        return saturate(state + rate * dt, limit)
 
 
 class FosmcBl(Controller):

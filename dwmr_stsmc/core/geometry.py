@@ -109,6 +109,14 @@ def sign(value: float) -> float:
     return 1.0 if value > 0.0 else (-1.0 if value < 0.0 else 0.0)
 
 
+def saturate(value: float, limit: float) -> float:
+    """``sat(value)`` to ``[-limit, limit]``: ``max(-limit, min(limit, value))``. The one
+    saturation of the package: the controllers' command limits, the plant's velocity loop
+    and torque limit, the controller node's last clamp (``batch_state._saturate`` is its
+    element-wise twin, same operations)."""
+    return max(-limit, min(limit, value))
+
+
 def require_finite(*values: float, what: str = "input") -> None:
     """Raise :class:`NonFiniteInputError` naming ``what`` if a value is NaN or infinite."""
     for value in values:

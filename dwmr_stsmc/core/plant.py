@@ -33,7 +33,7 @@ from dataclasses import dataclass, field, fields, replace
 from typing import NamedTuple
 
 from .errors import ConfigError
-from .geometry import Pose, sign, unicycle_step, wrap_angle
+from .geometry import Pose, saturate, sign, unicycle_step, wrap_angle
 from .paper import PAPER_LAB
 
 
@@ -320,8 +320,8 @@ class Powerbot:
             self.last_command_t = issued
         if t - self.last_command_t > p.command_timeout:
             self.cmd = (0.0, 0.0)
-        v_c = max(-p.v_max, min(p.v_max, self.cmd[0]))
-        w_c = max(-p.w_max, min(p.w_max, self.cmd[1]))
+        v_c = saturate(self.cmd[0], p.v_max)
+        w_c = saturate(self.cmd[1], p.w_max)
         # Velocity loop: PD (7) on the velocity error, inverse dynamics (5), nominal model.
         u_v = self._pd_v(v_c - self.v)
         u_w = self._pd_w(w_c - self.w)
@@ -329,8 +329,8 @@ class Powerbot:
         tmax = self.torque_limit
         if abs(tau_r) > tmax or abs(tau_l) > tmax:
             self.saturated_loops += 1
-        tau_r = max(-tmax, min(tmax, tau_r))
-        tau_l = max(-tmax, min(tmax, tau_l))
+        tau_r = saturate(tau_r, tmax)
+        tau_l = saturate(tau_l, tmax)
         g = self.lag_gain
         self.tau[0] += g * (tau_r - self.tau[0])
         self.tau[1] += g * (tau_l - self.tau[1])

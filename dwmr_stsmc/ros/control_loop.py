@@ -42,7 +42,7 @@ from dwmr_stsmc.bag.state import state_row
 from dwmr_stsmc.core.closed_loop import control_step, predict_pose
 from dwmr_stsmc.core.controllers import gains_for, make_controller
 from dwmr_stsmc.core.errors import ConfigError, NonFiniteInputError, TrajectoryError
-from dwmr_stsmc.core.geometry import Pose, tracking_error, wrap_angle
+from dwmr_stsmc.core.geometry import Pose, saturate, tracking_error, wrap_angle
 from dwmr_stsmc.core.plant import Odometry
 from dwmr_stsmc.core.trajectories import RefSample
 
@@ -288,7 +288,7 @@ class ControlLoop:
         self._last_tick_ns = t_ns
         self._last_cmd = (v, w)
         status = Status.SETTLING if settling else Status.TRACKING
-        return Tick(t_ns, status, max(-v_max, min(v_max, v)), max(-w_max, min(w_max, w)),
+        return Tick(t_ns, status, saturate(v, v_max), saturate(w, w_max),
                     ref=ref, err=err, out=out, odom_age=age, period=period, distance=distance)
 
     def _at_goal(self, t_ns: int, end_ns: int, offset: int, period: float) -> Tick | None:
