@@ -10,12 +10,14 @@ from __future__ import annotations
 import fcntl
 import os
 import tempfile
+import threading
 from pathlib import Path
 
 # Fast DDS maps domain ids to UDP ports; 1..101 are safe on Linux. 0 is left to users.
 DOMAIN_IDS = range(1, 102)
 _LOCK_DIR = Path(tempfile.gettempdir()) / "dwmr_stsmc_domains"
 _held: dict[int, object] = {}
+_HELD_LOCK = threading.Lock()
 
 
 def claim_domain_id() -> int:
@@ -25,6 +27,11 @@ def claim_domain_id() -> int:
     """
     _LOCK_DIR.mkdir(parents=True, exist_ok=True)
     start = os.getpid() % len(DOMAIN_IDS)
+    with _HELD_LOCK:   # threads of one process (dwmr experiment --jobs)
+        return _claim_from(start)
+
+
+def _claim_from(start: int) -> int:
     for i in range(len(DOMAIN_IDS)):
         domain = DOMAIN_IDS[(start + i) % len(DOMAIN_IDS)]
         if domain in _held:
@@ -41,7 +48,8 @@ def claim_domain_id() -> int:
 
 
 def release_domain_id(domain: int) -> None:
-    handle = _held.pop(domain, None)
+    with _HELD_LOCK:
+        handle = _held.pop(domain, None)
     if handle is not None:
         handle.close()
 

@@ -71,7 +71,25 @@ def test_command_prints_json_figures(tmp_path, capsys):
     assert (tmp_path / "C2_kanayama" / "logs" / "controller.log").is_file()
 
 
+def test_runs_in_parallel_give_the_core_figures_and_whole_bags(tmp_path, capsys):
+    """--jobs 2: two runs at once (each in a domain of its own) are each the offline core's,
+    in the order asked for, and their recorders missed nothing."""
+    code = cli.main(["experiment", "--trajectory", "C1", "--controller", "stsmc",
+                     "--controller", "fosmc_bl", "--duration", "5", "--jobs", "2",
+                     "--no-plots", "--out", str(tmp_path), "--json"])
+    rows = json.loads(capsys.readouterr().out)
+    assert code == 0
+    assert [r["controller"] for r in rows] == ["stsmc", "fosmc_bl"]
+    for row in rows:
+        print(f"{row['controller']}: e_rms ROS {row['e_rms']:.9g}, core "
+              f"{row['core']['e_rms']:.9g}; recorder missed {row['recorder_dropped']}")
+        # (the bag holds headings as quaternions: equal to rounding, a tick off is 1e-3)
+        assert row["e_rms"] == pytest.approx(row["core"]["e_rms"], rel=1e-6)
+        assert row["recorder_dropped"] == 0 and row["lockstep_timeouts"] == 0
+
+
 @pytest.mark.parametrize("argv, message", [
+    (["--jobs", "0"], "--jobs must be >= 1"),
     (["--controller", "pid"], "unknown controller 'pid'"),
     (["--trajectory", "spiral"], "unknown trajectory 'spiral'"),
     (["--duration", "0"], "--duration must be > 0"),
@@ -80,7 +98,7 @@ def test_command_prints_json_figures(tmp_path, capsys):
     (["--set", "odom_perod=0.1"], "did you mean odom_period?"),
     (["--set", "v_max=1"], "v_max is a field of several sections"),
     (["--set", "mass=heavy"], "plant.mass needs a number in [1, 1000]"),
-], ids=["controller", "trajectory", "duration", "param", "set-range", "set-unknown",
+], ids=["jobs", "controller", "trajectory", "duration", "param", "set-range", "set-unknown",
         "set-ambiguous", "set-not-a-number"])
 def test_bad_arguments_are_one_line_errors(tmp_path, capsys, argv, message):
     code = cli.main(["experiment", "--out", str(tmp_path), *argv])

@@ -325,6 +325,29 @@ def test_stopped_clock_publishes_a_zero_and_says_so(sim_rig):
     assert diag["_level"] == 2 and diag["clock"] == "lost"
 
 
+def test_clock_is_back_at_the_first_tick_with_no_zero_command_between_ticks(sim_rig):
+    """After a stopped clock, the first tick says the clock is back (not the next check,
+    CLOCK_CHECK_S later): in lockstep, a zero of the watchdog between two ticks would release
+    the simulator without the tick's command. Every command after it is a tick's own."""
+    run, ctrl, watch, clock = sim_rig
+    clock.running = False
+    wait_log(run, ctrl, r"clock_lost: /clock stopped", CLOCK_TIMEOUT + 2.0)
+    run.probe.spin_for(1.5)          # a heartbeat while lost (1 s): its zero command
+    log_at = len(ctrl.log_text())
+    resumed = time.time_ns()
+    clock.running = True
+    back = wait_log(run, ctrl, r"/clock is back \(([\d.]+) s\)", 5.0, since=log_at)
+    run.probe.spin_for(1.5)
+    rows = watch.state_rows(resumed)
+    first_tick_s = rows[0]["t_ns"] * 1e-9
+    ticks = len(rows)
+    cmds = len(watch.commands(resumed))
+    print(f"/clock resumed: '{back.group(0)}', first tick at {first_tick_s:.3f} s; "
+          f"{cmds} commands and {ticks} ticks received after it")
+    assert abs(float(back.group(1)) - first_tick_s) < 1e-3
+    assert abs(cmds - ticks) <= 1    # a message of either kind may be in flight at the end
+
+
 def test_no_clock_at_all_is_reported_by_name_not_as_no_reference(ros_run):
     ctrl = ros_run.start("controller", params={"use_sim_time": True})
     watch = Watch(ros_run.probe)

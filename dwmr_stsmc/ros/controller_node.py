@@ -77,8 +77,8 @@ class ControllerNode(Node):
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         self._cmd_pub = self._make_cmd_publisher(self.config)
-        self._ref_pub = self.create_publisher(Odometry, "reference_sample", 100)
-        self._state_pub = self.create_publisher(Float64MultiArray, "controller_state", 100)
+        self._ref_pub = self.create_publisher(Odometry, "reference_sample", qos.DATA)
+        self._state_pub = self.create_publisher(Float64MultiArray, "controller_state", qos.DATA)
         # Every tick's messages as CDR bytes patched in place (adapters.OdometryCdr & co.):
         # a message object's conversion costs more than its publication.
         self._ref_cdr = adapters.OdometryCdr(frame_id=self.config.frame_id,
@@ -118,7 +118,7 @@ class ControllerNode(Node):
     def _make_cmd_publisher(self, config):
         self._cmd_cdr = adapters.TwistCdr(stamped=config.use_stamped,
                                           frame_id=config.base_frame_id)
-        return self.create_publisher(TwistStamped if config.use_stamped else Twist, "cmd_vel", 10)
+        return self.create_publisher(TwistStamped if config.use_stamped else Twist, "cmd_vel", qos.DATA)
 
     def _publish_cmd(self, v: float, w: float, stamp_ns: int) -> None:
         self._cmd_pub.publish(self._cmd_cdr(v, w, stamp_ns))
@@ -266,6 +266,12 @@ class ControllerNode(Node):
         due_ns = now_ns + self._timer.time_until_next_call() - self._timer.timer_period_ns
         if self._pending is not None:
             self._apply_pending()
+        if self._clock_state != "ok":
+            # A tick runs only when the clock has moved: it is back now, not at the next
+            # check (CLOCK_CHECK_S later), so no zero command of the watchdog comes between
+            # ticks (in lockstep it would release the simulator without this tick's command).
+            self._clock_watch.state(now_ns, self._steady.now().nanoseconds)
+            self._clock_back(now_ns)
         drain(self._odom_sub, self._on_odom)
         latched = self.loop.latch
         tick = self.loop.tick(now_ns)
@@ -328,16 +334,20 @@ class ControllerNode(Node):
             state = "ok"    # a tick is due at this time: the timer runs it, time is not stuck
         if state == self._clock_state:
             return
-        self._clock_state = state
         if state == "ok":
-            self.get_logger().info(f"/clock is back ({now * 1e-9:.3f} s)")
-            self._publish_diagnostics(now, force=True)
+            self._clock_back(now)
             return
+        self._clock_state = state
         text = (f"no /clock within {self.config.clock_timeout} s (use_sim_time)"
                 if state == "never" else
                 f"/clock stopped at {now * 1e-9:.3f} s for {self.config.clock_timeout} s")
         self.get_logger().error(f"{self._clock_status().name.lower()}: {text}: zero command")
         self._publish_zero_for(self._clock_status())
+
+    def _clock_back(self, now: int) -> None:
+        self._clock_state = "ok"
+        self.get_logger().info(f"/clock is back ({now * 1e-9:.3f} s)")
+        self._publish_diagnostics(now, force=True)
 
     def _publish_zero_for(self, status: Status) -> None:
         now = self.get_clock().now().nanoseconds

@@ -228,7 +228,7 @@ def signal_then_kill(sig: int, grace: float = 20.0) -> tuple:
 
 
 class NodeGroup:
-    """Nodes of one run: one domain, one log directory, stopped together in reverse order."""
+    """Nodes of one run: one domain, one log directory, stopped together (the first last)."""
 
     def __init__(self, log_dir: str | Path, domain_id: int, *, env: dict | None = None) -> None:
         self.log_dir = Path(log_dir)
@@ -244,9 +244,23 @@ class NodeGroup:
         return node
 
     def stop(self) -> dict[str, int | None]:
-        codes = {}
-        for node in reversed(self.nodes):
-            codes[node.name] = node.stop()
+        """Stop every node: all but the first together (each signal of
+        :data:`STOP_SEQUENCE` to those still running, then its grace for all of them at
+        once), then the first (a recorder started first closes its bag after the others
+        said their last word); their return codes."""
+        later = list(reversed(self.nodes[1:]))
+        for sig, grace in STOP_SEQUENCE:
+            running = [n for n in later if n.running]
+            if not running:
+                break
+            for node in running:
+                node.send(sig)
+            deadline = time.monotonic() + grace
+            for node in running:
+                node.wait(max(0.0, deadline - time.monotonic()))
+        codes = {node.name: node.stop() for node in later}   # reaps; raises if one stays
+        if self.nodes:
+            codes[self.nodes[0].name] = self.nodes[0].stop()
         return codes
 
     def check_alive(self) -> None:

@@ -4,8 +4,9 @@ rclpy's own SIGINT/SIGTERM handlers shut the context down at once, after which a
 no longer publish: a controller could not send its final zero command. :func:`run_node`
 therefore installs Python handlers that only ask the spin loop to stop; the node's
 ``on_shutdown(reason)`` then runs with the context still up (the controller publishes a
-zero command and waits briefly for it to be delivered), and only then is everything
-destroyed. A node that fails to configure logs one line and exits with status 2: a
+zero command and waits briefly for it to be delivered), every publisher waits (2 s at
+most) until its reliable subscribers have everything (:func:`flush_publishers`: a
+recorder that lags loses nothing), and only then is everything destroyed. A node that fails to configure logs one line and exits with status 2: a
 params file that is missing or not YAML (checked here before ``rclpy.init()``, which would
 raise a 16-line traceback), ROS arguments rcl refuses, a parameter of the wrong type or out
 of its range, and with ``strict_parameters`` a parameter or params file that does not apply
@@ -31,6 +32,7 @@ import os
 import re
 import signal
 import sys
+import time
 
 from dwmr_stsmc.core.errors import DwmrError
 
@@ -122,6 +124,28 @@ def _profiler():
     return profiler
 
 
+FLUSH_TIMEOUT_S = 2.0   # how long a stopping node waits for its messages to be delivered
+
+
+def flush_publishers(node, timeout: float = FLUSH_TIMEOUT_S) -> bool:
+    """Wait (``timeout`` s in all) until every reliable subscriber has acknowledged what
+    ``node`` published, so that a recorder behind by a second still gets the last
+    messages of a run (a publisher that exits takes its undelivered ones with it). True
+    if all were acknowledged."""
+    from rclpy.duration import Duration
+
+    deadline = time.monotonic() + timeout
+    acked = True
+    for pub in list(node.publishers):
+        left = deadline - time.monotonic()
+        try:
+            acked = pub.wait_for_all_acked(Duration(nanoseconds=int(max(left, 0.0) * 1e9))) \
+                and acked
+        except Exception:  # noqa: BLE001 - a publisher already destroyed has nothing to send
+            continue
+    return acked
+
+
 def run_node(factory, args: list[str] | None = None) -> int:
     """Create the node with ``factory()``, spin it on a SingleThreadedExecutor until
     SIGINT/SIGTERM or shutdown, call its ``on_shutdown(reason)``, destroy, return a status."""
@@ -198,6 +222,8 @@ def run_node(factory, args: list[str] | None = None) -> int:
         if rclpy.ok() and hasattr(node, "on_shutdown"):
             code = node.on_shutdown(reason)
             status = code if isinstance(code, int) and code else status
+        if rclpy.ok():
+            flush_publishers(node)
         executor.remove_node(node)
     finally:
         if node is not None:

@@ -101,7 +101,7 @@ class SimulatorNode(Node):
             if TFMessage is None:
                 self.get_logger().info("tf2_msgs is not installed: not broadcasting /tf")
             else:
-                self._tf_pub = self.create_publisher(TFMessage, "/tf", 100)
+                self._tf_pub = self.create_publisher(TFMessage, "/tf", qos.DATA)
         cmd_type = TwistStamped if cfg["use_stamped"] else Twist
         self.create_subscription(cmd_type, "cmd_vel", self._on_cmd, 10)
 

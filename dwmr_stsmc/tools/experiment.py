@@ -16,7 +16,10 @@ import argparse
 import itertools
 import json
 import math
+import os
 import sys
+import threading
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from dwmr_stsmc.core import paper
@@ -65,6 +68,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--timeout", type=float, default=None, help="wall s per run")
     parser.add_argument("--plots", action=argparse.BooleanOptionalAction, default=True,
                         help="write e(t), theta_e(t), path and command plots to OUT/plots")
+    parser.add_argument("--jobs", type=int, default=None, metavar="N",
+                        help="runs at once, each in a ROS domain of its own (default: the "
+                             "machine's cores, at most the number of runs; lockstep figures "
+                             "do not depend on it)")
 
 
 def specs_from_args(args: argparse.Namespace) -> list[RunSpec]:
@@ -81,6 +88,8 @@ def specs_from_args(args: argparse.Namespace) -> list[RunSpec]:
         raise ConfigError("--free-run needs --rtf > 0")
     if not (args.dist_stop >= 0 and math.isfinite(args.dist_stop)):
         raise ConfigError(f"--dist-stop must be >= 0, got {args.dist_stop}")
+    if args.jobs is not None and args.jobs < 1:
+        raise ConfigError(f"--jobs must be >= 1, got {args.jobs}")
     specs = []
     for name, kind in itertools.product(trajectories, kinds):
         exp = Experiment.of(name, kind, args.profile, args.duration, settings=settings)
@@ -133,6 +142,44 @@ def _table1(rows: list[dict]) -> str | None:
                          columns, trajectories=trajs)
 
 
+def _run_one(i: int, count: int, spec: RunSpec, args, log, cancel) -> dict:
+    log(f"[{i}/{count}] {spec.name}: {spec.duration:g} s of sim time "
+        f"({'lockstep' if spec.lockstep else f'rtf {spec.real_time_factor:g}'}, "
+        f"profile {spec.experiment.profile})")
+    row = run_experiment(spec, args.out, timeout=args.timeout, log=log, plots=args.plots,
+                         overwrite=args.overwrite, cancel=cancel)
+    if args.compare:
+        core = spec.offline().run().metrics
+        row["core"] = {k: core[k] for k in ("e_rms", "theta_rms", "e_ss", "theta_ss")}
+    log(f"[{i}/{count}] {spec.name}: e_rms {row['e_rms']:.4g} m, theta_rms "
+        f"{row['theta_rms']:.4g} rad, {row['wall_s']:.1f} s wall (rtf {row['rtf']:.1f}), "
+        f"bag {row['bag']}")
+    if row.get("recorder_dropped"):
+        log(f"[{i}/{count}] {spec.name}: warning: the recorder missed "
+            f"{row['recorder_dropped']} messages (a machine too busy for --jobs "
+            f"{args.jobs or 'default'}?); the bag's metadata.yaml lists them per topic")
+    return row
+
+
+def _run_all(specs: list[RunSpec], args, log, jobs: int) -> list[dict]:
+    """Every run, ``jobs`` at once (threads: each run's work is in its node processes),
+    rows in the order asked for. A failed run or Ctrl-C stops the others' nodes too."""
+    cancel = threading.Event()
+    count = len(specs)
+    if jobs == 1:
+        return [_run_one(i, count, spec, args, log, None) for i, spec in enumerate(specs, 1)]
+    with ThreadPoolExecutor(max_workers=jobs, thread_name_prefix="run") as pool:
+        futures = [pool.submit(_run_one, i, count, spec, args, log, cancel)
+                   for i, spec in enumerate(specs, 1)]
+        try:
+            return [f.result() for f in futures]
+        except BaseException:
+            cancel.set()
+            for f in futures:
+                f.cancel()
+            raise
+
+
 def run(args: argparse.Namespace) -> int:
     from dwmr_stsmc.rosenv import isolate_this_process
 
@@ -143,20 +190,8 @@ def run(args: argparse.Namespace) -> int:
     def log(text):
         print(text, file=sys.stderr, flush=True)
 
-    rows = []
-    for i, spec in enumerate(specs, start=1):
-        log(f"[{i}/{len(specs)}] {spec.name}: {spec.duration:g} s of sim time "
-            f"({'lockstep' if spec.lockstep else f'rtf {spec.real_time_factor:g}'}, "
-            f"profile {spec.experiment.profile})")
-        row = run_experiment(spec, args.out, timeout=args.timeout, log=log, plots=args.plots,
-                             overwrite=args.overwrite)
-        if args.compare:
-            core = spec.offline().run().metrics
-            row["core"] = {k: core[k] for k in ("e_rms", "theta_rms", "e_ss", "theta_ss")}
-        log(f"[{i}/{len(specs)}] {spec.name}: e_rms {row['e_rms']:.4g} m, theta_rms "
-            f"{row['theta_rms']:.4g} rad, {row['wall_s']:.1f} s wall (rtf {row['rtf']:.1f}), "
-            f"bag {row['bag']}")
-        rows.append(row)
+    jobs = min(len(specs), args.jobs or os.cpu_count() or 1)
+    rows = _run_all(specs, args, log, jobs)
     if args.json:
         print(json.dumps(rows[0] if len(rows) == 1 else rows, indent=2, default=float))
         return 0

@@ -9,7 +9,11 @@ functions, with the Agg backend, so nothing else of the package ever loads it.
 
 from __future__ import annotations
 
+import threading
 from pathlib import Path
+
+# pyplot's figures are global state: one thread draws at a time (dwmr experiment --jobs).
+_PYPLOT = threading.Lock()
 
 
 def _pyplot():
@@ -87,9 +91,10 @@ def plot_run(run, out_dir: str | Path, *, label: str | None = None) -> list[Path
     out = Path(out_dir)
     label = label or run.label
     what = f"{label} ({run.reference})"
-    return [plot_errors(run, out / f"{label}_errors.png", title=f"Tracking errors - {what}"),
-            plot_path(run, out / f"{label}_path.png", title=f"Path - {label}"),
-            plot_commands(run, out / f"{label}_commands.png", title=f"Commands - {label}")]
+    with _PYPLOT:
+        return [plot_errors(run, out / f"{label}_errors.png", title=f"Tracking errors - {what}"),
+                plot_path(run, out / f"{label}_path.png", title=f"Path - {label}"),
+                plot_commands(run, out / f"{label}_commands.png", title=f"Commands - {label}")]
 
 
 def plot_comparison(runs, out_dir: str | Path, *, labels=None) -> Path:

@@ -11,10 +11,10 @@ uses it (:func:`dwmr_stsmc.ros.params.experiment_parameters`). The run:
 1. simulator paused one control period before ``START_TIME``, robot on the trajectory's
    start pose; reference absolute from ``START_TIME``; controller on sim time, with its
    ``dist_stop`` off (``--dist-stop`` sets it) since the offline core has none;
-2. once the controller reports (``/diagnostics``) that it holds the reference and the
-   odometry, the simulator is unpaused, runs ``duration`` seconds and stops;
-3. the recorder (started first, and waited for until it records every topic the
-   evaluation needs) writes the run to ``OUT/<run>/bag`` (rosbag2, MCAP); the nodes are
+2. once the controller says (in its log) that it holds the reference and the odometry,
+   and the recorder that it records every topic the evaluation needs, the simulator is
+   unpaused, runs ``duration`` seconds and stops;
+3. the recorder (started first) writes the run to ``OUT/<run>/bag`` (rosbag2, MCAP); the nodes are
    stopped (SIGINT; the controller's last word is a zero command, the recorder closes the
    bag last) and the figures are computed *from the bag* by ``dwmr eval``'s code
    (:func:`dwmr_stsmc.tools.evaluate.load_run`): ``ground_truth`` (the true pose) against
@@ -142,13 +142,15 @@ class _Diagnostics:
 
 def run_experiment(spec: RunSpec, out_dir: str | Path, *, domain_id: int | None = None,
                    timeout: float | None = None, log=None, collect: bool = True,
-                   plots: bool = False, overwrite: bool = False) -> dict:
+                   plots: bool = False, overwrite: bool = False, cancel=None) -> dict:
     """Run ``spec`` through ROS, record it, and return its figures evaluated from the bag,
     with ``rtf``, ``bag`` and the run's metadata; with ``plots`` also write them.
 
     Without ``collect`` nothing is recorded (a benchmark of the nodes alone): the result
     has ``rtf`` and ``wall_s`` but no figures. A previous run in ``OUT/<run>/`` is a
-    :class:`ConfigError` unless ``overwrite``, which replaces it.
+    :class:`ConfigError` unless ``overwrite``, which replaces it. ``cancel``: a
+    ``threading.Event`` whose setting stops the run (its nodes, then ``KeyboardInterrupt``),
+    for a run in a thread of ``dwmr experiment --jobs``.
     """
     from dwmr_stsmc.ros.params import experiment_parameters
     from dwmr_stsmc.ros.probe import Probe
@@ -176,15 +178,24 @@ def run_experiment(spec: RunSpec, out_dir: str | Path, *, domain_id: int | None 
         "real_time_factor": float(spec.real_time_factor),
         "clock_start": (start_ns - period_ns) * 1e-9, "start_time": START_TIME,
         "stop_time": end_ns * 1e-9, "paused": True,
+        # Stamped commands in lockstep: a command for an instant already passed (the
+        # controller's watchdog zero while the simulator was paused, delivered after the
+        # unpause) is then refused as late instead of releasing the next instant.
+        "use_stamped": spec.lockstep,
     }
     ref_params = {**params["reference"], "use_sim_time": True, "start_time": START_TIME,
                   "horizon": exp.duration + PATH_MARGIN}
     ctrl_params = {**params["controller"], "use_sim_time": True, "diagnostics_period": 1.0,
-                   "dist_stop": float(spec.dist_stop)}
+                   "dist_stop": float(spec.dist_stop), "use_stamped": spec.lockstep}
     own_domain = domain_id is None
     domain = claim_domain_id() if own_domain else domain_id
     try:
-        with NodeGroup(out / "logs", domain) as nodes, Probe(domain, name="experiment") as probe:
+        with NodeGroup(out / "logs", domain) as nodes, Probe(domain, name=f"experiment_{domain}") as probe:
+            def alive():
+                if cancel is not None and cancel.is_set():
+                    raise KeyboardInterrupt
+                nodes.check_alive()
+
             collector = _Diagnostics(probe)
             try:
                 # Started first so it is stopped last: it closes the bag after the others.
@@ -208,7 +219,7 @@ def run_experiment(spec: RunSpec, out_dir: str | Path, *, domain_id: int | None 
 
                 if not probe.spin_until(lambda: said(r"\]: reference: \d+ poses")
                                         and said(r"\]: first odometry received"),
-                                        READY_TIMEOUT, check=nodes.check_alive):
+                                        READY_TIMEOUT, check=alive):
                     raise ExperimentError("the controller did not receive the reference and the "
                                           f"odometry within {READY_TIMEOUT} s; logs in {out}")
                 wall0 = time.monotonic()
@@ -218,7 +229,7 @@ def run_experiment(spec: RunSpec, out_dir: str | Path, *, domain_id: int | None 
                 progress = _Progress(log, spec, collector, start_ns)
                 if not probe.spin_until(lambda: progress() and re.search(
                         r"\]: stop time [\d.]+ s reached", sim.log_text()) is not None,
-                        timeout, check=nodes.check_alive):
+                        timeout, check=alive):
                     raise ExperimentError(f"{spec.name} did not finish within {timeout} s of "
                                           f"wall time; logs in {out}")
                 wall = time.monotonic() - wall0
@@ -276,6 +287,19 @@ class _Progress:
         return True
 
 
+def _recorder_dropped(bag: Path) -> int:
+    """Messages the recorder saw missing (gaps in the publishers' sequence numbers), from
+    the ``custom_data`` of the bag's ``metadata.yaml``; 0 when it does not say."""
+    import yaml
+
+    try:
+        info = yaml.safe_load((bag / "metadata.yaml").read_text(encoding="utf-8"))
+        custom = info["rosbag2_bagfile_information"].get("custom_data") or {}
+        return int(custom.get("dwmr_recorder_dropped", 0))
+    except (OSError, ValueError, KeyError, TypeError, yaml.YAMLError):
+        return 0
+
+
 def evaluate_recording(bag: Path, spec: RunSpec, start_ns: int, end_ns: int, *,
                        plots: Path | None = None) -> dict:
     """The figures of a recorded run, by ``dwmr eval``'s code: the true pose
@@ -291,6 +315,7 @@ def evaluate_recording(bag: Path, spec: RunSpec, start_ns: int, end_ns: int, *,
         raise ExperimentError(f"{spec.name}: the bag {bag} holds {ticks} of {spec.steps + 1} "
                               "control instants")
     result = metrics_of(run)
+    result["recorder_dropped"] = _recorder_dropped(bag)
     # Free-running, the controller's ticks fall where its timer meets the clock's steps,
     # and a busy machine makes it miss some: say how many.
     result["missed_ticks"] = max(spec.steps + 1 - ticks, 0)
