@@ -35,6 +35,25 @@ def qos_dict(*, reliability: str = "reliable", durability: str = "volatile",
             "avoid_ros_namespace_conventions": bool(avoid_ros_namespace_conventions)}
 
 
+LATCHED = qos_dict(durability="transient_local", depth=1)   # a ROS 1 latched topic
+
+
+def qos_from_rosbags(profile) -> dict:
+    """A rosbags ``Qos`` record (what its readers parse from ``offered_qos_profiles``) as a
+    :func:`qos_dict`; policies rosbags could not parse read ``unknown``."""
+
+    def ns(t) -> int:
+        return min(int(t.sec) * 1_000_000_000 + int(t.nsec), INFINITE_NS)
+
+    return qos_dict(reliability=profile.reliability.name.lower(),
+                    durability=profile.durability.name.lower(),
+                    history=profile.history.name.lower(), depth=int(profile.depth),
+                    deadline_ns=ns(profile.deadline), lifespan_ns=ns(profile.lifespan),
+                    liveliness=profile.liveliness.name.lower(),
+                    lease_ns=ns(profile.liveliness_lease_duration),
+                    avoid_ros_namespace_conventions=bool(profile.avoid_ros_namespace_conventions))
+
+
 @dataclass(frozen=True)
 class TopicMeta:
     """A recorded topic: what ``metadata.yaml`` and the MCAP channel say about it."""

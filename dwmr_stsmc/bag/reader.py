@@ -18,7 +18,7 @@ import numpy as np
 
 from .errors import BagError, one_line
 from .lock import bag_in_use
-from .metadata import bag_files
+from .metadata import LATCHED, bag_files, qos_from_rosbags
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 ROS1_MAGIC = b"#ROSBAG"
@@ -54,6 +54,25 @@ class Bag:
     _salvaged: dict | None = None   # name -> RawTopic
     _typestore: object = None
     being_recorded: str = ""    # why, when its recorder has not finished it (bag_in_use)
+    qos: dict = field(default_factory=dict)   # name -> offered profiles (metadata.qos_dict)
+
+    @property
+    def typestore(self):
+        """rosbags' type store of the bag's own message definitions (ROS 1 ones for a ROS 1
+        bag): what :meth:`deserialize` uses."""
+        return self._reader.typestore if self._reader is not None else self._typestore
+
+    def span_ns(self) -> tuple[int, int]:
+        """Log times of the bag's first and last message, ns (``(0, 0)`` if it has none)."""
+        if self._salvaged is not None:
+            times = [r.log_ns for r in self._salvaged.values() if r.log_ns.size]
+            if not times:
+                return 0, 0
+            return (min(int(t[0]) for t in times), max(int(t[-1]) for t in times))
+        if not any(self.counts.values()):
+            return 0, 0
+        # rosbags' end_time is one past the last message's log time.
+        return int(self._reader.start_time), int(self._reader.end_time) - 1
 
     def read(self, names) -> dict[str, RawTopic]:
         """Raw messages of the topics ``names`` (each must be in :attr:`topics`)."""
@@ -155,11 +174,21 @@ def open_bag(path: str | Path) -> Bag:
         if mcaps and len(mcaps) == len(files):
             return _salvage(path, mcaps, reason=f"rosbags refused it ({one_line(err)})")
         raise BagError(f"{path}: cannot open bag: {err}") from err
-    topics, counts = {}, {}
+    topics, counts, qos = {}, {}, {}
     for conn in reader.connections:
         topics.setdefault(conn.topic, conn.msgtype)
         counts[conn.topic] = counts.get(conn.topic, 0) + conn.msgcount
-    return Bag(path, kind, topics, counts, _reader=reader)
+        qos.setdefault(conn.topic, []).extend(_offered_qos(conn.ext))
+    return Bag(path, kind, topics, counts, _reader=reader, qos=qos)
+
+
+def _offered_qos(ext) -> list[dict]:
+    """The QoS a connection was offered with: rosbag2's recorded profiles, or for a ROS 1
+    connection one latched profile if it was latched."""
+    profiles = getattr(ext, "offered_qos_profiles", None)
+    if profiles is not None:
+        return [qos_from_rosbags(p) for p in profiles]
+    return [dict(LATCHED)] if getattr(ext, "latching", None) else []
 
 
 def scan_mcap(file: Path):
@@ -192,6 +221,7 @@ def scan_mcap(file: Path):
 def _salvage(path: Path, files: list[Path], *, reason: str) -> Bag:
     """Read MCAP files record by record (no index needed), as far as each goes."""
     from mcap.records import Channel, Message, Schema
+    from rosbags.rosbag2.metadata import parse_qos
     from rosbags.typesys import Stores, TypesysError, get_types_from_msg, get_typestore
 
     store = get_typestore(Stores.EMPTY)
@@ -199,6 +229,7 @@ def _salvage(path: Path, files: list[Path], *, reason: str) -> Bag:
     times: dict[str, list] = {}
     datas: dict[str, list] = {}
     topics: dict[str, str] = {}
+    qos: dict[str, list] = {}
     warnings: list[str] = []
     cut: list[str] = []
     truncated = False
@@ -219,6 +250,12 @@ def _salvage(path: Path, files: list[Path], *, reason: str) -> Bag:
                 channels[rec.id] = rec
                 schema = schemas.get(rec.schema_id)
                 topics.setdefault(rec.topic, schema.name if schema else "")
+                if rec.topic not in qos:      # (each file of a split bag repeats it)
+                    try:
+                        profiles = parse_qos(rec.metadata.get("offered_qos_profiles", ""))
+                    except Exception:  # noqa: BLE001 - unreadable QoS: the defaults
+                        profiles = []
+                    qos[rec.topic] = [qos_from_rosbags(p) for p in profiles]
             elif isinstance(rec, Message):
                 ch = channels.get(rec.channel_id)
                 if ch is None:
@@ -256,5 +293,5 @@ def _salvage(path: Path, files: list[Path], *, reason: str) -> Bag:
         salvaged[name] = RawTopic(name, msgtype, t, data, True)
     counts = {n: len(r.data) for n, r in salvaged.items()}
     return Bag(path, "rosbag2" if path.is_dir() else "mcap", topics, counts, warnings,
-               truncated, None, salvaged, store, live or "")
+               truncated, None, salvaged, store, live or "", qos)
 

@@ -21,7 +21,9 @@ SUBCOMMANDS = (
     ("gains", "gains", "check STSMC gains against condition (26) on a trajectory"),
     ("experiment", "experiment", "run the paper's experiments through ROS, record, evaluate"),
     ("eval", "evaluate", "RMS table and plots from recorded bags"),
-    ("replay", "replay", "feed a bag's odometry and reference through a controller offline"),
+    ("replay", "replay", "feed a bag's odometry and reference through a controller, offline "
+                         "or (--node) through the controller node in lockstep"),
+    ("play", "play", "publish a bag's messages over DDS with their timing (ros2 bag play)"),
     ("repair", "repair", "make a bag whole again after its recorder was killed"),
     ("bench", "bench", "benchmarks that print figures (core, ros, eval)"),
 )

@@ -64,7 +64,9 @@ def replay_bag(path, *, controller: str = "stsmc", params: dict | None = None,
     its stamp, ``v_cmd``, ``w_cmd``, ``odom_age`` columns), ``cmd_vel`` (commands paired
     with ticks by time), or ``auto`` (the first if the bag has it).
     Returns ``ticks`` (compared), ``v_max_diff``, ``v_rms_diff``, ``v_max_diff_t`` (s since
-    the first tick), the same for ``w``, and ``skipped`` (ticks without odometry or command).
+    the first tick), the same for ``w``, and ``skipped`` (ticks without odometry or command);
+    for the callers in this package also ``_series`` (per compared tick: s since the first,
+    replayed v, w, recorded v, w) and ``_ticks_ns`` (those ticks, bag time in ns).
     """
     if cmd_source not in ("auto", "controller_state", "cmd_vel"):
         raise DwmrError("cmd_source must be auto, controller_state or cmd_vel, "
@@ -163,7 +165,7 @@ def replay_bag(path, *, controller: str = "stsmc", params: dict | None = None,
         samples = sample_many(make_trajectory(trajectory, start=t_start), ts)
         x_r, y_r, th_r, v_r, w_r = (samples[:, i] for i in (1, 2, 3, 4, 5))
 
-    rows = []
+    rows, row_ticks = [], []
     last = out = None
     for k in range(ticks.size):
         j = oi[k]
@@ -176,6 +178,7 @@ def replay_bag(path, *, controller: str = "stsmc", params: dict | None = None,
         last = ts[k]
         if has_cmd[k]:
             rows.append((ts[k], out.v, out.w, cmd_v[k], cmd_w[k]))
+            row_ticks.append(int(ticks[k]))
     if not rows:
         raise BagError(f"{path}: no tick has both odometry before it and a recorded command")
     a = np.array(rows)
@@ -191,13 +194,15 @@ def replay_bag(path, *, controller: str = "stsmc", params: dict | None = None,
                                                     else "reference stream" if stream
                                                     else "commands"),
             "reference": ref_name or f"trajectory {trajectory}", "odom_topic": odom_name,
-            "predict": predict, "warnings": warnings, "_series": a}
+            "predict": predict, "warnings": warnings, "_series": a,
+            "_ticks_ns": np.asarray(row_ticks, dtype=np.int64)}
 
 
 def add_arguments(parser) -> None:
     parser.add_argument("bag", help="recorded run (any bag `dwmr eval` reads)")
-    parser.add_argument("--controller", required=True, choices=CONTROLLER_KINDS,
-                        help="controller of the core to replay")
+    parser.add_argument("--controller", choices=CONTROLLER_KINDS, default=None,
+                        help="controller to replay (default: the recorded run's, from the "
+                             "figures.json `dwmr experiment` writes beside its bag)")
     parser.add_argument("--param", type=_param, action="append", default=[], metavar="NAME=VALUE",
                         help="controller parameter, e.g. a_v=0.8 (repeatable)")
     parser.add_argument("--odom-topic", default="odom")
@@ -216,20 +221,99 @@ def add_arguments(parser) -> None:
     parser.add_argument("--tolerance", type=float, default=None,
                         help="exit 2 if a command differs by more than this (m/s or rad/s)")
     parser.add_argument("--json", action="store_true", help="print the comparison as JSON")
+    node = parser.add_argument_group("through the controller node (--node)")
+    node.add_argument("--node", action="store_true",
+                      help="replay through a real controller node (its own process and "
+                           "ROS_DOMAIN_ID, use_sim_time) in lockstep on the bag's clock, and "
+                           "compare it with the recorded commands and the offline replay")
+    node.add_argument("--path-topic", default="reference",
+                      help="the timed reference the node follows (nav_msgs/Path)")
+    node.add_argument("--answer-timeout", type=float, default=None, metavar="S",
+                      help="wall seconds the node has to answer a tick (default 10)")
+    node.add_argument("--logs", metavar="DIR", help="keep the node's log in DIR")
+
+
+def _controller_and_params(args) -> tuple[str, dict, bool]:
+    """The controller, its parameters and prediction: ``--controller`` and ``--param``, on
+    top of the recorded run's (what ``dwmr experiment`` wrote beside its bag) if any."""
+    from .replay_node import recorded_run
+
+    recorded = recorded_run(args.bag)
+    kind = args.controller or recorded.get("controller")
+    if not kind:
+        raise DwmrError(f"{args.bag}: give --controller (no figures.json of `dwmr experiment` "
+                        "beside the bag says which controller recorded it)")
+    params = {}
+    if kind == recorded.get("controller"):
+        params = {k.split(".", 1)[1]: v for k, v in (recorded.get("settings") or {}).items()
+                  if k.startswith("controller.")}
+    for key, value in args.param:
+        params[key] = value
+    predict = args.predict and bool(recorded.get("predict", True))
+    return kind, params, predict
+
+
+def _print_node(res: dict) -> None:
+    print(f"{res['bag']}: controller node ({res['controller']}) in lockstep over "
+          f"{res['ticks']} ticks ({res['not_run']} not run, {res['skipped']} skipped), "
+          f"{res['ticks_per_s']:.0f} ticks/s, reference {res['reference']}")
+    for ch, unit in (("v", "m/s"), ("w", "rad/s")):
+        print(f"  {ch}: max |node - recorded| {res[f'max_abs_diff_{ch}']:.3g} {unit} at "
+              f"t = {res[f'max_abs_diff_{ch}_t']:.3f} s, RMS {res[f'rms_diff_{ch}']:.3g} {unit}")
+    print(f"  max |node - offline replay| {res['vs_offline_max_abs_diff']:.3g}; "
+          f"offline vs recorded {res['offline_max_abs_diff']:.3g}")
 
 
 def run(args) -> int:
     import sys
 
-    params = {}
-    for key, value in args.param:
-        params[key] = value
-    res = replay_bag(args.bag, controller=args.controller, params=params,
+    kind, params, predict = _controller_and_params(args)
+    if args.node:
+        from .replay_node import ANSWER_TIMEOUT_S, replay_node
+
+        timeout = ANSWER_TIMEOUT_S if args.answer_timeout is None else args.answer_timeout
+        if not (math.isfinite(timeout) and timeout > 0):
+            raise DwmrError(f"--answer-timeout must be > 0 s, got {timeout:g}")
+        res = replay_node(args.bag, controller=kind, params=params, odom_topic=args.odom_topic,
+                          reference_topic=args.path_topic, sample_topic=args.reference_topic,
+                          cmd_topic=args.cmd_topic, state_topic=args.state_topic,
+                          cmd_source=args.cmd_source, predict=predict, answer_timeout=timeout,
+                          log_dir=args.logs)
+        for w in res["warnings"]:
+            print(f"dwmr replay: warning: {w}", file=sys.stderr)
+        if args.json:
+            print(json.dumps({k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+                              for k, v in res.items()}, indent=2))
+        else:
+            _print_node(res)
+        worst = max(res["max_abs_diff_v"], res["max_abs_diff_w"])
+    else:
+        from .replay_node import split_params
+
+        gains, node_only = split_params(params)
+        if node_only:
+            raise DwmrError(f"{', '.join(node_only)}: a parameter of the controller node, "
+                            "not of the controller: give --node")
+        res = _offline(args, kind, gains, predict)
+        worst = max(res["v_max_diff"], res["w_max_diff"])
+    if args.tolerance is not None:
+        if not args.tolerance >= 0:
+            raise DwmrError(f"--tolerance must be >= 0, got {args.tolerance}")
+        if worst > args.tolerance:
+            return 2
+    return 0
+
+
+def _offline(args, kind: str, params: dict, predict: bool) -> dict:
+    import sys
+
+    res = replay_bag(args.bag, controller=kind, params=params,
                      odom_topic=args.odom_topic, reference_topic=args.reference_topic,
                      cmd_topic=args.cmd_topic, state_topic=args.state_topic,
                      cmd_source=args.cmd_source, trajectory=args.trajectory, start=args.start,
-                     predict=args.predict)
+                     predict=predict)
     res.pop("_series")
+    res.pop("_ticks_ns")
     for w in res["warnings"]:
         print(f"dwmr replay: warning: {w}", file=sys.stderr)
     if args.json:
@@ -241,9 +325,4 @@ def run(args) -> int:
         for ch, unit in (("v", "m/s"), ("w", "rad/s")):
             print(f"  {ch}: max |diff| {res[f'{ch}_max_diff']:.3g} {unit} at "
                   f"t = {res[f'{ch}_max_diff_t']:.3f} s, RMS {res[f'{ch}_rms_diff']:.3g} {unit}")
-    if args.tolerance is not None:
-        if not args.tolerance >= 0:
-            raise DwmrError(f"--tolerance must be >= 0, got {args.tolerance}")
-        if max(res["v_max_diff"], res["w_max_diff"]) > args.tolerance:
-            return 2
-    return 0
+    return res
