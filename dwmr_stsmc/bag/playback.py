@@ -21,7 +21,8 @@ player's: what a late subscriber of a latched topic gets (the recorded depth, at
 are not lost: the last one goes out first, at the start of the window, as a subscriber
 joining the recording then would have received it.
 
-Time (:func:`timeline`): each message at its log time; with a clock period, ``/clock``
+Time (:func:`timeline`): each message at its log time (or with ``header_time`` at its
+header stamp, where it has one: :func:`load_playlist`); with a clock period, ``/clock``
 events every period of bag time from the first message and at each message's log time
 before the message (when it is later than the last clock), so a node on ``use_sim_time``
 sees the message's time when the message arrives. All times are integer nanoseconds.
@@ -200,13 +201,34 @@ def _seconds(value, what: str, *, positive: bool = False) -> float:
     return v
 
 
+def has_header(store, msgtype: str) -> bool:
+    """Whether ``msgtype`` starts with a ``std_msgs/Header`` (its stamp then lies at bytes
+    4 to 12 of the CDR: after the encapsulation, int32 seconds and uint32 nanoseconds)."""
+    fields = store.fielddefs.get(msgtype)
+    if not fields or not fields[1]:
+        return False
+    name, desc = fields[1][0]
+    return name == "header" and desc[0].name == "NAME" and desc[1] == "std_msgs/msg/Header"
+
+
+def header_stamps(data: list) -> np.ndarray:
+    """The header stamps (int64 ns) of CDR messages that start with a ``std_msgs/Header``;
+    0 for one too short to hold it."""
+    heads = b"".join(d[4:12] if len(d) >= 12 else bytes(8) for d in data)
+    a = np.frombuffer(heads, dtype=np.dtype([("sec", "<i4"), ("nsec", "<u4")]))
+    return a["sec"].astype(np.int64) * 1_000_000_000 + a["nsec"].astype(np.int64)
+
+
 def load_playlist(path, *, topics=None, start: float = 0.0, duration: float | None = None,
-                  remap=None, exclude_types=()) -> Playlist:
+                  remap=None, exclude_types=(), header_time: bool = False) -> Playlist:
     """The messages of the bag at ``path`` to play (see the module docstring).
 
     ``topics``: names to play (all if None; an unknown one is a :class:`BagError` naming the
     bag's topics); ``start`` / ``duration``: the window, s from the bag's first message;
-    ``remap``: ``{bag name: published name}`` (or ``FROM:=TO`` texts). Raises
+    ``remap``: ``{bag name: published name}`` (or ``FROM:=TO`` texts); ``header_time``:
+    time each message that has a header by its stamp (a stamp of 0: by its log time), not
+    by its log time -- for a bag recorded on sim time, whose log times are the recorder's
+    clock when it took the message, which can lag the stamps by tenths of a second. Raises
     :class:`BagError` for a missing, empty or corrupt bag and :class:`ConfigError` for bad
     options, each in one line.
     """
@@ -241,7 +263,7 @@ def load_playlist(path, *, topics=None, start: float = 0.0, duration: float | No
         bag_start, bag_end = bag.span_ns()
         raw = bag.read(names) if names else {}
         ros1 = bag.kind == "ros1"
-        store = _jazzy_store() if ros1 else None
+        store = _jazzy_store() if (ros1 or header_time) else None
         cache: dict = {}
         play_topics, times, datas = [], [], []
         for name in names:
@@ -266,7 +288,12 @@ def load_playlist(path, *, topics=None, start: float = 0.0, duration: float | No
                 data = [d if type(d) is bytes else bytes(d) for d in data]
             play_topics.append(PlayTopic(name, out[name], msgtype,
                                          play_qos(bag.qos.get(name)), r.msgtype))
-            times.append(np.asarray(r.log_ns, dtype=np.int64))
+            t = np.asarray(r.log_ns, dtype=np.int64)
+            if header_time and data and (has_header(store, msgtype)
+                                         or has_header(bag.typestore, msgtype)):
+                stamps = header_stamps(data)
+                t = np.where(stamps != 0, stamps, t)
+            times.append(t)
             datas.append(data)
         kind, truncated = bag.kind, bag.truncated
     if not play_topics:
@@ -277,7 +304,7 @@ def load_playlist(path, *, topics=None, start: float = 0.0, duration: float | No
     flat = [d for ds in datas for d in ds]
     order = np.argsort(log, kind="stable")   # equal times: in the order of the bag's topics
     log, index = log[order], index[order]
-    if not bag_start and log.size:
+    if (header_time or not bag_start) and log.size:
         bag_start, bag_end = int(log[0]), int(log[-1])
     lo_ns = bag_start + int(round(start * 1e9))
     hi_ns = bag_end if duration is None else lo_ns + int(round(duration * 1e9))
@@ -333,5 +360,5 @@ def timeline(log_ns: np.ndarray, clock_period_ns: int = 0):
 
 
 __all__ = ["DEFAULT_CLOCK_HZ", "PLAY_DEPTH", "PlayQos", "PlayTopic", "Playlist", "bag_topic",
-           "describe_topics", "load_playlist", "parse_remap", "play_qos", "ros1_converter",
+           "describe_topics", "has_header", "header_stamps", "load_playlist", "parse_remap", "play_qos", "ros1_converter",
            "timeline"]

@@ -25,6 +25,7 @@ in the environment's ``ROS_DOMAIN_ID`` and discovery range.
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass, field
 
@@ -44,6 +45,41 @@ ACK_EVERY = 100            # rate 0: wait for the acknowledgements after this ma
 ACK_TIMEOUT_S = 5.0        # ... at most this long at a time
 FLUSH_TIMEOUT_S = 5.0      # at the end: for the last messages to be acknowledged
 CLOCK_TOPIC = "/clock"
+
+
+# Fast DDS answers a reliable writer's heartbeat with the acknowledgements, and sends one
+# every 3 s by default: wait_for_all_acked then waits up to 3 s, which made --rate 0 crawl
+# (1,469 messages in 30 s) and the end of every play wait. The player's writers send one
+# every HEARTBEAT_MS instead (a Fast DDS profile of the player process only; left alone
+# when the environment names a profile of its own).
+HEARTBEAT_MS = 10
+_PROFILE = """<?xml version="1.0" encoding="UTF-8"?>
+<dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <profiles>
+    <data_writer profile_name="dwmr_player" is_default_profile="true">
+      <times>
+        <heartbeatPeriod><sec>0</sec><nanosec>{ns}</nanosec></heartbeatPeriod>
+      </times>
+    </data_writer>
+  </profiles>
+</dds>
+"""
+
+
+def _fast_acknowledgements() -> str | None:
+    """Point Fast DDS at the player's profile (see :data:`HEARTBEAT_MS`); its path, to be
+    removed once the participant exists, or None."""
+    import os
+    import tempfile
+
+    if os.environ.get("FASTRTPS_DEFAULT_PROFILES_FILE") or os.environ.get(
+            "FASTDDS_DEFAULT_PROFILES_FILE"):
+        return None
+    fd, path = tempfile.mkstemp(prefix="dwmr_player_", suffix=".xml")
+    with os.fdopen(fd, "w", encoding="utf-8") as f:
+        f.write(_PROFILE.format(ns=HEARTBEAT_MS * 1_000_000))
+    os.environ["FASTRTPS_DEFAULT_PROFILES_FILE"] = path
+    return path
 
 
 class PlayerError(DwmrError, RuntimeError):
@@ -90,12 +126,18 @@ class Player:
         self.rate = float(rate)
         self.loop = bool(loop)
         self.clock_period_ns = int(round(1e9 / clock_hz)) if clock_hz > 0 else 0
+        profile = _fast_acknowledgements()
         self.context = Context()
         try:
             rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
         except Exception as err:  # noqa: BLE001 - rclpy raises RCLError and others
             raise PlayerError(f"cannot start rclpy: {' '.join(str(err).split())}") from err
-        self.node = Node(node_name, context=self.context, start_parameter_services=False)
+        try:
+            self.node = Node(node_name, context=self.context, start_parameter_services=False)
+        finally:
+            if profile is not None:          # read when the participant was created
+                os.environ.pop("FASTRTPS_DEFAULT_PROFILES_FILE", None)
+                os.unlink(profile)
         missing = {}
         classes = {}
         for t in playlist.topics:
@@ -122,8 +164,12 @@ class Player:
 
     # --- before playing -------------------------------------------------------------
     def topics_without_subscribers(self) -> list[str]:
-        return [t.out for t, p in zip(self.playlist.topics, self._pubs)
-                if p.get_subscription_count() == 0]
+        """The topics played (``/clock`` too) that nobody subscribes to yet."""
+        missing = [t.out for t, p in zip(self.playlist.topics, self._pubs)
+                   if p.get_subscription_count() == 0]
+        if self._clock_pub is not None and self._clock_pub.get_subscription_count() == 0:
+            missing.append(CLOCK_TOPIC)
+        return missing
 
     def wait_for_subscribers(self, timeout: float, stop) -> list[str]:
         """Wait until every topic played has a subscriber (or ``timeout`` s, or ``stop``);

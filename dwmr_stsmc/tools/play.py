@@ -63,6 +63,10 @@ def add_arguments(parser) -> None:
                         metavar="HZ", help="publish /clock from the bag's time, HZ times per "
                         f"second of bag time (default {DEFAULT_CLOCK_HZ:g}) and before each "
                         "message, for nodes with use_sim_time")
+    parser.add_argument("--header-time", action="store_true",
+                        help="time each message that has a header by its stamp, not its log "
+                             "time (a bag recorded on sim time: the recorder's clock lags the "
+                             "stamps)")
     parser.add_argument("--delay", type=float, default=0.0, metavar="S",
                         help="wait S seconds of wall time before playing (for discovery)")
     parser.add_argument("--wait-for-subscribers", type=float, nargs="?", const=60.0,
@@ -135,7 +139,8 @@ def run(args) -> int:
 
     check_options(args)
     playlist = load_playlist(args.bag, topics=args.topics, start=args.start,
-                             duration=args.duration, remap=args.remap)
+                             duration=args.duration, remap=args.remap,
+                             header_time=args.header_time)
     for w in playlist.warnings:
         print(f"dwmr play: warning: {w}", file=sys.stderr)
 
