@@ -1,0 +1,145 @@
+"""``dwmr replay BAG --node``: recordings of ``dwmr experiment`` fed to a real controller node
+in lockstep on the bag's clock reproduce the recorded commands to the rounding of the
+arithmetic, as the offline replay does; another controller or other gains change them.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from dwmr_stsmc.bag.synthetic import synthesize_closed_loop
+from dwmr_stsmc.core.errors import ConfigError
+from dwmr_stsmc.core.experiment import Experiment
+from dwmr_stsmc.rosenv import isolate_this_process
+from dwmr_stsmc.tools.cli import main as dwmr
+from dwmr_stsmc.tools.replay_node import odometry_due, split_params, timer_fires
+from dwmr_stsmc.tools.ros_experiment import RunSpec, run_experiment
+
+DURATION = 5.0          # s of sim time per recording: 334 ticks
+EXACT = 1e-9            # the rounding of the arithmetic (measured: 0 and 1.3e-14)
+RUNS = [("C1", "stsmc"), ("C1", "fosmc_bl"), ("C2", "stsmc"), ("C2", "fosmc_bl")]
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _isolated():
+    isolate_this_process()
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory):
+    """``recording(trajectory, controller)``: the bag of a `dwmr experiment` run (made once)."""
+    out = tmp_path_factory.mktemp("replay_node")
+    made = {}
+
+    def get(trajectory: str, kind: str):
+        if (trajectory, kind) not in made:
+            run_experiment(RunSpec(Experiment.of(trajectory, kind, duration=DURATION)), out,
+                           plots=False)
+            made[trajectory, kind] = out / f"{trajectory}_{kind}" / "bag"
+        return made[trajectory, kind]
+
+    return get
+
+
+def replay(capsys, bag, *options) -> tuple[int, dict]:
+    code = dwmr(["replay", str(bag), "--node", "--json", *options])
+    captured = capsys.readouterr()
+    return code, json.loads(captured.out) if captured.out.strip() else {"err": captured.err}
+
+
+def explain(doc: dict) -> str:
+    return (f"clock watchdog {doc.get('clock_watchdog')}, odometry mismatches "
+            f"{doc.get('odometry_mismatch')}, not run {doc.get('not_run')}: {doc.get('warnings')}")
+
+
+@pytest.mark.parametrize("trajectory,kind", RUNS, ids=[f"{t}-{k}" for t, k in RUNS])
+def test_the_node_reproduces_the_recorded_commands(recording, capsys, trajectory, kind):
+    code, doc = replay(capsys, recording(trajectory, kind))    # its controller: figures.json
+    print(f"{trajectory} {kind}: {doc['ticks']} ticks at {doc['ticks_per_s']:.0f} ticks/s; "
+          f"node - recorded: v {doc['max_abs_diff_v']:.2e} m/s, w {doc['max_abs_diff_w']:.2e} "
+          f"rad/s; node - offline {doc['vs_offline_max_abs_diff']:.2e}; offline - recorded "
+          f"{doc['offline_max_abs_diff']:.2e}")
+    assert code == 0 and doc["controller"] == kind
+    assert doc["ticks"] == round(DURATION / 0.015) + 1 and doc["not_run"] == 0, explain(doc)
+    # Say what went wrong if the machine was too busy for the lockstep, rather than a number.
+    assert doc["clock_watchdog"] == 0 and doc["odometry_mismatch"] == 0, explain(doc)
+    assert doc["max_abs_diff_v"] <= EXACT and doc["max_abs_diff_w"] <= EXACT, explain(doc)
+    assert doc["rms_diff_v"] <= EXACT and doc["rms_diff_w"] <= EXACT
+    assert doc["vs_offline_max_abs_diff"] <= EXACT
+
+
+def test_another_controller_gives_other_commands_the_core_agrees_with(recording, capsys):
+    code, doc = replay(capsys, recording("C1", "stsmc"), "--controller", "fosmc_bl")
+    print(f"C1 STSMC recording through FOSMC-BL: node - recorded v {doc['max_abs_diff_v']:.3g}, "
+          f"w {doc['max_abs_diff_w']:.3g}; node - offline {doc['vs_offline_max_abs_diff']:.2e}")
+    assert code == 0 and doc["controller"] == "fosmc_bl"
+    assert max(doc["max_abs_diff_v"], doc["max_abs_diff_w"]) > 0.01
+    assert doc["vs_offline_max_abs_diff"] <= EXACT, explain(doc)
+
+
+def test_other_gains_change_the_commands_and_the_tolerance_says_so(recording, capsys):
+    code, doc = replay(capsys, recording("C1", "stsmc"), "--param", "a_v=0.8", "--tolerance",
+                       "1e-9")
+    print(f"a_v = 0.8: node - recorded v {doc['max_abs_diff_v']:.3g} m/s, w "
+          f"{doc['max_abs_diff_w']:.3g} rad/s; node - offline {doc['vs_offline_max_abs_diff']:.2e}")
+    assert code == 2 and doc["params"] == {"a_v": 0.8}
+    assert doc["max_abs_diff_v"] > 1e-4
+    assert doc["vs_offline_max_abs_diff"] <= EXACT, explain(doc)
+
+
+def test_a_node_parameter_reaches_only_the_node(recording, capsys):
+    """``dist_stop`` is the node's: 0.1 mm latches the far-away stop at once there, while the
+    offline replay (the core, no such stop) goes on."""
+    code, doc = replay(capsys, recording("C1", "stsmc"), "--param", "dist_stop=0.0001")
+    print(f"dist_stop 0.1 mm: node - offline {doc['vs_offline_max_abs_diff']:.3g}")
+    assert code == 0 and doc["vs_offline_max_abs_diff"] > 0.1
+
+
+def test_a_bag_without_the_timed_reference_is_one_line_error(tmp_path, capsys):
+    bag = synthesize_closed_loop(tmp_path / "bag", duration=2.0, state=True)["path"]
+    code = dwmr(["replay", bag, "--node", "--controller", "stsmc"])
+    err = capsys.readouterr().err.strip().splitlines()
+    print(err)
+    assert code == 1 and len(err) == 1 and "needs its timed reference" in err[0]
+
+
+def test_a_bag_without_figures_needs_the_controller_named(tmp_path, capsys):
+    bag = synthesize_closed_loop(tmp_path / "bag", duration=1.0)["path"]
+    assert dwmr(["replay", bag, "--node"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "give --controller" in err[0]
+
+
+# --- pure parts --------------------------------------------------------------------------
+
+P = 15_000_000
+
+
+def test_the_timer_fires_once_at_each_tick_one_period_apart():
+    ticks = 2_000_000_000 + P * np.arange(-1, 400)
+    assert np.all(timer_fires(ticks, P) == 1)
+
+
+def test_a_tick_closer_than_a_period_to_the_previous_may_not_fire():
+    # The timer is due on multiples of P (created at 0): 1.995 s, 2.010 s, ...
+    clocks = [1_985_000_000, 2_000_000_000, 2_009_000_000, 2_011_000_000, 2_012_000_000]
+    assert timer_fires(clocks, P).tolist() == [1, 1, 0, 1, 0]
+
+
+def test_odometry_due_follows_the_recorded_age_and_never_goes_back():
+    ticks = np.array([100, 200, 300, 400], dtype=np.int64)
+    age = np.array([np.nan, 50e-9, 250e-9, 0.0])
+    assert odometry_due(ticks, age).tolist() == [100, 150, 150, 400]
+
+
+def test_parameters_are_split_between_the_controller_and_the_node():
+    gains, node = split_params({"a_v": 0.8, "dist_stop": 1.0, "realtime_priority": 5.0,
+                                "check_frames": 0.0})
+    assert gains == {"a_v": 0.8}
+    assert node == {"dist_stop": 1.0, "realtime_priority": 5, "check_frames": False}
+    assert type(node["realtime_priority"]) is int
+    with pytest.raises(ConfigError, match="did you mean 'dist_stop'"):
+        split_params({"dist_stp": 1.0})
