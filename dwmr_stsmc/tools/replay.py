@@ -198,6 +198,26 @@ def replay_bag(path, *, controller: str = "stsmc", params: dict | None = None,
             "_ticks_ns": np.asarray(row_ticks, dtype=np.int64)}
 
 
+def replay_through_node(path, *, controller: str = "stsmc", params: dict | None = None,
+                        odom_topic: str = "odom", path_topic: str = "reference",
+                        reference_topic: str = "reference_sample", cmd_topic: str = "cmd_vel",
+                        state_topic: str = "controller_state", cmd_source: str = "auto",
+                        predict: bool = True, **options) -> dict:
+    """``dwmr replay --node``: the offline replay of ``controller`` with ``params`` (the
+    controller's own; those of the node go to the node only), then the controller node in
+    lockstep on the bag's clock (:func:`dwmr_stsmc.tools.replay_node.replay_node`, which
+    takes ``options``), both compared with the recording and with each other."""
+    from .replay_node import replay_node, split_params
+
+    gains, _ = split_params(dict(params or {}))
+    offline = replay_bag(path, controller=controller, params=gains, odom_topic=odom_topic,
+                         reference_topic=reference_topic, cmd_topic=cmd_topic,
+                         state_topic=state_topic, cmd_source=cmd_source, predict=predict)
+    return replay_node(path, offline, controller=controller, params=params,
+                       odom_topic=odom_topic, reference_topic=path_topic,
+                       state_topic=state_topic, predict=predict, **options)
+
+
 def add_arguments(parser) -> None:
     parser.add_argument("bag", help="recorded run (any bag `dwmr eval` reads)")
     parser.add_argument("--controller", choices=CONTROLLER_KINDS, default=None,
@@ -269,16 +289,19 @@ def run(args) -> int:
 
     kind, params, predict = _controller_and_params(args)
     if args.node:
-        from .replay_node import ANSWER_TIMEOUT_S, replay_node
+        from .replay_node import ANSWER_TIMEOUT_S
 
         timeout = ANSWER_TIMEOUT_S if args.answer_timeout is None else args.answer_timeout
         if not (math.isfinite(timeout) and timeout > 0):
             raise DwmrError(f"--answer-timeout must be > 0 s, got {timeout:g}")
-        res = replay_node(args.bag, controller=kind, params=params, odom_topic=args.odom_topic,
-                          reference_topic=args.path_topic, sample_topic=args.reference_topic,
-                          cmd_topic=args.cmd_topic, state_topic=args.state_topic,
-                          cmd_source=args.cmd_source, predict=predict, answer_timeout=timeout,
-                          log_dir=args.logs)
+        if args.trajectory:
+            raise DwmrError("--node follows the bag's timed reference (nav_msgs/Path): "
+                            "--trajectory is for the offline replay")
+        res = replay_through_node(args.bag, controller=kind, params=params,
+                                  odom_topic=args.odom_topic, path_topic=args.path_topic,
+                                  reference_topic=args.reference_topic, cmd_topic=args.cmd_topic,
+                                  state_topic=args.state_topic, cmd_source=args.cmd_source,
+                                  predict=predict, answer_timeout=timeout, log_dir=args.logs)
         for w in res["warnings"]:
             print(f"dwmr replay: warning: {w}", file=sys.stderr)
         if args.json:

@@ -206,22 +206,19 @@ def _lockstep_inputs(path, *, odom_topic: str, reference_topic: str, state_topic
 
 # --- the run ---------------------------------------------------------------------------
 
-def replay_node(path, *, controller: str = "stsmc", params: dict | None = None,
+def replay_node(path, offline: dict, *, controller: str = "stsmc", params: dict | None = None,
                 odom_topic: str = "odom", reference_topic: str = "reference",
-                sample_topic: str = "reference_sample", cmd_topic: str = "cmd_vel",
-                state_topic: str = "controller_state", cmd_source: str = "auto",
-                predict: bool = True, answer_timeout: float = ANSWER_TIMEOUT_S,
-                log_dir: str | Path | None = None, log=None) -> dict:
+                state_topic: str = "controller_state", predict: bool = True,
+                answer_timeout: float = ANSWER_TIMEOUT_S, log_dir: str | Path | None = None,
+                log=None) -> dict:
     """Replay ``path`` through the controller node in lockstep (see the module docstring)
-    and compare; the result keys are those of ``dwmr replay --node --json``."""
-    from .replay import replay_bag
-
+    and compare it with the recording and with ``offline``, the offline replay of the same
+    controller and gains (:func:`dwmr_stsmc.tools.replay.replay_bag`, which
+    :func:`dwmr_stsmc.tools.replay.replay_through_node` runs first); the result keys are
+    those of ``dwmr replay --node --json``."""
     log = log or (lambda text: None)
     kind = controller_kind(controller)
     gains, node_params = split_params(dict(params or {}))
-    offline = replay_bag(path, controller=kind, params=gains, odom_topic=odom_topic,
-                         reference_topic=sample_topic, cmd_topic=cmd_topic,
-                         state_topic=state_topic, cmd_source=cmd_source, predict=predict)
     inputs = _lockstep_inputs(path, odom_topic=odom_topic, reference_topic=reference_topic,
                               state_topic=state_topic, offline_ticks=offline["_ticks_ns"])
     period_ns = int(round(float(node_params.get("period", CONTROL_PERIOD)) * 1e9))
