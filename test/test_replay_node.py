@@ -6,6 +6,7 @@ arithmetic, as the offline replay does; another controller or other gains change
 from __future__ import annotations
 
 import json
+import time
 
 import numpy as np
 import pytest
@@ -15,11 +16,14 @@ from dwmr_stsmc.core.errors import ConfigError
 from dwmr_stsmc.core.experiment import Experiment
 from dwmr_stsmc.rosenv import isolate_this_process
 from dwmr_stsmc.tools.cli import main as dwmr
-from dwmr_stsmc.tools.replay_node import odometry_due, split_params, timer_fires
+from dwmr_stsmc.tools.node_clock import odometry_due, shift_inputs, tick_shift, timer_fires
+from dwmr_stsmc.tools.replay_node import split_params
 from dwmr_stsmc.tools.ros_experiment import RunSpec, run_experiment
+from rosproc import RosRun, start_pose
 
 DURATION = 5.0          # s of sim time per recording: 334 ticks
 EXACT = 1e-9            # the rounding of the arithmetic (measured: 0 and 1.3e-14)
+WALL_TICKS = 250        # ticks tracked on wall time (3.75 s)
 RUNS = [("C1", "stsmc"), ("C1", "fosmc_bl"), ("C2", "stsmc"), ("C2", "fosmc_bl")]
 
 
@@ -68,6 +72,64 @@ def test_the_node_reproduces_the_recorded_commands(recording, capsys, trajectory
     assert doc["clock_watchdog"] == 0 and doc["odometry_mismatch"] == 0, explain(doc)
     assert doc["max_abs_diff_v"] <= EXACT and doc["max_abs_diff_w"] <= EXACT, explain(doc)
     assert doc["rms_diff_v"] <= EXACT and doc["rms_diff_w"] <= EXACT
+    assert doc["vs_offline_max_abs_diff"] <= EXACT
+
+
+def _record_on_wall_time(tmp):
+    run = RosRun(tmp / "logs")
+    try:
+        rec = run.start("recorder", wait=False, params={
+            "output": str(tmp / "bag"),
+            "topics": ["odom", "reference", "reference_sample", "controller_state", "cmd_vel"]})
+        run.start("simulator", params=start_pose("C1"))
+        run.start("controller", params={"dist_stop": 0.0})
+        for topic in ("/odom", "/controller_state", "/cmd_vel"):
+            rec.wait_for_log(rf"recording {topic} \[", 60.0)
+        from std_msgs.msg import Float64MultiArray
+
+        states = run.probe.subscribe("/controller_state", Float64MultiArray, 1000)
+        run.start("reference", params={"trajectory": "C1", "horizon": 30.0})
+        rec.wait_for_log(r"recording /reference_sample \[", 60.0)
+        assert run.spin_until(lambda: sum(np.isfinite(m.data[2]) for m in states.messages)
+                              >= WALL_TICKS, 60.0)
+        time.sleep(0.2)
+    finally:
+        print(run.logs())
+        run.close()
+    return tmp / "bag"
+
+
+@pytest.fixture(scope="module")
+def wall_time_recording(tmp_path_factory):
+    """C1 with STSMC recorded as on the robot: every node on the system clock, the reference
+    relative (the controller starts it), the recorder logging reception times. This
+    machine's system clock sometimes steps back by 1-10 ms (the controller logs "clock jumped
+    back" and resets, a relative reference starting over): such a recording is made again,
+    up to three times."""
+    from dwmr_stsmc.bag import decode_controller_state, open_bag
+
+    steps = []
+    for attempt in range(3):
+        bag = _record_on_wall_time(tmp_path_factory.mktemp(f"wall_time{attempt}"))
+        with open_bag(bag) as b:
+            ticks = decode_controller_state(b.read(["/controller_state"])["/controller_state"],
+                                            b).t_ns
+        steps.append(int(np.count_nonzero(np.diff(ticks) < 0)))
+        if not steps[-1]:
+            return bag
+        print(f"recording {attempt}: the system clock went back {steps[-1]} time(s)")
+    pytest.skip(f"the system clock went back during each of three recordings ({steps})")
+
+
+def test_a_wall_time_recording_is_reproduced_on_a_shifted_clock(wall_time_recording, capsys):
+    code, doc = replay(capsys, wall_time_recording, "--controller", "stsmc")
+    print(f"wall time: {doc['ticks']} ticks, time shifted by {doc['time_shift_ns'] / 1e6:.3f} ms;"
+          f" node - recorded: v {doc['max_abs_diff_v']:.2e}, w {doc['max_abs_diff_w']:.2e}; "
+          f"node - offline {doc['vs_offline_max_abs_diff']:.2e}; offline - recorded "
+          f"{doc['offline_max_abs_diff']:.2e}; {explain(doc)}")
+    assert code == 0 and doc["ticks"] >= WALL_TICKS and doc["not_run"] == 0, explain(doc)
+    assert doc["clock_watchdog"] == 0 and doc["odometry_mismatch"] == 0, explain(doc)
+    assert doc["max_abs_diff_v"] <= EXACT and doc["max_abs_diff_w"] <= EXACT, explain(doc)
     assert doc["vs_offline_max_abs_diff"] <= EXACT
 
 
@@ -143,3 +205,48 @@ def test_parameters_are_split_between_the_controller_and_the_node():
     assert type(node["realtime_priority"]) is int
     with pytest.raises(ConfigError, match="did you mean 'dist_stop'"):
         split_params({"dist_stp": 1.0})
+
+
+def test_a_clock_that_goes_back_restarts_the_timer():
+    clocks = [2_000_000_000, 2_015_000_000, 2_007_000_000, 2_015_000_000, 2_022_000_000]
+    assert timer_fires(clocks, P).tolist() == [1, 1, 0, 0, 1]
+
+
+def test_a_wall_time_recordings_ticks_are_shifted_to_just_after_the_timer_instants():
+    rng = np.random.default_rng(3)
+    base = 1_797_000_000_000_000_000
+    phase = P - base % P - 1_000_000         # the robot's timer 1 ms before the node's
+    ticks = base + phase + P * np.arange(300) + rng.integers(
+        0, 2_000_000, 300)                   # up to 2 ms late, as on a busy computer
+    assert np.any(timer_fires(np.concatenate(([ticks[0] - P], ticks)), P)[1:] != 1)
+    shift = tick_shift(ticks, P)
+    moved = ticks - shift
+    assert 0 <= shift < P
+    assert np.all(timer_fires(np.concatenate(([moved[0] - P], moved)), P)[1:] == 1)
+    assert np.min(moved % P) >= 100_000     # just after the node's instants
+
+
+def test_the_shift_moves_every_stamp_the_node_sees():
+    from rosbags.typesys import Stores, get_typestore
+
+    from dwmr_stsmc.bag.synthetic import message_builders
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    build = message_builders(store)
+    odom = bytes(store.serialize_cdr(build["odometry"](5_000_000_123, 1.0, 2.0, 0.3, 0.5, 0.1),
+                                     "nav_msgs/msg/Odometry"))
+    path = bytes(store.serialize_cdr(build["path"](4_000_000_000, [
+        build["pose_stamped"](t, 0.1 * t / 1e9, 0.0, 0.0) for t in (4_000_000_000,
+                                                                   4_020_000_000)]),
+        "nav_msgs/msg/Path"))
+    inputs = {"ticks": np.array([5_000_000_500]), "due": np.array([5_000_000_123]),
+              "odom_stamps": np.array([5_000_000_123]), "odom_data": [odom],
+              "ref_log": np.array([3_000_000_000]), "ref_data": [path], "recorded_age": None}
+    out = shift_inputs(inputs, 1_000_000_200)
+    m = store.deserialize_cdr(out["odom_data"][0], "nav_msgs/msg/Odometry")
+    assert (m.header.stamp.sec, m.header.stamp.nanosec) == (3, 999_999_923)
+    assert m.pose.pose.position.x == 1.0 and len(out["odom_data"][0]) == len(odom)
+    p = store.deserialize_cdr(out["ref_data"][0], "nav_msgs/msg/Path")
+    assert [(q.header.stamp.sec, q.header.stamp.nanosec) for q in p.poses] == [
+        (2, 999_999_800), (3, 19_999_800)]
+    assert out["ticks"].tolist() == [4_000_000_300] and inputs["ticks"].tolist() == [5_000_000_500]

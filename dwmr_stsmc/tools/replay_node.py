@@ -30,10 +30,13 @@ and ``--param`` replay the recording through another controller or other gains; 
 runs with 0); give the recorded one for a run whose far-away stop latched.
 
 The node's 15 ms timer fires when the clock reaches its next due instant (rcl's timer on ROS
-time: due every period from the time it was created, 0 under ``use_sim_time``;
-:func:`timer_fires`). Ticks one period apart, as a sim-time recording's are, each make it
-fire; a tick closer to the previous one than that (a wall-time recording's jitter) cannot,
-and is counted (``not_run``), not waited for. What would make the comparison meaningless is
+time: due on the multiples of its period under ``use_sim_time``;
+:func:`dwmr_stsmc.tools.node_clock.timer_fires`). A sim-time recording's ticks lie there
+already; a wall-time recording's (the robot's) lie a little after its own timer's instants,
+and its whole time is shifted by less than a period so that they fall just after the node's
+(``time_shift_ns``, :func:`~dwmr_stsmc.tools.node_clock.tick_shift`; the node computes with
+differences of times only). A tick the node's timer still cannot run (closer than a period
+to the previous one) is counted (``not_run``), not waited for. What would make the comparison meaningless is
 reported, not hidden: the node's clock watchdog firing (``clock_watchdog``: the player held
 the clock still for more than ``clock_timeout`` of wall time -- a machine too busy -- and
 the watchdog reset the controller), and ticks at which the node used other odometry than
@@ -58,7 +61,10 @@ from dwmr_stsmc.core.errors import ConfigError, DwmrError
 from dwmr_stsmc.bag import (PATH_TYPE, POSE_TYPES, STATE_TYPE, BagError,
                            decode_controller_state, decode_poses, open_bag)
 
+from .node_clock import odometry_due, shift_inputs, tick_shift, timer_fires
+
 ANSWER_TIMEOUT_S = 10.0      # wall time the node has to answer one tick
+CLOCK_AGAIN_S = 0.05         # /clock again after this long without an answer (best effort)
 READY_TIMEOUT_S = 60.0       # ... to start, take the reference, notice the missing clock
 RECORDED_RUN = "figures.json"   # what `dwmr experiment` writes beside a run's bag/
 
@@ -68,39 +74,6 @@ class NodeReplayError(DwmrError, RuntimeError):
 
 
 # --- pure parts ------------------------------------------------------------------------
-
-def timer_fires(clocks_ns, period_ns: int, created_ns: int = 0) -> np.ndarray:
-    """How often a node's ``period_ns`` timer on ROS time fires at each ``/clock`` value of
-    ``clocks_ns`` (in the order published), as rcl's timer does: created at ``created_ns``
-    (0 for a node on ``use_sim_time`` before any ``/clock``), next due one period later;
-    ready once the clock has reached its due instant; each call moves that instant on by
-    one period, and when the clock is further ahead, to the first period boundary at or
-    after the clock (``rcl_timer_call``) -- at which it is ready again at once (counted
-    twice)."""
-    period = int(period_ns)
-    due = int(created_ns) + period
-    out = np.zeros(len(clocks_ns), dtype=np.int64)
-    for k, c in enumerate(clocks_ns):
-        c = int(c)
-        while c >= due:
-            out[k] += 1
-            due += period
-            if due < c:
-                due += (1 + (c - due - 1) // period) * period
-        # (a clock that went back further than a period would restart the timer: not used)
-    return out
-
-
-def odometry_due(ticks_ns: np.ndarray, odom_age_s: np.ndarray | None) -> np.ndarray:
-    """For each tick, the newest odometry stamp the recorded node had used by then:
-    ``t_k - odom_age_k`` where the age is recorded, else ``t_k``; never going back."""
-    due = np.asarray(ticks_ns, dtype=np.int64).copy()
-    if odom_age_s is not None:
-        age = np.asarray(odom_age_s, dtype=float)
-        ok = np.isfinite(age)
-        due[ok] = due[ok] - np.round(age[ok] * 1e9).astype(np.int64)
-    return np.maximum.accumulate(due) if due.size else due
-
 
 def recorded_run(bag) -> dict:
     """What ``dwmr experiment`` wrote about the run beside its bag (``figures.json``:
@@ -179,9 +152,12 @@ def _lockstep_inputs(path, *, odom_topic: str, reference_topic: str, state_topic
                     odom_data = [bytes(convert(d)) for d in odom_data]
                 else:
                     ref_data = [bytes(convert(d)) for d in ref_data]
+        relative = _relative_path(ref_data[0])
+        live = None
         if state_name is not None:
             state = decode_controller_state(raw[state_name], bag, names=("x_e", "odom_age"))
             ticks, ages = state.t_ns, state.columns["odom_age"]
+            live = np.isfinite(state.columns["x_e"])
             if not state.exact:
                 raise BagError(f"{path}: its controller_state carries float times (a bag "
                                "recorded before the stamp fields): the node cannot be clocked "
@@ -189,19 +165,50 @@ def _lockstep_inputs(path, *, odom_topic: str, reference_topic: str, state_topic
             ticks_from = state_name
         else:
             ticks, ages, ticks_from = offline_ticks, None, "the offline replay's ticks"
-    order = np.argsort(ticks, kind="stable")
-    ticks = np.asarray(ticks, dtype=np.int64)[order]
-    ages = None if ages is None else np.asarray(ages)[order]
+    # In the order recorded (the node's own): a clock that went back is replayed as such.
+    ticks = np.asarray(ticks, dtype=np.int64)
+    ages = None if ages is None else np.asarray(ages)
+    live = np.ones(ticks.size, dtype=bool) if live is None else live
     keep = np.ones(ticks.size, dtype=bool)
     keep[1:] = ticks[1:] != ticks[:-1]
-    ticks = ticks[keep]
+    ticks, live = ticks[keep], live[keep]
     ages = None if ages is None else ages[keep]
     o_order = np.argsort(poses.t_ns, kind="stable")
+    ref_log = np.asarray(ref.log_ns, dtype=np.int64)
     return {"odom_name": odom_name, "ref_name": ref_name, "ticks": ticks,
             "due": odometry_due(ticks, ages), "odom_stamps": poses.t_ns[o_order],
-            "odom_data": [odom_data[i] for i in o_order], "ref_log": np.asarray(ref.log_ns),
-            "ref_data": ref_data, "warnings": warnings, "ticks_from": ticks_from,
+            "odom_data": [odom_data[i] for i in o_order], "ref_log": ref_log,
+            "ref_data": ref_data, "ref_before": _reference_ticks(ref_log, ticks, live, relative),
+            "warnings": warnings, "ticks_from": ticks_from,
             "recorded_age": None if ages is None else dict(zip(ticks.tolist(), ages.tolist()))}
+
+
+def _relative_path(data: bytes) -> bool:
+    """Whether a serialized Path's stamps are relative (its first pose stamped 0)."""
+    from dwmr_stsmc.bag import CdrError, path_columns
+    from dwmr_stsmc.core.timed_path import stamps_are_relative
+
+    try:
+        return stamps_are_relative(path_columns(data).stamps_ns[0])
+    except CdrError:
+        from rosbags.typesys import Stores, get_typestore
+
+        msg = get_typestore(Stores.ROS2_JAZZY).deserialize_cdr(data, PATH_TYPE)
+        return bool(msg.poses) and stamps_are_relative(
+            msg.poses[0].header.stamp.sec * 1_000_000_000 + msg.poses[0].header.stamp.nanosec)
+
+
+def _reference_ticks(ref_log: np.ndarray, ticks: np.ndarray, live: np.ndarray,
+                     relative: bool) -> np.ndarray:
+    """Before which tick each recorded Path goes out (-1: before the clock starts). The
+    first: before the clock, if its stamps are absolute; if relative, before the first
+    tick the recorded node tracked at (a relative reference starts at the first tick with
+    it and fresh odometry: earlier would start it earlier). The others: before the first
+    tick at or after their log time (``ticks.size``: after the last, never)."""
+    at = np.searchsorted(ticks, ref_log, side="left").astype(np.int64)
+    first_live = int(np.flatnonzero(live)[0]) if np.any(live) else 0
+    at[0] = first_live if relative else -1
+    return np.maximum.accumulate(at)
 
 
 # --- the run ---------------------------------------------------------------------------
@@ -222,6 +229,8 @@ def replay_node(path, offline: dict, *, controller: str = "stsmc", params: dict 
     inputs = _lockstep_inputs(path, odom_topic=odom_topic, reference_topic=reference_topic,
                               state_topic=state_topic, offline_ticks=offline["_ticks_ns"])
     period_ns = int(round(float(node_params.get("period", CONTROL_PERIOD)) * 1e9))
+    shift = tick_shift(inputs["ticks"], period_ns)
+    inputs = shift_inputs(inputs, shift)
     ticks = inputs["ticks"]
     pre_ns = int(ticks[0]) - period_ns
     if pre_ns <= period_ns:
@@ -242,6 +251,7 @@ def replay_node(path, offline: dict, *, controller: str = "stsmc", params: dict 
     finally:
         if own_logs:
             shutil.rmtree(folder, ignore_errors=True)
+    stats["shift_ns"] = shift
     return _compare(path, kind, {**gains, **node_params}, offline, inputs, answers, stats,
                     fires, None if own_logs else str(folder))
 
@@ -264,8 +274,10 @@ def _lockstep(folder: Path, params: dict, inputs: dict, fires, pre_ns: int,
     domain = claim_domain_id()
     ticks, due = inputs["ticks"], inputs["due"]
     stamps, odom_data = inputs["odom_stamps"], inputs["odom_data"]
-    ref_log, ref_data = inputs["ref_log"], inputs["ref_data"]
+    ref_data, ref_before = inputs["ref_data"], inputs["ref_before"]
     answers: dict[int, dict] = {}
+    stats = {"clock_again": 0}
+    odom_timeout_ns = int(round(float(params.get("odom_timeout", 0.2)) * 1e9))
     try:
         with NodeGroup(folder, domain) as nodes, Probe(domain, name="dwmr_replay") as probe:
             cmds = probe.subscribe("/cmd_vel", TwistStamped, QoSProfile(
@@ -281,16 +293,21 @@ def _lockstep(folder: Path, params: dict, inputs: dict, fires, pre_ns: int,
                 ctrl = nodes.start("controller", params=params)
                 ctrl.wait_ready(READY_TIMEOUT_S)
                 log(f"controller ready (pid {ctrl.pid}, domain {domain})")
-                # The Paths recorded by the first tick go out now (at least one: the node
-                # needs it to run); later ones when the ticks reach their log times.
-                early = max(int(np.count_nonzero(ref_log <= ticks[0])), 1)
-                later_refs = [(int(t), d) for t, d in zip(ref_log[early:], ref_data[early:])]
-                for d in ref_data[:early]:
+
+                def send_reference(d: bytes) -> None:
+                    """Publish a Path and wait until the node has taken it."""
+                    offset = len(ctrl.log_text())
                     ref_pub.publish(d)
-                ctrl.wait_for_log(r"reference: \d+ poses|reference refused", READY_TIMEOUT_S)
-                if "reference refused" in ctrl.log_text():
-                    raise NodeReplayError("the node refused the recorded reference: "
-                                          + _last_line(ctrl.log_text(), "reference refused"))
+                    ctrl.wait_for_log(r"reference: \d+ poses|reference refused",
+                                      READY_TIMEOUT_S, since=offset)
+                    if "reference refused" in ctrl.log_text()[offset:]:
+                        raise NodeReplayError("the node refused the recorded reference: "
+                                              + _last_line(ctrl.log_text(), "refused"))
+
+                r = 0                         # next recorded Path (ref_before: when)
+                while r < len(ref_data) and ref_before[r] < 0:
+                    send_reference(ref_data[r])
+                    r += 1
                 # Start-up without /clock trips its watchdog once; let that pass first.
                 ctrl.wait_for_log(r"no /clock within", clock_timeout + READY_TIMEOUT_S)
                 since = len(ctrl.log_text())
@@ -302,12 +319,17 @@ def _lockstep(folder: Path, params: dict, inputs: dict, fires, pre_ns: int,
                 def wait_answer(t_ns: int, what: str) -> dict:
                     deadline = time.monotonic() + answer_timeout
                     next_check = time.monotonic() + 0.5
+                    again = time.monotonic() + CLOCK_AGAIN_S
                     while True:
                         _collect(cmds, states, answers)
                         got = answers.get(t_ns)
                         if got is not None and "v" in got and "state" in got:
                             return got
                         now = time.monotonic()
+                        if now > again:           # the node's /clock is best effort
+                            publish_clock(t_ns)
+                            stats["clock_again"] += 1
+                            again = now + CLOCK_AGAIN_S
                         if now > next_check:
                             nodes.check_alive()
                             next_check = now + 0.5
@@ -323,14 +345,17 @@ def _lockstep(folder: Path, params: dict, inputs: dict, fires, pre_ns: int,
                 ctrl.wait_for_log(r"/clock is back", READY_TIMEOUT_S)   # watchdog: ok again
                 wall0 = time.monotonic()
                 j = 0                         # next odometry message
-                r = 0                         # next later reference
                 for k in range(ticks.size):
                     t_k = int(ticks[k])
-                    while r < len(later_refs) and later_refs[r][0] <= t_k:
-                        ref_pub.publish(later_refs[r][1])
+                    while r < len(ref_data) and ref_before[r] <= k:
+                        send_reference(ref_data[r])
                         r += 1
+                    # (what the node would refuse as late, it is not sent: a burst of it
+                    # could crowd out what it needs)
+                    late = (int(ticks[k - 1]) if k else pre_ns) - odom_timeout_ns
                     while j < len(odom_data) and stamps[j] <= due[k]:
-                        odom_pub.publish(odom_data[j])
+                        if stamps[j] >= late:
+                            odom_pub.publish(odom_data[j])
                         j += 1
                     publish_clock(t_k)
                     if fires[k]:
@@ -345,9 +370,8 @@ def _lockstep(folder: Path, params: dict, inputs: dict, fires, pre_ns: int,
     finally:
         release_domain_id(domain)
     watchdog = log_text.count("clock_lost:") + log_text.count("no_clock:")
-    unsolicited = sum(a.get("extra", 0) for a in answers.values())
-    return answers, {"wall_s": wall, "clock_watchdog": watchdog, "domain": domain,
-                     "extra_commands": unsolicited}
+    stats.update(wall_s=wall, clock_watchdog=watchdog, domain=domain)
+    return answers, stats
 
 
 def _last_line(text: str, needle: str) -> str:
@@ -384,7 +408,8 @@ def _compare(path, kind, params, offline, inputs, answers, stats, fires, logs) -
     node_w = np.full(row_ticks.size, np.nan)
     mismatch = 0
     ages = inputs["recorded_age"]
-    for i, t in enumerate(row_ticks.tolist()):
+    shift = stats["shift_ns"]
+    for i, t in enumerate((row_ticks - shift).tolist()):
         a = answers.get(t)
         if a is None or "v" not in a:
             continue
@@ -405,6 +430,14 @@ def _compare(path, kind, params, offline, inputs, answers, stats, fires, logs) -
     iv, iw = int(np.argmax(np.abs(dv))), int(np.argmax(np.abs(dw)))
     warnings = list(inputs["warnings"])
     not_run = int(np.count_nonzero(fires == 0))
+    ticks = inputs["ticks"]
+    jumps = int(np.count_nonzero(np.diff(ticks) < 0))
+    if jumps:
+        at = ", ".join(f"{(ticks[i] + shift) * 1e-9:.3f} s"
+                       for i in np.flatnonzero(np.diff(ticks) < 0)[:3])
+        warnings.append(f"the recorded node's clock went back {jumps} time(s) (after {at}): "
+                        "it reset its controller there, and its timer and the player's differ "
+                        "after such a jump")
     if not_run:
         warnings.append(f"{not_run} of {fires.size} recorded ticks fall between the node's "
                         "timer instants (closer than one period to the previous: a wall-time "
@@ -428,12 +461,12 @@ def _compare(path, kind, params, offline, inputs, answers, stats, fires, logs) -
             "offline_max_abs_diff": float(max(offline["v_max_diff"], offline["w_max_diff"])),
             "node_ticks": int(np.count_nonzero(fires)), "not_run": not_run,
             "skipped": int(row_ticks.size - n), "clock_watchdog": stats["clock_watchdog"],
-            "odometry_mismatch": mismatch, "wall_s": wall,
+            "odometry_mismatch": mismatch, "clock_jumps": jumps, "time_shift_ns": shift,
+            "clock_resent": stats["clock_again"], "wall_s": wall,
             "ticks_per_s": (fires.size / wall) if wall > 0 else math.nan,
             "ticks_from": inputs["ticks_from"], "reference": inputs["ref_name"],
             "odom_topic": inputs["odom_name"], "commands_from": offline["commands_from"],
             "node_logs": logs, "warnings": warnings}
 
 
-__all__ = ["NodeReplayError", "odometry_due", "recorded_run", "replay_node", "split_params",
-           "timer_fires"]
+__all__ = ["NodeReplayError", "recorded_run", "replay_node", "split_params"]

@@ -1,0 +1,137 @@
+"""The clock of ``dwmr replay --node``: when the node's timer fires, which odometry is due,
+and shifting a recording's time so that its ticks meet the node's timer.
+
+Pure (numpy, and rosbags for a Path's stamps); :mod:`dwmr_stsmc.tools.replay_node` drives
+the node with it. A node on ``use_sim_time`` creates its timer at time 0, so the timer is
+due on the multiples of its period (:func:`timer_fires`). A recording made in sim time by
+this package's nodes has its ticks there too. A recording made on wall time (on the robot)
+has its ticks wherever its timer started, a little after each due instant: its time is then
+shifted by less than one period (:func:`tick_shift`) so that every tick falls just after a
+multiple of the period, and every stamp the node sees -- odometry headers, an absolute
+reference Path, ``/clock`` -- moves by the same integer nanoseconds
+(:func:`shift_inputs`). The node computes only with differences of times (the error of
+(10) at ``t - t_start``, ``dt`` between ticks, the odometry's age), so the shift changes
+none of its commands.
+"""
+
+from __future__ import annotations
+
+import struct
+
+import numpy as np
+
+SHIFT_MARGIN_NS = 100_000   # shifted ticks fall at least this long after a timer instant
+
+
+def timer_fires(clocks_ns, period_ns: int, created_ns: int = 0) -> np.ndarray:
+    """How often a node's ``period_ns`` timer on ROS time fires at each ``/clock`` value of
+    ``clocks_ns`` (in the order published), as rcl's timer does: created at ``created_ns``
+    (0 for a node on ``use_sim_time`` before any ``/clock``), next due one period later;
+    ready once the clock has reached its due instant; each call moves that instant on by
+    one period, and when the clock is further ahead, to the first period boundary at or
+    after the clock (``rcl_timer_call``) -- at which it is ready again at once (counted
+    twice); a clock that goes back before the last call restarts it, due one period after
+    the new time (rcl's time-jump callback)."""
+    period = int(period_ns)
+    due = int(created_ns) + period
+    last = int(created_ns)
+    out = np.zeros(len(clocks_ns), dtype=np.int64)
+    for k, c in enumerate(clocks_ns):
+        c = int(c)
+        if c < last:                  # the clock went back: the timer starts over from it
+            due, last = c + period, c
+        while c >= due:
+            out[k] += 1
+            last = c
+            due += period
+            if due < c:
+                due += (1 + (c - due - 1) // period) * period
+    return out
+
+
+def odometry_due(ticks_ns: np.ndarray, odom_age_s: np.ndarray | None) -> np.ndarray:
+    """For each tick, the newest odometry stamp the recorded node had used by then:
+    ``t_k - odom_age_k`` where the age is recorded, else ``t_k``; never going back."""
+    due = np.asarray(ticks_ns, dtype=np.int64).copy()
+    if odom_age_s is not None:
+        age = np.asarray(odom_age_s, dtype=float)
+        ok = np.isfinite(age)
+        due[ok] = due[ok] - np.round(age[ok] * 1e9).astype(np.int64)
+    return np.maximum.accumulate(due) if due.size else due
+
+
+def tick_shift(ticks_ns, period_ns: int) -> int:
+    """The shift (ns, ``0 <= shift < period``) to take off every time of a recording so that
+    the node's timer fires once at each of its ticks (:func:`timer_fires`, with the clock
+    started one period before the first): 0 when it does as they are; else the one that
+    puts the ticks' phases -- which cluster a little after the recorded timer's instants --
+    :data:`SHIFT_MARGIN_NS` after the node's."""
+    ticks = np.asarray(ticks_ns, dtype=np.int64)
+    period = int(period_ns)
+
+    def all_fire(shift: int) -> bool:
+        t = ticks - shift
+        return bool(np.all(timer_fires(np.concatenate(([t[0] - period], t)), period)[1:] == 1))
+
+    if ticks.size == 0 or all_fire(0):
+        return 0
+    phases = np.sort(ticks % period)
+    gaps = np.diff(np.concatenate((phases, [phases[0] + period])))
+    first = int(phases[(int(np.argmax(gaps)) + 1) % phases.size])  # where the cluster starts
+    return (first - SHIFT_MARGIN_NS) % period
+
+
+def shift_stamp(data: bytes, shift_ns: int) -> bytes:
+    """A CDR message that starts with a ``std_msgs/Header`` with its stamp moved back by
+    ``shift_ns`` (a zero stamp, "no time", is left alone)."""
+    sec, nsec = struct.unpack_from("<iI", data, 4)
+    t = sec * 1_000_000_000 + nsec
+    if t == 0 or shift_ns == 0:
+        return data
+    out = bytearray(data)
+    struct.pack_into("<iI", out, 4, *divmod(t - shift_ns, 1_000_000_000))
+    return bytes(out)
+
+
+def shift_path(data: bytes, shift_ns: int) -> bytes:
+    """A serialized ``nav_msgs/Path`` with its absolute stamps moved back by ``shift_ns``;
+    a relative one (first pose stamped 0) is left alone."""
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    msg = store.deserialize_cdr(data, "nav_msgs/msg/Path")
+    if shift_ns == 0 or not msg.poses or _ns(msg.poses[0].header.stamp) == 0:
+        return data
+    T = store.types["builtin_interfaces/msg/Time"]
+
+    def moved(stamp):
+        t = _ns(stamp)
+        return stamp if t == 0 else T(*divmod(t - shift_ns, 1_000_000_000))
+
+    msg.header.stamp = moved(msg.header.stamp)
+    for pose in msg.poses:
+        pose.header.stamp = moved(pose.header.stamp)
+    return bytes(store.serialize_cdr(msg, "nav_msgs/msg/Path", little_endian=True))
+
+
+def _ns(stamp) -> int:
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def shift_inputs(inputs: dict, shift_ns: int) -> dict:
+    """The lockstep's inputs (``ticks``, ``due``, ``odom_stamps``, ``odom_data``,
+    ``ref_log``, ``ref_data``) with every time moved back by ``shift_ns``."""
+    if shift_ns == 0:
+        return dict(inputs)
+    out = dict(inputs)
+    for key in ("ticks", "due", "odom_stamps", "ref_log"):
+        out[key] = np.asarray(inputs[key], dtype=np.int64) - shift_ns
+    out["odom_data"] = [shift_stamp(d, shift_ns) for d in inputs["odom_data"]]
+    out["ref_data"] = [shift_path(d, shift_ns) for d in inputs["ref_data"]]
+    if inputs.get("recorded_age") is not None:
+        out["recorded_age"] = {t - shift_ns: a for t, a in inputs["recorded_age"].items()}
+    return out
+
+
+__all__ = ["SHIFT_MARGIN_NS", "odometry_due", "shift_inputs", "shift_path", "shift_stamp",
+           "tick_shift", "timer_fires"]
