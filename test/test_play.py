@@ -167,7 +167,7 @@ def lateness(recv_ns, log_ns, rate: float) -> tuple[float, float]:
 # --- every message, in order, at the rate asked for ---------------------------------------
 
 def test_a_dwmr_experiment_recording_plays_every_message_in_order(ros_run, experiment_bag,
-                                                                   tmp_path):
+                                                                  tmp_path):
     bag = recorded(experiment_bag)
     inboxes = subscribe_all(ros_run.probe, bag)
     play = Play(experiment_bag, "--rate", 2, "--wait-for-subscribers", 30,
@@ -421,9 +421,8 @@ def test_a_ros1_topic_without_a_ros2_type_is_named_in_one_warning_and_skipped(ro
         T = store.types
         for k in range(20):
             t = 1_700_000_000_000_000_000 + k * 100_000_000
-            w.write(pose, t, bytes(store.serialize_ros1(build["odometry"](t, 0.1 * k, 0.0, 0.0,
-                                                                        1.0, 0.0),
-                                                      "nav_msgs/msg/Odometry")))
+            odom = build["odometry"](t, 0.1 * k, 0.0, 0.0, 1.0, 0.0)
+            w.write(pose, t, bytes(store.serialize_ros1(odom, "nav_msgs/msg/Odometry")))
             msg = T["rosaria/msg/BumperState"](
                 header=T["std_msgs/msg/Header"](seq=k, stamp=T["builtin_interfaces/msg/Time"](
                     sec=t // 10**9, nanosec=t % 10**9), frame_id=""),
@@ -532,8 +531,8 @@ def test_load_playlist_window_remap_and_latched_first(experiment_bag):
     full = load_playlist(experiment_bag)
     part = load_playlist(experiment_bag, topics=["reference", "/odom"], start=2.5, duration=0.5,
                          remap=["odom:=robot/odom"])
-    assert {t.name: t.out for t in part.topics} == {"/reference": "/reference",
-                                                   "/odom": "/robot/odom"}
+    assert {t.name: t.out for t in part.topics} == {
+        "/reference": "/reference", "/odom": "/robot/odom"}
     # The Path, recorded before the window, goes out first at its start.
     assert part.latched_first == 1 and part.topics[part.topic[0]].name == "/reference"
     assert part.log_ns[0] == part.start_ns == full.bag_start_ns + 2_500_000_000

@@ -76,13 +76,15 @@ def test_the_node_reproduces_the_recorded_commands(recording, capsys, trajectory
 
 
 def _record_on_wall_time(tmp):
+    """The bag, and how often the controller saw its clock go back while tracking."""
     run = RosRun(tmp / "logs")
     try:
         rec = run.start("recorder", wait=False, params={
-            "output": str(tmp / "bag"),
-            "topics": ["odom", "reference", "reference_sample", "controller_state", "cmd_vel"]})
+            "output": str(tmp / "bag"), "topics": ["odom", "reference", "reference_sample",
+                                                   "controller_state", "cmd_vel",
+                                                   "/diagnostics"]})
         run.start("simulator", params=start_pose("C1"))
-        run.start("controller", params={"dist_stop": 0.0})
+        ctrl = run.start("controller", params={"dist_stop": 0.0, "diagnostics_period": 0.5})
         for topic in ("/odom", "/controller_state", "/cmd_vel"):
             rec.wait_for_log(rf"recording {topic} \[", 60.0)
         from std_msgs.msg import Float64MultiArray
@@ -93,10 +95,12 @@ def _record_on_wall_time(tmp):
         assert run.spin_until(lambda: sum(np.isfinite(m.data[2]) for m in states.messages)
                               >= WALL_TICKS, 60.0)
         time.sleep(0.2)
+        log = ctrl.log_text()
+        jumps = log[log.find("reference:"):].count("clock jumped back")
     finally:
         print(run.logs())
         run.close()
-    return tmp / "bag"
+    return tmp / "bag", jumps
 
 
 @pytest.fixture(scope="module")
@@ -106,18 +110,14 @@ def wall_time_recording(tmp_path_factory):
     machine's system clock sometimes steps back by 1-10 ms (the controller logs "clock jumped
     back" and resets, a relative reference starting over): such a recording is made again,
     up to three times."""
-    from dwmr_stsmc.bag import decode_controller_state, open_bag
-
     steps = []
     for attempt in range(3):
-        bag = _record_on_wall_time(tmp_path_factory.mktemp(f"wall_time{attempt}"))
-        with open_bag(bag) as b:
-            ticks = decode_controller_state(b.read(["/controller_state"])["/controller_state"],
-                                            b).t_ns
-        steps.append(int(np.count_nonzero(np.diff(ticks) < 0)))
-        if not steps[-1]:
+        bag, jumps = _record_on_wall_time(tmp_path_factory.mktemp(f"wall_time{attempt}"))
+        steps.append(jumps)
+        if not jumps:
             return bag
-        print(f"recording {attempt}: the system clock went back {steps[-1]} time(s)")
+        print(f"recording {attempt}: the controller saw the system clock go back {jumps} "
+              "time(s) while tracking")
     pytest.skip(f"the system clock went back during each of three recordings ({steps})")
 
 
@@ -223,7 +223,7 @@ def test_a_wall_time_recordings_ticks_are_shifted_to_just_after_the_timer_instan
     moved = ticks - shift
     assert 0 <= shift < P
     assert np.all(timer_fires(np.concatenate(([moved[0] - P], moved)), P)[1:] == 1)
-    assert np.min(moved % P) >= 100_000     # just after the node's instants
+    assert np.min(moved % P) >= 100_000     # after the node's instants, within the period
 
 
 def test_the_shift_moves_every_stamp_the_node_sees():
@@ -235,10 +235,9 @@ def test_the_shift_moves_every_stamp_the_node_sees():
     build = message_builders(store)
     odom = bytes(store.serialize_cdr(build["odometry"](5_000_000_123, 1.0, 2.0, 0.3, 0.5, 0.1),
                                      "nav_msgs/msg/Odometry"))
-    path = bytes(store.serialize_cdr(build["path"](4_000_000_000, [
-        build["pose_stamped"](t, 0.1 * t / 1e9, 0.0, 0.0) for t in (4_000_000_000,
-                                                                   4_020_000_000)]),
-        "nav_msgs/msg/Path"))
+    poses = [build["pose_stamped"](t, 0.1 * t / 1e9, 0.0, 0.0)
+             for t in (4_000_000_000, 4_020_000_000)]
+    path = bytes(store.serialize_cdr(build["path"](4_000_000_000, poses), "nav_msgs/msg/Path"))
     inputs = {"ticks": np.array([5_000_000_500]), "due": np.array([5_000_000_123]),
               "odom_stamps": np.array([5_000_000_123]), "odom_data": [odom],
               "ref_log": np.array([3_000_000_000]), "ref_data": [path], "recorded_age": None}
@@ -250,3 +249,31 @@ def test_the_shift_moves_every_stamp_the_node_sees():
     assert [(q.header.stamp.sec, q.header.stamp.nanosec) for q in p.poses] == [
         (2, 999_999_800), (3, 19_999_800)]
     assert out["ticks"].tolist() == [4_000_000_300] and inputs["ticks"].tolist() == [5_000_000_500]
+
+
+def test_clock_jumps_the_recorded_node_saw_are_read_from_its_diagnostics(tmp_path):
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    from dwmr_stsmc.bag import open_bag
+    from dwmr_stsmc.tools.replay_node import _recorded_clock_jumps
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    T = store.types
+    path = tmp_path / "bag"
+    with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        c = w.add_connection("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray",
+                             typestore=store)
+        for k, (name, jumps) in enumerate([("simulator: Powerbot", 9),
+                                           ("controller: trajectory tracking", 1),
+                                           ("controller: trajectory tracking", 3),
+                                           ("simulator: Powerbot", 0)]):
+            status = T["diagnostic_msgs/msg/DiagnosticStatus"](
+                level=0, name=name, message="", hardware_id="",
+                values=[T["diagnostic_msgs/msg/KeyValue"](key="clock_jumps", value=str(jumps))])
+            msg = T["diagnostic_msgs/msg/DiagnosticArray"](
+                header=T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](
+                    sec=k, nanosec=0), frame_id=""), status=[status])
+            w.write(c, k + 1, bytes(store.serialize_cdr(msg, msg.__msgtype__)))
+    with open_bag(path) as bag:
+        assert _recorded_clock_jumps(bag) == 2

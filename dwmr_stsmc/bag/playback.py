@@ -360,5 +360,5 @@ def timeline(log_ns: np.ndarray, clock_period_ns: int = 0):
 
 
 __all__ = ["DEFAULT_CLOCK_HZ", "PLAY_DEPTH", "PlayQos", "PlayTopic", "Playlist", "bag_topic",
-           "describe_topics", "has_header", "header_stamps", "load_playlist", "parse_remap", "play_qos", "ros1_converter",
-           "timeline"]
+           "describe_topics", "has_header", "header_stamps", "load_playlist", "parse_remap",
+           "play_qos", "ros1_converter", "timeline"]

@@ -20,7 +20,9 @@ import struct
 
 import numpy as np
 
-SHIFT_MARGIN_NS = 100_000   # shifted ticks fall at least this long after a timer instant
+# How far after the node's timer instants the shifted ticks' phases may start (the best is
+# taken): a little (a tick is never early) to a few ms (a system clock that stepped back).
+SHIFT_MARGINS_NS = (1_000_000, 100_000, 500_000, 2_000_000, 4_000_000)
 
 
 def timer_fires(clocks_ns, period_ns: int, created_ns: int = 0) -> np.ndarray:
@@ -63,22 +65,26 @@ def odometry_due(ticks_ns: np.ndarray, odom_age_s: np.ndarray | None) -> np.ndar
 def tick_shift(ticks_ns, period_ns: int) -> int:
     """The shift (ns, ``0 <= shift < period``) to take off every time of a recording so that
     the node's timer fires once at each of its ticks (:func:`timer_fires`, with the clock
-    started one period before the first): 0 when it does as they are; else the one that
-    puts the ticks' phases -- which cluster a little after the recorded timer's instants --
-    :data:`SHIFT_MARGIN_NS` after the node's."""
+    started one period before the first): 0 when it does as they are; else the one of
+    :data:`SHIFT_MARGINS_NS` after the node's instants for the start of the ticks' phases
+    (which cluster a little after the recorded timer's instants) at which the fewest ticks
+    cannot run -- a margin tolerates a system clock stepped back by that much, the rest of
+    the period ticks that came late."""
     ticks = np.asarray(ticks_ns, dtype=np.int64)
     period = int(period_ns)
 
-    def all_fire(shift: int) -> bool:
+    def not_run(shift: int) -> int:
         t = ticks - shift
-        return bool(np.all(timer_fires(np.concatenate(([t[0] - period], t)), period)[1:] == 1))
+        return int(np.count_nonzero(
+            timer_fires(np.concatenate(([t[0] - period], t)), period)[1:] != 1))
 
-    if ticks.size == 0 or all_fire(0):
+    if ticks.size == 0 or not_run(0) == 0:
         return 0
     phases = np.sort(ticks % period)
     gaps = np.diff(np.concatenate((phases, [phases[0] + period])))
     first = int(phases[(int(np.argmax(gaps)) + 1) % phases.size])  # where the cluster starts
-    return (first - SHIFT_MARGIN_NS) % period
+    shifts = [(first - margin) % period for margin in SHIFT_MARGINS_NS if margin < period]
+    return min(shifts, key=not_run)
 
 
 def shift_stamp(data: bytes, shift_ns: int) -> bytes:
@@ -133,5 +139,5 @@ def shift_inputs(inputs: dict, shift_ns: int) -> dict:
     return out
 
 
-__all__ = ["SHIFT_MARGIN_NS", "odometry_due", "shift_inputs", "shift_path", "shift_stamp",
+__all__ = ["SHIFT_MARGINS_NS", "odometry_due", "shift_inputs", "shift_path", "shift_stamp",
            "tick_shift", "timer_fires"]

@@ -36,11 +36,13 @@ already; a wall-time recording's (the robot's) lie a little after its own timer'
 and its whole time is shifted by less than a period so that they fall just after the node's
 (``time_shift_ns``, :func:`~dwmr_stsmc.tools.node_clock.tick_shift`; the node computes with
 differences of times only). A tick the node's timer still cannot run (closer than a period
-to the previous one) is counted (``not_run``), not waited for. What would make the comparison meaningless is
-reported, not hidden: the node's clock watchdog firing (``clock_watchdog``: the player held
-the clock still for more than ``clock_timeout`` of wall time -- a machine too busy -- and
-the watchdog reset the controller), and ticks at which the node used other odometry than
-the recorded node (``odometry_mismatch``).
+to the previous one) is counted (``not_run``), not waited for. What would make the
+comparison meaningless is reported, not hidden: the node's clock watchdog firing
+(``clock_watchdog``: the player held the clock still for more than ``clock_timeout`` of wall
+time -- a machine too busy -- and the watchdog reset the controller), ticks at which the
+node used other odometry than the recorded node (``odometry_mismatch``), and a recorded
+clock that went back (``clock_jumps``; and from ``/diagnostics``, jumps only the recorded
+node saw), after which the recorded node reset itself in ways a replay cannot repeat.
 """
 
 from __future__ import annotations
@@ -138,6 +140,11 @@ def _lockstep_inputs(path, *, odom_topic: str, reference_topic: str, state_topic
                            f"{reference_topic!r} (the recorded reference_sample is only its "
                            f"samples: replay without --node); the bag has: {_describe(bag)}")
         state_name = find_topic(bag, state_topic, (), (STATE_TYPE,))
+        jumps = _recorded_clock_jumps(bag)
+        if jumps:
+            warnings.append(f"the recorded node saw its clock go back {jumps} time(s) "
+                            "(/diagnostics clock_jumps) and reset its controller then; the "
+                            "replay, on the recorded ticks, does not")
         raw = bag.read([n for n in (odom_name, ref_name, state_name) if n])
         odom, ref = raw[odom_name], raw[ref_name]
         poses = decode_poses(odom, bag)
@@ -181,6 +188,37 @@ def _lockstep_inputs(path, *, odom_topic: str, reference_topic: str, state_topic
             "ref_data": ref_data, "ref_before": _reference_ticks(ref_log, ticks, live, relative),
             "warnings": warnings, "ticks_from": ticks_from,
             "recorded_age": None if ages is None else dict(zip(ticks.tolist(), ages.tolist()))}
+
+
+def _recorded_clock_jumps(bag) -> int:
+    """How often the recorded controller saw its clock go back during the recording: the
+    change of ``clock_jumps`` in its ``/diagnostics`` between the first and the last status
+    (0 when they were not recorded)."""
+    from dwmr_stsmc.bag.playback import bag_topic
+
+    name = bag_topic(bag, "/diagnostics")
+    if name is None or bag.topics[name] != "diagnostic_msgs/msg/DiagnosticArray":
+        return 0
+    data = bag.read([name])[name].data
+
+    def jumps(msg) -> float | None:
+        for status in msg.status:
+            if status.name.endswith("trajectory tracking"):
+                for kv in status.values:
+                    if kv.key == "clock_jumps":
+                        return float(kv.value)
+        return None
+
+    def first(indices) -> float | None:
+        for i in indices:
+            value = jumps(bag.deserialize(data[i], "diagnostic_msgs/msg/DiagnosticArray",
+                                          bag.kind != "ros1"))
+            if value is not None:
+                return value
+        return None
+
+    lo, hi = first(range(len(data))), first(range(len(data) - 1, -1, -1))
+    return 0 if lo is None or hi is None else int(hi - lo)
 
 
 def _relative_path(data: bytes) -> bool:
