@@ -277,3 +277,14 @@ def test_clock_jumps_the_recorded_node_saw_are_read_from_its_diagnostics(tmp_pat
             w.write(c, k + 1, bytes(store.serialize_cdr(msg, msg.__msgtype__)))
     with open_bag(path) as bag:
         assert _recorded_clock_jumps(bag) == 2
+
+
+def test_ticks_late_by_most_of_a_period_still_find_the_recorded_grid():
+    """A loaded robot computer: ticks up to 13 ms after their instants (one period 15 ms)."""
+    rng = np.random.default_rng(5)
+    base = 1_797_000_000_000_000_000
+    due = base + 4_321_000 + P * np.arange(400)
+    ticks = due + rng.integers(0, 13_000_000, 400)
+    assert np.any(timer_fires(np.concatenate(([ticks[0] - P], ticks)), P)[1:] != 1)
+    moved = ticks - tick_shift(ticks, P)
+    assert np.all(timer_fires(np.concatenate(([moved[0] - P], moved)), P)[1:] == 1)

@@ -5,9 +5,9 @@ Pure (numpy, and rosbags for a Path's stamps); :mod:`dwmr_stsmc.tools.replay_nod
 the node with it. A node on ``use_sim_time`` creates its timer at time 0, so the timer is
 due on the multiples of its period (:func:`timer_fires`). A recording made in sim time by
 this package's nodes has its ticks there too. A recording made on wall time (on the robot)
-has its ticks wherever its timer started, a little after each due instant: its time is then
-shifted by less than one period (:func:`tick_shift`) so that every tick falls just after a
-multiple of the period, and every stamp the node sees -- odometry headers, an absolute
+has its ticks wherever its timer started, some time after each due instant: its time is then
+shifted by less than one period (:func:`tick_shift`) so that the node's due instants fall
+where the recorded timer's did, and every stamp the node sees -- odometry headers, an absolute
 reference Path, ``/clock`` -- moves by the same integer nanoseconds
 (:func:`shift_inputs`). The node computes only with differences of times (the error of
 (10) at ``t - t_start``, ``dt`` between ticks, the odometry's age), so the shift changes
@@ -23,6 +23,7 @@ import numpy as np
 # How far after the node's timer instants the shifted ticks' phases may start (the best is
 # taken): a little (a tick is never early) to a few ms (a system clock that stepped back).
 SHIFT_MARGINS_NS = (1_000_000, 100_000, 500_000, 2_000_000, 4_000_000)
+MAX_CANDIDATE_PHASES = 256
 
 
 def timer_fires(clocks_ns, period_ns: int, created_ns: int = 0) -> np.ndarray:
@@ -64,27 +65,43 @@ def odometry_due(ticks_ns: np.ndarray, odom_age_s: np.ndarray | None) -> np.ndar
 
 def tick_shift(ticks_ns, period_ns: int) -> int:
     """The shift (ns, ``0 <= shift < period``) to take off every time of a recording so that
-    the node's timer fires once at each of its ticks (:func:`timer_fires`, with the clock
-    started one period before the first): 0 when it does as they are; else the one of
-    :data:`SHIFT_MARGINS_NS` after the node's instants for the start of the ticks' phases
-    (which cluster a little after the recorded timer's instants) at which the fewest ticks
-    cannot run -- a margin tolerates a system clock stepped back by that much, the rest of
-    the period ticks that came late."""
+    the node's timer fires once at each of its ticks: 0 when it does as they are.
+
+    The node's timer fires once at each tick exactly when consecutive ticks lie in
+    consecutive-or-later periods of its grid (the multiples of the period, after the shift):
+    after firing in one period it is next due at the start of the following one
+    (:func:`timer_fires`). The recorded node's own grid has that property (its ticks are
+    never early, and its timer skips what it missed), so the shift sought puts the node's
+    grid on it: a period boundary just before some tick. Candidates are, first, the start of
+    the cluster the ticks' phases form (a little late, all of them), then each tick's phase
+    (at most :data:`MAX_CANDIDATE_PHASES`), each minus each of :data:`SHIFT_MARGINS_NS`; the
+    first with no two ticks in one period wins, or the one with the fewest."""
     ticks = np.asarray(ticks_ns, dtype=np.int64)
     period = int(period_ns)
 
-    def not_run(shift: int) -> int:
-        t = ticks - shift
-        return int(np.count_nonzero(
-            timer_fires(np.concatenate(([t[0] - period], t)), period)[1:] != 1))
+    def shared(shift: int) -> int:
+        slots = np.floor_divide(ticks - shift, period)
+        return int(np.count_nonzero(np.diff(slots) <= 0))
 
-    if ticks.size == 0 or not_run(0) == 0:
+    if ticks.size < 2 or shared(0) == 0:
         return 0
-    phases = np.sort(ticks % period)
+    phases = np.unique(ticks % period)
+    # First where the phases' cluster starts (after the widest gap between them): the
+    # recorded grid when the ticks were a little late; then every phase.
     gaps = np.diff(np.concatenate((phases, [phases[0] + period])))
-    first = int(phases[(int(np.argmax(gaps)) + 1) % phases.size])  # where the cluster starts
-    shifts = [(first - margin) % period for margin in SHIFT_MARGINS_NS if margin < period]
-    return min(shifts, key=not_run)
+    first = int(phases[(int(np.argmax(gaps)) + 1) % phases.size])
+    if phases.size > MAX_CANDIDATE_PHASES:
+        phases = phases[np.linspace(0, phases.size - 1, MAX_CANDIDATE_PHASES).astype(int)]
+    best, fewest = 0, shared(0)
+    for phase in [first, *phases.tolist()]:
+        for margin in SHIFT_MARGINS_NS:
+            shift = (phase - margin) % period
+            n = shared(shift)
+            if n < fewest:
+                best, fewest = shift, n
+                if n == 0:
+                    return best
+    return best
 
 
 def shift_stamp(data: bytes, shift_ns: int) -> bytes:

@@ -21,7 +21,12 @@ Where the recorded commands come from:
 
 The reference at a tick is the reference stream there (interpolated if need be), a
 ``nav_msgs/Path`` interpolated (``v_r``, ``w_r`` by differences), or ``--trajectory``.
-The replayed controller starts from rest (zero integral terms) at the first tick.
+The replayed controller starts from rest (zero integral terms) at the first tick, and
+afresh after each tick at which the recorded one did not run its law (``controller_state``
+NaN there: stale odometry, a stop, a clock that went back), as the node does.
+
+``--node`` replays the recording through the controller node instead, in lockstep on the
+bag's clock, and compares it with both (:mod:`dwmr_stsmc.tools.replay_node`).
 """
 
 from __future__ import annotations
@@ -123,6 +128,9 @@ def replay_bag(path, *, controller: str = "stsmc", params: dict | None = None,
         cols = state.columns
         live = np.isfinite(cols["x_e"])      # the controller ran its law at this tick
         ticks = state.t_ns[live]
+        # After a tick at which it did not (stale odometry, a clock that went back, ...)
+        # the node's controller starts afresh: so does the replayed one.
+        restart = np.concatenate(([True], ~live[:-1]))[live]
         slack = 0 if state.exact else MATCH_NS
         if stream and not state.exact:       # an older bag's float seconds: snap them
             ticks = snap_times(ticks, r_t)
@@ -145,6 +153,7 @@ def replay_bag(path, *, controller: str = "stsmc", params: dict | None = None,
         has_cmd = (ci < c_t.size) & (c_t[cj] < nxt)
         cmd_v, cmd_w = c_v[cj], c_w[cj]
         oi = np.searchsorted(o_t, ticks, side="right") - 1
+        restart = np.zeros(ticks.size, dtype=bool)
         source = f"{cmd_name} (paired by time)"
     if ticks.size == 0:
         raise BagError(f"{path}: no control tick recorded")
@@ -171,6 +180,9 @@ def replay_bag(path, *, controller: str = "stsmc", params: dict | None = None,
         j = oi[k]
         if j < 0:
             continue
+        if restart[k]:
+            ctrl.reset()
+            last = out = None
         sample = Odometry((o_t[j] - t0) / 1e9, o_x[j], o_y[j], o_th[j], o_v[j], o_w[j])
         r = RefSample(ts[k], x_r[k], y_r[k], float(th_r[k]), v_r[k], w_r[k], 0.0, 0.0)
         _, out = control_step(ctrl, r, sample, ts[k], 0.0 if last is None else ts[k] - last,
