@@ -65,7 +65,7 @@ def test_the_node_reproduces_the_recorded_commands(recording, capsys, trajectory
     print(f"{trajectory} {kind}: {doc['ticks']} ticks at {doc['ticks_per_s']:.0f} ticks/s; "
           f"node - recorded: v {doc['max_abs_diff_v']:.2e} m/s, w {doc['max_abs_diff_w']:.2e} "
           f"rad/s; node - offline {doc['vs_offline_max_abs_diff']:.2e}; offline - recorded "
-          f"{doc['offline_max_abs_diff']:.2e}")
+          f"{doc['offline_max_abs_diff']:.2e}; /clock sent again {doc['clock_resent']} time(s)")
     assert code == 0 and doc["controller"] == kind
     assert doc["ticks"] == round(DURATION / 0.015) + 1 and doc["not_run"] == 0, explain(doc)
     # Say what went wrong if the machine was too busy for the lockstep, rather than a number.
@@ -166,6 +166,13 @@ def test_a_bag_without_the_timed_reference_is_one_line_error(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     print(err)
     assert code == 1 and len(err) == 1 and "needs its timed reference" in err[0]
+
+
+def test_an_unknown_parameter_is_one_line_error_with_the_closest_name(recording, capsys):
+    assert dwmr(["replay", str(recording("C1", "stsmc")), "--node", "--param",
+                 "dist_stp=1"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "did you mean 'dist_stop'" in err[0]
 
 
 def test_a_bag_without_figures_needs_the_controller_named(tmp_path, capsys):

@@ -14,10 +14,12 @@ and so can anything without ROS.
 :mod:`.cdr`                   :class:`CdrRecords`, the one reader of the CDR wire format
 :mod:`.decode`                poses, commands, a timed Path, ``controller_state`` as arrays
 :mod:`.state`                 the ``controller_state`` layout: field names, exact time
+:mod:`.playback`              what ``dwmr play`` publishes, when, with which QoS
 :mod:`.synthetic`             recordings with known figures (tests, ``dwmr bench eval``)
 ============================  ==========================================================
 
-The names below are re-exported here; :mod:`.synthetic` is not (import it by name).
+The names below are re-exported here; :mod:`.playback` and :mod:`.synthetic` are not
+(import them by name).
 """
 
 from .cdr import CdrRecords
