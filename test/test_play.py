@@ -202,6 +202,10 @@ def test_a_rosbag2_bag_written_by_rosbags_plays_at_the_requested_rate(ros_run, r
               f"for {bag_span:.3f} s of bag time; slope {slope:.4f} (expected {1 / rate:.4f}), "
               f"p95 off the line {p95 * 1e3:.2f} ms")
         assert abs(slope * rate - 1.0) < SLOPE_TOLERANCE and p95 < LATENESS_P95_S
+    if rate == 1.0:                             # 2 s: a progress line every second
+        progress = [ln for ln in play.stderr.splitlines() if " messages sent" in ln]
+        print(progress)
+        assert progress and progress[0].startswith("dwmr play: bag time ")
 
 
 def test_a_ros1_rosaria_bag_plays_as_ros2_messages(ros_run, ros1_bag, tmp_path):
@@ -310,6 +314,44 @@ def test_clock_drives_a_use_sim_time_controller(ros_run, experiment_bag, tmp_pat
     clock_ns = [int.from_bytes(m[4:8], "little", signed=True) * 10**9
                 + int.from_bytes(m[8:12], "little") for m in clocks.messages]
     assert clock_ns == sorted(clock_ns) and len(clock_ns) >= (last - first) * 1e-9 * 100 * 0.9
+
+
+def test_loop_with_clock_takes_a_controller_back_in_time_and_it_tracks_again(ros_run,
+                                                                           experiment_bag,
+                                                                           tmp_path):
+    """``--loop --clock``: at each pass the bag's time jumps back; the controller on
+    use_sim_time notices (``clock_jumps``), resets, and tracks again from the next tick."""
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from dwmr_stsmc.ros.adapters import diagnostics_values
+
+    ros_run.start("controller", params={"use_sim_time": True, "dist_stop": 0.0,
+                                        "diagnostics_period": 0.2})
+    states = ros_run.probe.subscribe("/controller_state",
+                                     msg_class("std_msgs/msg/Float64MultiArray"), RELIABLE)
+    diags = ros_run.probe.subscribe("/diagnostics", DiagnosticArray, RELIABLE)
+
+    def jumps():
+        values = [diagnostics_values(m, "controller") for m in diags.messages]
+        return max([int(v["clock_jumps"]) for v in values if v and "clock_jumps" in v] or [0])
+
+    def tracked_after_jump():
+        stamps = [m.data[0] * 1e9 + m.data[1] for m in states.messages]
+        back = [k for k in range(1, len(stamps)) if stamps[k] < stamps[k - 1]]
+        return bool(back) and sum(math.isfinite(m.data[2]) for m in states.messages[back[0]:]) > 50
+
+    play = Play(experiment_bag, "--topics", "/odom", "/reference", "--clock", "--header-time",
+                "--loop", "--rate", 2, "--wait-for-subscribers", 30, domain=ros_run.domain,
+                tmp_path=tmp_path)
+    try:
+        assert ros_run.probe.spin_until(lambda: jumps() >= 1 and tracked_after_jump(),
+                                        PLAY_TIMEOUT), play.stderr
+        play.proc.send_signal(signal.SIGINT)
+        assert play.wait(10.0) == 0
+    finally:
+        play.kill()
+    print(f"--loop --clock: the controller counted {jumps()} clock jump(s) and tracked again; "
+          f"{play.stderr.strip().splitlines()[-1]}")
 
 
 def test_topics_remap_start_and_duration_select_what_is_played(ros_run, rosbag2_bag, tmp_path):

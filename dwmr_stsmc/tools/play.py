@@ -27,7 +27,7 @@ import time
 from dwmr_stsmc.core.errors import ConfigError
 
 PROGRESS_TTY_S = 0.25     # a progress update this often on a terminal (one line, redrawn)
-PROGRESS_LOG_S = 2.0      # ... and a line this often when stderr is a file or a pipe
+PROGRESS_LOG_S = 1.0      # ... and a line this often when stderr is a file or a pipe
 
 
 def _rate(text: str) -> float:
