@@ -69,7 +69,6 @@ _PROFILE = """<?xml version="1.0" encoding="UTF-8"?>
 def _fast_acknowledgements() -> str | None:
     """Point Fast DDS at the player's profile (see :data:`HEARTBEAT_MS`); its path, to be
     removed once the participant exists, or None."""
-    import os
     import tempfile
 
     if os.environ.get("FASTRTPS_DEFAULT_PROFILES_FILE") or os.environ.get(
@@ -132,8 +131,12 @@ class Player:
             rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
         except Exception as err:  # noqa: BLE001 - rclpy raises RCLError and others
             raise PlayerError(f"cannot start rclpy: {' '.join(str(err).split())}") from err
+        self.node = None
         try:
             self.node = Node(node_name, context=self.context, start_parameter_services=False)
+        except Exception as err:  # noqa: BLE001 - rclpy raises several kinds
+            rclpy.try_shutdown(context=self.context)
+            raise PlayerError(f"cannot start rclpy: {' '.join(str(err).split())}") from err
         finally:
             if profile is not None:          # read when the participant was created
                 os.environ.pop("FASTRTPS_DEFAULT_PROFILES_FILE", None)

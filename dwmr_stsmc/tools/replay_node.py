@@ -96,19 +96,19 @@ def split_params(params: dict) -> tuple[dict, dict]:
     parameter's default (an integer or a bool where the node wants one)."""
     from dwmr_stsmc.ros.params import CONTROLLER_NODE_PARAMETERS
 
+    def typed(value, default):
+        if isinstance(default, bool):
+            return bool(value)
+        if isinstance(default, int):
+            return int(value)
+        return float(value) if isinstance(default, float) else value
+
     gains, node = {}, {}
     for name, value in params.items():
         if name in PARAMETERS:
-            gains[name] = value
+            gains[name] = typed(value, PARAMETERS[name].default)
         elif name in CONTROLLER_NODE_PARAMETERS and name not in ("controller", "use_stamped"):
-            default = CONTROLLER_NODE_PARAMETERS[name].default
-            if isinstance(default, bool):
-                value = bool(value)
-            elif isinstance(default, int):
-                value = int(value)
-            elif isinstance(default, float):
-                value = float(value)
-            node[name] = value
+            node[name] = typed(value, CONTROLLER_NODE_PARAMETERS[name].default)
         else:
             import difflib
 
@@ -404,7 +404,10 @@ def _lockstep(folder: Path, params: dict, inputs: dict, fires, pre_ns: int,
                 log_text = ctrl.log_text()[since:]
                 nodes.stop()
             except NodeProcessError as err:
-                raise NodeReplayError(" ".join(str(err).split("\n")[:1])) from err
+                said = [ln for ln in str(err).splitlines() if "cannot start:" in ln]
+                why = said[-1].split("cannot start:", 1)[1] if said else str(err).splitlines()[0]
+                raise NodeReplayError(f"the controller node: {' '.join(why.split())} "
+                                      f"(its log: {folder / 'controller.log'})") from err
     finally:
         release_domain_id(domain)
     watchdog = log_text.count("clock_lost:") + log_text.count("no_clock:")
