@@ -241,6 +241,24 @@ def test_a_ros1_rosaria_bag_plays_as_ros2_messages(ros_run, ros1_bag, tmp_path):
     assert abs(slope - 1.0) < SLOPE_TOLERANCE and p95 < LATENESS_P95_S
 
 
+@pytest.mark.parametrize("kind", ["sqlite3", "bare mcap"])
+def test_a_sqlite3_bag_and_a_bare_mcap_file_play_too(ros_run, tmp_path, kind):
+    folder = tmp_path / "bag"
+    synthesize_run(folder, duration=1.0, storage="sqlite3" if kind == "sqlite3" else "mcap")
+    path = folder if kind == "sqlite3" else next(folder.glob("*.mcap"))
+    bag = recorded(path)
+    inboxes = subscribe_all(ros_run.probe, bag)
+    play = Play(path, "--rate", 0, "--wait-for-subscribers", 30, domain=ros_run.domain,
+                tmp_path=tmp_path)
+    play_to_end(ros_run, play, inboxes, {n: len(r.data) for n, r in bag.items()})
+    for name, r in bag.items():
+        assert inboxes[name].messages == on_the_wire(r.data), name
+    if kind == "sqlite3":
+        assert next(folder.glob("*.db3")) and "(rosbag2)" in play.stderr
+    else:
+        assert "(mcap)" in play.stderr
+
+
 def test_rate_0_delivers_every_message_as_fast_as_they_are_taken(ros_run, experiment_bag,
                                                                  tmp_path):
     bag = recorded(experiment_bag)
