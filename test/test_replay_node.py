@@ -263,7 +263,7 @@ def test_clock_jumps_the_recorded_node_saw_are_read_from_its_diagnostics(tmp_pat
     from rosbags.typesys import Stores, get_typestore
 
     from dwmr_stsmc.bag import open_bag
-    from dwmr_stsmc.tools.replay_node import _recorded_clock_jumps
+    from dwmr_stsmc.tools.node_clock import recorded_clock_jumps
 
     store = get_typestore(Stores.ROS2_JAZZY)
     T = store.types
@@ -283,7 +283,7 @@ def test_clock_jumps_the_recorded_node_saw_are_read_from_its_diagnostics(tmp_pat
                     sec=k, nanosec=0), frame_id=""), status=[status])
             w.write(c, k + 1, bytes(store.serialize_cdr(msg, msg.__msgtype__)))
     with open_bag(path) as bag:
-        assert _recorded_clock_jumps(bag) == 2
+        assert recorded_clock_jumps(bag) == 2
 
 
 def test_ticks_late_by_most_of_a_period_still_find_the_recorded_grid():

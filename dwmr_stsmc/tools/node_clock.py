@@ -156,5 +156,67 @@ def shift_inputs(inputs: dict, shift_ns: int) -> dict:
     return out
 
 
-__all__ = ["SHIFT_MARGINS_NS", "odometry_due", "shift_inputs", "shift_path", "shift_stamp",
+# --- what the recording says about its clock and its reference ---------------------
+
+def recorded_clock_jumps(bag) -> int:
+    """How often the recorded controller saw its clock go back during the recording: the
+    change of ``clock_jumps`` in its ``/diagnostics`` between the first and the last status
+    (0 when they were not recorded)."""
+    from dwmr_stsmc.bag.playback import bag_topic
+
+    name = bag_topic(bag, "/diagnostics")
+    if name is None or bag.topics[name] != "diagnostic_msgs/msg/DiagnosticArray":
+        return 0
+    data = bag.read([name])[name].data
+
+    def jumps(msg) -> float | None:
+        for status in msg.status:
+            if status.name.endswith("trajectory tracking"):
+                for kv in status.values:
+                    if kv.key == "clock_jumps":
+                        return float(kv.value)
+        return None
+
+    def first(indices) -> float | None:
+        for i in indices:
+            value = jumps(bag.deserialize(data[i], "diagnostic_msgs/msg/DiagnosticArray",
+                                          bag.kind != "ros1"))
+            if value is not None:
+                return value
+        return None
+
+    lo, hi = first(range(len(data))), first(range(len(data) - 1, -1, -1))
+    return 0 if lo is None or hi is None else int(hi - lo)
+
+
+def relative_path(data: bytes) -> bool:
+    """Whether a serialized Path's stamps are relative (its first pose stamped 0)."""
+    from dwmr_stsmc.bag import CdrError, path_columns
+    from dwmr_stsmc.core.timed_path import stamps_are_relative
+
+    try:
+        return stamps_are_relative(path_columns(data).stamps_ns[0])
+    except CdrError:
+        from rosbags.typesys import Stores, get_typestore
+
+        msg = get_typestore(Stores.ROS2_JAZZY).deserialize_cdr(data, "nav_msgs/msg/Path")
+        return bool(msg.poses) and stamps_are_relative(
+            msg.poses[0].header.stamp.sec * 1_000_000_000 + msg.poses[0].header.stamp.nanosec)
+
+
+def reference_ticks(ref_log: np.ndarray, ticks: np.ndarray, live: np.ndarray,
+                    relative: bool) -> np.ndarray:
+    """Before which tick each recorded Path goes out (-1: before the clock starts). The
+    first: before the clock, if its stamps are absolute; if relative, before the first
+    tick the recorded node tracked at (a relative reference starts at the first tick with
+    it and fresh odometry: earlier would start it earlier). The others: before the first
+    tick at or after their log time (``ticks.size``: after the last, never)."""
+    at = np.searchsorted(ticks, ref_log, side="left").astype(np.int64)
+    first_live = int(np.flatnonzero(live)[0]) if np.any(live) else 0
+    at[0] = first_live if relative else -1
+    return np.maximum.accumulate(at)
+
+
+__all__ = ["SHIFT_MARGINS_NS", "odometry_due", "recorded_clock_jumps", "reference_ticks",
+           "relative_path", "shift_inputs", "shift_path", "shift_stamp",
            "tick_shift", "timer_fires"]

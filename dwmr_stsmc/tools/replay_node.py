@@ -63,7 +63,8 @@ from dwmr_stsmc.core.errors import ConfigError, DwmrError
 from dwmr_stsmc.bag import (PATH_TYPE, POSE_TYPES, STATE_TYPE, BagError,
                            decode_controller_state, decode_poses, open_bag)
 
-from .node_clock import odometry_due, shift_inputs, tick_shift, timer_fires
+from .node_clock import (odometry_due, recorded_clock_jumps, reference_ticks, relative_path,
+                         shift_inputs, tick_shift, timer_fires)
 
 ANSWER_TIMEOUT_S = 10.0      # wall time the node has to answer one tick
 CLOCK_AGAIN_S = 0.05         # /clock again after this long without an answer (best effort)
@@ -140,7 +141,7 @@ def _lockstep_inputs(path, *, odom_topic: str, reference_topic: str, state_topic
                            f"{reference_topic!r} (the recorded reference_sample is only its "
                            f"samples: replay without --node); the bag has: {_describe(bag)}")
         state_name = find_topic(bag, state_topic, (), (STATE_TYPE,))
-        jumps = _recorded_clock_jumps(bag)
+        jumps = recorded_clock_jumps(bag)
         if jumps:
             warnings.append(f"the recorded node saw its clock go back {jumps} time(s) "
                             "(/diagnostics clock_jumps) and reset its controller then; the "
@@ -159,7 +160,7 @@ def _lockstep_inputs(path, *, odom_topic: str, reference_topic: str, state_topic
                     odom_data = [bytes(convert(d)) for d in odom_data]
                 else:
                     ref_data = [bytes(convert(d)) for d in ref_data]
-        relative = _relative_path(ref_data[0])
+        relative = relative_path(ref_data[0])
         live = None
         if state_name is not None:
             state = decode_controller_state(raw[state_name], bag, names=("x_e", "odom_age"))
@@ -185,68 +186,9 @@ def _lockstep_inputs(path, *, odom_topic: str, reference_topic: str, state_topic
     return {"odom_name": odom_name, "ref_name": ref_name, "ticks": ticks,
             "due": odometry_due(ticks, ages), "odom_stamps": poses.t_ns[o_order],
             "odom_data": [odom_data[i] for i in o_order], "ref_log": ref_log,
-            "ref_data": ref_data, "ref_before": _reference_ticks(ref_log, ticks, live, relative),
+            "ref_data": ref_data, "ref_before": reference_ticks(ref_log, ticks, live, relative),
             "warnings": warnings, "ticks_from": ticks_from,
             "recorded_age": None if ages is None else dict(zip(ticks.tolist(), ages.tolist()))}
-
-
-def _recorded_clock_jumps(bag) -> int:
-    """How often the recorded controller saw its clock go back during the recording: the
-    change of ``clock_jumps`` in its ``/diagnostics`` between the first and the last status
-    (0 when they were not recorded)."""
-    from dwmr_stsmc.bag.playback import bag_topic
-
-    name = bag_topic(bag, "/diagnostics")
-    if name is None or bag.topics[name] != "diagnostic_msgs/msg/DiagnosticArray":
-        return 0
-    data = bag.read([name])[name].data
-
-    def jumps(msg) -> float | None:
-        for status in msg.status:
-            if status.name.endswith("trajectory tracking"):
-                for kv in status.values:
-                    if kv.key == "clock_jumps":
-                        return float(kv.value)
-        return None
-
-    def first(indices) -> float | None:
-        for i in indices:
-            value = jumps(bag.deserialize(data[i], "diagnostic_msgs/msg/DiagnosticArray",
-                                          bag.kind != "ros1"))
-            if value is not None:
-                return value
-        return None
-
-    lo, hi = first(range(len(data))), first(range(len(data) - 1, -1, -1))
-    return 0 if lo is None or hi is None else int(hi - lo)
-
-
-def _relative_path(data: bytes) -> bool:
-    """Whether a serialized Path's stamps are relative (its first pose stamped 0)."""
-    from dwmr_stsmc.bag import CdrError, path_columns
-    from dwmr_stsmc.core.timed_path import stamps_are_relative
-
-    try:
-        return stamps_are_relative(path_columns(data).stamps_ns[0])
-    except CdrError:
-        from rosbags.typesys import Stores, get_typestore
-
-        msg = get_typestore(Stores.ROS2_JAZZY).deserialize_cdr(data, PATH_TYPE)
-        return bool(msg.poses) and stamps_are_relative(
-            msg.poses[0].header.stamp.sec * 1_000_000_000 + msg.poses[0].header.stamp.nanosec)
-
-
-def _reference_ticks(ref_log: np.ndarray, ticks: np.ndarray, live: np.ndarray,
-                     relative: bool) -> np.ndarray:
-    """Before which tick each recorded Path goes out (-1: before the clock starts). The
-    first: before the clock, if its stamps are absolute; if relative, before the first
-    tick the recorded node tracked at (a relative reference starts at the first tick with
-    it and fresh odometry: earlier would start it earlier). The others: before the first
-    tick at or after their log time (``ticks.size``: after the last, never)."""
-    at = np.searchsorted(ticks, ref_log, side="left").astype(np.int64)
-    first_live = int(np.flatnonzero(live)[0]) if np.any(live) else 0
-    at[0] = first_live if relative else -1
-    return np.maximum.accumulate(at)
 
 
 # --- the run ---------------------------------------------------------------------------
