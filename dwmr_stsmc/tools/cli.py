@@ -22,7 +22,9 @@ SUBCOMMANDS = (
     ("timeparam", "timeparam", "time-parameterise an untimed path (a CSV of x,y) within limits"),
     ("experiment", "experiment", "run the paper's experiments through ROS, record, evaluate"),
     ("eval", "evaluate", "RMS table and plots from recorded bags"),
-    ("replay", "replay", "feed a bag's odometry and reference through a controller offline"),
+    ("replay", "replay", "feed a bag's odometry and reference through a controller, offline "
+                         "or (--node) through the controller node in lockstep"),
+    ("play", "play", "publish a bag's messages over DDS with their timing (ros2 bag play)"),
     ("repair", "repair", "make a bag whole again after its recorder was killed"),
     ("bench", "bench", "benchmarks that print figures (core, ros, eval, study)"),
     ("study", "study", "Monte Carlo study of the controllers on sampled robots"),
