@@ -91,6 +91,7 @@ def recorded(bag) -> dict:
 
 MSG_TYPES = {"nav_msgs/msg/Odometry": ("nav_msgs.msg", "Odometry"),
              "geometry_msgs/msg/Twist": ("geometry_msgs.msg", "Twist"),
+             "geometry_msgs/msg/TwistStamped": ("geometry_msgs.msg", "TwistStamped"),
              "nav_msgs/msg/Path": ("nav_msgs.msg", "Path"),
              "std_msgs/msg/Float64MultiArray": ("std_msgs.msg", "Float64MultiArray"),
              "diagnostic_msgs/msg/DiagnosticArray": ("diagnostic_msgs.msg", "DiagnosticArray"),

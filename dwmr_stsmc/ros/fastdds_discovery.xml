@@ -5,7 +5,10 @@
      default is every 3 s) and ten times 50 ms apart at start (the default: five, 100 ms).
      A process that joins a running one (a restarted node, a tool's probe) is then matched
      within about a second: with the defaults a service of a node started after the tool's
-     own participant could take up to 3-4 s to be reachable. Everything else, including
+     own participant could take up to 3-4 s to be reachable. And a reliable writer asks for
+     acknowledgements every 20 ms while it has unacknowledged messages (the default: every
+     3 s), so that waiting for them (a node's last messages before it exits, its final zero
+     command, dwmr play) takes milliseconds, not up to 3 s. Everything else, including
      ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, is as rmw_fastrtps sets it. -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <participant profile_name="dwmr_stsmc_discovery" is_default_profile="true">
@@ -22,4 +25,9 @@
       </builtin>
     </rtps>
   </participant>
+  <data_writer profile_name="dwmr_stsmc_writer" is_default_profile="true">
+    <times>
+      <heartbeatPeriod><sec>0</sec><nanosec>20000000</nanosec></heartbeatPeriod>
+    </times>
+  </data_writer>
 </profiles>
