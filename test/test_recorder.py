@@ -163,6 +163,43 @@ def test_under_sim_time_log_times_are_the_simulated_clock(tmp_path, env):
     assert max(abs(x) for x in lag) <= 0.1
 
 
+def test_under_sim_time_messages_before_the_first_clock_are_logged_at_it(tmp_path, env):
+    """Under use_sim_time a message that arrives before any /clock is kept and logged at the
+    first sim time, not at 0 (which put a bag's start in 1970)."""
+    from nav_msgs.msg import Odometry
+    from rosgraph_msgs.msg import Clock
+
+    from dwmr_stsmc.ros.probe import Probe
+
+    rec = start_recorder(tmp_path / "bag", env, log_dir=tmp_path, topics=["odom", "/clock"],
+                         use_sim_time=True)
+    try:
+        with Probe(int(env["ROS_DOMAIN_ID"])) as probe:
+            odom = probe.publisher("odom", Odometry, 100)
+            clock = probe.publisher("/clock", Clock, 10)
+            rec.wait_for_log(r"matched /odom \(", 60.0)
+            assert probe.spin_until(lambda: odom.get_subscription_count() > 0, 30.0)
+            for i in range(3):
+                odom.publish(Odometry())
+                probe.spin_for(0.05)
+            probe.spin_for(0.5)
+            tick = Clock()
+            tick.clock.sec = 500
+            for _ in range(5):          # until the recorder has matched /clock, too
+                clock.publish(tick)
+                probe.spin_for(0.2)
+            odom.publish(Odometry())
+            probe.spin_for(0.5)
+        assert rec.stop(signal_then_kill(signal.SIGINT)) == 0
+    finally:
+        rec.stop()
+    with open_bag(tmp_path / "bag") as bag:
+        raw = bag.read(["/odom"])["/odom"]
+    print(f"odometry log times: {(raw.log_ns * 1e-9).tolist()} s")
+    assert len(raw.data) == 4
+    assert raw.log_ns.min() >= 500e9
+
+
 def test_split_by_duration_gives_several_files_rosbags_reads_as_one(tmp_path):
     bag, done, _, rc = record(tmp_path, duration=2.6, max_duration_s=1.0)
     files = sorted(bag.glob("*.mcap"))

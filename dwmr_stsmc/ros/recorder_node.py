@@ -37,7 +37,8 @@ is over in seconds).
 Log times are the node's clock: sim time under ``use_sim_time`` (so they line up with the
 header stamps of a simulated run; messages are taken in batches, so a log time may be a
 few ``/clock`` updates off its message -- header stamps, and ``controller_state``'s stamp
-for ``dwmr replay``, are exact), otherwise the DDS reception time. ``dropped`` counts
+for ``dwmr replay``, are exact; what arrives before the first ``/clock`` is logged at the
+first sim time), otherwise the DDS reception time. ``dropped`` counts
 gaps in the publishers' sequence numbers on topics with one publisher (messages DDS lost
 before the recorder saw them); the writer itself never drops. Counts and drops go to
 ``/diagnostics`` every ``diagnostics_period`` and to the log and ``metadata.yaml``
@@ -160,6 +161,7 @@ class Recorder(Node):
             except DwmrError:
                 pass  # not installed here; found (or reported) when a topic uses it
         self.taken = 0
+        self._before_clock: list = []    # (topic, data, publish_ns, seq) before any /clock
         self.stats: dict[str, TopicStats] = {}
         self._subs = {}
         self._warned: set[str] = set()
@@ -242,13 +244,24 @@ class Recorder(Node):
             elif seq <= stats.last_seq:          # another publisher (or a restart)
                 stats.single_publisher = False
         stats.last_seq = seq
-        self.writer.write(stats.name, log_ns, data, publish_ns=info["source_timestamp"],
-                          sequence=seq)
+        if self.sim_time and log_ns == 0:
+            # No /clock yet: held, and logged at the first sim time there is (a log time of
+            # 0 would put the bag's start at 1970, decades before its run).
+            self._before_clock.append((stats.name, data, info["source_timestamp"], seq))
+        else:
+            self._write_before_clock(log_ns)
+            self.writer.write(stats.name, log_ns, data, publish_ns=info["source_timestamp"],
+                              sequence=seq)
         stats.count += 1
         self.taken += 1
         now = time.monotonic()
         if now - self._last_flush >= self.flush_period:
             self.flush(now)
+
+    def _write_before_clock(self, log_ns: int) -> None:
+        for name, data, publish_ns, seq in self._before_clock:
+            self.writer.write(name, log_ns, data, publish_ns=publish_ns, sequence=seq)
+        self._before_clock.clear()
 
     def _drain(self, stats: TopicStats, sub, cls, limit: int = 1000) -> None:
         """Take what else is queued on ``sub`` right away.
@@ -332,6 +345,7 @@ class Recorder(Node):
                 self._drain(self.stats[name], sub, sub.msg_type, limit=1_000_000)
             except Exception as err:  # noqa: BLE001 - a destroyed context must not lose the bag
                 self.get_logger().warning(f"could not take the last messages of {name}: {err}")
+        self._write_before_clock(self.get_clock().now().nanoseconds)   # 0 if no /clock came
         self.finished = True
         self.writer.custom_data.update({"dwmr_recorder_dropped": str(self.dropped),
                                         **{f"dwmr_recorder_dropped{n}": str(d)
