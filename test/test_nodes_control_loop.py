@@ -370,6 +370,27 @@ def test_backward_clock_jump_resets_and_tracks_again_at_once():
     assert tick.status is Status.TRACKING and tick.out.int_v == 0.0   # state reset
 
 
+def test_small_step_back_of_the_clock_is_not_a_jump_and_integrates_nothing():
+    """The system clock corrected by 10 ms (seen on this machine) is not a bag loop: no
+    reset, the relative reference keeps its start, the integral terms do not move back."""
+    loop = ControlLoop(controller_config({}))
+    traj, path = _path(start=0)
+    loop.set_reference(path)
+    t = START + 400 * T_NS
+    loop.on_odometry(_odom_on(traj, START)._replace(t_ns=t), t)     # at the path's start
+    assert loop.tick(t).status is Status.TRACKING
+    anchor = loop.anchor_ns
+    for k in range(1, 6):
+        tk = t + k * T_NS
+        loop.on_odometry(_odom_on(traj, tk - anchor + START, behind=0.01)._replace(t_ns=tk), tk)
+        last = loop.tick(tk)
+    back = t + 5 * T_NS - 10_000_000                 # 10 ms back
+    tick = loop.tick(back)
+    assert loop.clock_jumps == 0 and loop.anchor_ns == anchor
+    assert tick.status is Status.TRACKING
+    assert (tick.out.int_v, tick.out.int_w) == (last.out.int_v, last.out.int_w)
+
+
 def test_backward_clock_jump_restarts_a_relative_reference():
     loop = ControlLoop(controller_config({}))
     traj, path = _path(start=0)

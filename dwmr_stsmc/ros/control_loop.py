@@ -264,7 +264,9 @@ class ControlLoop:
         age = (t_ns - odom.t_ns) * 1e-9
         if age > cfg.odom_timeout or age < -cfg.odom_timeout:
             return self._stop(t_ns, Status.ODOMETRY_STALE, period, ref=ref, odom_age=age)
-        dt = 0.0 if self._last_tick_ns is None else (t_ns - self._last_tick_ns) * 1e-9
+        # dt <= 0 (the clock stepped back less than a jump): no integration this tick.
+        dt = (0.0 if self._last_tick_ns is None or t_ns <= self._last_tick_ns
+              else (t_ns - self._last_tick_ns) * 1e-9)
         core_odom = Odometry((odom.t_ns - start_ns) * 1e-9, odom.x, odom.y, odom.theta,
                              odom.v, odom.w)
         # Rate limits from the last command while tracking; after a (re)start from the

@@ -41,8 +41,12 @@ REJECT_REASONS = {
     "future": "stamped more than odom_timeout after its arrival (a clock jump)",
     "jump": "pose jumped away from the previous sample (a second source?)",
 }
-# The clock went back by more than this: a jump, not jitter (sim time never goes back).
-CLOCK_JUMP_NS = 1_000_000
+# The clock went back by more than this: a jump (a bag played in a loop, a simulator
+# restarted: seconds), after which the controller resets. A smaller step back is the system
+# clock corrected (seen here: 1-10 ms now and then; ntpd slews offsets under 128 ms rather
+# than step): the tick then integrates nothing and the run goes on. The paper has no
+# clock; the 0.2 s is this package's choice.
+CLOCK_JUMP_NS = 200_000_000
 
 
 class Status(enum.Enum):
