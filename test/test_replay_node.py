@@ -107,9 +107,9 @@ def _record_on_wall_time(tmp):
 def wall_time_recording(tmp_path_factory):
     """C1 with STSMC recorded as on the robot: every node on the system clock, the reference
     relative (the controller starts it), the recorder logging reception times. This
-    machine's system clock sometimes steps back by 1-10 ms (the controller logs "clock jumped
-    back" and resets, a relative reference starting over): such a recording is made again,
-    up to three times."""
+    machine's system clock sometimes steps back by 1-10 ms, which the controller takes for
+    the clock corrected, not a jump (``CLOCK_JUMP_NS``); should it still see a jump (a step
+    back over 0.2 s), the recording is made again, up to three times."""
     steps = []
     for attempt in range(3):
         bag, jumps = _record_on_wall_time(tmp_path_factory.mktemp(f"wall_time{attempt}"))
@@ -118,7 +118,7 @@ def wall_time_recording(tmp_path_factory):
             return bag
         print(f"recording {attempt}: the controller saw the system clock go back {jumps} "
               "time(s) while tracking")
-    pytest.skip(f"the system clock went back during each of three recordings ({steps})")
+    pytest.fail(f"the system clock jumped back during each of three recordings ({steps})")
 
 
 def test_a_wall_time_recording_is_reproduced_on_a_shifted_clock(wall_time_recording, capsys):
