@@ -99,6 +99,8 @@ def quaternion_to_yaw(x, y, z, w):
     """
     a = 2.0 * (w * z + x * y)
     b = 1.0 - 2.0 * (y * y + z * z)
+    if isinstance(a, float) and isinstance(b, float):   # the nodes' case, three a tick
+        return math.atan2(a, b)
     if np.ndim(a) == 0 and np.ndim(b) == 0:
         return math.atan2(a, b)
     return np.arctan2(a, b)

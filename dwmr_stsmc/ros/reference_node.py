@@ -112,7 +112,9 @@ class ReferenceNode(Node):
         self.robot: RobotState | None = None
         self._goal: _Goal | None = None
         self._result_type = None
-        self.create_subscription(Odometry, "odom", self._on_odom, qos.ODOMETRY)
+        # Raw: the robot's pose is read from the CDR where it lies (adapters.odometry_from_cdr),
+        # not built as a message: at 200 Hz odometry that was most of this node's CPU.
+        self.create_subscription(Odometry, "odom", self._on_odom, qos.ODOMETRY, raw=True)
         self.create_subscription(Path, "plan", self._on_plan, qos.PLAN)
         self._action = self._make_action_server()
         self._monitor_timer = self.create_timer(self.follow["feedback_period"], self._monitor)
@@ -168,9 +170,9 @@ class ReferenceNode(Node):
             self.get_logger().error(f"cannot publish the reference: {err}")
 
     # --- the robot -------------------------------------------------------------------
-    def _on_odom(self, msg: Odometry) -> None:
+    def _on_odom(self, data: bytes) -> None:
         try:
-            s = adapters.odometry_from_msg(msg)
+            s = adapters.odometry_from_cdr(data)
         except adapters.BadMessage:
             return
         if s.frame_id.lstrip("/") != self.values["frame_id"].lstrip("/"):
