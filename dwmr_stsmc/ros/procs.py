@@ -102,9 +102,14 @@ class NodeProcess:
                 yaml.safe_dump({self.name: {"ros__parameters": self.params}}, sort_keys=False))
         self._log_file = open(self.log_path, "wb")  # noqa: SIM115 - closed in wait()
         self.started_at = time.monotonic()
+        # Its own session (a Ctrl-C at the terminal is the tool's to pass on, in order),
+        # and stopped by the kernel should this process die first (runtime.stop_with_parent).
+        # (The kernel watches the starting thread: start nodes from a thread that outlives
+        # them, as dwmr experiment --jobs does from its pool's.)
+        env = {**self.env, "DWMR_PARENT_PID": str(os.getpid())}
         self.proc = subprocess.Popen(self.command(), stdout=self._log_file,
                                      stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                     env=self.env, start_new_session=True)
+                                     env=env, start_new_session=True)
         return self
 
     # --- state ----------------------------------------------------------------------

@@ -84,6 +84,8 @@ def set_realtime_priority(logger, priority: int) -> bool:
 
 
 PR_SET_TIMERSLACK = 29   # linux/prctl.h
+PR_SET_PDEATHSIG = 1
+PARENT_PID_VARIABLE = "DWMR_PARENT_PID"   # set by ros/procs.py for the nodes it starts
 
 
 def tighten_timer_slack() -> bool:
@@ -97,6 +99,25 @@ def tighten_timer_slack() -> bool:
         return ctypes.CDLL(None, use_errno=True).prctl(PR_SET_TIMERSLACK, 1, 0, 0, 0) == 0
     except (OSError, AttributeError):
         return False
+
+
+def stop_with_parent() -> None:
+    """A node started by this package's tools (``DWMR_PARENT_PID`` in its environment) is
+    sent SIGTERM when that process dies, however it dies: a SIGKILLed ``dwmr experiment``
+    or test left its nodes running in their own sessions, on a domain its lock no longer
+    held, publishing into the next run there. Linux only; nothing elsewhere, and nothing for
+    a node started by ``ros2 run`` or launch."""
+    expected = os.environ.get(PARENT_PID_VARIABLE)
+    if not expected:
+        return
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+    except (OSError, AttributeError):
+        return
+    if str(os.getppid()) != expected:      # it died before the request: stop now
+        os.kill(os.getpid(), signal.SIGTERM)
 
 
 def make_executor():
@@ -199,6 +220,7 @@ def run_node(factory, args: list[str] | None = None) -> int:
         executor = make_executor()
         executor.add_node(node)
         tighten_timer_slack()
+        stop_with_parent()
         after_spin = getattr(node, "after_spin_once", None)
         reason = "shutdown"
         profiler = _profiler()
