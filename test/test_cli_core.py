@@ -1,20 +1,11 @@
 """`dwmr table` and `dwmr bench core` as a user runs them: the installed console script."""
 
 import json
-import shutil
-import subprocess
-import sys
-from pathlib import Path
 
 import pytest
 
 from dwmr_stsmc.core import paper
-
-DWMR = shutil.which("dwmr") or str(Path(sys.executable).with_name("dwmr"))
-
-
-def run_dwmr(*args, timeout=300):
-    return subprocess.run([DWMR, *args], capture_output=True, text=True, timeout=timeout)
+from support.paths import run_dwmr
 
 
 @pytest.fixture(scope="module")

@@ -2,22 +2,17 @@
 every printed sample, rest at the end, one-line errors with exit code 1."""
 
 import json
-import math
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-ROOT = Path(__file__).resolve().parent.parent
-TEST_PATH = ROOT / "config" / "trajectories" / "corners_cusp.csv"
+from support.paths import TEST_PATH, run_dwmr
+
 LIMITS = ("--v-max", "0.8", "--a-max", "0.5", "--w-max", "1.0", "--a-lat-max", "0.5")
 
 
-def dwmr(*args, timeout=60):
-    return subprocess.run([sys.executable, "-m", "dwmr_stsmc.tools.cli", *args],
-                          capture_output=True, text=True, timeout=timeout)
+def dwmr(*args):
+    return run_dwmr(*args, timeout=60)
 
 
 def _rows(text: str) -> np.ndarray:

@@ -6,7 +6,6 @@ metrics within 1e-9 relative (the issue's requirement) and, by construction, bit
 
 import json
 import math
-from dataclasses import replace
 import pickle
 import random
 
@@ -15,34 +14,13 @@ import pytest
 
 from dwmr_stsmc.core.batch import (gauss_sequence, odometry_states, run_batch, run_chunk,
                                    split_chunks)
-from dwmr_stsmc.core.experiment import Experiment
 from dwmr_stsmc.core.errors import ConfigError
 from dwmr_stsmc.core.geometry import (Pose, apply_math, unicycle_step, unicycle_steps, wrap_angle,
                                       wrap_angles)
 from dwmr_stsmc.core.plant import Powerbot, Uncertainty
 from dwmr_stsmc.core.trajectories import make_trajectory, sample_many
 from dwmr_stsmc.tools.batch_pool import run_pool
-
-
-def run_config(trajectory="C1", controller="stsmc", profile="nominal", duration=60.0, *,
-               controller_params=(), uncertainty_params=(), plant_params=(),
-               trajectory_params=(), ramp_in=True, period=None, predict=True) -> Experiment:
-    """An :class:`Experiment` from the fields a test varies, by section."""
-    settings = {**{f"uncertainty.{k}": v for k, v in uncertainty_params},
-                **{f"plant.{k}": v for k, v in plant_params},
-                **{f"trajectory.{k}": v for k, v in trajectory_params}}
-    if not ramp_in:
-        settings["trajectory.ramp_in"] = False
-    if period is not None:
-        settings["run.control_period"] = period
-    if not predict:
-        settings["run.predict"] = False
-    file = dict(trajectory_params).get("file")
-    if file is not None:
-        settings.pop("trajectory.file")
-    exp = Experiment.of(trajectory, controller, profile, duration,
-                        gains=dict(controller_params), settings=settings)
-    return exp if file is None else replace(exp, trajectory=replace(exp.trajectory, file=file))
+from support.experiments import run_config
 
 
 # Harsh-class values and every new uncertainty, non-zero (plant.PROFILES["harsh"] and more).

@@ -46,13 +46,14 @@ def test_velocity_step_settles_on_the_command():
 
 def test_torque_saturates_at_the_limit_on_a_big_step():
     bot = Powerbot()
-    data = step_response(bot, 2.1, 0.0, 2.0)
+    p = bot.params
+    data = step_response(bot, p.v_max, 0.0, 2.0)
     torques = data[:, 3:5]
-    assert np.max(np.abs(torques)) == pytest.approx(20.45)
+    assert np.max(np.abs(torques)) == pytest.approx(p.torque_max)
     assert bot.saturated_loops > 0
     # Limited by 2 x 20.45 N m / 0.1325 m on 120 kg: at most 2.57 m/s^2.
-    accel = np.diff(data[:, 1]) / 0.005
-    assert np.max(accel) <= 2 * 20.45 / 0.1325 / 120.0 + 1e-9
+    accel = np.diff(data[:, 1]) / p.loop_period
+    assert np.max(accel) <= 2 * p.torque_max / p.wheel_radius / p.mass + 1e-9
 
 
 def test_payload_slows_the_torque_limited_start():

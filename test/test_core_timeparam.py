@@ -3,7 +3,6 @@ at the end, the textbook trapezoid on a straight line, cusps, corners within tol
 the start from the robot's state, bad inputs, and the closed loop on such a path."""
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,9 +15,7 @@ from dwmr_stsmc.core.plant import Powerbot, PowerbotParams, PROFILES
 from dwmr_stsmc.core.timeparam import (DUPLICATE_DISTANCE, Limits, load_path, read_path_csv,
                                        time_parameterise)
 from dwmr_stsmc.core.trajectories import load_waypoints, make_trajectory, sample_many
-
-ROOT = Path(__file__).resolve().parent.parent
-TEST_PATH = ROOT / "config" / "trajectories" / "corners_cusp.csv"
+from support.paths import TEST_PATH
 LIMITS = Limits(v_max=0.8, a_max=0.5, w_max=1.0, a_lat_max=0.5)
 REL = 1e-9        # round-off allowed on a limit
 

@@ -2,40 +2,20 @@
 start offset, torque reduction; hand-computed where the model allows."""
 
 import math
-from dataclasses import replace
 
 import numpy as np
 import pytest
 
-from dwmr_stsmc.core.experiment import Experiment
+from dwmr_stsmc.core.closed_loop import CONTROL_PERIOD
 from dwmr_stsmc.core.errors import ConfigError
 from dwmr_stsmc.core.geometry import Pose
 from dwmr_stsmc.core.plant import (UNCERTAINTY_RANGES, Powerbot, PowerbotParams, Uncertainty,
                                    profile)
+from support.experiments import run_config
 
 
-def run_config(trajectory="C1", controller="stsmc", profile="nominal", duration=60.0, *,
-               controller_params=(), uncertainty_params=(), plant_params=(),
-               trajectory_params=(), ramp_in=True, period=None, predict=True) -> Experiment:
-    """An :class:`Experiment` from the fields a test varies, by section."""
-    settings = {**{f"uncertainty.{k}": v for k, v in uncertainty_params},
-                **{f"plant.{k}": v for k, v in plant_params},
-                **{f"trajectory.{k}": v for k, v in trajectory_params}}
-    if not ramp_in:
-        settings["trajectory.ramp_in"] = False
-    if period is not None:
-        settings["run.control_period"] = period
-    if not predict:
-        settings["run.predict"] = False
-    file = dict(trajectory_params).get("file")
-    if file is not None:
-        settings.pop("trajectory.file")
-    exp = Experiment.of(trajectory, controller, profile, duration,
-                        gains=dict(controller_params), settings=settings)
-    return exp if file is None else replace(exp, trajectory=replace(exp.trajectory, file=file))
-
-
-T = 0.005  # s, the velocity loop
+T = PowerbotParams.loop_period  # s, the velocity loop (5 ms)
+TORQUE_MAX = PowerbotParams.torque_max
 
 
 def coasting(v0: float, w0: float = 0.0, **fields) -> Powerbot:
@@ -46,10 +26,10 @@ def coasting(v0: float, w0: float = 0.0, **fields) -> Powerbot:
 
 
 def drive(bot: Powerbot, v: float, w: float, seconds: float) -> None:
-    """Command (v, w) every 15 ms for ``seconds``."""
-    for k in range(int(round(seconds / 0.015))):
-        bot.command(k * 0.015, v, w)
-        bot.advance((k + 1) * 0.015)
+    """Command (v, w) every control period (15 ms) for ``seconds``."""
+    for k in range(int(round(seconds / CONTROL_PERIOD))):
+        bot.command(k * CONTROL_PERIOD, v, w)
+        bot.advance((k + 1) * CONTROL_PERIOD)
 
 
 def test_coulomb_friction_decelerates_a_coasting_robot_at_c_over_m():
@@ -136,8 +116,8 @@ def test_torque_reduction_lowers_the_torque_limit():
         bot.command(k * T, 2.0, 0.0)
         bot.advance((k + 1) * T)
         peak = max(peak, *map(abs, bot.tau))
-    assert bot.torque_limit == pytest.approx(0.7 * 20.45)
-    assert peak == pytest.approx(0.7 * 20.45, rel=1e-12) and bot.saturated_loops > 50
+    assert bot.torque_limit == pytest.approx(0.7 * TORQUE_MAX)
+    assert peak == pytest.approx(0.7 * TORQUE_MAX, rel=1e-12) and bot.saturated_loops > 50
 
 
 def test_all_new_fields_at_zero_are_the_plant_without_them():

@@ -8,7 +8,6 @@ frame, (10)) from the reference C1 circle: ``e_rms = hypot(x_e, y_e)`` and
 
 import json
 import math
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -20,8 +19,8 @@ from dwmr_stsmc.bag import BagError
 from dwmr_stsmc.bag.synthetic import T0_NS, synthesize_run
 from dwmr_stsmc.tools.cli import main as dwmr
 from dwmr_stsmc.tools.evaluate import evaluate_bag, load_run
+from support.paths import run_dwmr
 
-DWMR = shutil.which("dwmr") or str(Path(sys.executable).with_name("dwmr"))
 ERROR = (0.04, -0.03, 0.05)     # x_e, y_e (m), theta_e (rad): e = 0.05 m
 
 
@@ -219,7 +218,7 @@ CORRUPT = ["empty-file", "garbage-file", "mcap-magic-then-garbage", "empty-direc
 @pytest.mark.parametrize("kind", CORRUPT, ids=CORRUPT)
 def test_malformed_input_is_a_one_line_error_and_exit_1(tmp_path, kind):
     path = _corrupt(tmp_path, kind)
-    out = subprocess.run([DWMR, "eval", str(path)], capture_output=True, text=True, timeout=60)
+    out = run_dwmr("eval", path, timeout=60)
     assert out.returncode == 1
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("dwmr eval: error:"), out.stderr

@@ -3,7 +3,6 @@ gives the offline core's figures, and the command behaves."""
 
 import json
 
-import numpy as np
 import pytest
 
 from dwmr_stsmc.rosenv import isolate_this_process

@@ -5,24 +5,19 @@ tolerance, the limits held, millimetres from the reference throughout."""
 
 import json
 import math
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 
 from dwmr_stsmc.core.timeparam import Limits, load_path
 from dwmr_stsmc.tools.evaluate import load_run
+from support.paths import TEST_PATH, run_dwmr
 
-ROOT = Path(__file__).resolve().parent.parent
-TEST_PATH = ROOT / "config" / "trajectories" / "corners_cusp.csv"
 
 
 def test_experiment_follows_an_untimed_csv_to_rest(tmp_path):
-    out = subprocess.run([sys.executable, "-m", "dwmr_stsmc.tools.cli", "experiment",
-                          "--trajectory", str(TEST_PATH), "--controller", "stsmc",
-                          "--duration", "36", "--out", str(tmp_path), "--json"],
-                         capture_output=True, text=True, timeout=300)
+    out = run_dwmr("experiment", "--trajectory", TEST_PATH, "--controller", "stsmc",
+                   "--duration", "36", "--out", tmp_path, "--json")
     assert out.returncode == 0, out.stderr[-3000:]
     row = json.loads(out.stdout)
     traj = load_path(TEST_PATH, Limits())          # dwmr experiment's defaults: v 0.5, a 0.5

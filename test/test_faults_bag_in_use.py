@@ -12,7 +12,6 @@ own MCAP writer, holding the file open) is refused too, naming that program's pi
 """
 
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -23,20 +22,13 @@ from pathlib import Path
 import pytest
 
 from dwmr_stsmc.bag import RECORDING_LOCK
-from dwmr_stsmc.ros.load_publisher import recording_under_load
-from dwmr_stsmc.ros.procs import signal_then_kill
-from dwmr_stsmc.rosenv import isolated_env, release_domain_id
+from support.bags import anyreader_counts, anyreader_values, metadata_counts
+from support.paths import timed_dwmr
+from support.scenarios import record_and_signal
 
 RATE = 250.0            # per topic
 RUN_S = 4.0
 ATTEMPT_AFTER_S = 1.5   # into the publishing: the recorder has flushed a few times
-DWMR = [sys.executable, "-m", "dwmr_stsmc.tools.cli"]
-
-
-def _dwmr(*argv) -> tuple[subprocess.CompletedProcess, float]:
-    t0 = time.monotonic()
-    proc = subprocess.run([*DWMR, *map(str, argv)], capture_output=True, text=True, timeout=120)
-    return proc, time.monotonic() - t0
 
 
 def _snapshot(bag: Path) -> dict:
@@ -45,54 +37,31 @@ def _snapshot(bag: Path) -> dict:
             "metadata": (bag / "metadata.yaml").read_text()}
 
 
-def _anyreader_counts(bag: Path) -> tuple[dict, list]:
-    from rosbags.highlevel import AnyReader
-
-    with AnyReader([bag]) as reader:
-        counts = {}
-        xs = []
-        for conn, _, raw in reader.messages(connections=reader.connections):
-            counts[conn.topic] = counts.get(conn.topic, 0) + 1
-            if conn.topic == "/odom":
-                xs.append(reader.deserialize(raw, conn.msgtype).pose.pose.position.x)
-    return counts, xs
-
-
-def _metadata_counts(bag: Path) -> dict:
-    import yaml
-
-    info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
-    return {t["topic_metadata"]["name"]: t["message_count"]
-            for t in info["topics_with_message_count"]}
+def _attempt(bag: Path):
+    """Repair and eval of ``bag`` while it is being recorded, ATTEMPT_AFTER_S into it."""
+    def attempt(rec, pub) -> dict:
+        time.sleep(ATTEMPT_AFTER_S)
+        run = {"before": _snapshot(bag)}
+        lock = bag / RECORDING_LOCK
+        run["lock_pid"] = lock.read_text().strip() if lock.exists() else None
+        run["repair"], run["repair_s"] = timed_dwmr("repair", bag)
+        run["after"] = _snapshot(bag)
+        run["eval"], run["eval_s"] = timed_dwmr("eval", bag, "--trajectory", "line", "--json")
+        return run
+    return attempt
 
 
 @pytest.fixture(scope="module")
 def live(tmp_path_factory):
-    """Run the recorder; attempt repair and eval on its bag while it records."""
+    """Run the recorder; attempt repair and eval on its bag while it records; SIGINT once
+    the publisher is done."""
     tmp = tmp_path_factory.mktemp("bag_in_use")
-    env = isolated_env()
-    run = {}
-    try:
-        bag = tmp / "bag"
-        with recording_under_load(bag, env, log_dir=tmp, rate=RATE,
-                                  duration=RUN_S) as (rec, pub):
-            time.sleep(ATTEMPT_AFTER_S)
-            run["before"] = _snapshot(bag)
-            lock = bag / RECORDING_LOCK
-            run["lock_pid"] = lock.read_text().strip() if lock.exists() else None
-            run["repair"], run["repair_s"] = _dwmr("repair", bag)
-            run["after"] = _snapshot(bag)
-            run["eval"], run["eval_s"] = _dwmr("eval", bag, "--trajectory", "line", "--json")
-            pub.wait_for_log(r'"event": "done"', timeout=30.0)
-            pub.wait(20.0)
-            run["recorder_running_until_the_end"] = rec.running
-            run["code"] = rec.stop(signal_then_kill(signal.SIGINT))
-    finally:
-        release_domain_id(int(env["ROS_DOMAIN_ID"]))
-    run.update(bag=bag, pid=rec.pid, published=pub.json_events()[-1]["count"],
-               rec=rec)
-    run["counts"], run["xs"] = _anyreader_counts(bag)
-    run["metadata_counts"] = _metadata_counts(bag)
+    run = record_and_signal(tmp, signal.SIGINT, rate=RATE, duration=RUN_S,
+                            while_recording=_attempt(tmp / "bag"))
+    bag = run["bag"]
+    run.update(pid=run["recorder"].pid, published=run["done"]["count"],
+               counts=anyreader_counts(bag), xs=anyreader_values(bag, "/odom"),
+               metadata_counts=metadata_counts(bag))
     return run
 
 
@@ -110,7 +79,7 @@ def test_repair_of_a_live_bag_is_refused_in_one_line_naming_the_recorder(live):
 def test_repair_of_a_live_bag_touches_nothing(live):
     print(f"bag directory before: {live['before']['names']}, after: {live['after']['names']}")
     assert live["after"] == live["before"]
-    assert live["recorder_running_until_the_end"] and live["code"] == 0
+    assert live["running_at_signal"] and live["code"] == 0
 
 
 def test_every_message_the_live_recorder_wrote_is_in_the_bag(live):
@@ -138,21 +107,13 @@ def test_eval_of_a_live_bag_says_it_is_being_recorded(live):
 
 @pytest.fixture(scope="module")
 def killed(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("bag_killed")
-    env = isolated_env()
-    try:
-        bag = tmp / "bag"
-        with recording_under_load(bag, env, log_dir=tmp, rate=RATE, duration=2.0) as (rec, pub):
-            time.sleep(1.2)
-            rec.send(signal.SIGKILL)
-            rec.wait(20.0)
-            pub.wait(20.0)
-    finally:
-        release_domain_id(int(env["ROS_DOMAIN_ID"]))
-    run = {"bag": bag, "lock_left": (bag / RECORDING_LOCK).exists()}
-    run["repair"], _ = _dwmr("repair", bag)
+    run = record_and_signal(tmp_path_factory.mktemp("bag_killed"), signal.SIGKILL, rate=RATE,
+                            duration=2.0, after_s=1.2)
+    bag = run["bag"]
+    run["lock_left"] = (bag / RECORDING_LOCK).exists()
+    run["repair"], _ = timed_dwmr("repair", bag)
     run["lock_after"] = (bag / RECORDING_LOCK).exists()
-    run["counts"], _ = _anyreader_counts(bag)
+    run["counts"] = anyreader_counts(bag)
     return run
 
 
@@ -191,7 +152,7 @@ def test_a_bag_another_program_writes_is_refused_naming_its_pid(tmp_path):
     try:
         assert writer.stdout.readline().strip() == "written"
         before = sorted(p.name for p in bag.iterdir())
-        proc, took = _dwmr("repair", bag)
+        proc, took = timed_dwmr("repair", bag)
         after = sorted(p.name for p in bag.iterdir())
         writer.stdin.write("\n")
         writer.stdin.flush()
@@ -199,7 +160,7 @@ def test_a_bag_another_program_writes_is_refused_naming_its_pid(tmp_path):
     finally:
         if writer.poll() is None:
             writer.kill()
-    counts, _ = _anyreader_counts(bag)
+    counts = anyreader_counts(bag)
     print(f"dwmr repair while rosbags writes {bag.name}: exit {proc.returncode} in {took:.2f} s: "
           f"{proc.stderr.strip()}; files {before} -> {after}; AnyReader after: {counts}")
     assert proc.returncode == 1 and proc.stdout == ""

@@ -7,22 +7,18 @@ values no run can be made of. A truncated bag that still holds data is not an er
 read as far as it goes, with a one-line warning.
 """
 
-import os
 import random
 import shutil
-import subprocess
-import sys
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
 from rclpy.serialization import serialize_message
 
-from dwmr_stsmc.ros import adapters
-from dwmr_stsmc.bag import McapBagWriter, qos_dict
 from dwmr_stsmc.bag.synthetic import synthesize_closed_loop, synthesize_run
-
-DWMR = str(Path(sys.executable).with_name("dwmr"))
+from dwmr_stsmc.ros import adapters
+from support.bags import write_odometry
+from support.paths import run_dwmr
 
 CSV = {"csv-not-a-number": ("t,x,y\n0,0,0\n1,1,abc\n", ":3: not a number"),
        "csv-short-row": ("t,x,y\n0,0,0\n1,1\n", ":3: need t,x,y"),
@@ -92,18 +88,12 @@ def _wrong_types(path: Path) -> None:
 
 
 def _killed_recording(path: Path) -> None:
-    """Odometry recorded like the recorder (flushed every 50 messages), never closed."""
-    writer = McapBagWriter(path)
-    writer.add_topic("/odom", "nav_msgs/msg/Odometry", qos=[qos_dict()])
-    for k in range(300):
+    """Odometry recorded like the recorder (flushed every 50 messages), killed."""
+    def odometry(k):
         t_ns = 1_000_000_000 + k * 15_000_000
-        msg = adapters.odometry_msg(t_ns, 0.5 * k * 0.015, 0.0, 0.0, 0.5, 0.0)
-        writer.write("/odom", t_ns, serialize_message(msg))
-        if (k + 1) % 50 == 0:
-            writer.flush()
-    writer._stream.flush()   # what a SIGKILL leaves: the flushed chunks, no summary
-    writer._stream.close()   # and the kernel closes its file and frees its recording lock
-    os.close(writer._lock)
+        return t_ns, serialize_message(adapters.odometry_msg(t_ns, 0.5 * k * 0.015, 0.0, 0.0,
+                                                             0.5, 0.0))
+    write_odometry(path, 300, flush_every=50, killed=True, message=odometry)
 
 
 # (id, argv, what the one line must say); "{x}" is the input directory.
@@ -179,8 +169,7 @@ WARNINGS = [
 
 def _run(argv: list[str], x: Path):
     args = [a.replace("{x}", str(x)) for a in argv]
-    return subprocess.run([DWMR, *args], capture_output=True, text=True, timeout=120,
-                          cwd=x)
+    return run_dwmr(*args, cwd=x)
 
 
 @pytest.fixture(scope="module")

@@ -24,10 +24,11 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.serialization import deserialize_message
 from std_msgs.msg import Float64MultiArray
-from rosproc import RosRun, start_pose
 
 from dwmr_stsmc.ros import adapters
-from faults_support import ODOM_TIMEOUT, PERIOD, V_MAX, W_MAX, state_fields, wait_log
+from support.defaults import ODOM_TIMEOUT, PERIOD, V_MAX, W_MAX
+from support.nodes import RosRun, start_pose, wait_log
+from support.watch import state_fields
 
 RUN_S = float(os.environ.get("DWMR_FAULTS_CPU_S", "20"))
 PRIORITY = int(os.environ.get("DWMR_FAULTS_CPU_PRIORITY", "0"))   # the controller's SCHED_FIFO

@@ -13,14 +13,13 @@ import hashlib
 import json
 import shutil
 import subprocess
-import sys
-import time
 from pathlib import Path
 
 import pytest
 
 from dwmr_stsmc.core.experiment import Experiment
 from dwmr_stsmc.tools.ros_experiment import RunSpec, check_out
+from support.paths import timed_dwmr
 
 RUN = ["--trajectory", "C1", "--controller", "stsmc", "--duration", "2", "--no-plots",
        "--no-compare", "--json"]
@@ -28,11 +27,7 @@ NAME = "C1_stsmc"
 
 
 def _experiment(out: Path, *extra) -> tuple[subprocess.CompletedProcess, float]:
-    t0 = time.monotonic()
-    proc = subprocess.run([sys.executable, "-m", "dwmr_stsmc.tools.cli", "experiment", *RUN,
-                           "--out", str(out), *extra], capture_output=True, text=True,
-                          timeout=300)
-    return proc, time.monotonic() - t0
+    return timed_dwmr("experiment", *RUN, "--out", out, *extra)
 
 
 def _digest(folder: Path) -> dict:

@@ -1,6 +1,6 @@
 """Faults of the odometry, injected into a running controller node over DDS.
 
-The test process is the robot (``faults_support.ScriptedRobot``: odometry at 50 Hz, 2 cm
+The test process is the robot (``support.robots.FakeRobot``: odometry at 50 Hz, 2 cm
 behind the C1 reference, so the controller drives with non-zero commands). Figures are
 printed; run with ``pytest -s`` to see them.
 """
@@ -8,10 +8,11 @@ printed; run with ``pytest -s`` to see them.
 import math
 
 import pytest
-from rosproc import RosRun
 
-from faults_support import (ODOM_TIMEOUT, PERIOD, ScriptedRobot, Watch, finite_and_limited,
-                            median_max)
+from support.defaults import ODOM_TIMEOUT, PERIOD
+from support.nodes import ros_runs
+from support.robots import FakeRobot
+from support.watch import Watch, finite_and_limited, median_max
 
 REPEATS = 8          # odometry stops measured
 BURST_S = 0.8        # bad odometry only, longer than the timeout and than LATE_S
@@ -25,14 +26,12 @@ TRANSPORT_SLACK_S = 0.005
 
 @pytest.fixture(scope="module")
 def rig(tmp_path_factory):
-    run = RosRun(tmp_path_factory.mktemp("faults_odometry"))
-    run.start("controller")
-    watch = Watch(run.probe)
-    robot = ScriptedRobot(run.probe)
-    assert run.spin_until(watch.moving, 30.0), run.logs()
-    yield run, watch, robot
-    print(run.logs())
-    run.close()
+    with ros_runs(tmp_path_factory.mktemp("faults_odometry")) as run:
+        run.start("controller")
+        watch = Watch(run.probe)
+        robot = FakeRobot(run.probe)
+        assert run.spin_until(watch.moving, 30.0), run.logs()
+        yield run, watch, robot
 
 
 def _track(run, watch, robot, seconds=0.3):

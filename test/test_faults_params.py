@@ -10,11 +10,13 @@ keep its value; the controller keeps driving.
 import math
 
 import pytest
-from rosproc import RosRun
 
 from dwmr_stsmc.core.controllers import PARAMETERS
 from dwmr_stsmc.ros.params import CONTROLLER_NODE_PARAMETERS
-from faults_support import ScriptedRobot, Watch
+from support.defaults import PERIOD, V_MAX
+from support.nodes import ros_runs
+from support.robots import FakeRobot
+from support.watch import Watch
 
 NAMES = sorted(set(PARAMETERS) | set(CONTROLLER_NODE_PARAMETERS))
 
@@ -37,23 +39,21 @@ BAD_SETS = {
     "rho_v-negative": ({"rho_v": -1.0}, "rho_v out of range"),
     "eps_w-negative": ({"eps_w": -0.1}, "eps_w out of range"),   # 0 is pure switching
     "period-zero": ({"period": 0.0}, "period out of range"),
-    "period-negative": ({"period": -0.015}, "period out of range"),
+    "period-negative": ({"period": -PERIOD}, "period out of range"),
     "odom_timeout-zero": ({"odom_timeout": 0.0}, "odom_timeout out of range"),
-    "v_max-negative": ({"v_max": -2.1}, "v_max out of range"),
+    "v_max-negative": ({"v_max": -V_MAX}, "v_max out of range"),
     "controller-unknown": ({"controller": "pid"}, "controller must be one of"),
 }
 
 
 @pytest.fixture(scope="module")
 def rig(tmp_path_factory):
-    run = RosRun(tmp_path_factory.mktemp("faults_params"))
-    run.start("controller", params={"k2_sign_rule": False})
-    watch = Watch(run.probe)
-    ScriptedRobot(run.probe)
-    assert run.spin_until(watch.moving, 30.0), run.logs()
-    yield run, watch
-    print(run.logs())
-    run.close()
+    with ros_runs(tmp_path_factory.mktemp("faults_params")) as run:
+        run.start("controller", params={"k2_sign_rule": False})
+        watch = Watch(run.probe)
+        FakeRobot(run.probe)
+        assert run.spin_until(watch.moving, 30.0), run.logs()
+        yield run, watch
 
 
 def _all(run) -> dict:

@@ -14,7 +14,6 @@ import time
 
 import pytest
 import yaml
-from rosproc import ros_run  # noqa: F401 - fixture
 
 from dwmr_stsmc.ros.runtime import EXIT_CONFIG
 

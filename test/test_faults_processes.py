@@ -12,16 +12,18 @@ import time
 import numpy as np
 import pytest
 from nav_msgs.msg import Odometry
-from rosproc import RosRun, start_pose
 
 from dwmr_stsmc.core.plant import PowerbotParams
 from dwmr_stsmc.ros import adapters
-from faults_support import (ODOM_TIMEOUT, PERIOD, WATCHDOGS_S, ScriptedRobot, Watch,
-                            median_max, wait_log, yaw_of)
+from support.defaults import ODOM_TIMEOUT, PERIOD, WATCHDOG_S
+from support.nodes import ros_runs, start_pose, wait_log
+from support.robots import FakeRobot, yaw_of
+from support.watch import Watch, median_max
 
 REPEATS = 3
 SIGNAL_BOUND_S = 0.1   # runtime's spin loop notices a signal within 50 ms, then one publish
-WATCHDOG_S = PowerbotParams().command_timeout
+# Watchdogs of the drivers this package sits on or beside (the bound is compared to them).
+WATCHDOGS_S = {"ros2aria": 1.0, "RosAria": 0.6, "diff_drive_controller": 0.5}
 _P = PowerbotParams()
 A_MAX = 2.0 * _P.torque_max / (_P.wheel_radius * _P.mass)   # m/s^2 at the torque limit
 LOG_TIME = r"\[(\d+)\.(\d+)\]"
@@ -36,11 +38,10 @@ def signalled(tmp_path_factory):
     for sig in (signal.SIGINT, signal.SIGTERM):
         runs = []
         for k in range(REPEATS):
-            run = RosRun(tmp_path_factory.mktemp(f"{sig.name}{k}"))
-            try:
+            with ros_runs(tmp_path_factory.mktemp(f"{sig.name}{k}")) as run:
                 ctrl = run.start("controller")
                 watch = Watch(run.probe)
-                ScriptedRobot(run.probe)
+                FakeRobot(run.probe)
                 assert run.spin_until(watch.moving, 20.0), run.logs()
                 run.probe.spin_for(0.2)
                 sent_ns = time.time_ns()
@@ -53,8 +54,6 @@ def signalled(tmp_path_factory):
                 runs.append({"delay": (zero_ns - sent_ns) * 1e-9 if zero_ns else np.inf,
                              "last_is_zero": last == (0.0, 0.0), "code": code,
                              "log": ctrl.log_text()})
-            finally:
-                run.close()
         out[sig.name] = runs
     return out
 
@@ -80,23 +79,23 @@ def _log_ns(match) -> int:
 def closed_loop(tmp_path, request):
     """Simulator (node clock = wall), reference C1 and controller as processes, tracking;
     ``request.param``: the controller's parameters."""
-    run = RosRun(tmp_path)
-    sim = run.start("simulator", params=start_pose("C1"))
-    ctrl = run.start("controller", params=getattr(request, "param", None) or {})
-    watch = Watch(run.probe)
-    truth = run.probe.subscribe("ground_truth", Odometry, 100000)
-    # The reference starts its clock when published: publish it only once the controller
-    # hears the robot, or a slow discovery on a loaded machine leaves the robot behind a
-    # moving reference (and dist_stop stops it) before the test begins.
-    wait_log(run, ctrl, r"first odometry received", 30.0)
-    run.start("reference", params={"trajectory": "C1", "start_delay": 1.0, "horizon": 120.0})
-    wait_log(run, ctrl, r"tracking: tracking the reference", 30.0)
-    assert run.spin_until(lambda: watch.moving() and len(truth) > 0, 30.0), run.logs()
-    run.probe.spin_for(0.3)
-    assert watch.moving() and watch.last_diagnostics().get("status") == "TRACKING", run.logs()
-    yield run, sim, ctrl, watch, truth
-    print(run.logs())
-    run.close()
+    with ros_runs(tmp_path) as run:
+        sim = run.start("simulator", params=start_pose("C1"))
+        ctrl = run.start("controller", params=getattr(request, "param", None) or {})
+        watch = Watch(run.probe)
+        truth = run.probe.subscribe("ground_truth", Odometry, 100000)
+        # The reference starts its clock when published: publish it only once the controller
+        # hears the robot, or a slow discovery on a loaded machine leaves the robot behind a
+        # moving reference (and dist_stop stops it) before the test begins.
+        wait_log(run, ctrl, r"first odometry received", 30.0)
+        run.start("reference", params={"trajectory": "C1", "start_delay": 1.0,
+                                       "horizon": 120.0})
+        wait_log(run, ctrl, r"tracking: tracking the reference", 30.0)
+        assert run.spin_until(lambda: watch.moving() and len(truth) > 0, 30.0), run.logs()
+        run.probe.spin_for(0.3)
+        assert watch.moving() and watch.last_diagnostics().get("status") == "TRACKING", \
+            run.logs()
+        yield run, sim, ctrl, watch, truth
 
 
 def test_sigkill_of_the_controller_leaves_the_watchdog_to_stop_the_robot(closed_loop):

@@ -10,41 +10,27 @@ the bag. ``dwmr`` runs as the installed console script.
 
 import json
 import signal
-import subprocess
-import sys
-from pathlib import Path
 
 import pytest
-from rosproc import record_and_signal
 
 from dwmr_stsmc.bag import open_bag
+from support.paths import run_dwmr
+from support.scenarios import MID_RUN, own_copy, record_and_signal
 
-RATE = 500.0           # per topic: odom + cmd_vel = 1,000 msg/s
-RUN_S = 4.0
-STOP_AFTER_S = 2.5
 LOSS_BOUND_S = 1.0     # issue 4: a SIGKILL loses at most the last second
-DWMR = str(Path(sys.executable).with_name("dwmr"))
 
 
-def _record_and_stop(tmp: Path, sig: int) -> dict:
-    run = record_and_signal(tmp, sig, rate=RATE, duration=RUN_S, after_s=STOP_AFTER_S)
-    return {**run, "stop_ns": run["signal_ns"]}
-
-
-def _eval(bag: Path) -> tuple[int, dict, str]:
-    proc = subprocess.run([DWMR, "eval", str(bag), "--trajectory", "line", "--json"],
-                          capture_output=True, text=True, timeout=120)
+def _eval(bag) -> tuple[int, dict, str]:
+    proc = run_dwmr("eval", bag, "--trajectory", "line", "--json")
     doc = json.loads(proc.stdout) if proc.stdout.strip().startswith("{") else {}
     return proc.returncode, (doc.get("runs") or [{}])[0], proc.stderr
 
 
 @pytest.fixture(scope="module")
-def killed(tmp_path_factory):
-    run = _record_and_stop(tmp_path_factory.mktemp("recorder_kill"), signal.SIGKILL)
+def killed(killed_recording, tmp_path_factory):
+    run = own_copy(killed_recording, tmp_path_factory.mktemp("recorder_kill"))
     run["eval_truncated"] = _eval(run["bag"])
-    repair = subprocess.run([DWMR, "repair", str(run["bag"])], capture_output=True, text=True,
-                            timeout=120)
-    run["repair"] = repair
+    run["repair"] = run_dwmr("repair", run["bag"])
     run["eval_repaired"] = _eval(run["bag"])
     return run
 
@@ -52,7 +38,7 @@ def killed(tmp_path_factory):
 def _recovered(run, key):
     code, res, _ = run[key]
     last_ns = res["start_ns"] + round(res["duration_s"] * 1e9)
-    return res["samples"] / run["published_before"], (run["stop_ns"] - last_ns) * 1e-9
+    return res["samples"] / run["published_before"], (run["signal_ns"] - last_ns) * 1e-9
 
 
 def test_eval_reads_the_killed_bag_as_far_as_it_goes_and_says_so(killed):
@@ -79,7 +65,8 @@ def test_repair_then_eval_recovers_all_but_the_last_second(killed):
 
 @pytest.fixture(scope="module")
 def interrupted(tmp_path_factory):
-    run = _record_and_stop(tmp_path_factory.mktemp("recorder_sigint"), signal.SIGINT)
+    run = record_and_signal(tmp_path_factory.mktemp("recorder_sigint"), signal.SIGINT,
+                            **MID_RUN)
     with open_bag(run["bag"]) as bag:
         raw = bag.read(["/odom", "/cmd_vel"])
         run["xs"] = [bag.deserialize(d, raw["/odom"].msgtype).pose.pose.position.x

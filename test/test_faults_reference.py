@@ -12,10 +12,12 @@ import time
 import numpy as np
 import pytest
 from nav_msgs.msg import Path
-from rosproc import RosRun, ros_run  # noqa: F401 - fixture
 
 from dwmr_stsmc.ros import adapters
-from faults_support import PERIOD, ScriptedRobot, Watch, finite_and_limited, wait_log
+from support.defaults import PERIOD
+from support.nodes import ros_runs, wait_log
+from support.robots import FakeRobot
+from support.watch import Watch, finite_and_limited
 
 TRANSPORT_SLACK_S = 0.02   # a short message, and a tick's jitter, on a shared 2-core machine
 # A 300 s reference (15,000 poses, 1.2 MB): DDS delivers it in 15-25 ms on loopback here.
@@ -45,7 +47,7 @@ def _held_still(watch, since_ns, *, settle_s=PERIOD + 0.005):
 def test_no_reference_no_motion(ros_run):
     ctrl = ros_run.start("controller")
     watch = Watch(ros_run.probe)
-    ScriptedRobot(ros_run.probe, publish_path=False)
+    FakeRobot(ros_run.probe, publish_path=False)
     t0 = time.time_ns()
     ros_run.probe.spin_for(0.8)
     # (the diagnostics subscription may still be discovering the controller under load)
@@ -61,16 +63,14 @@ def test_no_reference_no_motion(ros_run):
 
 @pytest.fixture(scope="module")
 def rig(tmp_path_factory):
-    run = RosRun(tmp_path_factory.mktemp("faults_reference"))
-    # The scripted robot jumps to the start of each new reference it follows: a jump of
-    # the odometry, which the controller would rightly latch (test_faults_safety.py).
-    ctrl = run.start("controller", params={"odom_jump_xy": 0.0, "odom_jump_theta": 0.0})
-    watch = Watch(run.probe)
-    robot = ScriptedRobot(run.probe)
-    _wait_tracking(run, watch)
-    yield run, ctrl, watch, robot
-    print(run.logs())
-    run.close()
+    with ros_runs(tmp_path_factory.mktemp("faults_reference")) as run:
+        # The fake robot jumps to the start of each new reference it follows: a jump of
+        # the odometry, which the controller would rightly latch (test_faults_safety.py).
+        ctrl = run.start("controller", params={"odom_jump_xy": 0.0, "odom_jump_theta": 0.0})
+        watch = Watch(run.probe)
+        robot = FakeRobot(run.probe)
+        _wait_tracking(run, watch)
+        yield run, ctrl, watch, robot
 
 
 def _bad_path(kind, robot):
@@ -122,7 +122,7 @@ def test_reference_that_ends_holds_still_after_its_end(rig):
     log_at = len(ctrl.log_text())
     robot.replace_reference("line", duration=0.6, ramp_in=False, here=True)  # lasts 0.6 s
     end_ns = robot.start_ns + int(0.6 * 1e9)
-    # The scripted robot stays 2 cm behind the last pose: within the goal tolerance.
+    # The fake robot stays 2 cm behind the last pose: within the goal tolerance.
     wait_log(run, ctrl, r"goal_reached: goal reached", 5.0, since=log_at)
     run.probe.spin_for(0.4)
     before_end = watch.commands(end_ns - int(0.3 * 1e9))
@@ -212,7 +212,7 @@ def test_robot_drifting_away_is_stopped_at_dist_stop(ros_run):
     # the whole approach to dist_stop is then recorded, and its last moving tick with it.
     assert ros_run.spin_until(lambda: len(watch.cmds) and len(watch.states), 20.0), \
         ros_run.logs()
-    ScriptedRobot(ros_run.probe, lateral_speed=0.5)   # 0.5 m/s to the reference's left
+    FakeRobot(ros_run.probe, lateral_speed=0.5)   # 0.5 m/s to the reference's left
     wait_log(ros_run, ctrl, r"too_far: robot farther than dist_stop", 10.0)
     ros_run.probe.spin_for(0.3)
     rows = watch.state_rows()

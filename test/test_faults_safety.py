@@ -12,26 +12,18 @@ import time
 
 import numpy as np
 import pytest
-from nav_msgs.msg import Odometry
-from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock as ClockMsg
-from rosproc import RosRun, ros_run, start_pose  # noqa: F401 - fixture
 from std_srvs.srv import Trigger
 
-from dwmr_stsmc.core.controllers import PARAMETERS
 from dwmr_stsmc.core.trajectories import make_trajectory
 from dwmr_stsmc.ros import adapters
 from dwmr_stsmc.ros.controller_node import CLOCK_CHECK_S
-from dwmr_stsmc.ros.params import CONTROLLER_NODE_PARAMETERS
-from faults_support import (LATCHED, PERIOD, ScriptedRobot, Watch, path_message, wait_log,
-                            yaw_of)
+from support.defaults import ACCEL_V, ACCEL_W, CLOCK_TIMEOUT, DIST_STOP, PERIOD
+from support.nodes import ros_runs, start_pose, wait_log
+from support.robots import FakeRobot, publish_reference, yaw_of
+from support.watch import Watch
 
-ACCEL_V = PARAMETERS["accel_v_max"].default
-ACCEL_W = PARAMETERS["accel_w_max"].default
-CLOCK_TIMEOUT = CONTROLLER_NODE_PARAMETERS["clock_timeout"].default
-DIST_STOP = CONTROLLER_NODE_PARAMETERS["dist_stop"].default
 TRANSPORT_SLACK_S = 0.03    # DDS, a tick and the probe's own wake-up on a loaded 2-core machine
-RELIABLE = QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE)
 
 
 def _reset(run):
@@ -41,22 +33,6 @@ def _reset(run):
 def _zero_since(watch, t_ns):
     cmds = watch.commands(t_ns)
     return cmds.shape[0] > 0 and not np.any(cmds[:, 1:])
-
-
-class FixedRobot:
-    """Odometry of a robot standing still at ``pose`` (x, y, theta), at ``rate`` Hz."""
-
-    def __init__(self, probe, pose, *, rate: float = 50.0, frame_id: str = "odom") -> None:
-        self.pose = pose
-        self.frame_id = frame_id
-        self.pub = probe.publisher("odom", Odometry, RELIABLE)
-        self.sent = 0
-        self.timer = probe.node.create_timer(1.0 / rate, self._publish)
-
-    def _publish(self) -> None:
-        self.pub.publish(adapters.odometry_msg(time.time_ns(), *self.pose, 0.0, 0.0,
-                                               frame_id=self.frame_id))
-        self.sent += 1
 
 
 def _pose_at(trajectory: str, t: float):
@@ -93,9 +69,8 @@ def test_far_away_stop_stays_latched_as_the_reference_comes_back(ros_run):
     start): it comes within dist_stop and passes; the controller must not move."""
     ctrl = ros_run.start("controller")
     watch = Watch(ros_run.probe)
-    robot = FixedRobot(ros_run.probe, _pose_at("C1", 5.0))
-    _, path = path_message("C1", start_ns=0)                  # relative stamps
-    ros_run.probe.publisher("reference", type(path), LATCHED).publish(path)
+    robot = FakeRobot(ros_run.probe, pose=_pose_at("C1", 5.0))
+    publish_reference(ros_run.probe)                          # relative stamps
     line = wait_log(ros_run, ctrl, r"too_far: robot [\d.]+ m from the reference", 10.0)
     t_latch = time.time_ns()
 
@@ -126,9 +101,8 @@ def test_far_away_stop_stays_latched_as_the_reference_comes_back(ros_run):
 def test_reset_service_releases_the_latch_and_it_latches_again_when_still_far(ros_run):
     ctrl = ros_run.start("controller")
     watch = Watch(ros_run.probe)
-    robot = FixedRobot(ros_run.probe, _pose_at("C1", 5.0))
-    _, path = path_message("C1", start_ns=0)
-    ros_run.probe.publisher("reference", type(path), LATCHED).publish(path)
+    robot = FakeRobot(ros_run.probe, pose=_pose_at("C1", 5.0))
+    publish_reference(ros_run.probe)
     wait_log(ros_run, ctrl, r"too_far: robot", 10.0)
     # Wait until the reference is close to the robot, then release.
     def close():
@@ -140,7 +114,8 @@ def test_reset_service_releases_the_latch_and_it_latches_again_when_still_far(ro
     response = _reset(ros_run)
     assert ros_run.spin_until(lambda: watch.first_moving_after(released_at) is not None, 2.0)
     moving_s = (watch.first_moving_after(released_at) - released_at) * 1e-9
-    # The robot does not move (scripted): the reference drives off and the stop latches again.
+    # The robot does not move (standing still): the reference drives off and the stop latches
+    # again.
     line = wait_log(ros_run, ctrl, r"too_far: robot [\d.]+ m", 10.0,
                     since=ctrl.log_text().index(response.message.split(":")[0]))
     again = time.time_ns()
@@ -157,13 +132,11 @@ def test_restarted_controller_does_not_restart_the_trajectory_under_a_robot_far_
     """Controller killed mid-run and restarted: it re-reads the latched relative Path; the
     robot stands 5 s along it. The restarted controller latches the far-away stop and holds
     still while the reference passes by (before: it drove when the circle came back)."""
-    run = RosRun(tmp_path)
-    try:
+    with ros_runs(tmp_path) as run:
         ctrl = run.start("controller", name="controller")
         watch = Watch(run.probe)
-        robot = ScriptedRobot(run.probe, delay=0.0, publish_path=False)
-        _, path = path_message("C1", start_ns=0)
-        run.probe.publisher("reference", type(path), LATCHED).publish(path)
+        robot = FakeRobot(run.probe, delay=0.0, publish_path=False)
+        publish_reference(run.probe)
         assert run.spin_until(watch.moving, 20.0), run.logs()
         run.probe.spin_for(5.0)
         ctrl.kill()
@@ -186,9 +159,6 @@ def test_restarted_controller_does_not_restart_the_trajectory_under_a_robot_far_
               f"{cmds.shape[0]} commands, all zero: {not np.any(cmds[:, 1:])}")
         assert closest < DIST_STOP
         assert not np.any(cmds[:, 1:])
-    finally:
-        print(run.logs())
-        run.close()
 
 
 # --- 2. a restarted controller ramps from the robot's state ---------------------------------
@@ -197,9 +167,8 @@ def test_restarted_controller_ramps_instead_of_lurching(tmp_path):
     """Absolute stamps; the robot at rest 0.6 m behind the reference when a new controller
     starts: the first command is within accel_v_max * period of rest, every step within the
     rate limits."""
-    run = RosRun(tmp_path)
-    try:
-        robot = ScriptedRobot(run.probe, delay=1.0)
+    with ros_runs(tmp_path) as run:
+        robot = FakeRobot(run.probe, delay=1.0)
 
         def behind_at_rest(now_ns, good):
             p = good.pose.pose
@@ -227,26 +196,19 @@ def test_restarted_controller_ramps_instead_of_lurching(tmp_path):
         assert raw > 0.8                                   # what it would have commanded
         assert abs(v[0]) <= ACCEL_V * PERIOD + 1e-9
         assert dv.max() <= ACCEL_V * 1.001 and dw.max() <= ACCEL_W * 1.001
-    finally:
-        print(run.logs())
-        run.close()
 
 
 # --- 3, 4. the clock ------------------------------------------------------------------------
 
 class SimClock:
-    """The test's own /clock (5 ms steps at real time) and odometry on the C1 reference in
-    that time (2 cm behind), like a bag played with --clock."""
+    """The test's own /clock (5 ms steps at real time) and a fake robot on the C1 reference
+    in that time (2 cm behind, every fourth step), like a bag played with --clock."""
 
     def __init__(self, probe, *, start_s: float = 100.0) -> None:
         self.probe = probe
         self.t_ns = int(start_s * 1e9)
         self.clock_pub = probe.publisher("/clock", ClockMsg, 10)
-        self.odom_pub = probe.publisher("odom", Odometry, RELIABLE)
-        self.traj, self.path = path_message("C1", start_ns=self.t_ns + 500_000_000,
-                                            horizon=60.0)
-        self.start_ns = self.t_ns + 500_000_000
-        probe.publisher("reference", type(self.path), LATCHED).publish(self.path)
+        self.robot = FakeRobot(probe, start_ns=self.t_ns + 500_000_000, rate=None)
         self.running = True
         self.steps = 0
         self.timer = probe.node.create_timer(0.005, self._step)
@@ -263,23 +225,17 @@ class SimClock:
         self.clock_pub.publish(msg)
         self.steps += 1
         if self.steps % 4 == 0:
-            ref = self.traj.sample(max(self.t_ns - self.start_ns, 0) * 1e-9)
-            c, s = math.cos(ref.theta), math.sin(ref.theta)
-            self.odom_pub.publish(adapters.odometry_msg(self.t_ns, ref.x - 0.02 * c,
-                                                        ref.y - 0.02 * s, ref.theta,
-                                                        ref.v, ref.w))
+            self.robot.publish(self.t_ns)
 
 
 @pytest.fixture
 def sim_rig(tmp_path):
-    run = RosRun(tmp_path)
-    ctrl = run.start("controller", params={"use_sim_time": True})
-    watch = Watch(run.probe)
-    clock = SimClock(run.probe)
-    assert run.spin_until(watch.moving, 20.0), run.logs()
-    yield run, ctrl, watch, clock
-    print(run.logs())
-    run.close()
+    with ros_runs(tmp_path) as run:
+        ctrl = run.start("controller", params={"use_sim_time": True})
+        watch = Watch(run.probe)
+        clock = SimClock(run.probe)
+        assert run.spin_until(watch.moving, 20.0), run.logs()
+        yield run, ctrl, watch, clock
 
 
 def test_backward_clock_jump_tracks_again_within_two_ticks(sim_rig):
@@ -351,9 +307,8 @@ def test_clock_is_back_at_the_first_tick_with_no_zero_command_between_ticks(sim_
 def test_no_clock_at_all_is_reported_by_name_not_as_no_reference(ros_run):
     ctrl = ros_run.start("controller", params={"use_sim_time": True})
     watch = Watch(ros_run.probe)
-    _, path = path_message("C1", start_ns=0)
-    ros_run.probe.publisher("reference", type(path), LATCHED).publish(path)
-    FixedRobot(ros_run.probe, _pose_at("C1", 0.0))
+    publish_reference(ros_run.probe)
+    FakeRobot(ros_run.probe, pose=_pose_at("C1", 0.0))
     assert ros_run.spin_until(lambda: watch.cmds.items, CLOCK_TIMEOUT + 5.0), ros_run.logs()
     ros_run.probe.spin_for(1.5)
     diag = watch.last_diagnostics()
@@ -371,47 +326,31 @@ def test_no_clock_at_all_is_reported_by_name_not_as_no_reference(ros_run):
 
 @pytest.fixture
 def tracking(tmp_path):
-    run = RosRun(tmp_path)
-    ctrl = run.start("controller")
-    watch = Watch(run.probe)
-    robot = ScriptedRobot(run.probe)
-    assert run.spin_until(watch.moving, 20.0), run.logs()
-    yield run, ctrl, watch, robot
-    print(run.logs())
-    run.close()
+    with ros_runs(tmp_path) as run:
+        ctrl = run.start("controller")
+        watch = Watch(run.probe)
+        robot = FakeRobot(run.probe)
+        assert run.spin_until(watch.moving, 20.0), run.logs()
+        yield run, ctrl, watch, robot
 
 
-class SecondSource:
-    """Another publisher on odom: the scripted robot's pose moved 0.3 m / 0.3 rad."""
-
-    def __init__(self, probe, robot, *, frame_id: str, rate: float = 50.0) -> None:
-        self.node = probe.node
-        self.robot = robot
-        self.frame_id = frame_id
-        self.pub = probe.node.create_publisher(Odometry, "odom", RELIABLE)
-        self.sent = 0
-        self.timer = probe.node.create_timer(1.0 / rate, self._publish)
-
-    def _publish(self) -> None:
-        now = time.time_ns()
-        good = self.robot.good_message(now)
+def second_source(probe, robot, *, frame_id: str) -> FakeRobot:
+    """Another publisher on odom, in ``frame_id``: the robot's pose moved 0.3 m / 0.3 rad."""
+    def moved(now_ns, good):
         p = good.pose.pose
-        th = yaw_of(p.orientation)
-        self.pub.publish(adapters.odometry_msg(now, p.position.x + 0.3, p.position.y,
-                                               th + 0.3, good.twist.twist.linear.x,
-                                               good.twist.twist.angular.z,
-                                               frame_id=self.frame_id))
-        self.sent += 1
+        return adapters.odometry_msg(now_ns, p.position.x + 0.3, p.position.y,
+                                     yaw_of(p.orientation) + 0.3, good.twist.twist.linear.x,
+                                     good.twist.twist.angular.z, frame_id=frame_id)
 
-    def stop(self) -> None:
-        self.node.destroy_timer(self.timer)
+    return FakeRobot(probe, start_ns=robot.start_ns, behind=robot.behind, publish_path=False,
+                     fault=moved)
 
 
 def test_second_source_in_another_frame_is_refused_and_counted(tracking):
     run, ctrl, watch, robot = tracking
     before = watch.last_diagnostics()["odom_rejected_frame"]
     t0 = time.time_ns()
-    second = SecondSource(run.probe, robot, frame_id="map")
+    second = second_source(run.probe, robot, frame_id="map")
     run.probe.spin_for(3.0)
     second.stop()
     run.probe.spin_for(0.3)
@@ -431,7 +370,7 @@ def test_second_source_in_another_frame_is_refused_and_counted(tracking):
 def test_second_source_in_the_same_frame_latches_a_stop(tracking):
     run, ctrl, watch, robot = tracking
     t0 = time.time_ns()
-    second = SecondSource(run.probe, robot, frame_id="odom")
+    second = second_source(run.probe, robot, frame_id="odom")
     line = wait_log(run, ctrl, r"odometry_jump: odometry jumped [^\n]*", 5.0)
     first_sent = t0
     assert run.spin_until(lambda: watch.first_zero_after(first_sent) is not None, 2.0)
@@ -457,9 +396,8 @@ def test_second_source_in_the_same_frame_latches_a_stop(tracking):
 def test_odometry_in_the_map_frame_alone_is_refused(ros_run):
     ros_run.start("controller")
     watch = Watch(ros_run.probe)
-    robot = FixedRobot(ros_run.probe, _pose_at("C1", 0.0), frame_id="map")
-    _, path = path_message("C1", start_ns=0)
-    ros_run.probe.publisher("reference", type(path), LATCHED).publish(path)
+    robot = FakeRobot(ros_run.probe, pose=_pose_at("C1", 0.0), frame_id="map")
+    publish_reference(ros_run.probe)
     ros_run.probe.spin_for(2.0)
     diag = watch.last_diagnostics()
     print(f"odometry in 'map' only: {robot.sent} sent, {diag['odom_received']:.0f} received "

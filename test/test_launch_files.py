@@ -6,7 +6,8 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+from support.paths import ROOT
+
 LAUNCH_FILES = sorted((ROOT / "launch").glob("*.launch.py"))
 
 

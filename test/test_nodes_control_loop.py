@@ -438,7 +438,7 @@ def test_restart_ramps_from_the_robots_velocity_within_the_rate_limit():
         loop.on_odometry(_odom_on(traj, tk, behind=0.6)._replace(v=0.0, w=0.0))
         tick = loop.tick(tk)
         assert tick.status is Status.TRACKING
-        assert abs(tick.v - v_prev) <= g.accel_v_max * 0.015 + 1e-12, (k, tick.v)
+        assert abs(tick.v - v_prev) <= g.accel_v_max * CONTROL_PERIOD + 1e-12, (k, tick.v)
         v_prev = tick.v
     assert tick.out.v_raw > 0.9 and tick.v == pytest.approx(tick.out.v_raw)  # ramp done
 

@@ -5,52 +5,21 @@ The test process plays the robot and the reference through a probe node (odometr
 from the simulator.
 """
 
-import math
 import signal
 import time
 
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Twist, TwistStamped
-from nav_msgs.msg import Odometry, Path
-from rclpy.qos import QoSProfile, ReliabilityPolicy
-from rosproc import ros_run  # noqa: F401 - fixture
+from nav_msgs.msg import Odometry
+from rclpy.qos import ReliabilityPolicy
 from std_msgs.msg import Float64MultiArray
 
-from dwmr_stsmc.core.trajectories import make_trajectory
-from dwmr_stsmc.ros import adapters, qos
-from dwmr_stsmc.core.timed_path import sample_times, sample_trajectory
+from dwmr_stsmc.ros import adapters
+from support.defaults import PERIOD
+from support.robots import FakeRobot
 
-LATCHED = qos.REFERENCE
-
-
-class FakeRobot:
-    """Odometry on the reference robot (optionally ``behind`` m back), and the reference."""
-
-    def __init__(self, probe, trajectory="C1", *, delay=0.5, behind=0.02,
-                 reliability=ReliabilityPolicy.RELIABLE, horizon=60.0):
-        self.probe = probe
-        self.traj = make_trajectory(trajectory)
-        self.start_ns = time.time_ns() + int(delay * 1e9)
-        times = sample_times(self.traj, horizon=horizon)
-        x, y, yaw = sample_trajectory(self.traj, times)
-        self.path_pub = probe.publisher("reference", Path, LATCHED)
-        self.path_pub.publish(adapters.path_msg(times + self.start_ns, x, y, yaw))
-        self.odom_pub = probe.publisher("odom", Odometry,
-                                        QoSProfile(depth=10, reliability=reliability))
-        self.behind = behind
-        self.running = True
-        self.timer = probe.node.create_timer(0.02, self._publish)
-
-    def _publish(self):
-        if not self.running:
-            return
-        now = time.time_ns()
-        ref = self.traj.sample(max(now - self.start_ns, 0) * 1e-9)
-        b = self.behind
-        self.odom_pub.publish(adapters.odometry_msg(
-            now, ref.x - b * math.cos(ref.theta), ref.y - b * math.sin(ref.theta), ref.theta,
-            ref.v, ref.w))
+ROBOT_DELAY = 0.5     # s: the reference starts this long after the fake robot
 
 
 def _moving(cmds):
@@ -61,7 +30,7 @@ def _start_tracking(ros_run, params=None, **robot):
     ctrl = ros_run.start("controller", params=params or {})
     cmd_type = TwistStamped if (params or {}).get("use_stamped") else Twist
     cmds = ros_run.probe.subscribe("cmd_vel", cmd_type, 1000)
-    robot = FakeRobot(ros_run.probe, **robot)
+    robot = FakeRobot(ros_run.probe, **{"delay": ROBOT_DELAY, **robot})
     assert ros_run.spin_until(lambda: _moving(cmds), 30.0), "controller never drove"
     return ctrl, cmds, robot
 
@@ -80,13 +49,13 @@ def test_signal_publishes_a_zero_command_before_exit(ros_run, sig):
 
 def test_stale_odometry_gives_zero_within_the_timeout(ros_run):
     ctrl, cmds, robot = _start_tracking(ros_run, params={"odom_timeout": 0.2})
-    robot.running = False
+    robot.stop()
     stopped_at = time.monotonic()
     assert ros_run.spin_until(lambda: adapters.twist_from_msg(cmds.last)[:2] == (0.0, 0.0), 5.0)
     delay = time.monotonic() - stopped_at
     print(f"zero command {delay * 1e3:.0f} ms after the odometry stopped (timeout 200 ms, "
           "last sample up to 20 ms before)")
-    assert delay < 0.2 + 0.015 + 0.1  # timeout + one tick + scheduling slack
+    assert delay < 0.2 + PERIOD + 0.1  # timeout + one tick + scheduling slack
     ctrl.wait_for_log("odometry_stale", 5.0)
 
 
@@ -108,19 +77,20 @@ def test_each_tick_publishes_reference_state_and_diagnostics(ros_run):
     refs = probe.subscribe("reference_sample", Odometry)
     states = probe.subscribe("controller_state", Float64MultiArray)
     diags = probe.subscribe("/diagnostics", DiagnosticArray)
-    _start_tracking(ros_run)
+    _, _, robot = _start_tracking(ros_run)
     probe.spin_for(1.0)
     state = adapters.controller_state_from_msg(states.last)
     assert list(state) == list(adapters.STATE_FIELDS)
-    assert state["e"] == pytest.approx(0.02, abs=0.01)  # the fake robot is 2 cm behind
+    assert state["e"] == pytest.approx(robot.behind, abs=0.01)  # the fake robot is 2 cm behind
     assert refs.last.child_frame_id == "reference" and refs.last.twist.twist.linear.x > 0
     values = adapters.diagnostics_values(diags.last, "controller")
     assert values["status"] == "TRACKING" and values["_level"] == 0
-    assert values["measured_period_s"] == pytest.approx(0.015, abs=0.005)
+    assert values["measured_period_s"] == pytest.approx(PERIOD, abs=0.005)
     n = len(states)
     probe.spin_for(1.0)
     print(f"{len(states) - n} controller_state messages in 1 s")
-    assert 55 <= len(states) - n <= 75  # a 15 ms timer: 66.7 per second
+    # one a period (15 ms: 66.7 a second), 55 to 75 counted
+    assert round(0.825 / PERIOD) <= len(states) - n <= round(1.125 / PERIOD)
 
 
 def test_parameters_carry_descriptions_and_ranges(ros_run):
@@ -151,7 +121,7 @@ def test_bad_parameter_is_refused_and_the_old_value_kept(ros_run, changes, reaso
 def test_k2_against_the_reference_direction_is_refused(ros_run):
     ros_run.start("controller", params={"k2_sign_rule": False})
     states = ros_run.probe.subscribe("controller_state", Float64MultiArray)
-    FakeRobot(ros_run.probe, "backward_circle")  # a backward reference: k2 must be < 0
+    FakeRobot(ros_run.probe, "backward_circle", delay=ROBOT_DELAY)  # k2 must be < 0
     assert ros_run.spin_until(lambda: len(states) > 0, 20.0)
     ros_run.probe.spin_for(0.3)
     (bad,) = ros_run.probe.set_parameters("controller", {"k2": 5.0})

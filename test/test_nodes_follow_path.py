@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import math
 import time
-from pathlib import Path as FsPath
 
 import numpy as np
 import pytest
@@ -20,20 +19,20 @@ from geometry_msgs.msg import PoseStamped, Twist
 from nav_msgs.msg import Odometry, Path
 from std_msgs.msg import Float64MultiArray
 
-from dwmr_stsmc.core.controllers import PARAMETERS
 from dwmr_stsmc.core.timeparam import time_parameterise
 from dwmr_stsmc.ros import adapters
 from dwmr_stsmc.ros.follow_logic import FOLLOW_PARAMETERS
-from nav2_support import require_nav2_msgs
-from rosproc import RosRun
+from support.defaults import ACCEL_V, PERIOD
+from support.nav2 import require_nav2_msgs
+from support.nodes import RosRun, ros_runs
+from support.paths import TEST_PATH
+from support.robots import FakeRobot
 
-ROOT = FsPath(__file__).resolve().parent.parent
-TEST_PATH = np.loadtxt(ROOT / "config" / "trajectories" / "corners_cusp.csv", delimiter=",",
-                       comments="#", skiprows=5)
+TEST_POINTS = np.loadtxt(TEST_PATH, delimiter=",", comments="#", skiprows=5)
 LIMITS = {"v_max": 0.8, "a_max": 0.5, "w_max": 1.0, "a_lat_max": 0.5}
-GOAL_XY, GOAL_THETA = 0.05, 0.1            # the controller's and the action's goal tolerance
-PERIOD = 0.015
-ACCEL_V, ACCEL_W = PARAMETERS["accel_v_max"].default, PARAMETERS["accel_w_max"].default
+# The controller's and the action's goal tolerance (their defaults, passed to both).
+GOAL_XY = FOLLOW_PARAMETERS["goal_xy_tolerance"].default
+GOAL_THETA = FOLLOW_PARAMETERS["goal_theta_tolerance"].default
 WALL_TIMEOUT = 90.0
 SPEED_UP = 2.0        # sim seconds a wall second: what the probe's inboxes keep up with
 
@@ -225,7 +224,7 @@ def _check_commands(cmds: np.ndarray, label: str) -> float:
 
 def test_plan_topic_path_with_corners_and_a_cusp_is_followed_to_rest(rig):
     rig.settle()
-    points = rig.on_robot(TEST_PATH)
+    points = rig.on_robot(TEST_POINTS)
     since = time.time_ns()
     rig.plan_pub.publish(plan_msg(points))
     assert rig.wait_status("TRACKING", since, 20.0), rig.run.logs()
@@ -249,7 +248,7 @@ def test_follow_path_succeeds_with_none_and_the_robot_at_rest_within_tolerance(r
     from action_msgs.msg import GoalStatus
 
     rig.settle()
-    points = rig.on_robot(TEST_PATH)
+    points = rig.on_robot(TEST_POINTS)
     feedback = []
     since = time.time_ns()
     handle = rig.send(plan_msg(points), feedback=lambda f: feedback.append(
@@ -396,21 +395,17 @@ def stuck(tmp_path):
     from nav2_msgs.action import FollowPath
     from rclpy.action import ActionClient
 
-    run = RosRun(tmp_path)
-    probe = run.probe
-    odom_pub = probe.publisher("odom", Odometry, 10)
-    timer = probe.node.create_timer(0.02, lambda: odom_pub.publish(
-        adapters.odometry_msg(time.time_ns(), 1.0, 2.0, 0.5, 0.0, 0.0)))
-    run.start("controller")
-    ref = run.start("reference", params={"trajectory": "none", "progress_time": 1.5})
-    client = ActionClient(probe.node, FollowPath, "follow_path")
-    cmds = probe.subscribe("cmd_vel", Twist, 10000)
-    assert probe.spin_until(client.server_is_ready, 30.0)
-    yield run, client, cmds, ref, FollowPath
-    probe.node.destroy_timer(timer)
-    print(run.logs())
-    client.destroy()
-    run.close()
+    with ros_runs(tmp_path) as run:
+        probe = run.probe
+        robot = FakeRobot(probe, pose=(1.0, 2.0, 0.5))
+        run.start("controller")
+        ref = run.start("reference", params={"trajectory": "none", "progress_time": 1.5})
+        client = ActionClient(probe.node, FollowPath, "follow_path")
+        cmds = probe.subscribe("cmd_vel", Twist, 10000)
+        assert probe.spin_until(client.server_is_ready, 30.0)
+        yield run, client, cmds, ref, FollowPath
+        robot.stop()
+        client.destroy()
 
 
 def test_a_robot_that_does_not_move_fails_to_make_progress(stuck):

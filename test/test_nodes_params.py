@@ -17,8 +17,7 @@ from dwmr_stsmc.ros.param_files import (load_params_file, params_file_sections, 
 from dwmr_stsmc.ros.params import (CONTROLLER_NODE_PARAMETERS, RECORDER_NODE_PARAMETERS,
                                    REFERENCE_NODE_PARAMETERS, SIMULATOR_NODE_PARAMETERS,
                                    controller_config, descriptor, simulator_tables)
-
-ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
+from support.paths import ROOT
 
 
 @pytest.mark.parametrize("name", sorted(PARAMETERS))

@@ -3,14 +3,10 @@
 import numpy as np
 import pytest
 from nav_msgs.msg import Path
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-from rosproc import ros_run  # noqa: F401 - fixture
 
 from dwmr_stsmc.core.trajectories import make_trajectory
 from dwmr_stsmc.ros import adapters
-
-LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+from dwmr_stsmc.ros.qos import REFERENCE as LATCHED
 
 
 def _received(ros_run, inbox, count=1):

@@ -10,9 +10,9 @@ from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
-from rosproc import ros_run  # noqa: F401 - fixture
 
 from dwmr_stsmc.ros import adapters
+from support.defaults import PERIOD
 
 CLOCK_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT)
 
@@ -39,7 +39,7 @@ def test_watchdog_brings_the_robot_to_rest(ros_run):
     t_end = time.monotonic() + 1.5
     while time.monotonic() < t_end:  # 0.5 m/s for 1.5 s, at the controller's rate
         cmd.publish(adapters.twist_msg(0.5, 0.0))
-        ros_run.probe.spin_for(0.015)
+        ros_run.probe.spin_for(PERIOD)
     silent_ns = time.time_ns()
     ros_run.probe.spin_for(1.5)
     stamps = _stamps(truth) * 1e9
@@ -64,10 +64,10 @@ def test_non_finite_command_counts_as_none(ros_run):
     sim = ros_run.start("simulator", params={"diagnostics_period": 0.2})
     for _ in range(40):
         cmd.publish(adapters.twist_msg(0.5, 0.0))
-        ros_run.probe.spin_for(0.015)
+        ros_run.probe.spin_for(PERIOD)
     for _ in range(100):  # 1.5 s of NaN commands: the watchdog must still fire
         cmd.publish(adapters.twist_msg(math.nan, 0.0))
-        ros_run.probe.spin_for(0.015)
+        ros_run.probe.spin_for(PERIOD)
     ros_run.probe.spin_for(0.5)  # diagnostics come every 0.2 s: let the last count arrive
     speed = truth.last.twist.twist.linear.x
     values = adapters.diagnostics_values(diags.last, "simulator")
@@ -123,7 +123,7 @@ def test_robot_is_held_before_start_time(ros_run):
                                        "clock_start": 1.0, "start_time": 1.8})
     for _ in range(80):
         cmd.publish(adapters.twist_msg(0.5, 0.0))
-        ros_run.probe.spin_for(0.015)
+        ros_run.probe.spin_for(PERIOD)
     stamps = _stamps(truth)
     x = np.array([m.pose.pose.position.x for m in truth.messages])
     print(f"x at {stamps[stamps < 1.8][-1]:.3f} s: {x[stamps < 1.8][-1]}; at {stamps[-1]:.3f} s: "

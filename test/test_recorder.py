@@ -8,16 +8,12 @@ published before the recorder started. Each recording gets its own ROS_DOMAIN_ID
 import signal
 
 import pytest
-import yaml
-from pathlib import Path
-
-from rosproc import start_recorder
 
 from dwmr_stsmc.bag import open_bag
-from dwmr_stsmc.ros.load_publisher import recording_under_load
-from dwmr_stsmc.ros.procs import signal_then_kill
 from dwmr_stsmc.ros.runtime import EXIT_CONFIG
-from dwmr_stsmc.rosenv import isolated_env, release_domain_id
+from support.bags import anyreader_values, bag_info, metadata_counts
+from support.nodes import own_env, start_recorder
+from support.scenarios import record_and_signal
 
 TOPICS = ["odom", "cmd_vel", "reference", "/diagnostics"]
 
@@ -25,39 +21,22 @@ TOPICS = ["odom", "cmd_vel", "reference", "/diagnostics"]
 @pytest.fixture
 def env():
     """An environment with a domain id of its own, released after the test."""
-    e = isolated_env()
-    yield e
-    release_domain_id(int(e["ROS_DOMAIN_ID"]))
+    with own_env() as e:
+        yield e
 
 
-def record(tmp: Path, *, sig=signal.SIGINT, rate=200.0, duration=1.5, **params):
+def record(tmp, *, sig=signal.SIGINT, rate=200.0, duration=1.5, **params):
     """Record a publisher run, stop the recorder with ``sig``; return (bag, events, recorder)."""
-    env = isolated_env()
-    try:
-        with recording_under_load(tmp / "bag", env, log_dir=tmp, rate=rate, duration=duration,
-                                  topics=TOPICS, publisher={"path": True}, **params) as (rec, pub):
-            pub.wait_for_log(r'"event": "done"', timeout=60.0)
-            pub.wait(20.0)
-            rc = rec.stop(signal_then_kill(sig))
-    finally:
-        release_domain_id(int(env["ROS_DOMAIN_ID"]))
-    start, done = pub.json_events()[0], pub.json_events()[-1]
-    assert start["subscribed"], "the recorder never subscribed: " + rec.log_tail(5)
-    return tmp / "bag", done, rec, rc
+    run = record_and_signal(tmp, sig, rate=rate, duration=duration, topics=TOPICS,
+                            publisher={"path": True}, **params)
+    rec = run["recorder"]
+    assert run["start"]["subscribed"], "the recorder never subscribed: " + rec.log_tail(5)
+    return run["bag"], run["done"], rec, run["code"]
 
 
 @pytest.fixture(scope="module")
 def sigint_run(tmp_path_factory):
     return record(tmp_path_factory.mktemp("sigint"))
-
-
-def anyreader_values(bag, topic, field):
-    from rosbags.highlevel import AnyReader
-
-    with AnyReader([bag]) as reader:
-        conns = [c for c in reader.connections if c.topic == topic]
-        return [field(reader.deserialize(raw, c.msgtype))
-                for c, _, raw in reader.messages(connections=conns)]
 
 
 def test_recorder_exits_zero_on_sigint(sigint_run):
@@ -95,9 +74,8 @@ def test_mcap_reader_decodes_the_file_independently(sigint_run):
 
 def test_metadata_yaml_counts_match_the_messages(sigint_run):
     bag, done, _, _ = sigint_run
-    info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
-    counts = {t["topic_metadata"]["name"]: t["message_count"]
-              for t in info["topics_with_message_count"]}
+    info = bag_info(bag)
+    counts = metadata_counts(bag)
     assert (info["version"], info["storage_identifier"]) == (9, "mcap")
     assert counts["/odom"] == counts["/cmd_vel"] == done["count"]
     assert info["message_count"] == sum(counts.values())
@@ -111,7 +89,7 @@ def test_transient_local_reference_published_before_start_is_recorded(sigint_run
 
 def test_reference_subscription_is_recorded_as_transient_local(sigint_run):
     bag, _, _, _ = sigint_run
-    info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    info = bag_info(bag)
     qos = {t["topic_metadata"]["name"]: t["topic_metadata"]["offered_qos_profiles"][0]
            for t in info["topics_with_message_count"]}
     assert qos["/reference"]["durability"] == "transient_local"
@@ -145,12 +123,10 @@ def test_sigterm_also_finishes_the_bag(tmp_path):
         assert not b.warnings and b.counts["/odom"] == done["count"]
 
 
-def test_under_sim_time_log_times_are_the_simulated_clock(tmp_path, env):
-    with recording_under_load(tmp_path / "bag", env, log_dir=tmp_path, rate=200.0, duration=1.0,
-                              topics=["odom", "cmd_vel", "/clock"], use_sim_time=True,
-                              publisher={"clock": True, "sim_t0_s": 1000.0}) as (_, pub):
-        pub.wait_for_log(r'"event": "done"', timeout=60.0)
-        pub.wait(20.0)
+def test_under_sim_time_log_times_are_the_simulated_clock(tmp_path):
+    record_and_signal(tmp_path, signal.SIGINT, rate=200.0, duration=1.0,
+                      topics=["odom", "cmd_vel", "/clock"], use_sim_time=True,
+                      publisher={"clock": True, "sim_t0_s": 1000.0})
     with open_bag(tmp_path / "bag") as bag:
         raw = bag.read(["/odom"])["/odom"]
         stamps = [bag.deserialize(d, raw.msgtype).header.stamp for d in raw.data]

@@ -6,36 +6,13 @@ from pathlib import Path
 
 import pytest
 import yaml
-from rosbags.highlevel import AnyReader
-from rosbags.typesys import Stores, get_typestore
 
-from dwmr_stsmc.bag import (BagError, McapBagWriter, message_definition, open_bag,
-                                    qos_dict)
-from dwmr_stsmc.bag.synthetic import message_builders
-
-STORE = get_typestore(Stores.ROS2_JAZZY)
-B = message_builders(STORE)
-STEP_NS = 10_000_000
-
-
-def odom_bytes(k: int) -> bytes:
-    return bytes(STORE.serialize_cdr(B["odometry"](k * STEP_NS, float(k), 0, 0, 0, 0),
-                                     "nav_msgs/msg/Odometry"))
+from dwmr_stsmc.bag import BagError, McapBagWriter, message_definition, open_bag, qos_dict
+from support.bags import STEP_NS, anyreader_values, odom_bytes, write_odometry
 
 
 def write(path: Path, n: int, **options) -> McapBagWriter:
-    w = McapBagWriter(path, **options)
-    w.add_topic("/odom", "nav_msgs/msg/Odometry", qos=[qos_dict()])
-    for k in range(n):
-        w.write("/odom", k * STEP_NS, odom_bytes(k))
-    w.close()
-    return w
-
-
-def xs(bag: Path) -> list[float]:
-    with AnyReader([bag]) as reader:
-        return [reader.deserialize(raw, c.msgtype).pose.pose.position.x
-                for c, _, raw in reader.messages(connections=reader.connections)]
+    return write_odometry(path, n, **options)[0]
 
 
 @pytest.mark.parametrize("options,files", [({"max_duration_ns": 100 * STEP_NS}, 5),
@@ -46,7 +23,7 @@ def test_split_bag_reads_back_whole(tmp_path, options, files):
     names = sorted(p.name for p in (tmp_path / "bag").glob("*.mcap"))
     assert len(names) == (files or len(names)) and len(names) > 1
     assert names == sorted(f.name for f in w.files)
-    assert xs(tmp_path / "bag") == [float(k) for k in range(500)]
+    assert anyreader_values(tmp_path / "bag") == [float(k) for k in range(500)]
 
 
 def test_split_files_are_listed_in_metadata_with_their_counts(tmp_path):
@@ -81,7 +58,7 @@ def test_what_was_flushed_survives_a_crash_copy(tmp_path):
 @pytest.mark.parametrize("fsync", [True, False, "background"], ids=["sync", "none", "thread"])
 def test_every_fsync_mode_writes_the_same_messages(tmp_path, fsync):
     write(tmp_path / "bag", 50, fsync=fsync)
-    assert xs(tmp_path / "bag") == [float(k) for k in range(50)]
+    assert anyreader_values(tmp_path / "bag") == [float(k) for k in range(50)]
 
 
 @pytest.mark.parametrize("compression", ["none", "zstd", "lz4"])
@@ -89,7 +66,7 @@ def test_compressed_chunks_read_with_rosbags_and_mcap(tmp_path, compression):
     from mcap.reader import make_reader
 
     write(tmp_path / "bag", 50, compression=compression)
-    assert xs(tmp_path / "bag") == [float(k) for k in range(50)]
+    assert anyreader_values(tmp_path / "bag") == [float(k) for k in range(50)]
     with open(next((tmp_path / "bag").glob("*.mcap")), "rb") as f:
         assert sum(1 for _ in make_reader(f).iter_messages()) == 50
 

@@ -1,71 +1,36 @@
 """`dwmr repair`: MCAP bags cut off anywhere become readable by rosbags again."""
 
 import json
-import os
 import shutil
 from pathlib import Path
 
 import pytest
 import yaml
-from rosbags.highlevel import AnyReader
-from rosbags.typesys import Stores, get_typestore
 
-from dwmr_stsmc.bag import BagError, McapBagWriter, open_bag, qos_dict
-from dwmr_stsmc.bag.synthetic import message_builders, synthesize_run
+from dwmr_stsmc.bag import BagError, open_bag
+from dwmr_stsmc.bag.synthetic import synthesize_run
 from dwmr_stsmc.tools.cli import main as dwmr
 from dwmr_stsmc.tools.repair import repair_bag
-
-STORE = get_typestore(Stores.ROS2_JAZZY)
-B = message_builders(STORE)
-
-
-def odom_bytes(k: int) -> bytes:
-    return bytes(STORE.serialize_cdr(B["odometry"](k * 10_000_000, float(k), 0, 0, 0, 0),
-                                     "nav_msgs/msg/Odometry"))
+from support.bags import anyreader_values, write_odometry
 
 
 def killed_writer_bag(path: Path, *, total: int, flush_every: int) -> int:
     """Write like the recorder, flushing every ``flush_every`` messages, and 'die' without
     closing; return how many messages were flushed."""
-    w = McapBagWriter(path)
-    w.add_topic("/odom", "nav_msgs/msg/Odometry", qos=[qos_dict()])
-    flushed = 0
-    for k in range(total):
-        w.write("/odom", k * 10_000_000, odom_bytes(k))
-        if (k + 1) % flush_every == 0:
-            w.flush()
-            flushed = k + 1
-    w._stream.flush()   # what the OS has of the last chunk builder: nothing past the flush
-    die(w)
-    return flushed
-
-
-def die(writer: McapBagWriter) -> None:
-    """What the kernel does for a SIGKILLed writer: its file is closed and its recording
-    lock released (the lock file stays). A writer merely left open is a live recording,
-    which repair refuses (test_faults_bag_in_use.py)."""
-    writer._stream.close()
-    os.close(writer._lock)
-
-
-def odom_xs(bag: Path) -> list[float]:
-    with AnyReader([bag]) as reader:
-        conns = [c for c in reader.connections if c.topic == "/odom"]
-        return [reader.deserialize(raw, c.msgtype).pose.pose.position.x
-                for c, _, raw in reader.messages(connections=conns)]
+    return write_odometry(path, total, flush_every=flush_every, killed=True)[1]
 
 
 def test_unclosed_recorder_bag_is_refused_by_rosbags_before_repair(tmp_path):
     killed_writer_bag(tmp_path / "bag", total=250, flush_every=100)
     with pytest.raises(Exception, match="magic"):
-        odom_xs(tmp_path / "bag")
+        anyreader_values(tmp_path / "bag")
 
 
 def test_repair_recovers_every_flushed_message(tmp_path):
     flushed = killed_writer_bag(tmp_path / "bag", total=250, flush_every=100)
     report = repair_bag(tmp_path / "bag")
     assert [(r.was_complete, r.rewritten, r.messages) for r in report] == [(False, True, flushed)]
-    assert odom_xs(tmp_path / "bag") == [float(k) for k in range(flushed)]
+    assert anyreader_values(tmp_path / "bag") == [float(k) for k in range(flushed)]
 
 
 def test_repaired_metadata_yaml_matches_the_messages(tmp_path):
@@ -79,13 +44,7 @@ def test_repaired_metadata_yaml_matches_the_messages(tmp_path):
 
 
 def closed_writer_bag(path: Path, *, total: int, flush_every: int) -> Path:
-    w = McapBagWriter(path)
-    w.add_topic("/odom", "nav_msgs/msg/Odometry", qos=[qos_dict()])
-    for k in range(total):
-        w.write("/odom", k * 10_000_000, odom_bytes(k))
-        if (k + 1) % flush_every == 0:
-            w.flush()
-    w.close()
+    write_odometry(path, total, flush_every=flush_every)
     return next(path.glob("*.mcap"))
 
 
@@ -99,7 +58,7 @@ def cut(file: Path, fraction: float) -> None:
 def test_recorder_bag_cut_anywhere_repairs_to_a_prefix_of_its_messages(tmp_path, fraction):
     cut(closed_writer_bag(tmp_path / "bag", total=2000, flush_every=100), fraction)
     repair_bag(tmp_path / "bag")
-    xs = odom_xs(tmp_path / "bag")
+    xs = anyreader_values(tmp_path / "bag")
     assert xs == [float(k) for k in range(len(xs))]
     assert len(xs) >= int(2000 * fraction) - 200   # at most the cut chunk and the summary
 
@@ -137,7 +96,7 @@ def test_a_single_mcap_file_is_repaired_in_place(tmp_path):
     single = tmp_path / "run.mcap"
     shutil.copy(next((tmp_path / "bag").glob("*.mcap")), single)
     repair_bag(single)
-    assert odom_xs(single) == [float(k) for k in range(flushed)]
+    assert anyreader_values(single) == [float(k) for k in range(flushed)]
 
 
 def test_sqlite3_bag_is_not_repairable(tmp_path):

@@ -7,7 +7,6 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,8 +18,7 @@ from dwmr_stsmc.tools.study import StudyInterrupted, run_study
 from dwmr_stsmc.tools.study_results import SUMMARY_METRICS
 from dwmr_stsmc.tools.study_parse import parse_variant, parse_vary, spec_from_mapping
 from dwmr_stsmc.tools.study_spec import StudySpec
-
-ROOT = Path(__file__).resolve().parents[1]
+from support.paths import DWMR
 
 # A small study: 2 controllers, 6 robots in each of 2 grid cells, 4 s runs.
 SMALL = ["--trajectory", "C1", "--controller", "stsmc", "--controller", "fosmc_bl",
@@ -291,9 +289,9 @@ def test_ctrl_c_stops_a_running_study_which_resumes(tmp_path):
     out = tmp_path / "ctrl-c"
     # 60 one-run chunks of 10 s: seconds of work, so the signal finds the study running
     # even on a loaded machine.
-    args = [sys.executable, "-m", "dwmr_stsmc.tools.cli", "study", "--trajectory", "C1",
-            "--controller", "stsmc", "--runs", "60", "--duration", "10", "--chunk", "1",
-            "--vary", "payload=0:100", "--workers", "2", "--no-plots", "--out", str(out)]
+    args = [DWMR, "study", "--trajectory", "C1", "--controller", "stsmc", "--runs", "60",
+            "--duration", "10", "--chunk", "1", "--vary", "payload=0:100", "--workers", "2",
+            "--no-plots", "--out", str(out)]
     proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and len(list(out.glob("chunks/*.json"))) < 3:

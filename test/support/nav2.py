@@ -22,7 +22,8 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parent.parent
+from .paths import ROOT
+
 PREFIX_ENV = "DWMR_TEST_INTERFACES"
 DEFAULT_PREFIX = ROOT / "build" / "test_interfaces" / "install"
 BUILD_HINT = "run scripts/build-test-interfaces (.ci/run does, before the tests)"

@@ -1,14 +1,15 @@
-"""Shared helpers for tests that run real nodes as processes over DDS on loopback.
+"""Nodes as processes in a domain of the test's own, and waiting on what they log.
 
-``ros_run`` (a fixture) gives a :class:`RosRun`: a domain id of the test's own, a
-:class:`~dwmr_stsmc.ros.procs.NodeGroup` logging into the test's tmp_path, and a
-:class:`~dwmr_stsmc.ros.probe.Probe` in the same domain. Everything is stopped at the end
-(SIGINT, then SIGTERM, then SIGKILL); the node logs are printed at teardown, which
-pytest shows for a failed test.
+:class:`RosRun` is a domain id of the test's own, a
+:class:`~dwmr_stsmc.ros.procs.NodeGroup` logging into a directory of the test's and a
+:class:`~dwmr_stsmc.ros.probe.Probe` in the same domain; :func:`ros_runs` makes one for a
+``with`` block and closes it after (the nodes stopped: SIGINT, then SIGTERM, then SIGKILL;
+their logs printed, which pytest shows for a failed test). The ``ros_run`` fixture
+(``test/conftest.py``) is one of them for a test.
 
-The recorder's tests start the recorder with :func:`start_recorder` and load it with
-:func:`dwmr_stsmc.ros.load_publisher.start_load_publisher`, both
-:class:`~dwmr_stsmc.ros.procs.NodeProcess` in an environment of the test's own.
+Every node a test starts goes through :mod:`dwmr_stsmc.ros.procs` (``NodeGroup.start`` here,
+``NodeProcess`` for the recorder and the load publisher, which get an environment of their
+own from :func:`own_env`).
 
     def test_x(ros_run):
         ctrl = ros_run.start("controller", params={"use_stamped": True})
@@ -19,12 +20,10 @@ The recorder's tests start the recorder with :func:`start_recorder` and load it 
 
 from __future__ import annotations
 
-import pytest
-
-import time
+import re
+from contextlib import contextmanager
 
 from dwmr_stsmc.core.trajectories import make_trajectory
-from dwmr_stsmc.ros.load_publisher import recording_under_load
 from dwmr_stsmc.ros.probe import Probe
 from dwmr_stsmc.ros.procs import NodeGroup, NodeProcess
 from dwmr_stsmc.rosenv import claim_domain_id, isolated_env, release_domain_id
@@ -61,12 +60,26 @@ class RosRun:
             release_domain_id(self.domain)
 
 
-@pytest.fixture
-def ros_run(tmp_path):
-    run = RosRun(tmp_path)
-    yield run
-    print(run.logs())  # pytest shows it when the test failed
-    run.close()
+@contextmanager
+def ros_runs(log_dir, **kwargs):
+    """A :class:`RosRun` for a ``with`` block: its logs printed and it closed at the end."""
+    run = RosRun(log_dir, **kwargs)
+    try:
+        yield run
+    finally:
+        print(run.logs())  # pytest shows it when the test failed
+        run.close()
+
+
+@contextmanager
+def own_env():
+    """An environment of its own for processes started outside a :class:`RosRun` (the
+    recorder, the load publisher): localhost discovery and a domain id, released after."""
+    env = isolated_env()
+    try:
+        yield env
+    finally:
+        release_domain_id(int(env["ROS_DOMAIN_ID"]))
 
 
 def start_recorder(bag, env: dict, *, log_dir, **params) -> NodeProcess:
@@ -76,26 +89,23 @@ def start_recorder(bag, env: dict, *, log_dir, **params) -> NodeProcess:
                        log_dir=log_dir).start()
 
 
-def record_and_signal(tmp, sig: int, *, rate: float, duration: float, after_s: float) -> dict:
-    """Record the load publisher (``rate`` per topic for ``duration`` s) into ``tmp/bag`` and
-    send the recorder ``sig`` ``after_s`` s into the publishing. Returns the ``bag``, when
-    the signal went (``signal_ns``, wall clock), the recorder's exit ``code``, the
-    publisher's ``done`` event and how many odometry messages it sent before the signal."""
-    env = isolated_env()
-    try:
-        with recording_under_load(tmp / "bag", env, log_dir=tmp, rate=rate,
-                                  duration=duration) as (rec, pub):
-            time.sleep(after_s)
-            signal_ns = time.time_ns()
-            rec.send(sig)
-            code = rec.wait(20.0)
-            pub.wait_for_log(r'"event": "done"', timeout=30.0)
-            pub.wait(20.0)
-    finally:
-        release_domain_id(int(env["ROS_DOMAIN_ID"]))
-    done = pub.json_events()[-1]
-    return {"bag": tmp / "bag", "signal_ns": signal_ns, "code": code, "done": done,
-            "published_before": sum(1 for s in done["stamps"] if s < signal_ns)}
+def wait_log(run: RosRun, node: NodeProcess, pattern: str, timeout: float = 5.0, *,
+             since: int = 0) -> re.Match:
+    """Wait for a log line of ``node`` while the probe spins (a fake robot keeps
+    publishing, which ``NodeProcess.wait_for_log`` alone would pause)."""
+    regex = re.compile(pattern)
+    found = []
+
+    def seen():
+        match = regex.search(node.log_text(), since)
+        if match:
+            found.append(match)
+        return bool(found)
+
+    if not run.probe.spin_until(seen, timeout):
+        raise AssertionError(f"{node.name} did not log {pattern!r} within {timeout} s:\n"
+                             f"{node.log_tail()}")
+    return found[0]
 
 
 def start_pose(trajectory: str = "C1") -> dict:
