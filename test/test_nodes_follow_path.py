@@ -26,7 +26,7 @@ from support.defaults import ACCEL_V, PERIOD
 from support.nav2 import require_nav2_msgs
 from support.nodes import RosRun, ros_runs
 from support.paths import TEST_PATH
-from support.robots import FakeRobot
+from support.robots import FakeRobot, yaw_of
 
 TEST_POINTS = np.loadtxt(TEST_PATH, delimiter=",", comments="#", skiprows=5)
 LIMITS = {"v_max": 0.8, "a_max": 0.5, "w_max": 1.0, "a_lat_max": 0.5}
@@ -96,7 +96,7 @@ class Rig:
     # --- the robot --------------------------------------------------------------------
     def pose(self) -> tuple[float, float, float]:
         p = self.truth.last.pose.pose
-        return p.position.x, p.position.y, adapters.quaternion_to_yaw(p.orientation)
+        return p.position.x, p.position.y, yaw_of(p.orientation)
 
     def on_robot(self, local) -> np.ndarray:
         """Points given in the robot's frame (its pose now), in odom."""
@@ -131,7 +131,7 @@ class Rig:
     def references(self, since_ns: int = 0) -> np.ndarray:
         """``(sim_ns, x, y, theta, v, w)`` of the reference samples received since."""
         return np.array([(adapters.time_to_ns(m.header.stamp), m.pose.pose.position.x,
-                          m.pose.pose.position.y, adapters.quaternion_to_yaw(m.pose.pose.orientation),
+                          m.pose.pose.position.y, yaw_of(m.pose.pose.orientation),
                           m.twist.twist.linear.x, m.twist.twist.angular.z)
                          for t, m in self.refs.items if t >= since_ns]).reshape(-1, 6)
 

@@ -76,11 +76,13 @@ class FakeRobot:
         self.published: list[tuple[int, str]] = []
         self.last_good: Odometry | None = None
         self._path_pub = None
+        self.path: Path | None = None     # the reference it published last
         if self.pose is None:
             self.start_ns = time.time_ns() + int(delay * 1e9) if start_ns is None else start_ns
-            self.traj, self.path = path_message(trajectory, start_ns=self.start_ns,
-                                                horizon=horizon)
-            if publish_path:
+            self.traj = make_trajectory(trajectory)
+            if publish_path:          # (its poses take some 50 ms to build: only if needed)
+                _, self.path = path_message(trajectory, start_ns=self.start_ns,
+                                            horizon=horizon)
                 self.path_pub.publish(self.path)
         self.odom_pub = probe.publisher("odom", Odometry,
                                         QoSProfile(depth=10, reliability=reliability))
