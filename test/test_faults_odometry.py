@@ -11,8 +11,8 @@ import pytest
 
 from support.defaults import ODOM_TIMEOUT, PERIOD
 from support.nodes import ros_runs
-from support.robots import FakeRobot
-from support.watch import Watch, finite_and_limited, median_max
+from support.robots import start_tracking
+from support.watch import finite_and_limited, median_max
 
 REPEATS = 8          # odometry stops measured
 BURST_S = 0.8        # bad odometry only, longer than the timeout and than LATE_S
@@ -27,10 +27,7 @@ TRANSPORT_SLACK_S = 0.005
 @pytest.fixture(scope="module")
 def rig(tmp_path_factory):
     with ros_runs(tmp_path_factory.mktemp("faults_odometry")) as run:
-        run.start("controller")
-        watch = Watch(run.probe)
-        robot = FakeRobot(run.probe)
-        assert run.spin_until(watch.moving, 30.0), run.logs()
+        _, watch, robot = start_tracking(run, timeout=30.0)
         yield run, watch, robot
 
 

@@ -15,8 +15,7 @@ from dwmr_stsmc.core.controllers import PARAMETERS
 from dwmr_stsmc.ros.params import CONTROLLER_NODE_PARAMETERS
 from support.defaults import PERIOD, V_MAX
 from support.nodes import ros_runs
-from support.robots import FakeRobot
-from support.watch import Watch
+from support.robots import start_tracking
 
 NAMES = sorted(set(PARAMETERS) | set(CONTROLLER_NODE_PARAMETERS))
 
@@ -49,10 +48,7 @@ BAD_SETS = {
 @pytest.fixture(scope="module")
 def rig(tmp_path_factory):
     with ros_runs(tmp_path_factory.mktemp("faults_params")) as run:
-        run.start("controller", params={"k2_sign_rule": False})
-        watch = Watch(run.probe)
-        FakeRobot(run.probe)
-        assert run.spin_until(watch.moving, 30.0), run.logs()
+        _, watch, _ = start_tracking(run, {"k2_sign_rule": False}, timeout=30.0)
         yield run, watch
 
 

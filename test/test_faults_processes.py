@@ -17,7 +17,7 @@ from dwmr_stsmc.core.plant import PowerbotParams
 from dwmr_stsmc.ros import adapters
 from support.defaults import ODOM_TIMEOUT, PERIOD, WATCHDOG_S
 from support.nodes import ros_runs, start_pose, wait_log
-from support.robots import FakeRobot, yaw_of
+from support.robots import start_tracking, yaw_of
 from support.watch import Watch, median_max
 
 REPEATS = 3
@@ -39,10 +39,7 @@ def signalled(tmp_path_factory):
         runs = []
         for k in range(REPEATS):
             with ros_runs(tmp_path_factory.mktemp(f"{sig.name}{k}")) as run:
-                ctrl = run.start("controller")
-                watch = Watch(run.probe)
-                FakeRobot(run.probe)
-                assert run.spin_until(watch.moving, 20.0), run.logs()
+                ctrl, watch, _ = start_tracking(run)
                 run.probe.spin_for(0.2)
                 sent_ns = time.time_ns()
                 ctrl.send(sig)

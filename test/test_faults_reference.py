@@ -16,7 +16,7 @@ from nav_msgs.msg import Path
 from dwmr_stsmc.ros import adapters
 from support.defaults import PERIOD
 from support.nodes import ros_runs, wait_log
-from support.robots import FakeRobot
+from support.robots import FakeRobot, start_tracking
 from support.watch import Watch, finite_and_limited
 
 TRANSPORT_SLACK_S = 0.02   # a short message, and a tick's jitter, on a shared 2-core machine
@@ -66,10 +66,7 @@ def rig(tmp_path_factory):
     with ros_runs(tmp_path_factory.mktemp("faults_reference")) as run:
         # The fake robot jumps to the start of each new reference it follows: a jump of
         # the odometry, which the controller would rightly latch (test_faults_safety.py).
-        ctrl = run.start("controller", params={"odom_jump_xy": 0.0, "odom_jump_theta": 0.0})
-        watch = Watch(run.probe)
-        robot = FakeRobot(run.probe)
-        _wait_tracking(run, watch)
+        ctrl, watch, robot = start_tracking(run, {"odom_jump_xy": 0.0, "odom_jump_theta": 0.0})
         yield run, ctrl, watch, robot
 
 

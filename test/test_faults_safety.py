@@ -20,7 +20,7 @@ from dwmr_stsmc.ros import adapters
 from dwmr_stsmc.ros.controller_node import CLOCK_CHECK_S
 from support.defaults import ACCEL_V, ACCEL_W, CLOCK_TIMEOUT, DIST_STOP, PERIOD
 from support.nodes import ros_runs, start_pose, wait_log
-from support.robots import FakeRobot, publish_reference, yaw_of
+from support.robots import FakeRobot, publish_reference, start_tracking, yaw_of
 from support.watch import Watch
 
 TRANSPORT_SLACK_S = 0.03    # DDS, a tick and the probe's own wake-up on a loaded 2-core machine
@@ -231,10 +231,7 @@ class SimClock:
 @pytest.fixture
 def sim_rig(tmp_path):
     with ros_runs(tmp_path) as run:
-        ctrl = run.start("controller", params={"use_sim_time": True})
-        watch = Watch(run.probe)
-        clock = SimClock(run.probe)
-        assert run.spin_until(watch.moving, 20.0), run.logs()
+        ctrl, watch, clock = start_tracking(run, {"use_sim_time": True}, robot=SimClock)
         yield run, ctrl, watch, clock
 
 
@@ -327,11 +324,7 @@ def test_no_clock_at_all_is_reported_by_name_not_as_no_reference(ros_run):
 @pytest.fixture
 def tracking(tmp_path):
     with ros_runs(tmp_path) as run:
-        ctrl = run.start("controller")
-        watch = Watch(run.probe)
-        robot = FakeRobot(run.probe)
-        assert run.spin_until(watch.moving, 20.0), run.logs()
-        yield run, ctrl, watch, robot
+        yield run, *start_tracking(run)
 
 
 def second_source(probe, robot, *, frame_id: str) -> FakeRobot:

@@ -8,7 +8,8 @@ helpers live here, one home each:
   for a process started alone, the recorder, waiting for a log line while the probe spins,
   a trajectory's start pose for the simulator.
 - :mod:`.robots`: the one fake robot (``FakeRobot``: standing still, or on a reference,
-  scripted by a fault) and the reference Path it follows.
+  scripted by a fault), the reference Path it follows, and a controller started on it
+  (``start_tracking``).
 - :mod:`.watch`: what the controller publishes as the probe receives it (``Watch``), and
   the figures made of it.
 - :mod:`.scenarios`: the one kill scenario (the recorder under load, a signal).

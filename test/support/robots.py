@@ -12,7 +12,8 @@ through its probe with :class:`FakeRobot`, which is one of:
 
 It publishes at ``rate`` Hz on its own timer, stamped with the wall clock, in ``frame_id``
 and with ``reliability``; with ``rate=None`` whoever owns the time calls
-:meth:`FakeRobot.publish` with the stamp (a simulated clock).
+:meth:`FakeRobot.publish` with the stamp (a simulated clock). :func:`start_tracking` starts
+the controller on one and waits until it drives.
 """
 
 from __future__ import annotations
@@ -28,6 +29,8 @@ from dwmr_stsmc.core.geometry import quaternion_to_yaw
 from dwmr_stsmc.core.timed_path import sample_times, sample_trajectory
 from dwmr_stsmc.core.trajectories import make_trajectory
 from dwmr_stsmc.ros import adapters, qos
+
+from .watch import Watch
 
 
 def yaw_of(q) -> float:
@@ -158,3 +161,14 @@ class FakeRobot:
         if self.timer is not None:
             self.probe.node.destroy_timer(self.timer)
             self.timer = None
+
+
+def start_tracking(run, params: dict | None = None, *, robot=FakeRobot, timeout: float = 20.0):
+    """The controller started in ``run`` (with ``params``) and watched (:class:`Watch`), a
+    fake robot made by ``robot(probe)`` (default: on C1, 2 cm behind), and the controller
+    driving it within ``timeout`` s (asserted). Returns ``(controller, watch, robot)``."""
+    ctrl = run.start("controller", params=params or {})
+    watch = Watch(run.probe)
+    made = robot(run.probe)
+    assert run.spin_until(watch.moving, timeout), run.logs()
+    return ctrl, watch, made
