@@ -1,19 +1,28 @@
-"""Fixtures shared by the test files (the helpers behind them are in ``test/support``)."""
+"""Fixtures shared by the test files (the helpers behind them are in ``test/support``,
+imported when a test asks for the fixture: the core's tests import no ROS).
+"""
 
 from __future__ import annotations
 
+import os
 import signal
 
 import pytest
 
-from support.nodes import ros_runs
-from support.scenarios import MID_RUN, record_and_signal
+
+def pytest_configure(config):
+    """Every DDS participant of the test process (a probe, the executor tests' node) and of
+    what it starts keeps to this machine, however pytest was started (``scripts/test``
+    says so too; the nodes get it from :func:`dwmr_stsmc.rosenv.isolated_env`)."""
+    os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 
 
 @pytest.fixture
 def ros_run(tmp_path):
     """A :class:`support.nodes.RosRun` for the test: its own domain, nodes logging into
     ``tmp_path``, a probe; stopped at the end, the node logs printed."""
+    from support.nodes import ros_runs
+
     with ros_runs(tmp_path) as run:
         yield run
 
@@ -22,5 +31,7 @@ def ros_run(tmp_path):
 def killed_recording(tmp_path_factory):
     """The recorder SIGKILLed mid-run under load (:data:`support.scenarios.MID_RUN`), once for
     the session: copy its ``bag`` before changing it (:func:`support.scenarios.own_copy`)."""
+    from support.scenarios import MID_RUN, record_and_signal
+
     return record_and_signal(tmp_path_factory.mktemp("recorder_killed"), signal.SIGKILL,
                              **MID_RUN)
