@@ -27,6 +27,16 @@ def ros_run(tmp_path):
         yield run
 
 
+@pytest.fixture(scope="module")
+def isolated_process():
+    """This process's own environment isolated (localhost discovery, a domain id of its own,
+    kept to the end of the session) for the module's tools that run in it: ``dwmr
+    experiment``, ``play``, ``replay --node`` called as functions."""
+    from dwmr_stsmc.rosenv import isolate_this_process
+
+    isolate_this_process()
+
+
 @pytest.fixture(scope="session")
 def killed_recording(tmp_path_factory):
     """The recorder SIGKILLed mid-run under load (:data:`support.scenarios.MID_RUN`), once for

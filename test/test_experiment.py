@@ -5,7 +5,6 @@ import json
 
 import pytest
 
-from dwmr_stsmc.rosenv import isolate_this_process
 from dwmr_stsmc.tools import cli
 from dwmr_stsmc.core.experiment import Experiment, parse_settings
 from dwmr_stsmc.tools.ros_experiment import RunSpec, run_experiment
@@ -13,10 +12,7 @@ from dwmr_stsmc.tools.ros_experiment import RunSpec, run_experiment
 DURATION = 20.0  # s of sim time per run: short for CI, long enough for the steady state
 TOLERANCE = 0.02  # issue 3: within 2 % of the offline core
 
-
-@pytest.fixture(scope="module", autouse=True)
-def _isolated():
-    isolate_this_process()
+pytestmark = pytest.mark.usefixtures("isolated_process")
 
 
 @pytest.mark.parametrize("controller", ["stsmc", "fosmc_bl"])

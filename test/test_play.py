@@ -14,12 +14,11 @@ import math
 import shutil
 import signal
 import subprocess
-import sys
 import time
 
 import numpy as np
 import pytest
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from dwmr_stsmc.bag import open_bag
 from dwmr_stsmc.bag.playback import (PLAY_DEPTH, PlayQos, load_playlist, parse_remap,
@@ -27,26 +26,21 @@ from dwmr_stsmc.bag.playback import (PLAY_DEPTH, PlayQos, load_playlist, parse_r
 from dwmr_stsmc.bag.synthetic import synthesize_run
 from dwmr_stsmc.core.errors import ConfigError
 from dwmr_stsmc.core.experiment import Experiment
-from dwmr_stsmc.rosenv import isolate_this_process, isolated_env
+from dwmr_stsmc.ros.qos import REFERENCE as LATCHED
+from dwmr_stsmc.rosenv import isolated_env
 from dwmr_stsmc.tools.cli import main as dwmr
 from dwmr_stsmc.tools.ros_experiment import RunSpec, run_experiment
-from rosproc import ros_run  # noqa: F401 - fixture
+from support.paths import DWMR
 
-pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
+pytestmark = [pytest.mark.filterwarnings("ignore::DeprecationWarning"),
+              pytest.mark.usefixtures("isolated_process")]
 
 RELIABLE = QoSProfile(depth=20000, reliability=ReliabilityPolicy.RELIABLE)
-LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
 PLAY_TIMEOUT = 60.0        # s of wall time for a play of a few seconds on a busy machine
 # Timing on this loaded 2-core machine: the fitted wall-time slope within 5 % of 1/rate and
 # 95 % of the messages within 30 ms of the line (measured: slope error < 0.5 %, p95 < 3 ms).
 SLOPE_TOLERANCE = 0.05
 LATENESS_P95_S = 0.030
-
-
-@pytest.fixture(scope="module", autouse=True)
-def _isolated():
-    isolate_this_process()
 
 
 # --- recordings ------------------------------------------------------------------------
@@ -114,7 +108,7 @@ class Play:
         self.err_path = tmp_path / f"{name}.stderr"
         self._err = open(self.err_path, "wb")  # noqa: SIM115 - closed in wait()
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "dwmr_stsmc.tools.cli", "play", str(bag), *map(str, options)],
+            [DWMR, "play", str(bag), *map(str, options)],
             stdout=subprocess.DEVNULL, stderr=self._err, stdin=subprocess.DEVNULL,
             env=isolated_env(domain), start_new_session=True)
 

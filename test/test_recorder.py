@@ -10,6 +10,7 @@ import signal
 import pytest
 
 from dwmr_stsmc.bag import open_bag
+from dwmr_stsmc.ros.procs import signal_then_kill
 from dwmr_stsmc.ros.runtime import EXIT_CONFIG
 from support.bags import anyreader_values, bag_info, metadata_counts
 from support.nodes import own_env, start_recorder

@@ -14,22 +14,19 @@ import pytest
 from dwmr_stsmc.bag.synthetic import synthesize_closed_loop
 from dwmr_stsmc.core.errors import ConfigError
 from dwmr_stsmc.core.experiment import Experiment
-from dwmr_stsmc.rosenv import isolate_this_process
 from dwmr_stsmc.tools.cli import main as dwmr
 from dwmr_stsmc.tools.node_clock import odometry_due, shift_inputs, tick_shift, timer_fires
 from dwmr_stsmc.tools.replay_node import split_params
 from dwmr_stsmc.tools.ros_experiment import RunSpec, run_experiment
-from rosproc import RosRun, start_pose
+from support.defaults import PERIOD
+from support.nodes import ros_runs, start_pose
 
 DURATION = 5.0          # s of sim time per recording: 334 ticks
 EXACT = 1e-9            # the rounding of the arithmetic (measured: 0 and 1.3e-14)
 WALL_TICKS = 250        # ticks tracked on wall time (3.75 s)
 RUNS = [("C1", "stsmc"), ("C1", "fosmc_bl"), ("C2", "stsmc"), ("C2", "fosmc_bl")]
 
-
-@pytest.fixture(scope="module", autouse=True)
-def _isolated():
-    isolate_this_process()
+pytestmark = pytest.mark.usefixtures("isolated_process")
 
 
 @pytest.fixture(scope="module")
@@ -67,7 +64,7 @@ def test_the_node_reproduces_the_recorded_commands(recording, capsys, trajectory
           f"rad/s; node - offline {doc['vs_offline_max_abs_diff']:.2e}; offline - recorded "
           f"{doc['offline_max_abs_diff']:.2e}; /clock sent again {doc['clock_resent']} time(s)")
     assert code == 0 and doc["controller"] == kind
-    assert doc["ticks"] == round(DURATION / 0.015) + 1 and doc["not_run"] == 0, explain(doc)
+    assert doc["ticks"] == round(DURATION / PERIOD) + 1 and doc["not_run"] == 0, explain(doc)
     # Say what went wrong if the machine was too busy for the lockstep, rather than a number.
     assert doc["clock_watchdog"] == 0 and doc["odometry_mismatch"] == 0, explain(doc)
     assert doc["max_abs_diff_v"] <= EXACT and doc["max_abs_diff_w"] <= EXACT, explain(doc)
@@ -77,8 +74,7 @@ def test_the_node_reproduces_the_recorded_commands(recording, capsys, trajectory
 
 def _record_on_wall_time(tmp):
     """The bag, and how often the controller saw its clock go back while tracking."""
-    run = RosRun(tmp / "logs")
-    try:
+    with ros_runs(tmp / "logs") as run:
         rec = run.start("recorder", wait=False, params={
             "output": str(tmp / "bag"), "topics": ["odom", "reference", "reference_sample",
                                                    "controller_state", "cmd_vel",
@@ -97,9 +93,6 @@ def _record_on_wall_time(tmp):
         time.sleep(0.2)
         log = ctrl.log_text()
         jumps = log[log.find("reference:"):].count("clock jumped back")
-    finally:
-        print(run.logs())
-        run.close()
     return tmp / "bag", jumps
 
 
