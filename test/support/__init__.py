@@ -1,7 +1,7 @@
 """Test support: what the tests share, imported as ``support.<module>``.
 
-``test/conftest.py`` holds the shared fixtures (``ros_run``, the killed recording); the
-helpers live here, one home each:
+``test/conftest.py`` holds the shared fixtures (``ros_run``, ``isolated_process``, the killed
+recording); the helpers live here, one home each:
 
 - :mod:`.nodes`: nodes as processes in a domain of the test's own (``RosRun``, through
   :mod:`dwmr_stsmc.ros.procs`, the package's one process helper), an environment of its own
