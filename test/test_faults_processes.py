@@ -175,3 +175,51 @@ def test_controller_recovers_from_a_simulator_restart_without_a_restart(closed_l
     assert resume_s <= DISCOVERY_BOUND_S
     assert watch.last_diagnostics()["status"] == "TRACKING"
     assert watch.moving()
+
+
+STARTER = """
+import sys, time
+from pathlib import Path
+from dwmr_stsmc.ros.procs import NodeGroup
+from dwmr_stsmc.rosenv import claim_domain_id
+group = NodeGroup(Path(sys.argv[1]), claim_domain_id())
+node = group.start("simulator")
+node.wait_ready(60.0)
+print(node.pid, flush=True)
+time.sleep(600)
+"""
+
+
+def test_nodes_stop_when_the_process_that_started_them_is_killed(tmp_path):
+    """A tool SIGKILLed mid-run (no chance to stop its nodes) does not leave them running in
+    their own sessions: the kernel sends each SIGTERM (runtime.stop_with_parent), and the
+    node exits as on any SIGTERM."""
+    import os
+    import subprocess
+    import sys
+
+    starter = subprocess.Popen([sys.executable, "-c", STARTER, str(tmp_path)],
+                               stdout=subprocess.PIPE, text=True)
+    try:
+        pid = int(starter.stdout.readline())
+        starter.kill()
+        starter.wait(10.0)
+        killed = time.monotonic()
+        while time.monotonic() - killed < 10.0:
+            try:
+                os.kill(pid, 0)
+            except ProcessLookupError:
+                break
+            time.sleep(0.05)
+        gone_s = time.monotonic() - killed
+        log = (tmp_path / "simulator.log").read_text()
+        print(f"starter SIGKILLed: its simulator (pid {pid}) gone {gone_s * 1e3:.0f} ms later; "
+              f"its log ends: {log.strip().splitlines()[-1]}")
+        assert gone_s < 10.0, f"the node {pid} outlived its starter"
+        assert "stopped (SIGTERM)" in log
+    finally:
+        starter.kill()
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except (ProcessLookupError, UnboundLocalError):
+            pass
