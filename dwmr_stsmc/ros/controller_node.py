@@ -77,8 +77,12 @@ class ControllerNode(Node):
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         self._cmd_pub = self._make_cmd_publisher(self.config)
-        self._ref_pub = self.create_publisher(Odometry, "reference_sample", qos.DATA)
-        self._state_pub = self.create_publisher(Float64MultiArray, "controller_state", qos.DATA)
+        self._ref_pub = self.create_publisher(
+            Odometry, "reference_sample", qos.DATA,
+            event_callbacks=qos.subscriber_log(self, "reference_sample"))
+        self._state_pub = self.create_publisher(
+            Float64MultiArray, "controller_state", qos.DATA,
+            event_callbacks=qos.subscriber_log(self, "controller_state"))
         # Every tick's messages as CDR bytes patched in place (adapters.OdometryCdr & co.):
         # a message object's conversion costs more than its publication.
         self._ref_cdr = adapters.OdometryCdr(frame_id=self.config.frame_id,
@@ -118,7 +122,8 @@ class ControllerNode(Node):
     def _make_cmd_publisher(self, config):
         self._cmd_cdr = adapters.TwistCdr(stamped=config.use_stamped,
                                           frame_id=config.base_frame_id)
-        return self.create_publisher(TwistStamped if config.use_stamped else Twist, "cmd_vel", qos.DATA)
+        return self.create_publisher(TwistStamped if config.use_stamped else Twist, "cmd_vel",
+                                     qos.DATA, event_callbacks=qos.subscriber_log(self, "cmd_vel"))
 
     def _publish_cmd(self, v: float, w: float, stamp_ns: int) -> None:
         self._cmd_pub.publish(self._cmd_cdr(v, w, stamp_ns))

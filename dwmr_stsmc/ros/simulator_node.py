@@ -87,12 +87,15 @@ class SimulatorNode(Node):
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.get_logger().info(f"profile {cfg['profile']}: {plant.uncertainty}")
 
-        self._odom_pub = self.create_publisher(Odometry, "odom", qos.DATA)
+        self._odom_pub = self.create_publisher(Odometry, "odom", qos.DATA,
+                                              event_callbacks=qos.subscriber_log(self, "odom"))
         # Odometry, ground truth and /clock as CDR bytes patched in place (adapters.OdometryCdr)
         self._odom_cdr = adapters.OdometryCdr(frame_id=cfg["frame_id"],
                                               child_frame_id=cfg["base_frame_id"])
         self._clock_cdr = adapters.ClockCdr()
-        self._truth_pub = self.create_publisher(Odometry, "ground_truth", qos.DATA)
+        self._truth_pub = self.create_publisher(
+            Odometry, "ground_truth", qos.DATA,
+            event_callbacks=qos.subscriber_log(self, "ground_truth"))
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self._clock_pub = (self.create_publisher(ClockMsg, "/clock", 10)
                            if cfg["publish_clock"] else None)

@@ -222,6 +222,21 @@ def run_experiment(spec: RunSpec, out_dir: str | Path, *, domain_id: int | None 
                                         READY_TIMEOUT, check=alive):
                     raise ExperimentError("the controller did not receive the reference and the "
                                           f"odometry within {READY_TIMEOUT} s; logs in {out}")
+                # ... and the publishers say they send to the recorder too (a subscription
+                # matched on the recorder's side may not be one yet on the publisher's:
+                # 33 control instants were missing at the start of a bag).
+                wanted = [(ctrl, "/cmd_vel", 1 + collect), (sim, "/odom", 2 + collect)]
+                if collect:
+                    wanted += [(ctrl, "/controller_state", 1), (ctrl, "/reference_sample", 1),
+                               (sim, "/ground_truth", 1)]
+                if not probe.spin_until(lambda: all(_subscribers(node, topic) >= count
+                                                    for node, topic, count in wanted),
+                                        READY_TIMEOUT, check=alive):
+                    short = [f"{topic} ({_subscribers(node, topic)} of {count})"
+                             for node, topic, count in wanted
+                             if _subscribers(node, topic) < count]
+                    raise ExperimentError(f"publishers without their subscribers after "
+                                          f"{READY_TIMEOUT} s: {', '.join(short)}; logs in {out}")
                 wall0 = time.monotonic()
                 result = unpause().results[0]
                 if not result.successful:
@@ -254,6 +269,13 @@ def run_experiment(spec: RunSpec, out_dir: str | Path, *, domain_id: int | None 
     result.update(meta, bag=str(bag))
     (out / "figures.json").write_text(json.dumps(result, indent=2, default=float))
     return result
+
+
+def _subscribers(node, topic: str) -> int:
+    """The newest subscriber count ``node`` logged for its publisher on ``topic``
+    (:func:`dwmr_stsmc.ros.qos.subscriber_log`), 0 before any."""
+    counts = re.findall(rf"\]: {re.escape(topic)}: (\d+) subscriber", node.log_text())
+    return int(counts[-1]) if counts else 0
 
 
 def _unpause_request(probe):
