@@ -125,7 +125,9 @@ def test_sigkill_of_the_controller_leaves_the_watchdog_to_stop_the_robot(closed_
           f"{WATCHDOGS_S['diff_drive_controller']} s); speed halved after {to_half_s:.3f} s, "
           f"below 20 % after {to_20pct_s:.3f} s, "
           f"{at_one_s:.3f} m/s 1 s after; {travelled:.2f} m driven after the last command")
-    assert WATCHDOG_S < engaged_s <= WATCHDOG_S + PERIOD
+    # The probe hears the last command a little after the simulator does (its own receipt
+    # stamps last_cmd_ns), so the watchdog may appear to fire up to a transport delay early.
+    assert WATCHDOG_S - 0.002 < engaged_s <= WATCHDOG_S + PERIOD
     # From the watchdog on, the robot only slows down (the velocity loop of (7) drives it
     # to the zero command; its slow pole at 1.4 rad/s leaves a tail).
     assert np.all(np.diff(np.abs(v[falling])) <= 1e-9)
