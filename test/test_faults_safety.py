@@ -237,7 +237,9 @@ def sim_rig(tmp_path):
 
 def test_backward_clock_jump_tracks_again_within_two_ticks(sim_rig):
     run, ctrl, watch, clock = sim_rig
-    run.probe.spin_for(3.0)
+    # 4 s on, a jump of 3 s back lands about a second into the reference: a jump to before
+    # its first stamp holds still until then ("not started"), which is not what is measured.
+    run.probe.spin_for(4.0)
     log_at = len(ctrl.log_text())
     clock.jump(-3.0)
     line = wait_log(run, ctrl, r"clock jumped back from [\d.]+ s to [\d.]+ s", 5.0, since=log_at)
