@@ -31,7 +31,7 @@ def _clock(events):
 
 def test_start_publishes_the_first_instant_truth_then_clock():
     loop = _loop()
-    assert _kinds(loop.start()) == ["truth", "clock"]
+    assert _kinds(loop.start()) == ["clock", "truth"]
 
 
 def test_lockstep_waits_for_the_command_then_advances_one_period():
@@ -45,7 +45,7 @@ def test_lockstep_waits_for_the_command_then_advances_one_period():
     assert loop.commands == 1 and loop.lockstep_timeouts == 0
     # odometry due by the new instant, its ground truth, then /clock: in that order
     kinds = _kinds(events)
-    assert kinds[-2:] == ["truth", "clock"] and set(kinds[:-2]) <= {"odom"}
+    assert kinds[-2:] == ["clock", "truth"] and set(kinds[:-2]) <= {"odom"}
     assert all(e.t_ns <= 1000 * MS + STEP for e in events if e.kind == "odom")
 
 

@@ -137,6 +137,8 @@ REFERENCE_NODE_PARAMETERS: dict[str, Param] = {
     "ramp_sample_period": Param(0.001, "time between published poses during the ramp-in, s",
                                 1e-4, 10.0),
     "frame_id": Param("odom", "frame of the path"),
+    "follow_plans": Param(True, "subscribe plan and odom and serve follow_path (false: only "
+                                "the parameter trajectory, no odometry read; start-up only)"),
 }
 
 # --- recorder node --------------------------------------------------------------------

@@ -45,7 +45,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.task import Future
 
-from dwmr_stsmc.core.errors import DwmrError
+from dwmr_stsmc.core.errors import ConfigError, DwmrError
 from dwmr_stsmc.core.timed_path import sample_times, sample_trajectory
 
 from . import adapters, qos
@@ -102,7 +102,7 @@ class ReferenceNode(Node):
 
     def __init__(self, **kwargs) -> None:
         super().__init__("reference", **kwargs)
-        self.values = declare(self, REFERENCE_NODE_PARAMETERS)
+        self.values = declare(self, REFERENCE_NODE_PARAMETERS, read_only=("follow_plans",))
         self.follow = declare(self, FOLLOW_PARAMETERS)
         check_parameters(self)
         self._pub = self.create_publisher(Path, "reference", qos.REFERENCE)
@@ -112,12 +112,20 @@ class ReferenceNode(Node):
         self.robot: RobotState | None = None
         self._goal: _Goal | None = None
         self._result_type = None
-        # Raw: the robot's pose is read from the CDR where it lies (adapters.odometry_from_cdr),
-        # not built as a message: at 200 Hz odometry that was most of this node's CPU.
-        self.create_subscription(Odometry, "odom", self._on_odom, qos.ODOMETRY, raw=True)
-        self.create_subscription(Path, "plan", self._on_plan, qos.PLAN)
-        self._action = self._make_action_server()
-        self._monitor_timer = self.create_timer(self.follow["feedback_period"], self._monitor)
+        self._action = self._monitor_timer = None
+        if self.values["follow_plans"]:
+            # Raw: the robot's pose is read from the CDR where it lies
+            # (adapters.odometry_from_cdr), not built as a message: at 200 Hz odometry that
+            # was most of this node's CPU.
+            self.create_subscription(Odometry, "odom", self._on_odom, qos.ODOMETRY, raw=True)
+            self.create_subscription(Path, "plan", self._on_plan, qos.PLAN)
+            self._action = self._make_action_server()
+            self._monitor_timer = self.create_timer(self.follow["feedback_period"],
+                                                    self._monitor)
+        else:
+            # A run with nothing but its own trajectory (dwmr experiment): no wake-up for
+            # each odometry sample, which in lockstep competes with the controller for a core.
+            self.get_logger().info("follow_plans false: no plan, odom or follow_path")
         self.publish_reference()  # raises on a bad configuration: the node does not start
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.get_logger().info("ready")
@@ -125,6 +133,8 @@ class ReferenceNode(Node):
     # --- the parameter trajectory ----------------------------------------------------
     def publish_reference(self) -> None:
         if self.values["trajectory"].strip().lower() == NO_TRAJECTORY:
+            if not self.values["follow_plans"]:
+                raise ConfigError("trajectory none with follow_plans false: nothing to publish")
             self.get_logger().info("trajectory none: waiting for a plan"
                                    + (" or a follow_path goal" if self._action else ""))
             return
@@ -145,7 +155,11 @@ class ReferenceNode(Node):
                     candidate[p.name] = coerce(p.name, REFERENCE_NODE_PARAMETERS[p.name], p.value)
                 elif p.name in FOLLOW_PARAMETERS:
                     follow[p.name] = coerce(p.name, FOLLOW_PARAMETERS[p.name], p.value)
-            if candidate["trajectory"].strip().lower() != NO_TRAJECTORY:
+            if candidate["trajectory"].strip().lower() == NO_TRAJECTORY:
+                if not candidate["follow_plans"]:
+                    raise ConfigError("trajectory none with follow_plans false: nothing to "
+                                      "publish")
+            else:
                 sample_times(build_trajectory(candidate), horizon=candidate["horizon"],
                              sample_period=candidate["sample_period"],
                              ramp_sample_period=candidate["ramp_sample_period"])
@@ -153,7 +167,8 @@ class ReferenceNode(Node):
             return SetParametersResult(successful=False, reason=str(err))
         changed = candidate != self.values
         self.values, self.follow = candidate, follow
-        if follow["feedback_period"] != self._monitor_timer.timer_period_ns * 1e-9:
+        if (self._monitor_timer is not None
+                and follow["feedback_period"] != self._monitor_timer.timer_period_ns * 1e-9):
             self._monitor_timer.timer_period_ns = int(round(follow["feedback_period"] * 1e9))
         # Publish after the parameters are stored, outside this callback.
         if changed and self._republish is None:

@@ -13,8 +13,9 @@ in order (:class:`Event`: the odometry samples due, the ground truth of the inst
 * **lockstep**: :meth:`lockstep_poll` moves the clock from one control instant to the next
   only once the command for the current one has arrived (:meth:`on_command`), or
   ``lockstep_timeout`` of wall time has passed, so a run does not depend on how busy the
-  machine is. Before each clock step the odometry and ground truth of the new instant go
-  out.
+  machine is. Before each clock step the odometry of the new instant goes out; its ground
+  truth right after the clock step (the controller waits for the odometry and /clock, not
+  for the truth: one publication less between a command and the next tick).
 
 The robot is held at rest before ``start_ns`` (the epoch; ``None``: the first step); the
 simulation stops advancing at ``stop_ns``; ``paused`` holds it, and the newest odometry is
@@ -160,7 +161,7 @@ class SimLoop:
         return self.epoch_ns + int(round(sample.t * 1e9))
 
     def _instant(self, t_ns: int) -> list[Event]:
-        """Odometry samples due by ``t_ns``, the ground truth at ``t_ns``, then /clock."""
+        """Odometry samples due by ``t_ns``, /clock, then the ground truth at ``t_ns``."""
         events = []
         if self.epoch_ns is not None and self._pending:
             keep = []
@@ -172,12 +173,12 @@ class SimLoop:
                 else:
                     keep.append(sample)
             self._pending = keep
+        if self.timing.publish_clock:
+            events.append(Event("clock", t_ns))
         p = self.plant
         held = self._plant_time(t_ns) is None
         v, w = (0.0, 0.0) if held else (p.v, p.w)
         events.append(Event("truth", t_ns, Odometry(t_ns * 1e-9, *p.pose, v, w)))
-        if self.timing.publish_clock:
-            events.append(Event("clock", t_ns))
         return events
 
     def _hold(self, wall_ns: int) -> list[Event]:

@@ -14,9 +14,9 @@ nodes with ``use_sim_time``): either freely, ``clock_period`` per step at
 ``real_time_factor`` (0: as fast as possible), or in ``lockstep``: the clock moves from one
 control instant to the next only once the command for the current one has arrived (or
 ``lockstep_timeout`` of wall time has passed), so a run does not depend on how busy the
-machine is. Before each clock step it publishes the odometry and ground truth of the new
-instant. The robot is held at rest before ``start_time``; the simulation stops advancing
-at ``stop_time``; ``paused`` holds it. These decisions are :class:`dwmr_stsmc.ros.sim_loop.
+machine is. Before each clock step it publishes the odometry of the new instant, and its
+ground truth after it. The robot is held at rest before ``start_time``; the simulation
+stops advancing at ``stop_time``; ``paused`` holds it. These decisions are :class:`dwmr_stsmc.ros.sim_loop.
 SimLoop`'s, which imports no ROS; this node converts its events to messages.
 
 Watchdog: the plant's own (no command for ``command_timeout`` = 0.5 s -> commanded to rest,
@@ -184,7 +184,7 @@ class SimulatorNode(Node):
 
     # --- publishing -----------------------------------------------------------------
     def _publish(self, events) -> None:
-        """Publish :class:`SimLoop`'s events in their order (odometry, truth, /clock)."""
+        """Publish :class:`SimLoop`'s events in their order (odometry, /clock, truth)."""
         for event in events:
             kind = event.kind
             if kind == "odom":

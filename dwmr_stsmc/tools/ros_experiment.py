@@ -183,8 +183,10 @@ def run_experiment(spec: RunSpec, out_dir: str | Path, *, domain_id: int | None 
         # unpause) is then refused as late instead of releasing the next instant.
         "use_stamped": spec.lockstep,
     }
+    # follow_plans false: a run has its own trajectory and no planner, and the reference
+    # node then reads no odometry (one process less woken at every sample; issue 10).
     ref_params = {**params["reference"], "use_sim_time": True, "start_time": START_TIME,
-                  "horizon": exp.duration + PATH_MARGIN}
+                  "horizon": exp.duration + PATH_MARGIN, "follow_plans": False}
     ctrl_params = {**params["controller"], "use_sim_time": True, "diagnostics_period": 1.0,
                    "dist_stop": float(spec.dist_stop), "use_stamped": spec.lockstep}
     own_domain = domain_id is None
@@ -224,8 +226,9 @@ def run_experiment(spec: RunSpec, out_dir: str | Path, *, domain_id: int | None 
                                           f"odometry within {READY_TIMEOUT} s; logs in {out}")
                 # ... and the publishers say they send to the recorder too (a subscription
                 # matched on the recorder's side may not be one yet on the publisher's:
-                # 33 control instants were missing at the start of a bag).
-                wanted = [(ctrl, "/cmd_vel", 1 + collect), (sim, "/odom", 2 + collect)]
+                # 33 control instants were missing at the start of a bag). /odom: the
+                # controller (the reference node reads none, follow_plans false).
+                wanted = [(ctrl, "/cmd_vel", 1 + collect), (sim, "/odom", 1 + collect)]
                 if collect:
                     wanted += [(ctrl, "/controller_state", 1), (ctrl, "/reference_sample", 1),
                                (sim, "/ground_truth", 1)]
