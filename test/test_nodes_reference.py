@@ -83,3 +83,24 @@ def test_csv_waypoints_are_published(ros_run, tmp_path):
     assert (path.start_ns, path.end_ns) == (50_000_000_000, 62_000_000_000)
     corner = path.sample(58_000_000_000)
     assert (corner.x, corner.y) == pytest.approx((2.0, 2.0), abs=1e-9)
+
+
+def test_follow_plans_false_publishes_the_trajectory_and_reads_no_odometry(ros_run):
+    ros_run.start("reference", params={"trajectory": "C1", "horizon": 5.0,
+                                       "follow_plans": False})
+    inbox = ros_run.probe.subscribe("reference", Path, LATCHED)
+    assert len(_received(ros_run, inbox).stamps_ns) > 100
+    node = ros_run.probe.node
+    names = {(i.node_name, i.topic_type) for topic in ("/odom", "/plan")
+             for i in node.get_subscriptions_info_by_topic(topic)}
+    assert ("reference", "nav_msgs/msg/Odometry") not in names and not names, names
+    (result,) = ros_run.probe.set_parameters("reference", {"follow_plans": True})
+    assert not result.successful      # start-up only
+
+
+def test_follow_plans_false_without_a_trajectory_is_a_one_line_error(ros_run):
+    node = ros_run.start("reference", params={"trajectory": "none", "follow_plans": False},
+                         wait=False)
+    assert node.wait(30.0) == 2
+    text = node.log_text()
+    assert "nothing to publish" in text and "Traceback" not in text
