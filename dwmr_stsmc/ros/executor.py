@@ -8,7 +8,8 @@ and that bookkeeping -- not DDS -- was most of a lockstep tick (issue 10: about 
 a 3.6 ms tick under cProfile). :class:`LeanExecutor` keeps one wait set per set of
 entities (rebuilt only when a node gains or loses one), waits once, and runs every ready
 callback of that wait in the order rclpy would pick them (timers, subscriptions, guard
-conditions, clients, services, then waitables such as action servers and QoS events).
+conditions, clients, services, then waitables such as action servers and QoS events; the
+QoS events join a wait at most every :data:`EVENT_POLL_NS`).
 
 Same contract as the standard executor for what this package's nodes use: plain and
 ``async`` callbacks (the latter become tasks), services and clients (futures), guard
@@ -22,7 +23,9 @@ wheels, and it ignores SIGTERM).
 from __future__ import annotations
 
 import inspect
+import time
 
+from rclpy.event_handler import EventHandler
 from rclpy.executors import Executor, ExternalShutdownException, ShutdownException
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.utilities import timeout_sec_to_nsec
@@ -32,6 +35,13 @@ def _is_async(callback) -> bool:
     return inspect.iscoroutinefunction(callback)
 
 
+# QoS events (matched, incompatible QoS or type: two or three for every publisher and
+# subscription, twenty-odd a node) join a wait at most this often, not every time: adding
+# and checking them each wait was a tenth of a lockstep node's CPU (issue 10). An event
+# stays pending until taken, so none is lost; it is served up to this much later.
+EVENT_POLL_NS = 50_000_000
+
+
 class LeanExecutor(Executor):
     """See the module docstring."""
 
@@ -39,6 +49,7 @@ class LeanExecutor(Executor):
         super().__init__(context=context)
         self._key = None
         self._wait_set = None
+        self._events_at = 0
 
     # --- the entities, cached -----------------------------------------------------------
     def _snapshot(self):
@@ -57,10 +68,12 @@ class LeanExecutor(Executor):
         self._clients = [c for k in key for c in k[3]]
         self._services = [s for k in key for s in k[4]]
         self._guards = [g for k in key for g in k[5]] + [self._guard, self._sigint_gc]
-        self._waitables = [w for k in key for w in k[6]]
+        waitables = [w for k in key for w in k[6]]
+        self._events = [w for w in waitables if isinstance(w, EventHandler)]
+        self._waitables = [w for w in waitables if not isinstance(w, EventHandler)]
         counts = [len(self._subs), len(self._guards), len(self._timers), len(self._clients),
                   len(self._services), 0]
-        for waitable in self._waitables:
+        for waitable in waitables:
             n = waitable.get_num_entities()
             for i, extra in enumerate((n.num_subscriptions, n.num_guard_conditions,
                                        n.num_timers, n.num_clients, n.num_services,
@@ -90,7 +103,17 @@ class LeanExecutor(Executor):
             wait_set.add_guard_condition(guard.handle)
         for waitable in self._waitables:
             waitable.add_to_wait_set(wait_set)
-        wait_set.wait(timeout_sec_to_nsec(timeout_sec))
+        timeout_ns = timeout_sec_to_nsec(timeout_sec)
+        now_ns = time.monotonic_ns()
+        events = self._events if now_ns - self._events_at >= EVENT_POLL_NS else ()
+        if events:
+            self._events_at = now_ns
+            for event in events:
+                event.add_to_wait_set(wait_set)
+        elif self._events:      # wake in time to add them
+            left = self._events_at + EVENT_POLL_NS - now_ns
+            timeout_ns = left if timeout_ns < 0 else min(timeout_ns, left)
+        wait_set.wait(timeout_ns)
         if self._is_shutdown:
             raise ShutdownException()
         if not self._context.ok():
@@ -101,6 +124,7 @@ class LeanExecutor(Executor):
         clients = wait_set.get_ready_entities("client")
         services = wait_set.get_ready_entities("service")
         waitables = [w for w in self._waitables if w.is_ready(wait_set)]
+        waitables += [e for e in events if e.is_ready(wait_set)]
         if timers:
             for timer in self._timers:
                 if timer.handle.pointer in timers and timer.handle.is_timer_ready():
