@@ -142,6 +142,31 @@ def test_qos_events_reach_their_handlers(rig):
     assert events[0].total_count >= 1
 
 
+def test_a_qos_event_wakes_a_wait_without_timeout(rig):
+    """QoS events join a wait only every EVENT_POLL_NS: a wait that leaves them out must still
+    end in time to serve them, even when it was asked to block for ever."""
+    import threading
+
+    from rclpy.event_handler import PublisherEventCallbacks
+
+    node, executor = rig
+    matched = []
+    node.create_publisher(Twist, "matched", 10,
+                          event_callbacks=PublisherEventCallbacks(matched=matched.append))
+    executor.spin_once(timeout_sec=0.0)        # the events are in this wait, not the next
+    node.create_subscription(Twist, "matched", lambda m: None, 10)
+
+    def spin():
+        while not matched:
+            executor.spin_once(timeout_sec=None)
+    spinner = threading.Thread(target=spin, daemon=True)
+    started = time.monotonic()
+    spinner.start()
+    spinner.join(10.0)
+    assert matched and matched[0].current_count == 1, "the matched event was not served"
+    print(f"matched event served {time.monotonic() - started:.3f} s after the subscription")
+
+
 def test_a_callback_error_propagates(rig):
     node, executor = rig
 
