@@ -122,6 +122,30 @@ def test_command_round_trips_bit_for_bit(v, w, stamped, t_ns):
     assert stamp == (t_ns if stamped else None)
 
 
+@FUZZ
+@given(v=any_float, w=any_float, stamped=st.booleans(),
+       t_ns=st.integers(min_value=0, max_value=2 ** 62),
+       frame=st.text(alphabet="abcdefghijklmnopqrstuvwxyz_/", max_size=12))
+def test_raw_command_reader_and_the_message_route_agree(v, w, stamped, t_ns, frame):
+    """The simulator's raw command reader (struct, where the fields lie) gives what the
+    message route gives, for every frame_id length (the twist's alignment moves)."""
+    msg = adapters.twist_msg(v, w, stamped=stamped, stamp_ns=t_ns, frame_id=frame)
+    fast = adapters.twist_from_cdr(serialize_message(msg), stamped)
+    slow = adapters.twist_from_msg(msg)
+    assert str(fast) == str(slow)       # (nan == nan as text)
+
+
+@FUZZ
+@given(data=st.binary(max_size=200), stamped=st.booleans())
+def test_arbitrary_bytes_as_a_command_are_refused_or_read(data, stamped):
+    try:
+        v, w, stamp = adapters.twist_from_cdr(data, stamped)
+    except BadMessage:
+        return
+    assert isinstance(v, float) and isinstance(w, float)
+    assert (stamp is None) != stamped
+
+
 # --- the reference Path ------------------------------------------------------------------
 
 frame_ids = st.text(alphabet="abcdefghijklmnopqrstuvwxyz_/", max_size=12)

@@ -106,7 +106,8 @@ class SimulatorNode(Node):
             else:
                 self._tf_pub = self.create_publisher(TFMessage, "/tf", qos.DATA)
         cmd_type = TwistStamped if cfg["use_stamped"] else Twist
-        self.create_subscription(cmd_type, "cmd_vel", self._on_cmd, 10)
+        # Raw: read in place (adapters.twist_from_cdr), on the lockstep's critical path.
+        self.create_subscription(cmd_type, "cmd_vel", self._on_cmd, 10, raw=True)
 
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._latency = np.full(LATENCY_WINDOW, np.nan)
@@ -174,8 +175,14 @@ class SimulatorNode(Node):
         return SetParametersResult(successful=True)
 
     # --- commands -------------------------------------------------------------------
-    def _on_cmd(self, msg) -> None:
-        v, w, stamp_ns = adapters.twist_from_msg(msg)
+    def _on_cmd(self, data: bytes) -> None:
+        try:
+            v, w, stamp_ns = adapters.twist_from_cdr(data, self.cfg["use_stamped"])
+        except adapters.BadMessage as err:
+            # As a non-finite command: ignored, counted, and (in lockstep) an answer.
+            self.get_logger().warning(f"command ignored: {err}", throttle_duration_sec=1.0)
+            v = w = math.nan
+            stamp_ns = None
         node_ns = self.get_clock().now().nanoseconds
         if stamp_ns is not None and self.sim.sim_ns is None:
             self._latency[self._latency_count % LATENCY_WINDOW] = (node_ns - stamp_ns) * 1e-9
