@@ -297,8 +297,6 @@ def _print_node(res: dict) -> None:
 
 
 def run(args) -> int:
-    import sys
-
     kind, params, predict = _controller_and_params(args)
     if args.node:
         from .replay_node import ANSWER_TIMEOUT_S
@@ -314,13 +312,7 @@ def run(args) -> int:
                                   reference_topic=args.reference_topic, cmd_topic=args.cmd_topic,
                                   state_topic=args.state_topic, cmd_source=args.cmd_source,
                                   predict=predict, answer_timeout=timeout, log_dir=args.logs)
-        for w in res["warnings"]:
-            print(f"dwmr replay: warning: {w}", file=sys.stderr)
-        if args.json:
-            print(json.dumps({k: (None if isinstance(v, float) and not math.isfinite(v) else v)
-                              for k, v in res.items()}, indent=2))
-        else:
-            _print_node(res)
+        _report(res, args.json, _print_node)
         worst = max(res["max_abs_diff_v"], res["max_abs_diff_w"])
     else:
         from .replay_node import split_params
@@ -340,8 +332,6 @@ def run(args) -> int:
 
 
 def _offline(args, kind: str, params: dict, predict: bool) -> dict:
-    import sys
-
     res = replay_bag(args.bag, controller=kind, params=params,
                      odom_topic=args.odom_topic, reference_topic=args.reference_topic,
                      cmd_topic=args.cmd_topic, state_topic=args.state_topic,
@@ -349,15 +339,26 @@ def _offline(args, kind: str, params: dict, predict: bool) -> dict:
                      predict=predict)
     res.pop("_series")
     res.pop("_ticks_ns")
+    _report(res, args.json, _print_offline)
+    return res
+
+
+def _print_offline(res: dict) -> None:
+    print(f"{res['bag']}: {res['controller']} replayed over {res['ticks']} ticks "
+          f"({res['skipped']} skipped), reference {res['reference']}")
+    for ch, unit in (("v", "m/s"), ("w", "rad/s")):
+        print(f"  {ch}: max |diff| {res[f'{ch}_max_diff']:.3g} {unit} at "
+              f"t = {res[f'{ch}_max_diff_t']:.3f} s, RMS {res[f'{ch}_rms_diff']:.3g} {unit}")
+
+
+def _report(res: dict, as_json: bool, print_text) -> None:
+    """The warnings on stderr, then the result as JSON (non-finite as null) or as text."""
+    import sys
+
     for w in res["warnings"]:
         print(f"dwmr replay: warning: {w}", file=sys.stderr)
-    if args.json:
+    if as_json:
         print(json.dumps({k: (None if isinstance(v, float) and not math.isfinite(v) else v)
                           for k, v in res.items()}, indent=2))
     else:
-        print(f"{res['bag']}: {res['controller']} replayed over {res['ticks']} ticks "
-              f"({res['skipped']} skipped), reference {res['reference']}")
-        for ch, unit in (("v", "m/s"), ("w", "rad/s")):
-            print(f"  {ch}: max |diff| {res[f'{ch}_max_diff']:.3g} {unit} at "
-                  f"t = {res[f'{ch}_max_diff_t']:.3f} s, RMS {res[f'{ch}_rms_diff']:.3g} {unit}")
-    return res
+        print_text(res)
