@@ -167,6 +167,34 @@ def test_a_qos_event_wakes_a_wait_without_timeout(rig):
     print(f"matched event served {time.monotonic() - started:.3f} s after the subscription")
 
 
+def test_a_timer_made_due_by_clock_runs_in_the_same_wait(rig):
+    """In sim time a /clock message makes the node's timer due: it runs right after the
+    clock's callback, in the same spin_once, not after another wait (lockstep's tick)."""
+    from rosgraph_msgs.msg import Clock
+
+    node, executor = rig
+    sim = Node("sim_time_node", context=node.context,
+               parameter_overrides=[Parameter("use_sim_time", value=True)])
+    executor.add_node(sim)
+    fired = []
+    sim.create_timer(0.015, lambda: fired.append(sim.get_clock().now().nanoseconds))
+    pub = node.create_publisher(Clock, "/clock", 10)
+    assert spin_until(executor, lambda: pub.get_subscription_count() >= 1)
+    for second in (1, 2, 3):
+        msg = Clock()
+        msg.clock.sec = second
+        pub.publish(msg)
+        before = len(fired)
+        deadline = time.monotonic() + 10.0
+        while sim.get_clock().now().nanoseconds < second * 10**9 and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        assert sim.get_clock().now().nanoseconds == second * 10**9
+        # the spin_once that moved the clock also ran the timer
+        assert len(fired) == before + 1 and fired[-1] == second * 10**9, fired
+    executor.remove_node(sim)
+    sim.destroy_node()
+
+
 def test_a_callback_error_propagates(rig):
     node, executor = rig
 

@@ -138,6 +138,13 @@ class LeanExecutor(Executor):
                         args = taken if sub._callback_type is \
                             sub.CallbackType.WithMessageInfo else taken[:1]
                         self._call(sub, sub.callback, *args)
+            # A /clock message (the time source's subscription) may have made a timer on ROS
+            # time due: run it now rather than after one more wait -- in lockstep that wait
+            # was on every tick's critical path, between /clock and the controller's tick.
+            for timer in self._timers:
+                if timer.handle.is_timer_ready():
+                    timer.handle.call_timer()
+                    self._call(timer, timer.callback)
         if guards:
             for guard in self._guards:
                 if guard.handle.pointer in guards and guard.callback is not None:
