@@ -172,3 +172,30 @@ def test_every_stalled_driver_is_stopped_in_time_under_load(loaded_run):
           f"ms); already stopped at {len(stopped_already)} ({', '.join(stopped_already)})")
     missed = [d for d in delays if not d <= ODOM_TIMEOUT + PERIOD + STOP_SLACK_S]
     assert delays and not missed
+
+
+LOCKSTEP_S = 10.0       # s of sim time: the lockstep run under the hog
+
+
+@pytest.mark.usefixtures("isolated_process")
+def test_lockstep_under_full_cpu_load_equals_the_offline_core(tmp_path):
+    """Issue 10: lockstep does not depend on how busy the machine is -- with both cores
+    taken by the hog, a recorded run gives the offline core's figures (no timeout, every
+    instant), as it does on an idle machine."""
+    from dwmr_stsmc.core.experiment import Experiment
+    from dwmr_stsmc.tools.ros_experiment import RunSpec, run_experiment
+
+    spec = RunSpec(Experiment.of("C1", "stsmc", duration=LOCKSTEP_S))
+    hog = start_hog(WORKERS, 120.0)
+    try:
+        ros = run_experiment(spec, tmp_path)
+        assert hog.poll() is None, "the hog ended before the run"
+    finally:
+        os.killpg(hog.pid, signal.SIGKILL)
+        hog.wait()
+    core = spec.offline().run().metrics
+    worst = max(abs(ros[k] - core[k]) / core[k] for k in ("e_rms", "theta_rms", "e_max"))
+    print(f"lockstep under the hog: rtf {ros['rtf']:.1f}, e_rms ROS {ros['e_rms']:.9g} core "
+          f"{core['e_rms']:.9g}; worst relative difference {worst:.1e}")
+    assert ros["lockstep_timeouts"] == 0 and ros["samples"] == core["samples"]
+    assert worst < 1e-6

@@ -24,7 +24,7 @@ from dwmr_stsmc.ros import adapters
 from dwmr_stsmc.ros.follow_logic import FOLLOW_PARAMETERS
 from support.defaults import ACCEL_V, PERIOD
 from support.nav2 import require_nav2_msgs
-from support.nodes import RosRun, ros_runs
+from support.nodes import RosRun, ros_runs, wait_log
 from support.paths import TEST_PATH
 from support.robots import FakeRobot, yaw_of
 
@@ -403,6 +403,9 @@ def stuck(tmp_path):
         client = ActionClient(probe.node, FollowPath, "follow_path")
         cmds = probe.subscribe("cmd_vel", Twist, 10000)
         assert probe.spin_until(client.server_is_ready, 30.0)
+        # A goal before the node has heard the robot is refused as TF_ERROR (CI: the goal
+        # went 4 ms before the first odometry): not what is tested here.
+        wait_log(run, ref, r"first odometry received", 30.0)
         yield run, client, cmds, ref, FollowPath
         robot.stop()
         client.destroy()
