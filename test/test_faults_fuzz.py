@@ -22,7 +22,7 @@ from dwmr_stsmc.core.controllers import CONTROLLER_KINDS, PARAMETERS, make_contr
 from dwmr_stsmc.core.errors import NonFiniteInputError
 from dwmr_stsmc.core.geometry import TrackingError, yaw_to_quaternion
 from dwmr_stsmc.core.trajectories import RefSample
-from dwmr_stsmc.ros import adapters
+from dwmr_stsmc.ros import adapters, wire
 from dwmr_stsmc.ros.adapters import BadMessage
 from dwmr_stsmc.ros.control_loop import ControlLoop
 from dwmr_stsmc.ros.params import controller_config
@@ -78,7 +78,7 @@ def test_odometry_read_in_place_equals_the_message_route(x, y, qx, qy, qz, qw, v
     route give the same sample, or the same refusal."""
     msg = _odometry(x, y, qx, qy, qz, qw, v, w, sec, nsec)
     msg.header.frame_id, msg.child_frame_id = frame, child
-    fast = _convert(adapters.odometry_from_cdr, serialize_message(msg))
+    fast = _convert(wire.odometry_from_cdr, serialize_message(msg))
     slow = _convert(adapters.odometry_from_msg, msg)
     if isinstance(slow, BadMessage):
         assert isinstance(fast, BadMessage) and str(fast) == str(slow)
@@ -89,7 +89,7 @@ def test_odometry_read_in_place_equals_the_message_route(x, y, qx, qy, qz, qw, v
 @FUZZ
 @given(data=st.binary(max_size=800))
 def test_arbitrary_bytes_as_odometry_are_refused_or_usable(data):
-    result = _convert(adapters.odometry_from_cdr, data)
+    result = _convert(wire.odometry_from_cdr, data)
     assert isinstance(result, (BadMessage, adapters.OdomSample))
 
 
@@ -130,7 +130,7 @@ def test_raw_command_reader_and_the_message_route_agree(v, w, stamped, t_ns, fra
     """The simulator's raw command reader (struct, where the fields lie) gives what the
     message route gives, for every frame_id length (the twist's alignment moves)."""
     msg = adapters.twist_msg(v, w, stamped=stamped, stamp_ns=t_ns, frame_id=frame)
-    fast = adapters.twist_from_cdr(serialize_message(msg), stamped)
+    fast = wire.twist_from_cdr(serialize_message(msg), stamped)
     slow = adapters.twist_from_msg(msg)
     assert str(fast) == str(slow)       # (nan == nan as text)
 
@@ -139,7 +139,7 @@ def test_raw_command_reader_and_the_message_route_agree(v, w, stamped, t_ns, fra
 @given(data=st.binary(max_size=200), stamped=st.booleans())
 def test_arbitrary_bytes_as_a_command_are_refused_or_read(data, stamped):
     try:
-        v, w, stamp = adapters.twist_from_cdr(data, stamped)
+        v, w, stamp = wire.twist_from_cdr(data, stamped)
     except BadMessage:
         return
     assert isinstance(v, float) and isinstance(w, float)

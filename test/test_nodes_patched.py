@@ -13,7 +13,7 @@ from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64MultiArray
 
 from dwmr_stsmc.bag.state import STATE_FIELDS
-from dwmr_stsmc.ros import adapters
+from dwmr_stsmc.ros import adapters, wire
 from dwmr_stsmc.ros.patched import PatchedMessage, TemplateError
 
 FUZZ = settings(max_examples=300, deadline=None, derandomize=True)
@@ -26,7 +26,7 @@ frames = st.sampled_from(["odom", "", "map", "a_much_longer_frame_name/with/slas
 @given(t=stamps, x=finite, y=finite, theta=st.floats(-10.0, 10.0), v=finite, w=finite,
        frame=frames, child=frames)
 def test_odometry_bytes_hold_the_odometry_message(t, x, y, theta, v, w, frame, child):
-    cdr = adapters.OdometryCdr(frame_id=frame, child_frame_id=child)
+    cdr = wire.OdometryCdr(frame_id=frame, child_frame_id=child)
     got = deserialize_message(cdr(t, x, y, theta, v, w), Odometry)
     assert got == adapters.odometry_msg(t, x, y, theta, v, w, frame_id=frame,
                                         child_frame_id=child)
@@ -35,7 +35,7 @@ def test_odometry_bytes_hold_the_odometry_message(t, x, y, theta, v, w, frame, c
 @FUZZ
 @given(v=finite, w=finite, t=stamps, stamped=st.booleans(), frame=frames)
 def test_twist_bytes_hold_the_twist_message(v, w, t, stamped, frame):
-    got = deserialize_message(adapters.TwistCdr(stamped=stamped, frame_id=frame)(v, w, t),
+    got = deserialize_message(wire.TwistCdr(stamped=stamped, frame_id=frame)(v, w, t),
                               TwistStamped if stamped else Twist)
     assert got == adapters.twist_msg(v, w, stamped=stamped, stamp_ns=t, frame_id=frame)
 
@@ -44,7 +44,7 @@ def test_twist_bytes_hold_the_twist_message(v, w, t, stamped, frame):
 @given(values=st.lists(st.floats(width=64), min_size=len(STATE_FIELDS),
                        max_size=len(STATE_FIELDS)))
 def test_state_bytes_hold_the_state_message(values):
-    got = deserialize_message(adapters.StateCdr()(values), Float64MultiArray)
+    got = deserialize_message(wire.StateCdr()(values), Float64MultiArray)
     want = adapters.controller_state_msg(values)
     assert got.layout == want.layout
     assert [math.isnan(a) and math.isnan(b) or a == b for a, b in zip(got.data, want.data)] \
@@ -52,7 +52,7 @@ def test_state_bytes_hold_the_state_message(values):
 
 
 def test_clock_bytes_hold_the_time():
-    got = deserialize_message(adapters.ClockCdr()(1_797_000_000_123_456_789), Clock)
+    got = deserialize_message(wire.ClockCdr()(1_797_000_000_123_456_789), Clock)
     assert (got.clock.sec, got.clock.nanosec) == (1_797_000_000, 123_456_789)
 
 

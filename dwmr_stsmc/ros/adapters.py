@@ -17,7 +17,6 @@ A serialized reference Path is read in place by the bag layer's CDR reader
 from __future__ import annotations
 
 import math
-import struct
 
 import numpy as np
 from builtin_interfaces.msg import Time
@@ -35,7 +34,6 @@ from dwmr_stsmc.core.geometry import quaternion_to_yaw, yaw_to_quaternion
 from dwmr_stsmc.core.timed_path import PathError, TimedPath
 
 from .control_status import OdomSample
-from .patched import PatchedMessage
 
 QUATERNION_TOLERANCE = 1e-3  # |q| may differ from 1 by this much (float32 round trips)
 
@@ -101,42 +99,6 @@ def _odom_sample(t_ns, x, y, qx, qy, qz, qw, v, w, frame_id, child_frame_id) -> 
                       float(w), frame_id, child_frame_id)
 
 
-_ODOM_HEAD = struct.Struct("<iII")       # header stamp sec, nanosec, frame_id length
-_ODOM_POSE = struct.Struct("<7d")        # position x y z, orientation x y z w
-_ODOM_TWIST = struct.Struct("<6d")       # linear x y z, angular x y z (after 36 doubles)
-
-
-def odometry_from_cdr(data: bytes) -> OdomSample:
-    """:func:`odometry_from_msg` of a serialized nav_msgs/Odometry (a raw subscription's
-    bytes), read with ``struct`` where the fields lie: the controller takes three a tick,
-    and a message object costs 45 us to build against 3 us for this. Plain little-endian
-    CDR (what ROS 2 publishes); anything else, or bytes that do not fit, go the slow way
-    (``deserialize_message``)."""
-    try:
-        if data[:2] != b"\x00\x01":
-            raise ValueError("not little-endian CDR")
-        sec, nsec, n = _ODOM_HEAD.unpack_from(data, 4)
-        frame_id = data[16:15 + n].decode()
-        pos = 4 + ((16 + n - 4 + 3) & ~3)                   # child_frame_id, 4-aligned
-        (m,) = struct.unpack_from("<I", data, pos)
-        child = data[pos + 4:pos + 3 + m].decode()
-        pos = 4 + ((pos + 4 + m - 4 + 7) & ~7)              # the pose, 8-aligned
-        x, y, _, qx, qy, qz, qw = _ODOM_POSE.unpack_from(data, pos)
-        v, _, _, _, _, w = _ODOM_TWIST.unpack_from(data, pos + 56 + 36 * 8)
-        if pos + 56 + 36 * 8 + 48 + 36 * 8 != len(data):
-            raise ValueError("not an Odometry's length")
-    except (ValueError, struct.error, UnicodeDecodeError):
-        from rclpy.serialization import deserialize_message
-
-        try:
-            msg = deserialize_message(data, OdometryMsg)
-        except Exception as err:  # noqa: BLE001 - rclpy raises bare exceptions for bad CDR
-            raise BadMessage(f"not a valid nav_msgs/Odometry: {err}") from err
-        return odometry_from_msg(msg)
-    return _odom_sample(sec * 1_000_000_000 + nsec, x, y, qx, qy, qz, qw, v, w, frame_id,
-                        child)
-
-
 def odometry_msg(t_ns: int, x: float, y: float, theta: float, v: float, w: float, *,
                  frame_id: str = "odom", child_frame_id: str = "base_link",
                  out: OdometryMsg | None = None) -> OdometryMsg:
@@ -189,109 +151,6 @@ def twist_from_msg(msg) -> tuple[float, float, int | None]:
     if isinstance(msg, TwistStamped):
         return float(msg.twist.linear.x), float(msg.twist.angular.z), time_to_ns(msg.header.stamp)
     return float(msg.linear.x), float(msg.angular.z), None
-
-
-_TWIST = struct.Struct("<6d")             # linear x y z, angular x y z
-_STAMP_HEAD = struct.Struct("<iII")       # stamp sec, nanosec, frame_id length
-
-
-def twist_from_cdr(data: bytes, stamped: bool) -> tuple[float, float, int | None]:
-    """:func:`twist_from_msg` of a serialized Twist (or TwistStamped with ``stamped``), read
-    with ``struct`` where the fields lie (the simulator takes one a tick; building the
-    message object cost it 0.13 ms). Plain little-endian CDR; anything else goes through
-    ``deserialize_message``, and bytes that are no such message raise :class:`BadMessage`."""
-    try:
-        if data[:2] != b"\x00\x01":
-            raise ValueError("not little-endian CDR")
-        stamp, pos = None, 4
-        if stamped:
-            sec, nsec, n = _STAMP_HEAD.unpack_from(data, 4)
-            stamp = sec * 1_000_000_000 + nsec
-            pos = 4 + ((12 + n + 7) & ~7)                   # the twist, 8-aligned
-        v, _, _, _, _, w = _TWIST.unpack_from(data, pos)
-        if pos + 48 != len(data):
-            raise ValueError("not the message's length")
-        return v, w, stamp
-    except (ValueError, struct.error):
-        from rclpy.serialization import deserialize_message
-
-        try:
-            msg = deserialize_message(data, TwistStamped if stamped else Twist)
-        except Exception as err:  # noqa: BLE001 - rclpy raises bare exceptions for bad CDR
-            raise BadMessage(f"not a valid {'TwistStamped' if stamped else 'Twist'}: "
-                             f"{err}") from err
-        return twist_from_msg(msg)
-
-
-# --- the same messages as CDR bytes, for the topics published at every tick ---------------
-
-_STAMP = {"sec": ("header.stamp.sec", "int32"), "nsec": ("header.stamp.nanosec", "uint32")}
-
-
-class OdometryCdr:
-    """:func:`odometry_msg`'s bytes, built by patching a serialized template (bytes equal to
-    ``serialize_message(odometry_msg(...))``; :mod:`dwmr_stsmc.ros.patched`)."""
-
-    def __init__(self, *, frame_id: str = "odom", child_frame_id: str = "base_link") -> None:
-        self._patch = PatchedMessage(
-            odometry_msg(0, 0.0, 0.0, 0.0, 0.0, 0.0, frame_id=frame_id,
-                         child_frame_id=child_frame_id),
-            {**_STAMP, "x": ("pose.pose.position.x", float), "y": ("pose.pose.position.y", float),
-             "qz": ("pose.pose.orientation.z", float), "qw": ("pose.pose.orientation.w", float),
-             "v": ("twist.twist.linear.x", float), "w": ("twist.twist.angular.z", float)})
-
-    def __call__(self, t_ns: int, x: float, y: float, theta: float, v: float, w: float) -> bytes:
-        sec, nsec = divmod(int(t_ns), 1_000_000_000)
-        _, _, qz, qw = yaw_to_quaternion(theta)
-        return self._patch.cdr(sec=sec, nsec=nsec, x=float(x), y=float(y), qz=qz, qw=qw,
-                               v=float(v), w=float(w))
-
-
-class TwistCdr:
-    """:func:`twist_msg`'s bytes (Twist, or TwistStamped with ``stamped``)."""
-
-    def __init__(self, *, stamped: bool = False, frame_id: str = "base_link") -> None:
-        if stamped:
-            fields = {**_STAMP, "v": ("twist.linear.x", float), "w": ("twist.angular.z", float)}
-        else:
-            fields = {"v": ("linear.x", float), "w": ("angular.z", float)}
-        self._stamped = stamped
-        self._patch = PatchedMessage(twist_msg(0.0, 0.0, stamped=stamped, frame_id=frame_id),
-                                     fields)
-
-    def __call__(self, v: float, w: float, stamp_ns: int = 0) -> bytes:
-        if not self._stamped:
-            return self._patch.cdr(v=float(v), w=float(w))
-        sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
-        return self._patch.cdr(sec=sec, nsec=nsec, v=float(v), w=float(w))
-
-
-class StateCdr:
-    """:func:`controller_state_msg`'s bytes for one row of :data:`STATE_FIELDS`."""
-
-    def __init__(self) -> None:
-        n = len(STATE_FIELDS)
-        self._names = tuple(f"d{i}" for i in range(n))
-        self._patch = PatchedMessage(controller_state_msg([0.0] * n),
-                                     {name: (f"data[{i}]", float)
-                                      for i, name in enumerate(self._names)})
-
-    def __call__(self, values) -> bytes:
-        return self._patch.cdr(**{name: float(v) for name, v in zip(self._names, values)})
-
-
-class ClockCdr:
-    """rosgraph_msgs/Clock's bytes at ``t_ns``."""
-
-    def __init__(self) -> None:
-        from rosgraph_msgs.msg import Clock
-
-        self._patch = PatchedMessage(Clock(), {"sec": ("clock.sec", "int32"),
-                                               "nsec": ("clock.nanosec", "uint32")})
-
-    def __call__(self, t_ns: int) -> bytes:
-        sec, nsec = divmod(int(t_ns), 1_000_000_000)
-        return self._patch.cdr(sec=sec, nsec=nsec)
 
 
 # --- the reference path ---------------------------------------------------------------

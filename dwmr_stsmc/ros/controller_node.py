@@ -38,7 +38,7 @@ from std_srvs.srv import Trigger
 from dwmr_stsmc.core.controllers import PARAMETERS
 from dwmr_stsmc.core.errors import ConfigError
 
-from . import adapters, qos
+from . import adapters, qos, wire
 from .control_loop import ControlLoop
 from .control_status import REJECT_REASONS, ClockWatch, Status, frame_without_slash
 from .executor import drain
@@ -83,13 +83,13 @@ class ControllerNode(Node):
         self._state_pub = self.create_publisher(
             Float64MultiArray, "controller_state", qos.DATA,
             event_callbacks=qos.subscriber_log(self, "controller_state"))
-        # Every tick's messages as CDR bytes patched in place (adapters.OdometryCdr & co.):
+        # Every tick's messages as CDR bytes patched in place (wire.OdometryCdr & co.):
         # a message object's conversion costs more than its publication.
-        self._ref_cdr = adapters.OdometryCdr(frame_id=self.config.frame_id,
+        self._ref_cdr = wire.OdometryCdr(frame_id=self.config.frame_id,
                                              child_frame_id="reference")
-        self._state_cdr = adapters.StateCdr()
+        self._state_cdr = wire.StateCdr()
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        # Raw: read in place (adapters.odometry_from_cdr), three samples a tick at 5 ms.
+        # Raw: read in place (wire.odometry_from_cdr), three samples a tick at 5 ms.
         self._odom_sub = self.create_subscription(Odometry, "odom", self._on_odom, qos.ODOMETRY,
                                                   raw=True)
         # Raw: the CDR is read in place (adapters.path_from_cdr); a long Path turned into
@@ -120,7 +120,7 @@ class ControllerNode(Node):
         set_realtime_priority(self.get_logger(), priority)
 
     def _make_cmd_publisher(self, config):
-        self._cmd_cdr = adapters.TwistCdr(stamped=config.use_stamped,
+        self._cmd_cdr = wire.TwistCdr(stamped=config.use_stamped,
                                           frame_id=config.base_frame_id)
         return self.create_publisher(TwistStamped if config.use_stamped else Twist, "cmd_vel",
                                      qos.DATA, event_callbacks=qos.subscriber_log(self, "cmd_vel"))
@@ -155,10 +155,10 @@ class ControllerNode(Node):
             self.destroy_publisher(self._cmd_pub)
             self._cmd_pub = self._make_cmd_publisher(new)
         elif new.base_frame_id != old.base_frame_id:
-            self._cmd_cdr = adapters.TwistCdr(stamped=new.use_stamped,
+            self._cmd_cdr = wire.TwistCdr(stamped=new.use_stamped,
                                               frame_id=new.base_frame_id)
         if new.frame_id != old.frame_id:
-            self._ref_cdr = adapters.OdometryCdr(frame_id=new.frame_id,
+            self._ref_cdr = wire.OdometryCdr(frame_id=new.frame_id,
                                                  child_frame_id="reference")
         if self._clock_watch is not None and new.clock_timeout != old.clock_timeout:
             self._clock_watch.timeout_ns = int(round(new.clock_timeout * 1e9))
@@ -170,7 +170,7 @@ class ControllerNode(Node):
     def _on_odom(self, data: bytes, info) -> None:
         now = self.get_clock().now().nanoseconds
         try:
-            sample = adapters.odometry_from_cdr(data)
+            sample = wire.odometry_from_cdr(data)
         except adapters.BadMessage as err:
             self.loop.reject_odometry()
             self.get_logger().warning(f"odometry ignored: {err}", throttle_duration_sec=1.0)

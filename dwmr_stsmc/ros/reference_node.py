@@ -48,7 +48,7 @@ from rclpy.task import Future
 from dwmr_stsmc.core.errors import ConfigError, DwmrError
 from dwmr_stsmc.core.timed_path import sample_times, sample_trajectory
 
-from . import adapters, qos
+from . import adapters, qos, wire
 from .follow_logic import (CODE_NAMES, FOLLOW_PARAMETERS, INVALID_PATH, NONE, UNKNOWN,
                            GoalMonitor, Outcome, PlanError, RobotState, reference_poses,
                            timed_plan)
@@ -115,7 +115,7 @@ class ReferenceNode(Node):
         self._action = self._monitor_timer = None
         if self.values["follow_plans"]:
             # Raw: the robot's pose is read from the CDR where it lies
-            # (adapters.odometry_from_cdr), not built as a message: at 200 Hz odometry that
+            # (wire.odometry_from_cdr), not built as a message: at 200 Hz odometry that
             # was most of this node's CPU.
             self.create_subscription(Odometry, "odom", self._on_odom, qos.ODOMETRY, raw=True)
             self.create_subscription(Path, "plan", self._on_plan, qos.PLAN)
@@ -187,7 +187,7 @@ class ReferenceNode(Node):
     # --- the robot -------------------------------------------------------------------
     def _on_odom(self, data: bytes) -> None:
         try:
-            s = adapters.odometry_from_cdr(data)
+            s = wire.odometry_from_cdr(data)
         except adapters.BadMessage:
             return
         if s.frame_id.lstrip("/") != self.values["frame_id"].lstrip("/"):

@@ -43,7 +43,7 @@ from dwmr_stsmc.core.errors import ConfigError
 from dwmr_stsmc.core.geometry import Pose, yaw_to_quaternion
 from dwmr_stsmc.core.plant import Powerbot, PowerbotParams, Uncertainty
 
-from . import adapters, qos
+from . import adapters, qos, wire
 from .param_files import check_parameters
 from .params import (SIMULATOR_DYNAMIC, SIMULATOR_NODE_PARAMETERS, coerce,
                      declare, simulator_tables)
@@ -89,10 +89,10 @@ class SimulatorNode(Node):
 
         self._odom_pub = self.create_publisher(Odometry, "odom", qos.DATA,
                                               event_callbacks=qos.subscriber_log(self, "odom"))
-        # Odometry, ground truth and /clock as CDR bytes patched in place (adapters.OdometryCdr)
-        self._odom_cdr = adapters.OdometryCdr(frame_id=cfg["frame_id"],
+        # Odometry, ground truth and /clock as CDR bytes patched in place (wire.OdometryCdr)
+        self._odom_cdr = wire.OdometryCdr(frame_id=cfg["frame_id"],
                                               child_frame_id=cfg["base_frame_id"])
-        self._clock_cdr = adapters.ClockCdr()
+        self._clock_cdr = wire.ClockCdr()
         self._truth_pub = self.create_publisher(
             Odometry, "ground_truth", qos.DATA,
             event_callbacks=qos.subscriber_log(self, "ground_truth"))
@@ -106,7 +106,7 @@ class SimulatorNode(Node):
             else:
                 self._tf_pub = self.create_publisher(TFMessage, "/tf", qos.DATA)
         cmd_type = TwistStamped if cfg["use_stamped"] else Twist
-        # Raw: read in place (adapters.twist_from_cdr), on the lockstep's critical path.
+        # Raw: read in place (wire.twist_from_cdr), on the lockstep's critical path.
         self.create_subscription(cmd_type, "cmd_vel", self._on_cmd, 10, raw=True)
 
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -177,7 +177,7 @@ class SimulatorNode(Node):
     # --- commands -------------------------------------------------------------------
     def _on_cmd(self, data: bytes) -> None:
         try:
-            v, w, stamp_ns = adapters.twist_from_cdr(data, self.cfg["use_stamped"])
+            v, w, stamp_ns = wire.twist_from_cdr(data, self.cfg["use_stamped"])
         except adapters.BadMessage as err:
             # As a non-finite command: ignored, counted, and (in lockstep) an answer.
             self.get_logger().warning(f"command ignored: {err}", throttle_duration_sec=1.0)
