@@ -150,9 +150,15 @@ def test_controller_recovers_from_a_simulator_restart_without_a_restart(closed_l
     assert sim.wait(5.0) == -signal.SIGKILL
     killed_ns = time.time_ns()
     assert run.spin_until(lambda: watch.first_zero_after(killed_ns) is not None, 3.0)
+    # What was sent may still be queued here (this process takes one message a wait, and in
+    # CI it was 0.8 s behind): take it all, then time the stop by the controller's own tick
+    # stamp against the simulator's last stamp, not by when this process read them.
+    run.probe.spin_for(0.5)
     # The simulator publishes odometry (nominal profile: every 5 ms) with the ground truth.
     last_odom_ns = max(adapters.time_to_ns(m.header.stamp) for m in truth.messages)
-    stop_s = (watch.first_zero_after(killed_ns) - last_odom_ns) * 1e-9
+    zero_tick_ns = next(r["t_ns"] for r in watch.state_rows()
+                        if r["t_ns"] > last_odom_ns and r["v_cmd"] == r["w_cmd"] == 0.0)
+    stop_s = (zero_tick_ns - last_odom_ns) * 1e-9
     ref = watch.refs.last                      # where the reference is now: the robot restarts
     p = ref.pose.pose                          # there (as a driver restarts at its odometry)
     log_at = len(ctrl.log_text())
