@@ -125,9 +125,13 @@ def test_sigkill_of_the_controller_leaves_the_watchdog_to_stop_the_robot(closed_
           f"{WATCHDOGS_S['diff_drive_controller']} s); speed halved after {to_half_s:.3f} s, "
           f"below 20 % after {to_20pct_s:.3f} s, "
           f"{at_one_s:.3f} m/s 1 s after; {travelled:.2f} m driven after the last command")
-    # The probe hears the last command a little after the simulator does (its own receipt
-    # stamps last_cmd_ns), so the watchdog may appear to fire up to a transport delay early.
-    assert WATCHDOG_S - 0.002 < engaged_s <= WATCHDOG_S + PERIOD
+    # Timed from the probe's receipt of the last command (engaged_s), the watchdog may seem
+    # early when this process reads late (CI: 0.49996 s); from the controller's last tick,
+    # which comes before the simulator's receipt, it may seem one tick late (a kill between
+    # the command and its controller_state). Each bound uses the time it cannot be fooled by.
+    since_tick_s = (_log_ns(match) - watch.state_rows()[-1]["t_ns"]) * 1e-9
+    assert since_tick_s > WATCHDOG_S, since_tick_s
+    assert engaged_s <= WATCHDOG_S + PERIOD
     # From the watchdog on, the robot only slows down (the velocity loop of (7) drives it
     # to the zero command; its slow pole at 1.4 rad/s leaves a tail).
     assert np.all(np.diff(np.abs(v[falling])) <= 1e-9)
