@@ -115,6 +115,19 @@ class Probe:
             raise ProbeError(f"{what}: {future.exception()}")
         return future.result()
 
+    def _ask(self, request, timeout: float, what: str, attempts: int = 3):
+        """``_complete`` of an idempotent request (``request()`` makes its future), asked
+        again when no answer comes within its share of ``timeout``: a service that answers
+        before its response reaches the client's reader through discovery drops the answer
+        ("failed to send response (timeout)" in its log; seen in CI on a loaded machine)."""
+        for _ in range(attempts):
+            future = request()
+            if self.spin_until(future.done, timeout / attempts):
+                if future.exception() is not None:
+                    raise ProbeError(f"{what}: {future.exception()}")
+                return future.result()
+        raise ProbeError(f"{what}: no answer within {timeout} s ({attempts} requests)")
+
     # --- services -------------------------------------------------------------------
     def client(self, service: str, srv_type):
         """The client of ``service``, made once: make it early, and DDS discovers the
@@ -159,15 +172,15 @@ class Probe:
 
     def get_parameters(self, node_name: str, names: list[str], timeout: float = 10.0) -> dict:
         client = self._client(node_name, timeout)
-        response = self._complete(client.get_parameters(names), timeout,
-                                  f"get parameters of {node_name}")
+        response = self._ask(lambda: client.get_parameters(names), timeout,
+                             f"get parameters of {node_name}")
         return {name: Parameter.from_parameter_msg(
                     _named(name, value)).value for name, value in zip(names, response.values)}
 
     def describe_parameters(self, node_name: str, names: list[str], timeout: float = 10.0) -> dict:
         client = self._client(node_name, timeout)
-        response = self._complete(client.describe_parameters(names), timeout,
-                                  f"describe parameters of {node_name}")
+        response = self._ask(lambda: client.describe_parameters(names), timeout,
+                             f"describe parameters of {node_name}")
         return {d.name: d for d in response.descriptors}
 
     # --- end ------------------------------------------------------------------------
