@@ -44,25 +44,31 @@ def _silence(now_ns, good):
 
 def test_zero_command_within_one_tick_of_the_odometry_timeout(rig):
     run, watch, robot = rig
-    delays, ages = [], []
+    delays, ages, received = [], [], []
     for _ in range(REPEATS):
         _track(run, watch, robot)
         robot.fault = _silence
         last_good_ns = max(t for t, kind in robot.published if kind == "good")
         assert run.spin_until(lambda: watch.first_zero_after(last_good_ns) is not None, 3.0)
-        delays.append((watch.first_zero_after(last_good_ns) - last_good_ns) * 1e-9)
+        received.append((watch.first_zero_after(last_good_ns) - last_good_ns) * 1e-9)
 
         def stale():
-            return [s["odom_age"] for s in watch.state_rows()
+            return [(s["t_ns"], s["odom_age"]) for s in watch.state_rows()
                     if s["t_ns"] > last_good_ns and s["v_cmd"] == 0.0]
         assert run.spin_until(stale, 2.0)
-        ages.append(stale()[0])
+        tick_ns, age = stale()[0]
+        # Timed by the controller's own stopping tick: what this process receives also
+        # carries its own lag under load (CI: 263 ms received for a tick at 208 ms).
+        delays.append((tick_ns - last_good_ns) * 1e-9)
+        ages.append(age)
     med, worst = median_max(delays)
     age_med, age_worst = median_max(ages)
     print(f"odometry stop -> first zero command over {REPEATS} runs (timeout {ODOM_TIMEOUT} s, "
-          f"period {PERIOD} s): received after median {med * 1e3:.1f} ms, max "
-          f"{worst * 1e3:.1f} ms; odometry age at the stopping tick median "
-          f"{age_med * 1e3:.1f} ms, max {age_worst * 1e3:.1f} ms")
+          f"period {PERIOD} s): the stopping tick after median {med * 1e3:.1f} ms, max "
+          f"{worst * 1e3:.1f} ms (received here after median "
+          f"{median_max(received)[0] * 1e3:.1f} ms, max {median_max(received)[1] * 1e3:.1f} ms); "
+          f"odometry age at the stopping tick median {age_med * 1e3:.1f} ms, max "
+          f"{age_worst * 1e3:.1f} ms")
     assert min(delays) > ODOM_TIMEOUT, "stopped before the timeout"
     assert age_worst <= ODOM_TIMEOUT + PERIOD + TICK_SLACK_S
     assert worst <= ODOM_TIMEOUT + PERIOD + TRANSPORT_SLACK_S
