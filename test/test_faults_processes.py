@@ -160,9 +160,7 @@ def test_controller_recovers_from_a_simulator_restart_without_a_restart(closed_l
     run.probe.spin_for(0.5)
     # The simulator publishes odometry (nominal profile: every 5 ms) with the ground truth.
     last_odom_ns = max(adapters.time_to_ns(m.header.stamp) for m in truth.messages)
-    zero_tick_ns = next(r["t_ns"] for r in watch.state_rows()
-                        if r["t_ns"] > last_odom_ns and r["v_cmd"] == r["w_cmd"] == 0.0)
-    stop_s = (zero_tick_ns - last_odom_ns) * 1e-9
+    stop_s = (watch.first_zero_tick_after(last_odom_ns) - last_odom_ns) * 1e-9
     ref = watch.refs.last                      # where the reference is now: the robot restarts
     p = ref.pose.pose                          # there (as a driver restarts at its odometry)
     log_at = len(ctrl.log_text())

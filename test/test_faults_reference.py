@@ -107,8 +107,7 @@ def test_unusable_reference_mid_run_holds_still_and_says_why(rig, kind):
     stop_s = (watch.first_zero_after(sent_ns) - sent_ns) * 1e-9
     # The bound is held on the controller's own zero tick: what this process receives also
     # carries its lag under load.
-    tick_s = (next(r["t_ns"] for r in watch.state_rows()
-                   if r["t_ns"] > sent_ns and r["v_cmd"] == r["w_cmd"] == 0.0) - sent_ns) * 1e-9
+    tick_s = (watch.first_zero_tick_after(sent_ns) - sent_ns) * 1e-9
     print(f"{kind}: zero command at the tick {tick_s * 1e3:.1f} ms after publication, received "
           f"{stop_s * 1e3:.1f} ms after; log: {line.group(0)}")
     assert REFUSED[kind] in line.group(0)

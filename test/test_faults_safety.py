@@ -371,8 +371,7 @@ def test_second_source_in_the_same_frame_latches_a_stop(tracking):
     assert run.spin_until(lambda: watch.first_zero_after(first_sent) is not None, 2.0)
     run.probe.spin_for(1.5)                          # the heartbeat counts the publishers
     # The controller's own zero tick, not when this process read it (it lags under load).
-    stop_at = next(r["t_ns"] for r in watch.state_rows()
-                   if r["t_ns"] > first_sent and r["v_cmd"] == r["w_cmd"] == 0.0)
+    stop_at = watch.first_zero_tick_after(first_sent)
     second.stop()
     gone = time.time_ns()
     run.probe.spin_for(1.0)

@@ -126,10 +126,7 @@ class LeanExecutor(Executor):
         waitables = [w for w in self._waitables if w.is_ready(wait_set)]
         waitables += [e for e in events if e.is_ready(wait_set)]
         if timers:
-            for timer in self._timers:
-                if timer.handle.pointer in timers and timer.handle.is_timer_ready():
-                    timer.handle.call_timer()
-                    self._call(timer, timer.callback)
+            self._run_due_timers(timers)
         if subs:
             for sub in self._subs:
                 if sub.handle.pointer in subs:
@@ -141,10 +138,7 @@ class LeanExecutor(Executor):
             # A /clock message (the time source's subscription) may have made a timer on ROS
             # time due: run it now rather than after one more wait -- in lockstep that wait
             # was on every tick's critical path, between /clock and the controller's tick.
-            for timer in self._timers:
-                if timer.handle.is_timer_ready():
-                    timer.handle.call_timer()
-                    self._call(timer, timer.callback)
+            self._run_due_timers()
         if guards:
             for guard in self._guards:
                 if guard.handle.pointer in guards and guard.callback is not None:
@@ -171,6 +165,13 @@ class LeanExecutor(Executor):
             if handler.exception() is not None:
                 raise handler.exception()
         self._run_tasks()
+
+    def _run_due_timers(self, ready=None) -> None:
+        """Call every timer that is due (among the ``ready`` pointers of a wait, if given)."""
+        for timer in self._timers:
+            if (ready is None or timer.handle.pointer in ready) and timer.handle.is_timer_ready():
+                timer.handle.call_timer()
+                self._call(timer, timer.callback)
 
     def _call(self, entity, callback, *args) -> None:
         if self._async[id(entity)]:

@@ -109,11 +109,7 @@ class Probe:
         return True
 
     def _complete(self, future, timeout: float, what: str):
-        if not self.spin_until(future.done, timeout):
-            raise ProbeError(f"{what}: no answer within {timeout} s")
-        if future.exception() is not None:
-            raise ProbeError(f"{what}: {future.exception()}")
-        return future.result()
+        return self._ask(lambda: future, timeout, what, attempts=1)
 
     def _ask(self, request, timeout: float, what: str, attempts: int = 3):
         """``_complete`` of an idempotent request (``request()`` makes its future), asked
@@ -126,7 +122,8 @@ class Probe:
                 if future.exception() is not None:
                     raise ProbeError(f"{what}: {future.exception()}")
                 return future.result()
-        raise ProbeError(f"{what}: no answer within {timeout} s ({attempts} requests)")
+        raise ProbeError(f"{what}: no answer within {timeout} s"
+                         + (f" ({attempts} requests)" if attempts > 1 else ""))
 
     # --- services -------------------------------------------------------------------
     def client(self, service: str, srv_type):

@@ -59,6 +59,12 @@ from .runtime import run_node
 NO_TRAJECTORY = "none"
 
 
+def check_source(values: dict) -> None:
+    """ConfigError when the node would have nothing to publish, ever."""
+    if values["trajectory"].strip().lower() == NO_TRAJECTORY and not values["follow_plans"]:
+        raise ConfigError("trajectory none with follow_plans false: nothing to publish")
+
+
 def build_trajectory(values: dict):
     """The core trajectory of the reference parameters (``ConfigError`` / ``TrajectoryError``)."""
     return trajectory_spec(values).build(
@@ -105,6 +111,7 @@ class ReferenceNode(Node):
         self.values = declare(self, REFERENCE_NODE_PARAMETERS, read_only=("follow_plans",))
         self.follow = declare(self, FOLLOW_PARAMETERS)
         check_parameters(self)
+        check_source(self.values)   # the node does not start without something to publish
         self._pub = self.create_publisher(Path, "reference", qos.REFERENCE)
         self._republish = None
         self._scheduled = None         # (timer, message) of a plan due to be published
@@ -133,8 +140,6 @@ class ReferenceNode(Node):
     # --- the parameter trajectory ----------------------------------------------------
     def publish_reference(self) -> None:
         if self.values["trajectory"].strip().lower() == NO_TRAJECTORY:
-            if not self.values["follow_plans"]:
-                raise ConfigError("trajectory none with follow_plans false: nothing to publish")
             self.get_logger().info("trajectory none: waiting for a plan"
                                    + (" or a follow_path goal" if self._action else ""))
             return
@@ -155,11 +160,8 @@ class ReferenceNode(Node):
                     candidate[p.name] = coerce(p.name, REFERENCE_NODE_PARAMETERS[p.name], p.value)
                 elif p.name in FOLLOW_PARAMETERS:
                     follow[p.name] = coerce(p.name, FOLLOW_PARAMETERS[p.name], p.value)
-            if candidate["trajectory"].strip().lower() == NO_TRAJECTORY:
-                if not candidate["follow_plans"]:
-                    raise ConfigError("trajectory none with follow_plans false: nothing to "
-                                      "publish")
-            else:
+            check_source(candidate)
+            if candidate["trajectory"].strip().lower() != NO_TRAJECTORY:
                 sample_times(build_trajectory(candidate), horizon=candidate["horizon"],
                              sample_period=candidate["sample_period"],
                              ramp_sample_period=candidate["ramp_sample_period"])

@@ -69,6 +69,12 @@ class Watch:
                 return t
         return None
 
+    def first_zero_tick_after(self, t_ns: int):
+        """The controller's own stamp (``controller_state``) of its first zero command after
+        ``t_ns`` (or None): unlike a reception time here, not delayed by this process's lag."""
+        return next((r["t_ns"] for r in self.state_rows()
+                     if r["t_ns"] > t_ns and r["v_cmd"] == r["w_cmd"] == 0.0), None)
+
     def longest_gap(self, since_ns: int, until_ns: int) -> float:
         """Longest time between two commands received in ``[since_ns, until_ns]``, s."""
         t = np.array([t for t, _ in self.cmds.items if since_ns <= t <= until_ns], dtype=np.int64)
