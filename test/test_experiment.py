@@ -2,15 +2,19 @@
 gives the offline core's figures, and the command behaves."""
 
 import json
+import struct
+from pathlib import Path
 
 import pytest
 
+from dwmr_stsmc.core.closed_loop import CONTROL_PERIOD
 from dwmr_stsmc.tools import cli
 from dwmr_stsmc.core.experiment import Experiment, parse_settings
 from dwmr_stsmc.tools.ros_experiment import RunSpec, run_experiment
 
 DURATION = 20.0  # s of sim time per run: short for CI, long enough for the steady state
 TOLERANCE = 0.02  # issue 3: within 2 % of the offline core
+CLOCK_STEP = CONTROL_PERIOD  # s: the lockstep's /clock step
 
 pytestmark = pytest.mark.usefixtures("isolated_process")
 
@@ -28,9 +32,30 @@ def test_ros_run_matches_the_offline_core(tmp_path, trajectory, controller):
         assert rel < TOLERANCE, (key, ros[key], core[key])
     assert ros["samples"] == core["samples"] == spec.steps + 1
     assert ros["lockstep_timeouts"] == 0
+    check_log_times(ros["bag"], DURATION)
     assert ros["exit_codes"] == {"controller": 0, "reference": 0, "simulator": 0,
                                  "recorder": 0}
     print(f"real-time factor {ros['rtf']:.1f}")
+
+
+def check_log_times(bag, duration):
+    """Each odometry sample is logged at the sim time of its arrival: the simulator sends
+    it just before the /clock step to its stamp, so its log time is its stamp or one step
+    before, however late the recorder took it. (A recorder that logged by its own clock
+    when it took a batch spread a 3 s run over 1.7 s of log time.)"""
+    from mcap.reader import make_reader
+
+    lags, logs = [], []
+    for path in sorted(Path(bag).glob("*.mcap")):
+        with open(path, "rb") as f:
+            for _, channel, message in make_reader(f).iter_messages(topics=["/odom"]):
+                sec, nsec = struct.unpack_from("<iI", message.data, 4)   # header.stamp
+                lags.append((sec * 10 ** 9 + nsec - message.log_time) * 1e-9)
+                logs.append(message.log_time * 1e-9)
+    print(f"/odom stamp - log time: {min(lags) * 1e3:.1f} to {max(lags) * 1e3:.1f} ms; "
+          f"log times span {max(logs) - min(logs):.3f} s")
+    assert 0.0 <= min(lags) and max(lags) <= CLOCK_STEP + 1e-9
+    assert max(logs) - min(logs) == pytest.approx(duration, abs=2 * CLOCK_STEP)
 
 
 # Issue 8: a non-default run configuration reaches the nodes (plant, uncertainties,

@@ -146,6 +146,29 @@ def test_arbitrary_bytes_as_a_command_are_refused_or_read(data, stamped):
     assert (stamp is None) != stamped
 
 
+@FUZZ
+@given(t_ns=st.integers(min_value=0, max_value=2 ** 31 * 10 ** 9 - 1))
+def test_clock_reader_reads_what_rclpy_serializes(t_ns):
+    """The recorder's /clock reader (for its log times) reads rclpy's bytes and the
+    simulator's patched ones alike."""
+    from rosgraph_msgs.msg import Clock
+
+    msg = Clock()
+    msg.clock.sec, msg.clock.nanosec = divmod(t_ns, 10 ** 9)
+    assert wire.clock_from_cdr(serialize_message(msg)) == t_ns
+    assert wire.ClockCdr()(t_ns) == serialize_message(msg)
+
+
+@FUZZ
+@given(data=st.binary(max_size=40))
+def test_arbitrary_bytes_as_a_clock_are_refused_or_read(data):
+    try:
+        t_ns = wire.clock_from_cdr(data)
+    except BadMessage:
+        return
+    assert len(data) == 12 and isinstance(t_ns, int)
+
+
 # --- the reference Path ------------------------------------------------------------------
 
 frame_ids = st.text(alphabet="abcdefghijklmnopqrstuvwxyz_/", max_size=12)

@@ -47,13 +47,11 @@ LATENESS_P95_S = 0.030
 
 @pytest.fixture(scope="module")
 def experiment_bag(tmp_path_factory):
-    """A run recorded by `dwmr experiment` (C1, STSMC, 3 s of sim time), in lockstep at
-    5 times real time: at full speed a starved recorder logs its batches late on its own
-    sim clock (a fresh-clone suite: a 3 s run's log times spanned 1.7 s), and these tests
-    take the log times as the timing to reproduce."""
+    """A run recorded by `dwmr experiment` (C1, STSMC, 3 s of sim time) in lockstep at full
+    speed: its log times are the sim times of arrival (these tests take them as the timing
+    to reproduce)."""
     out = tmp_path_factory.mktemp("play_experiment")
-    run_experiment(RunSpec(Experiment.of("C1", "stsmc", duration=3.0), real_time_factor=5.0),
-                   out, plots=False)
+    run_experiment(RunSpec(Experiment.of("C1", "stsmc", duration=3.0)), out, plots=False)
     return out / "C1_stsmc" / "bag"
 
 

@@ -140,6 +140,22 @@ def test_under_sim_time_log_times_are_the_simulated_clock(tmp_path):
     assert max(abs(x) for x in lag) <= 0.1
 
 
+def test_sim_clock_map_gives_the_last_clock_that_arrived_before():
+    from dwmr_stsmc.ros.recorder_node import SimClockMap
+
+    clock = SimClockMap(keep=3)
+    assert clock.at(5) is None                      # no /clock yet: no time
+    for received, sim in [(100, 1000), (200, 1015), (300, 1030)]:
+        clock.add(received, sim)
+    assert [clock.at(t) for t in (50, 100, 199, 200, 250, 300, 10 ** 12)] == \
+        [1000, 1000, 1000, 1015, 1015, 1030, 1030]
+    clock.add(290, 1045)                            # the reception clock stepped back
+    assert clock.at(300) == 1045 and clock.at(299) == 1015
+    for k in range(5):                              # beyond 2 * keep: the oldest go
+        clock.add(400 + k, 2000 + k)
+    assert clock.at(0) > 1000 and clock.at(402) == 2002
+
+
 def test_under_sim_time_messages_before_the_first_clock_are_logged_at_it(tmp_path, env):
     """Under use_sim_time a message that arrives before any /clock is kept and logged at the
     first sim time, not at 0 (which put a bag's start in 1970)."""

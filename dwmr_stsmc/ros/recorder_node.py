@@ -34,11 +34,14 @@ in between is not recorded), and reports ``recording`` / ``waiting_for`` on
 for the ``matched`` lines before it lets time run (a lockstep simulation at 20x real time
 is over in seconds).
 
-Log times are the node's clock: sim time under ``use_sim_time`` (so they line up with the
-header stamps of a simulated run; messages are taken in batches, so a log time may be a
-few ``/clock`` updates off its message -- header stamps, and ``controller_state``'s stamp
-for ``dwmr replay``, are exact; what arrives before the first ``/clock`` is logged at the
-first sim time), otherwise the DDS reception time. ``dropped`` counts
+Log times are the time of the message's arrival: the DDS reception time, or under
+``use_sim_time`` the sim time then, so they line up with the header stamps of a simulated
+run. The recorder subscribes to ``/clock`` itself (with its publishers' QoS, at least
+``CLOCK_DEPTH`` deep; recorded only if it is among ``topics``) and logs each message at the
+value of the last ``/clock`` that arrived before it (:class:`SimClockMap`), however late it
+takes the message: a recorder starved of CPU in a fast lockstep run, or draining its queues
+at shutdown, still logs each message at its instant. What arrives before the first
+``/clock`` is logged at the first sim time. ``dropped`` counts
 gaps in the publishers' sequence numbers on topics with one publisher (messages DDS lost
 before the recorder saw them); the writer itself never drops. Counts and drops go to
 ``/diagnostics`` every ``diagnostics_period`` and to the log and ``metadata.yaml``
@@ -47,6 +50,7 @@ before the recorder saw them); the writer itself never drops. Counts and drops g
 
 from __future__ import annotations
 
+import bisect
 import importlib
 import sys
 import time
@@ -61,6 +65,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from dwmr_stsmc.core.errors import ConfigError, DwmrError
 from dwmr_stsmc.bag import McapBagWriter, message_definition, qos_dict
 
+from . import wire
+from .adapters import BadMessage
 from .param_files import check_parameters
 from .params import RECORDER_DEFAULT_TOPICS, RECORDER_NODE_PARAMETERS, coerce, declare
 from .runtime import run_node
@@ -75,6 +81,40 @@ PRELOAD_TYPES = ("nav_msgs/msg/Odometry", "nav_msgs/msg/Path", "geometry_msgs/ms
                  "diagnostic_msgs/msg/DiagnosticArray", "rosgraph_msgs/msg/Clock",
                  "tf2_msgs/msg/TFMessage")
 DEFAULT_TOPICS = list(RECORDER_DEFAULT_TOPICS)
+CLOCK_TOPIC = "/clock"
+CLOCK_DEPTH = 20_000    # /clock updates kept queued (at least): 10 s of a 2 kHz lockstep clock
+CLOCK_HISTORY = 100_000  # /clock arrivals remembered for the log times of queued messages
+
+
+class SimClockMap:
+    """The sim time at a moment of DDS reception: the value of the last ``/clock`` that
+    arrived at or before it (what the node's clock read then), from the arrivals of
+    ``/clock`` in order. Pure: times are ints in ns.
+
+    Before the first arrival it knows no time (``None``); a moment before the first arrival
+    gets the first value (what the recorder did before: a message that came before any
+    ``/clock`` is logged at the first sim time). A reception clock that steps back is held
+    at its latest value, so the arrivals stay sorted. Only the last ``keep`` arrivals are
+    remembered (a message queued longer than that gets the oldest one kept).
+    """
+
+    def __init__(self, keep: int = CLOCK_HISTORY) -> None:
+        self._keep = keep
+        self._received: list[int] = []
+        self._sim: list[int] = []
+
+    def add(self, received_ns: int, sim_ns: int) -> None:
+        if self._received and received_ns < self._received[-1]:
+            received_ns = self._received[-1]
+        self._received.append(received_ns)
+        self._sim.append(sim_ns)
+        if len(self._received) > 2 * self._keep:
+            del self._received[:self._keep], self._sim[:self._keep]
+
+    def at(self, received_ns: int) -> int | None:
+        if not self._received:
+            return None
+        return self._sim[max(bisect.bisect_right(self._received, received_ns) - 1, 0)]
 
 
 def import_message_type(msgtype: str):
@@ -162,6 +202,10 @@ class Recorder(Node):
                 pass  # not installed here; found (or reported) when a topic uses it
         self.taken = 0
         self._before_clock: list = []    # (topic, data, publish_ns, seq) before any /clock
+        self._clock_map = SimClockMap()
+        self._clock_sub = None           # under use_sim_time: the /clock of the log times
+        self._clock_taken_at = 0         # wall ns: every /clock that arrived before is mapped
+        self._bad_clock = 0
         self.stats: dict[str, TopicStats] = {}
         self._subs = {}
         self._warned: set[str] = set()
@@ -183,6 +227,13 @@ class Recorder(Node):
     def discover(self) -> None:
         for name, types in self.get_topic_names_and_types():
             if not (self.record_all or name in self.wanted):
+                if name == CLOCK_TOPIC and self.sim_time and self._clock_sub is None:
+                    pubs = self.get_publishers_info_by_topic(name)
+                    if pubs:
+                        self._clock_sub = self.create_subscription(
+                            import_message_type(types[0]), name, self._on_clock,
+                            subscription_qos([p.qos_profile for p in pubs], CLOCK_DEPTH),
+                            raw=True)
                 continue
             pubs = self.get_publishers_info_by_topic(name)
             if name in self.stats:
@@ -213,13 +264,19 @@ class Recorder(Node):
         stats = TopicStats(name, msgtype)
         stats.single_publisher = len(pubs) <= 1
         self.stats[name] = stats
-        qos = subscription_qos([p.qos_profile for p in pubs], self.depth)
+        clock = self.sim_time and name == CLOCK_TOPIC
+        qos = subscription_qos([p.qos_profile for p in pubs],
+                               max(self.depth, CLOCK_DEPTH) if clock else self.depth)
 
         def callback(data, info, stats=stats):
+            self._take_clock()
             self.on_message(stats, data, info)
             self._drain(stats, self._subs[stats.name], cls)
 
-        self._subs[name] = self.create_subscription(cls, name, callback, qos, raw=True)
+        self._subs[name] = self.create_subscription(
+            cls, name, self._on_clock if clock else callback, qos, raw=True)
+        if clock:
+            self._clock_sub = self._subs[name]
         self._unmatched.add(name)
         self.get_logger().info(f"recording {name} [{msgtype}]")
         self.publish_diagnostics()   # tell whoever waits for the recorder at once
@@ -233,10 +290,48 @@ class Recorder(Node):
                 self.get_logger().info(f"matched {name} ({count} publishers)")
 
     # -- data path
+    def _on_clock(self, data: bytes, info: dict) -> None:
+        """A /clock update: into the map of log times (and the bag, if /clock is recorded),
+        with whatever else of /clock is queued."""
+        # The executor hands over the oldest queued: every /clock before it is mapped.
+        self._clock_taken_at = max(self._clock_taken_at, info["received_timestamp"])
+        self._clock_arrived(data, info)
+        self._take_clock()
+
+    def _clock_arrived(self, data: bytes, info: dict) -> None:
+        try:
+            self._clock_map.add(info["received_timestamp"], wire.clock_from_cdr(data))
+        except BadMessage as err:
+            self._bad_clock += 1
+            if self._bad_clock == 1:
+                self.get_logger().warning(f"{CLOCK_TOPIC}: {err}; log times ignore it")
+        if CLOCK_TOPIC in self.stats:
+            self.on_message(self.stats[CLOCK_TOPIC], data, info)
+
+    def _take_clock(self) -> None:
+        """Take every /clock update that has arrived, before any message that came after
+        it is logged (the other topics' queues are taken in batches, out of step)."""
+        sub = self._clock_sub
+        if sub is None or self.finished:
+            return
+        self._clock_taken_at = time.time_ns()   # DDS stamps receptions on the system clock
+        with sub.handle:
+            while (taken := sub.handle.take_message(sub.msg_type, True)) is not None:
+                self._clock_arrived(*taken)
+
+    def _log_time(self, info: dict) -> int | None:
+        """The log time of a message with DDS ``info``; None under sim time before any /clock."""
+        received = info["received_timestamp"]
+        if not self.sim_time:
+            return received
+        if received > self._clock_taken_at:     # a /clock may have come since the last take
+            self._take_clock()
+        return self._clock_map.at(received)
+
     def on_message(self, stats: TopicStats, data: bytes, info: dict) -> None:
         if self.finished:
             return
-        log_ns = self.get_clock().now().nanoseconds if self.sim_time else info["received_timestamp"]
+        log_ns = self._log_time(info)
         seq = info.get("publication_sequence_number") or 0
         if stats.single_publisher and stats.last_seq is not None:
             if seq > stats.last_seq + 1:
@@ -244,12 +339,13 @@ class Recorder(Node):
             elif seq <= stats.last_seq:          # another publisher (or a restart)
                 stats.single_publisher = False
         stats.last_seq = seq
-        if self.sim_time and log_ns == 0:
+        if log_ns is None:
             # No /clock yet: held, and logged at the first sim time there is (a log time of
             # 0 would put the bag's start at 1970, decades before its run).
             self._before_clock.append((stats.name, data, info["source_timestamp"], seq))
         else:
-            self._write_before_clock(log_ns)
+            if self._before_clock:
+                self._write_before_clock(self._clock_map.at(0))   # the first sim time
             self.writer.write(stats.name, log_ns, data, publish_ns=info["source_timestamp"],
                               sequence=seq)
         stats.count += 1
@@ -339,13 +435,18 @@ class Recorder(Node):
         """Close the bag (summary, index, ``metadata.yaml``) and log what was recorded."""
         if self.finished:
             return
-        # What DDS delivered before the signal but the executor had not handed over yet.
+        # What DDS delivered before the signal but the executor had not handed over yet
+        # (the /clock first: the others' log times come from it).
+        try:
+            self._take_clock()
+        except Exception as err:  # noqa: BLE001 - as below
+            self.get_logger().warning(f"could not take the last {CLOCK_TOPIC}: {err}")
         for name, sub in list(self._subs.items()):
             try:
                 self._drain(self.stats[name], sub, sub.msg_type, limit=1_000_000)
             except Exception as err:  # noqa: BLE001 - a destroyed context must not lose the bag
                 self.get_logger().warning(f"could not take the last messages of {name}: {err}")
-        self._write_before_clock(self.get_clock().now().nanoseconds)   # 0 if no /clock came
+        self._write_before_clock(self._clock_map.at(0) or 0)   # 0 if no /clock came
         self.finished = True
         self.writer.custom_data.update({"dwmr_recorder_dropped": str(self.dropped),
                                         **{f"dwmr_recorder_dropped{n}": str(d)

@@ -151,6 +151,18 @@ class StateCdr:
         return self._patch.cdr(**{name: float(v) for name, v in zip(self._names, values)})
 
 
+_CLOCK = struct.Struct("<iI")             # clock sec, nanosec (after the 4-byte header)
+
+
+def clock_from_cdr(data: bytes) -> int:
+    """The time in ns that rosgraph_msgs/Clock's bytes carry (plain little-endian CDR, as
+    ROS 2 publishes it; anything else is a :class:`BadMessage`)."""
+    if data[:2] != b"\x00\x01" or len(data) != 4 + _CLOCK.size:
+        raise BadMessage(f"not a little-endian rosgraph_msgs/Clock ({len(data)} bytes)")
+    sec, nsec = _CLOCK.unpack_from(data, 4)
+    return sec * 1_000_000_000 + nsec
+
+
 class ClockCdr:
     """rosgraph_msgs/Clock's bytes at ``t_ns``."""
 
