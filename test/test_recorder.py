@@ -124,20 +124,23 @@ def test_sigterm_also_finishes_the_bag(tmp_path):
         assert not b.warnings and b.counts["/odom"] == done["count"]
 
 
-def test_under_sim_time_log_times_are_the_simulated_clock(tmp_path):
+@pytest.mark.parametrize("topics", [["odom", "cmd_vel", "/clock"], ["odom", "cmd_vel"]],
+                         ids=["clock-recorded", "clock-not-recorded"])
+def test_under_sim_time_log_times_are_the_simulated_clock(tmp_path, topics):
     record_and_signal(tmp_path, signal.SIGINT, rate=200.0, duration=1.0,
-                      topics=["odom", "cmd_vel", "/clock"], use_sim_time=True,
+                      topics=topics, use_sim_time=True,
                       publisher={"clock": True, "sim_t0_s": 1000.0})
     with open_bag(tmp_path / "bag") as bag:
         raw = bag.read(["/odom"])["/odom"]
         stamps = [bag.deserialize(d, raw.msgtype).header.stamp for d in raw.data]
     sim = [s.sec * 10 ** 9 + s.nanosec for s in stamps]
     assert 1000e9 <= min(raw.log_ns) and max(raw.log_ns) < 1002e9   # sim time, not wall time
-    # /clock goes out just before each odometry message; the recorder may take a batch of
-    # odometry before the clock update, so its log time trails by at most a few ticks.
+    # /clock goes out just before each odometry message, so the sim time at its arrival is
+    # its stamp, whenever the recorder takes it (measured: 0 s; before, the recorder's own
+    # clock at take time, up to a few ticks off); one 5 ms tick allowed.
     lag = [(s - log) / 1e9 for s, log in zip(sim, raw.log_ns.tolist())]
     print(f"sim-time lag of log times: max {max(lag):.4f} s, min {min(lag):.4f} s")
-    assert max(abs(x) for x in lag) <= 0.1
+    assert max(abs(x) for x in lag) <= 0.005
 
 
 def test_sim_clock_map_gives_the_last_clock_that_arrived_before():
