@@ -195,6 +195,51 @@ def test_a_timer_made_due_by_clock_runs_in_the_same_wait(rig):
     sim.destroy_node()
 
 
+def test_a_timer_that_wakes_early_runs_at_its_due_time_never_before(rig):
+    """``wake_early_ns`` (the controller's tick): the wait ends early and the executor polls
+    until the timer is due, so every call is at or after its due instant, none is missed."""
+    from rclpy.clock import Clock, ClockType
+
+    node, executor = rig
+    steady = Clock(clock_type=ClockType.STEADY_TIME)
+    late = []
+
+    def tick():
+        due = steady.now().nanoseconds + timer.time_until_next_call() - timer.timer_period_ns
+        late.append(time.monotonic_ns() - due)
+
+    timer = node.create_timer(0.01, tick, clock=steady)
+    timer.wake_early_ns = 300_000
+    started = time.monotonic()
+    spin_until(executor, lambda: len(late) >= 50)
+    elapsed = time.monotonic() - started
+    late_us = sorted(x / 1e3 for x in late)
+    print(f"50 ticks in {elapsed:.3f} s; lateness p50 {late_us[25]:.0f} us, "
+          f"max {late_us[-1]:.0f} us")
+    assert len(late) == 50 and min(late) >= 0
+    assert elapsed < 0.5 + 0.25       # 50 ticks of 10 ms, none skipped for long
+
+
+def test_a_timer_on_sim_time_that_asks_to_wake_early_does_not_spin(rig):
+    """A timer on sim time is due when /clock says so: there is no instant to wake early for,
+    and the executor must wait, not poll (no /clock here: nothing is due)."""
+    node, executor = rig
+    sim = Node("sim_time_idle", context=node.context,
+               parameter_overrides=[Parameter("use_sim_time", value=True)])
+    executor.add_node(sim)
+    fired = []
+    timer = sim.create_timer(0.015, lambda: fired.append(1))
+    timer.wake_early_ns = 300_000
+    cpu, wall = time.process_time(), time.monotonic()
+    while time.monotonic() - wall < 0.5:
+        executor.spin_once(timeout_sec=0.1)
+    cpu = time.process_time() - cpu
+    print(f"0.5 s of spinning used {cpu * 1e3:.1f} ms of CPU")
+    assert not fired and cpu < 0.2
+    executor.remove_node(sim)
+    sim.destroy_node()
+
+
 def test_a_callback_error_propagates(rig):
     node, executor = rig
 

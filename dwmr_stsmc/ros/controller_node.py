@@ -50,6 +50,9 @@ from .runtime import run_node, set_realtime_priority
 STATS_EVERY_NS = 1_000_000_000
 HEARTBEAT_S = 1.0         # /diagnostics at least this often in wall time, even if time stands
 CLOCK_CHECK_S = 0.05      # wall time between checks of the node's clock (use_sim_time)
+# The tick's wait ends this long before it is due, and the executor polls until it is
+# (executor.MAX_WAKE_EARLY_NS): 2 % of a core at 15 ms, for a tick on time (issue 10).
+TICK_WAKE_EARLY_NS = 300_000
 
 
 class ControllerNode(Node):
@@ -97,6 +100,7 @@ class ControllerNode(Node):
         self.create_subscription(Path, "reference", self._on_reference, qos.REFERENCE,
                                  raw=True)
         self._timer = self.create_timer(self.config.period, self._tick)
+        self._timer.wake_early_ns = TICK_WAKE_EARLY_NS    # executor.LeanExecutor: on time
         self.create_service(Trigger, "~/reset", self._on_reset)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._last_diag_wall = 0

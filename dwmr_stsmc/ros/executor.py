@@ -40,6 +40,13 @@ def _is_async(callback) -> bool:
 # and checking them each wait was a tenth of a lockstep node's CPU (issue 10). An event
 # stays pending until taken, so none is lost; it is served up to this much later.
 EVENT_POLL_NS = 50_000_000
+# A timer may ask to be run on time (``timer.wake_early_ns = N``, the controller's tick):
+# the wait then ends N ns before it is due and the executor polls the timer until it is.
+# Waking from a timed wait costs 0.1 ms at the median and 0.35 ms at p99 on these 2-core
+# machines under the default scheduler, most of the tick-to-publish budget (issue 10); the
+# poll costs N ns of CPU per period. Only timers on a clock that runs by itself (steady,
+# system, ROS time without /clock): a timer on sim time is due when /clock says so.
+MAX_WAKE_EARLY_NS = 1_000_000
 
 
 class LeanExecutor(Executor):
@@ -82,7 +89,21 @@ class LeanExecutor(Executor):
         self._wait_set = _rclpy.WaitSet(*counts, self._context.handle)
         self._async = {id(e): _is_async(e.callback)
                        for e in (*self._subs, *self._timers, *self._services)}
+        self._early = [t for t in self._timers
+                       if 0 < getattr(t, "wake_early_ns", 0) <= MAX_WAKE_EARLY_NS]
         return self._wait_set
+
+    def _early_timer(self):
+        """(the timer to poll for, ns until its early wake) of the soonest timer that asked
+        to be run on time and runs on a clock of its own; None if there is none."""
+        best = None
+        for timer in self._early:
+            if getattr(timer.clock, "ros_time_is_active", False) or timer.is_canceled():
+                continue
+            left = timer.time_until_next_call()
+            if left is not None and (best is None or left - timer.wake_early_ns < best[1]):
+                best = (timer, left - timer.wake_early_ns)
+        return best
 
     # --- one wait, every ready callback ---------------------------------------------------
     def spin_once(self, timeout_sec: float | None = None) -> None:
@@ -113,6 +134,10 @@ class LeanExecutor(Executor):
         elif self._events:      # wake in time to add them
             left = self._events_at + EVENT_POLL_NS - now_ns
             timeout_ns = left if timeout_ns < 0 else min(timeout_ns, left)
+        early = self._early_timer() if self._early else None
+        if early is not None:
+            left = max(early[1], 0)
+            timeout_ns = left if timeout_ns < 0 else min(timeout_ns, left)
         wait_set.wait(timeout_ns)
         if self._is_shutdown:
             raise ShutdownException()
@@ -125,6 +150,10 @@ class LeanExecutor(Executor):
         services = wait_set.get_ready_entities("service")
         waitables = [w for w in self._waitables if w.is_ready(wait_set)]
         waitables += [e for e in events if e.is_ready(wait_set)]
+        if early is not None and not (timers or subs or guards or clients or services
+                                      or waitables):
+            self._poll_until_due(early[0])
+            timers = (early[0].handle.pointer,)
         if timers:
             self._run_due_timers(timers)
         if subs:
@@ -165,6 +194,13 @@ class LeanExecutor(Executor):
             if handler.exception() is not None:
                 raise handler.exception()
         self._run_tasks()
+
+    @staticmethod
+    def _poll_until_due(timer) -> None:
+        """Poll ``timer`` until it is due: its early wake came with nothing else to do."""
+        deadline = time.monotonic_ns() + 2 * timer.wake_early_ns   # a clock that stepped back
+        while not timer.handle.is_timer_ready() and time.monotonic_ns() < deadline:
+            pass
 
     def _run_due_timers(self, ready=None) -> None:
         """Call every timer that is due (among the ``ready`` pointers of a wait, if given)."""

@@ -71,7 +71,11 @@ from .param_files import check_parameters
 from .params import RECORDER_DEFAULT_TOPICS, RECORDER_NODE_PARAMETERS, coerce, declare
 from .runtime import run_node
 
-BATCH_PAUSE_S = 0.005   # pause after a callback that took fewer than BATCH_MIN messages
+# Pause after a callback that took fewer than BATCH_MIN messages: each wake-up of the
+# recorder competes for a core with the nodes it records (in lockstep 5 ms cost a fifth of
+# the recorded run's speed against 50 ms; issue 10). Messages wait in their DDS queues
+# (queue_depth) meanwhile, and log times are those of arrival (SimClockMap).
+BATCH_PAUSE_S = 0.05
 BATCH_MIN = 20
 MATCH_CHECK_S = 0.02    # how often new subscriptions are checked for a matched publisher
 # Types whose definitions are built at start-up, not when their topic first shows up (that

@@ -37,6 +37,7 @@ server publishes a zero velocity on a cancel.
 from __future__ import annotations
 
 import math
+import time
 
 from nav_msgs.msg import Odometry, Path
 from rcl_interfaces.msg import SetParametersResult
@@ -57,6 +58,7 @@ from .params import REFERENCE_NODE_PARAMETERS, coerce, declare, trajectory_spec
 from .runtime import run_node
 
 NO_TRAJECTORY = "none"
+IDLE_PAUSE_S = 0.05   # s between looks at the graph with follow_plans false (after_spin_once)
 
 
 def check_source(values: dict) -> None:
@@ -136,6 +138,15 @@ class ReferenceNode(Node):
         self.publish_reference()  # raises on a bad configuration: the node does not start
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.get_logger().info("ready")
+
+    def after_spin_once(self) -> None:
+        """With ``follow_plans`` false nothing is on a deadline: the node only answers its
+        parameters (a change republishes) and keeps its clock. It then looks every
+        :data:`IDLE_PAUSE_S`, not at each ``/clock`` (the time source keeps only the newest):
+        in lockstep that wake-up at every tick cost a fifth of the recorded run's speed on
+        two cores (issue 10). (runtime.run_node calls this after each turn of the spin loop.)"""
+        if not self.values["follow_plans"]:
+            time.sleep(IDLE_PAUSE_S)
 
     # --- the parameter trajectory ----------------------------------------------------
     def publish_reference(self) -> None:
