@@ -144,7 +144,7 @@ def test_under_sim_time_log_times_are_the_simulated_clock(tmp_path, topics):
 
 
 def test_sim_clock_map_gives_the_last_clock_that_arrived_before():
-    from dwmr_stsmc.ros.recorder_node import SimClockMap
+    from dwmr_stsmc.bag import SimClockMap
 
     clock = SimClockMap(keep=3)
     assert clock.at(5) is None                      # no /clock yet: no time

@@ -14,6 +14,7 @@ and so can anything without ROS.
 :mod:`.cdr`                   :class:`CdrRecords`, the one reader of the CDR wire format
 :mod:`.decode`                poses, commands, a timed Path, ``controller_state`` as arrays
 :mod:`.state`                 the ``controller_state`` layout: field names, exact time
+:mod:`.clock_map`             :class:`SimClockMap`: the sim time a message arrived at
 :mod:`.playback`              what ``dwmr play`` publishes, when, with which QoS
 :mod:`.synthetic`             recordings with known figures (tests, ``dwmr bench eval``)
 ============================  ==========================================================
@@ -23,6 +24,7 @@ The names below are re-exported here; :mod:`.playback` and :mod:`.synthetic` are
 """
 
 from .cdr import CdrRecords
+from .clock_map import SimClockMap
 from .decode import (PATH_TYPE, POSE_TYPES, TWIST_TYPES, CmdSeries, PathColumns, PoseSeries,
                      StateColumns, decode_controller_state, decode_path, decode_poses,
                      decode_twists, path_columns)
@@ -38,7 +40,8 @@ from .writer import McapBagWriter
 __all__ = ["Bag", "BagError", "CdrError", "CdrRecords", "CmdSeries", "FileStats", "MCAP_MAGIC",
            "McapBagWriter", "MessageDefinition", "PATH_TYPE", "POSE_TYPES", "PathColumns",
            "PoseSeries", "RECORDING_LOCK", "RawTopic", "STATE_FIELDS", "STATE_LABEL",
-           "STATE_TYPE", "StateColumns", "TWIST_TYPES", "TopicMeta", "bag_files", "bag_in_use",
+           "STATE_TYPE", "SimClockMap", "StateColumns", "TWIST_TYPES", "TopicMeta", "bag_files",
+           "bag_in_use",
            "bag_metadata", "decode_controller_state", "decode_path", "decode_poses",
            "decode_twists", "lock_holder", "message_definition", "one_line", "open_bag",
            "open_for_writing", "path_columns", "qos_dict", "recording_lock",

@@ -38,7 +38,7 @@ Log times are the time of the message's arrival: the DDS reception time, or unde
 ``use_sim_time`` the sim time then, so they line up with the header stamps of a simulated
 run. The recorder subscribes to ``/clock`` itself (with its publishers' QoS, at least
 ``CLOCK_DEPTH`` deep; recorded only if it is among ``topics``) and logs each message at the
-value of the last ``/clock`` that arrived before it (:class:`SimClockMap`), however late it
+value of the last ``/clock`` that arrived before it (:class:`~dwmr_stsmc.bag.clock_map.SimClockMap`), however late it
 takes the message: a recorder starved of CPU in a fast lockstep run, or draining its queues
 at shutdown, still logs each message at its instant. What arrives before the first
 ``/clock`` is logged at the first sim time. ``dropped`` counts
@@ -50,7 +50,6 @@ before the recorder saw them); the writer itself never drops. Counts and drops g
 
 from __future__ import annotations
 
-import bisect
 import importlib
 import sys
 import time
@@ -63,7 +62,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from dwmr_stsmc.core.errors import ConfigError, DwmrError
-from dwmr_stsmc.bag import McapBagWriter, message_definition, qos_dict
+from dwmr_stsmc.bag import McapBagWriter, SimClockMap, message_definition, qos_dict
 
 from . import wire
 from .adapters import BadMessage
@@ -87,38 +86,6 @@ PRELOAD_TYPES = ("nav_msgs/msg/Odometry", "nav_msgs/msg/Path", "geometry_msgs/ms
 DEFAULT_TOPICS = list(RECORDER_DEFAULT_TOPICS)
 CLOCK_TOPIC = "/clock"
 CLOCK_DEPTH = 20_000    # /clock updates kept queued (at least): 10 s of a 2 kHz lockstep clock
-CLOCK_HISTORY = 100_000  # /clock arrivals remembered for the log times of queued messages
-
-
-class SimClockMap:
-    """The sim time at a moment of DDS reception: the value of the last ``/clock`` that
-    arrived at or before it (what the node's clock read then), from the arrivals of
-    ``/clock`` in order. Pure: times are ints in ns.
-
-    Before the first arrival it knows no time (``None``); a moment before the first arrival
-    gets the first value (what the recorder did before: a message that came before any
-    ``/clock`` is logged at the first sim time). A reception clock that steps back is held
-    at its latest value, so the arrivals stay sorted. Only the last ``keep`` arrivals are
-    remembered (a message queued longer than that gets the oldest one kept).
-    """
-
-    def __init__(self, keep: int = CLOCK_HISTORY) -> None:
-        self._keep = keep
-        self._received: list[int] = []
-        self._sim: list[int] = []
-
-    def add(self, received_ns: int, sim_ns: int) -> None:
-        if self._received and received_ns < self._received[-1]:
-            received_ns = self._received[-1]
-        self._received.append(received_ns)
-        self._sim.append(sim_ns)
-        if len(self._received) > 2 * self._keep:
-            del self._received[:self._keep], self._sim[:self._keep]
-
-    def at(self, received_ns: int) -> int | None:
-        if not self._received:
-            return None
-        return self._sim[max(bisect.bisect_right(self._received, received_ns) - 1, 0)]
 
 
 def import_message_type(msgtype: str):
