@@ -82,7 +82,7 @@ def wrap_angles(angles: np.ndarray) -> np.ndarray:
 def yaw_to_quaternion(yaw):
     """``(x, y, z, w)`` of the rotation by ``yaw`` about z (REP 103), for a float or a
     numpy array of yaws (then four arrays)."""
-    if np.ndim(yaw) == 0:
+    if isinstance(yaw, float) or np.ndim(yaw) == 0:     # (a float first: every tick's)
         return 0.0, 0.0, math.sin(0.5 * yaw), math.cos(0.5 * yaw)
     half = 0.5 * np.asarray(yaw, dtype=float)
     zero = np.zeros_like(half)
