@@ -17,8 +17,8 @@ reference:
     sample_period: 0.02        # s between poses
     ramp_sample_period: 0.001  # s between poses during the ramp-in
     frame_id: "odom"
-    follow_plans: true         # plan, odom and follow_path (false: only this trajectory;
-                               # start-up only)
+    follow_plans: true         # plan, odom and follow_path (false: only this trajectory,
+                               # parameters served within 50 ms; start-up only)
     # Untimed paths (an x,y CSV above, the plan topic, follow_path goals) are
     # time-parameterised within these limits (dwmr_stsmc.core.timeparam):
     v_max: 0.5                 # m/s

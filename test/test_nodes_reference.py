@@ -40,8 +40,12 @@ def _received_msg(ros_run, inbox, count=1):
     return inbox.messages[count - 1]
 
 
-def test_parameter_change_republishes(ros_run):
-    ros_run.start("reference", params={"trajectory": "C1", "start_time": 10.0, "horizon": 10.0})
+@pytest.mark.parametrize("follow_plans", [True, False])
+def test_parameter_change_republishes(ros_run, follow_plans):
+    """Also with follow_plans false, where the node looks at its parameters only every
+    IDLE_PAUSE_S."""
+    ros_run.start("reference", params={"trajectory": "C1", "start_time": 10.0, "horizon": 10.0,
+                                       "follow_plans": follow_plans})
     inbox = ros_run.probe.subscribe("reference", Path, LATCHED)
     first = _received(ros_run, inbox)
     (result,) = ros_run.probe.set_parameters("reference", {"trajectory": "backward_circle"})

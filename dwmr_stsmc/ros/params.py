@@ -138,7 +138,8 @@ REFERENCE_NODE_PARAMETERS: dict[str, Param] = {
                                 1e-4, 10.0),
     "frame_id": Param("odom", "frame of the path"),
     "follow_plans": Param(True, "subscribe plan and odom and serve follow_path (false: only "
-                                "the parameter trajectory, no odometry read; start-up only)"),
+                                "the parameter trajectory, no odometry read, parameters "
+                                "served within 50 ms; start-up only)"),
 }
 
 # --- recorder node --------------------------------------------------------------------
