@@ -24,7 +24,6 @@ at its end (:func:`sample_times`); with the defaults the reference is within 1e-
 
 from __future__ import annotations
 
-import bisect
 import math
 from typing import NamedTuple
 
@@ -121,7 +120,6 @@ class TimedPath:
             self.kappa = np.zeros(0)
             self.direction = 1
             self.directions = frozenset({1})
-            self._lists()
             return
         dx, dy, dth = np.diff(x), np.diff(y), np.diff(self.theta)
         chord = np.hypot(dx, dy)
@@ -142,14 +140,6 @@ class TimedPath:
         self.directions = frozenset(
             ([1] if np.any(moved & ~backward) else []) + ([-1] if np.any(backward) else [])) \
             or frozenset({self.direction})
-        self._lists()
-
-    def _lists(self) -> None:
-        # sample() runs at every control tick: it reads these as Python lists, whose items
-        # are plain floats (a numpy scalar costs several times more to index and to compute
-        # with; the values, and so every result, are the same).
-        self._tau, self._s, self._x, self._y, self._theta, self._kappa = (
-            a.tolist() for a in (self.tau, self.s, self.x, self.y, self.theta, self.kappa))
 
     @property
     def span(self) -> PathSpan:
@@ -166,20 +156,23 @@ class TimedPath:
             return RefSample(label, float(self.x[0]), float(self.y[0]),
                              wrap_angle(float(self.theta[0])), 0.0, 0.0, 0.0, 0.0)
         s = min(max(t_ns - self.start_ns, 0), self.end_ns - self.start_ns) * 1e-9
-        tau = self._tau
-        i = bisect.bisect_right(tau, s) - 1
+        i = int(np.searchsorted(self.tau, s, side="right")) - 1
         i = min(max(i, 0), n - 2)
         lo = min(max(i - 1, 0), max(n - 4, 0))
         hi = min(lo + 4, n)
-        origin = tau[i]
-        tn = [v - origin for v in tau[lo:hi]]
+        # This runs at every control tick: the four poses around the segment as plain
+        # floats (.tolist(), .item()), since indexing numpy arrays element by element and
+        # computing with numpy scalars cost half of a tick; the values are the same.
+        origin = self.tau.item(i)
+        tn = [v - origin for v in self.tau[lo:hi].tolist()]
         local = s - origin
-        s_t, v, dv = _interpolate(tn, self._s[lo:hi], local)
-        th_t, w, dw = _interpolate(tn, self._theta[lo:hi], local)
-        moved = s_t - self._s[i]
-        start = Pose(self._x[i], self._y[i], self._theta[i])
-        pos = unicycle_step(start, moved, self._kappa[i] * moved, 1.0)
-        if s >= tau[-1]:  # past its last pose the reference rests there, as the core's
+        s_near = self.s[lo:hi].tolist()
+        s_t, v, dv = _interpolate(tn, s_near, local)
+        th_t, w, dw = _interpolate(tn, self.theta[lo:hi].tolist(), local)
+        moved = s_t - s_near[i - lo]
+        start = Pose(self.x.item(i), self.y.item(i), self.theta.item(i))
+        pos = unicycle_step(start, moved, self.kappa.item(i) * moved, 1.0)
+        if s >= self.tau.item(-1):  # past its last pose the reference rests there, as the core's
             v = w = dv = dw = 0.0
         # A reference at rest (the start of a ramp-in) must read as exactly at rest: the
         # sign of v_r picks the sign of k2 (Theorem 2's rule), and round-off is not motion.
