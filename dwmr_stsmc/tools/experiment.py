@@ -154,6 +154,11 @@ def _run_one(i: int, count: int, spec: RunSpec, args, log, cancel) -> dict:
     log(f"[{i}/{count}] {spec.name}: e_rms {row['e_rms']:.4g} m, theta_rms "
         f"{row['theta_rms']:.4g} rad, {row['wall_s']:.1f} s wall (rtf {row['rtf']:.1f}), "
         f"bag {row['bag']}")
+    if spec.lockstep and row.get("lockstep_timeouts"):
+        log(f"[{i}/{count}] {spec.name}: warning: the simulator advanced "
+            f"{row['lockstep_timeouts']:g} time(s) without the controller's command (a machine "
+            f"too busy for --jobs {args.jobs or 'default'}?): this run is not the lockstep the "
+            "offline core computes, and its figures may differ from the core's")
     if row.get("recorder_dropped"):
         log(f"[{i}/{count}] {spec.name}: warning: the recorder missed "
             f"{row['recorder_dropped']} messages (a machine too busy for --jobs "
