@@ -147,16 +147,17 @@ def test_sim_clock_map_gives_the_last_clock_that_arrived_before():
     from dwmr_stsmc.bag import SimClockMap
 
     clock = SimClockMap(keep=3)
-    assert clock.at(5) is None                      # no /clock yet: no time
+    assert clock.at(5) is None and clock.first is None    # no /clock yet: no time
     for received, sim in [(100, 1000), (200, 1015), (300, 1030)]:
         clock.add(received, sim)
     assert [clock.at(t) for t in (50, 100, 199, 200, 250, 300, 10 ** 12)] == \
-        [1000, 1000, 1000, 1015, 1015, 1030, 1030]
+        [None, 1000, 1000, 1015, 1015, 1030, 1030]         # before the first: not known
+    assert clock.first == 1000
     clock.add(290, 1045)                            # the reception clock stepped back
     assert clock.at(300) == 1045 and clock.at(299) == 1015
     for k in range(5):                              # beyond 2 * keep: the oldest go
         clock.add(400 + k, 2000 + k)
-    assert clock.at(0) > 1000 and clock.at(402) == 2002
+    assert clock.at(0) == clock.first > 1000 and clock.at(402) == 2002
 
 
 def test_under_sim_time_messages_before_the_first_clock_are_logged_at_it(tmp_path, env):

@@ -14,9 +14,8 @@ class SimClockMap:
     arrived at or before it (what the node's clock read then), from the arrivals of
     ``/clock`` in order. Pure: times are ints in ns.
 
-    Before the first arrival it knows no time (``None``); a moment before the first arrival
-    gets the first value (so a message that came before any ``/clock`` is logged at the
-    first sim time). A reception clock that steps back is held
+    A moment before the first arrival it knows has no time here (``None``: the caller
+    decides; :attr:`first` is the earliest value). A reception clock that steps back is held
     at its latest value, so the arrivals stay sorted. Only the last ``keep`` arrivals are
     remembered (a message queued longer than that gets the oldest one kept).
     """
@@ -25,6 +24,7 @@ class SimClockMap:
         self._keep = keep
         self._received: list[int] = []
         self._sim: list[int] = []
+        self._trimmed = False
 
     def add(self, received_ns: int, sim_ns: int) -> None:
         if self._received and received_ns < self._received[-1]:
@@ -33,11 +33,17 @@ class SimClockMap:
         self._sim.append(sim_ns)
         if len(self._received) > 2 * self._keep:
             del self._received[:self._keep], self._sim[:self._keep]
+            self._trimmed = True
+
+    @property
+    def first(self) -> int | None:
+        return self._sim[0] if self._sim else None
 
     def at(self, received_ns: int) -> int | None:
-        if not self._received:
-            return None
-        return self._sim[max(bisect.bisect_right(self._received, received_ns) - 1, 0)]
+        i = bisect.bisect_right(self._received, received_ns) - 1
+        if i < 0:
+            return self._sim[0] if self._trimmed else None
+        return self._sim[i]
 
 
 __all__ = ["CLOCK_HISTORY", "SimClockMap"]

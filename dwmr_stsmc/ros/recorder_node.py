@@ -38,10 +38,12 @@ Log times are the time of the message's arrival: the DDS reception time, or unde
 ``use_sim_time`` the sim time then, so they line up with the header stamps of a simulated
 run. The recorder subscribes to ``/clock`` itself (with its publishers' QoS, at least
 ``CLOCK_DEPTH`` deep; recorded only if it is among ``topics``) and logs each message at the
-value of the last ``/clock`` that arrived before it (:class:`~dwmr_stsmc.bag.clock_map.SimClockMap`), however late it
-takes the message: a recorder starved of CPU in a fast lockstep run, or draining its queues
-at shutdown, still logs each message at its instant. What arrives before the first
-``/clock`` is logged at the first sim time. ``dropped`` counts
+value of the last ``/clock`` that arrived before it
+(:class:`~dwmr_stsmc.bag.clock_map.SimClockMap`), however late it takes the message: a
+recorder starved of CPU in a fast lockstep run, or draining its queues at shutdown, still
+logs each message at its instant. It logs ``following /clock for the log times`` and
+``matched /clock`` for that subscription; what arrives before its first ``/clock`` is
+logged at that first sim time (a paused simulator sends its clock again every 0.2 s). ``dropped`` counts
 gaps in the publishers' sequence numbers on topics with one publisher (messages DDS lost
 before the recorder saw them); the writer itself never drops. Counts and drops go to
 ``/diagnostics`` every ``diagnostics_period`` and to the log and ``metadata.yaml``
@@ -85,6 +87,7 @@ PRELOAD_TYPES = ("nav_msgs/msg/Odometry", "nav_msgs/msg/Path", "geometry_msgs/ms
                  "tf2_msgs/msg/TFMessage")
 DEFAULT_TOPICS = list(RECORDER_DEFAULT_TOPICS)
 CLOCK_TOPIC = "/clock"
+CLOCK_TYPE = "rosgraph_msgs/msg/Clock"
 CLOCK_DEPTH = 20_000    # /clock updates kept queued (at least): 10 s of a 2 kHz lockstep clock
 
 
@@ -198,13 +201,16 @@ class Recorder(Node):
     def discover(self) -> None:
         for name, types in self.get_topic_names_and_types():
             if not (self.record_all or name in self.wanted):
-                if name == CLOCK_TOPIC and self.sim_time and self._clock_sub is None:
+                if (name == CLOCK_TOPIC and self.sim_time and self._clock_sub is None
+                        and types[0] == CLOCK_TYPE):
                     pubs = self.get_publishers_info_by_topic(name)
                     if pubs:
                         self._clock_sub = self.create_subscription(
-                            import_message_type(types[0]), name, self._on_clock,
+                            import_message_type(CLOCK_TYPE), name, self._on_clock,
                             subscription_qos([p.qos_profile for p in pubs], CLOCK_DEPTH),
                             raw=True)
+                        self._unmatched.add(name)
+                        self.get_logger().info(f"following {name} for the log times")
                 continue
             pubs = self.get_publishers_info_by_topic(name)
             if name in self.stats:
@@ -235,7 +241,7 @@ class Recorder(Node):
         stats = TopicStats(name, msgtype)
         stats.single_publisher = len(pubs) <= 1
         self.stats[name] = stats
-        clock = self.sim_time and name == CLOCK_TOPIC
+        clock = self.sim_time and name == CLOCK_TOPIC and msgtype == CLOCK_TYPE
         qos = subscription_qos([p.qos_profile for p in pubs],
                                max(self.depth, CLOCK_DEPTH) if clock else self.depth)
 
@@ -255,7 +261,7 @@ class Recorder(Node):
     def _check_matched(self) -> None:
         """Log each subscription once it is matched with a publisher (see the docstring)."""
         for name in sorted(self._unmatched):
-            count = self._subs[name].get_publisher_count()
+            count = self._subs.get(name, self._clock_sub).get_publisher_count()
             if count:
                 self._unmatched.discard(name)
                 self.get_logger().info(f"matched {name} ({count} publishers)")
@@ -297,6 +303,8 @@ class Recorder(Node):
             return received
         if received > self._clock_taken_at:     # a /clock may have come since the last take
             self._take_clock()
+        # None before the first /clock of the recorder's own subscription: the message then
+        # waits for that first sim time (the node clock, when it is taken, may be far on).
         return self._clock_map.at(received)
 
     def on_message(self, stats: TopicStats, data: bytes, info: dict) -> None:
@@ -316,7 +324,7 @@ class Recorder(Node):
             self._before_clock.append((stats.name, data, info["source_timestamp"], seq))
         else:
             if self._before_clock:
-                self._write_before_clock(self._clock_map.at(0))   # the first sim time
+                self._write_before_clock(self._clock_map.first)   # the first sim time
             self.writer.write(stats.name, log_ns, data, publish_ns=info["source_timestamp"],
                               sequence=seq)
         stats.count += 1
@@ -417,7 +425,7 @@ class Recorder(Node):
                 self._drain(self.stats[name], sub, sub.msg_type, limit=1_000_000)
             except Exception as err:  # noqa: BLE001 - a destroyed context must not lose the bag
                 self.get_logger().warning(f"could not take the last messages of {name}: {err}")
-        self._write_before_clock(self._clock_map.at(0) or 0)   # 0 if no /clock came
+        self._write_before_clock(self._clock_map.first or 0)   # 0 if no /clock came
         self.finished = True
         self.writer.custom_data.update({"dwmr_recorder_dropped": str(self.dropped),
                                         **{f"dwmr_recorder_dropped{n}": str(d)

@@ -58,7 +58,7 @@ from .params import REFERENCE_NODE_PARAMETERS, coerce, declare, trajectory_spec
 from .runtime import run_node
 
 NO_TRAJECTORY = "none"
-IDLE_PAUSE_S = 0.05   # s between looks at the graph with follow_plans false (after_spin_once)
+IDLE_PAUSE_S = 0.05   # s between looks at parameters and clock with follow_plans false
 
 
 def check_source(values: dict) -> None:

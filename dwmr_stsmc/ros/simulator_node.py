@@ -97,8 +97,9 @@ class SimulatorNode(Node):
             Odometry, "ground_truth", qos.DATA,
             event_callbacks=qos.subscriber_log(self, "ground_truth"))
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self._clock_pub = (self.create_publisher(ClockMsg, "/clock", 10)
-                           if cfg["publish_clock"] else None)
+        self._clock_pub = (self.create_publisher(
+            ClockMsg, "/clock", 10, event_callbacks=qos.subscriber_log(self, "/clock"))
+            if cfg["publish_clock"] else None)
         self._tf_pub = None
         if cfg["publish_tf"]:
             if TFMessage is None:

@@ -210,7 +210,8 @@ def run_experiment(spec: RunSpec, out_dir: str | Path, *, domain_id: int | None 
                 ctrl = nodes.start("controller", params=ctrl_params)
                 for node in (sim, ref, ctrl):
                     node.wait_ready(READY_TIMEOUT)
-                for topic in EVALUATED_TOPICS if collect else ():
+                # (and /clock, by which the recorder gives each message its log time)
+                for topic in (*EVALUATED_TOPICS, "/clock") if collect else ():
                     recorder.wait_for_log(rf"matched {topic} \(", READY_TIMEOUT)
 
                 # Ready when the controller has said, in its log, that it holds the
@@ -230,8 +231,10 @@ def run_experiment(spec: RunSpec, out_dir: str | Path, *, domain_id: int | None 
                 # controller (the reference node reads none, follow_plans false).
                 wanted = [(ctrl, "/cmd_vel", 1 + collect), (sim, "/odom", 1 + collect)]
                 if collect:
+                    # /clock: the time sources of the three other nodes, and the recorder's
+                    # own subscription, which gives each message its log time.
                     wanted += [(ctrl, "/controller_state", 1), (ctrl, "/reference_sample", 1),
-                               (sim, "/ground_truth", 1)]
+                               (sim, "/ground_truth", 1), (sim, "/clock", 4)]
                 if not probe.spin_until(lambda: all(_subscribers(node, topic) >= count
                                                     for node, topic, count in wanted),
                                         READY_TIMEOUT, check=alive):
