@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import gc
 import math
+from concurrent.futures import ThreadPoolExecutor
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Twist, TwistStamped
@@ -97,6 +98,13 @@ class ControllerNode(Node):
                                                   raw=True)
         # Raw: the CDR is read in place (adapters.path_from_cdr); a long Path turned into
         # Python objects would hold the executor, and every tick, for tenths of a second.
+        # A reference is read (CDR -> TimedPath: 3-9 ms for 15,001 poses) in a thread of its
+        # own and applied in the loop's thread, in the order they came, once read: read in
+        # the callback, a long one held the tick behind it (the GIL is free while numpy
+        # works, which is most of the reading).
+        self._ref_reader = ThreadPoolExecutor(max_workers=1, thread_name_prefix="reference")
+        self._ref_pending: list = []    # (future of the TimedPath, reception ns), oldest first
+        self._ref_ready = self.create_guard_condition(self._apply_references)
         self.create_subscription(Path, "reference", self._on_reference, qos.REFERENCE,
                                  raw=True)
         self._timer = self.create_timer(self.config.period, self._tick)
@@ -198,19 +206,34 @@ class ControllerNode(Node):
             self._publish_diagnostics(now, force=True)
 
     def _on_reference(self, data: bytes) -> None:
-        now = self.get_clock().now().nanoseconds
-        try:
-            path = adapters.path_from_cdr(data)
-            if self.config.check_frames and (frame_without_slash(path.frame_id)
-                                             != frame_without_slash(self.config.frame_id)):
-                raise adapters.BadMessage(f"the reference is in frame '{path.frame_id}', not "
-                                          f"'{self.config.frame_id}' (frame_id)")
-        except adapters.BadMessage as err:
-            self.loop.set_reference(None)
-            self._reference_poses = 0
-            self.get_logger().error(f"reference refused, holding still: {err}")
-            self._publish_diagnostics(now, force=True)
-            return
+        future = self._ref_reader.submit(self._read_reference, data)
+        self._ref_pending.append((future, self.get_clock().now().nanoseconds))
+        future.add_done_callback(lambda _done: self._ref_ready.trigger())
+
+    def _read_reference(self, data: bytes):
+        """The reference's TimedPath (in the reader thread), or BadMessage."""
+        path = adapters.path_from_cdr(data)
+        if self.config.check_frames and (frame_without_slash(path.frame_id)
+                                         != frame_without_slash(self.config.frame_id)):
+            raise adapters.BadMessage(f"the reference is in frame '{path.frame_id}', not "
+                                      f"'{self.config.frame_id}' (frame_id)")
+        return path
+
+    def _apply_references(self) -> None:
+        """Every reference read so far, in the order they came (the last one holds)."""
+        while self._ref_pending and self._ref_pending[0][0].done():
+            future, now = self._ref_pending.pop(0)
+            try:
+                path = future.result()
+            except adapters.BadMessage as err:
+                self.loop.set_reference(None)
+                self._reference_poses = 0
+                self.get_logger().error(f"reference refused, holding still: {err}")
+                self._publish_diagnostics(now, force=True)
+                continue
+            self._apply_reference(path, now)
+
+    def _apply_reference(self, path, now: int) -> None:
         conflicts = [d for d in sorted(path.directions) if self.loop.controller.k2_conflicts(d)]
         if conflicts:
             way = ("forward and backward (a cusp)" if len(path.directions) > 1 else
@@ -220,7 +243,6 @@ class ControllerNode(Node):
                                     "holding still (Theorem 2)")
         released = self.loop.set_reference(path)
         self._reference_poses = path.size
-        del data
         gc.collect()  # the message's objects, now, rather than in the middle of a tick
         gc.freeze()
         way = "backward" if path.direction < 0 else "forward"
@@ -421,6 +443,7 @@ class ControllerNode(Node):
 
     def destroy_node(self):
         self.publish_zero()
+        self._ref_reader.shutdown(wait=False, cancel_futures=True)
         return super().destroy_node()
 
 
