@@ -15,7 +15,7 @@ from nav_msgs.msg import Odometry
 
 from dwmr_stsmc.core.plant import PowerbotParams
 from dwmr_stsmc.ros import adapters
-from support.defaults import ODOM_TIMEOUT, PERIOD, WATCHDOG_S
+from support.defaults import ODOM_PERIOD, ODOM_TIMEOUT, PERIOD, WATCHDOG_S
 from support.nodes import ros_runs, start_pose, wait_log
 from support.robots import start_tracking, yaw_of
 from support.watch import Watch, median_max
@@ -160,7 +160,12 @@ def test_controller_recovers_from_a_simulator_restart_without_a_restart(closed_l
     run.probe.spin_for(0.5)
     # The simulator publishes odometry (nominal profile: every 5 ms) with the ground truth.
     last_odom_ns = max(adapters.time_to_ns(m.header.stamp) for m in truth.messages)
-    stop_s = (watch.first_zero_tick_after(last_odom_ns) - last_odom_ns) * 1e-9
+    stop_ns = watch.first_zero_tick_after(last_odom_ns)
+    stop_s = (stop_ns - last_odom_ns) * 1e-9
+    # The age of the odometry the controller held at that tick: killed between the two,
+    # the simulator's last ground truth can be one odometry sample newer than its last
+    # odometry (a stop 199.5 ms after the last ground truth, at an age of 204.5 ms).
+    stop_age = next(r["odom_age"] for r in watch.state_rows() if r["t_ns"] == stop_ns)
     ref = watch.refs.last                      # where the reference is now: the robot restarts
     p = ref.pose.pose                          # there (as a driver restarts at its odometry)
     log_at = len(ctrl.log_text())
@@ -177,11 +182,13 @@ def test_controller_recovers_from_a_simulator_restart_without_a_restart(closed_l
     run.probe.spin_for(1.0)
     e = watch.state_rows(watch.first_moving_after(ready_ns))[0]["e"]
     print(f"simulator SIGKILLed: controller at zero {stop_s * 1e3:.1f} ms after its last "
-          f"odometry (timeout {ODOM_TIMEOUT} s); a new simulator ready: "
+          f"ground truth, its odometry {stop_age * 1e3:.1f} ms old (timeout {ODOM_TIMEOUT} "
+          f"s); a new simulator ready: "
           f"driving again {resume_s * 1e3:.0f} ms later (e = {e:.2f} m; this process heard "
           f"its first ground truth {heard_s * 1e3:.0f} ms after ready), same controller process")
     assert ctrl.pid == pid and ctrl.running and sim2.running
-    assert ODOM_TIMEOUT < stop_s <= ODOM_TIMEOUT + PERIOD + 0.01
+    assert ODOM_TIMEOUT < stop_age <= ODOM_TIMEOUT + PERIOD + 0.01
+    assert ODOM_TIMEOUT - ODOM_PERIOD < stop_s <= ODOM_TIMEOUT + PERIOD + 0.01
     assert resume_s <= DISCOVERY_BOUND_S
     assert watch.last_diagnostics()["status"] == "TRACKING"
     assert watch.moving()

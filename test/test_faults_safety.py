@@ -18,7 +18,7 @@ from std_srvs.srv import Trigger
 from dwmr_stsmc.core.trajectories import make_trajectory
 from dwmr_stsmc.ros import adapters
 from dwmr_stsmc.ros.controller_node import CLOCK_CHECK_S
-from support.defaults import ACCEL_V, ACCEL_W, CLOCK_TIMEOUT, DIST_STOP, PERIOD
+from support.defaults import ACCEL_V, ACCEL_W, CLOCK_TIMEOUT, DIST_STOP, ODOM_TIMEOUT, PERIOD
 from support.nodes import ros_runs, start_pose, wait_log
 from support.robots import FakeRobot, publish_reference, start_tracking, yaw_of
 from support.watch import Watch
@@ -358,7 +358,16 @@ def test_second_source_in_another_frame_is_refused_and_counted(tracking):
           f"published; statuses {sorted(watch.statuses(t0))}; odom_publishers seen "
           f"{max(d['odom_publishers'] for d in watch.diagnostics(t0)):.0f}")
     assert refused == second.sent
-    assert watch.statuses(t0) == {"TRACKING"}
+    # The good source is this process's fake robot: when this process, now running two
+    # of them, falls behind by more than odom_timeout, stopping (ODOMETRY_STALE) is the
+    # controller's right answer (seen in a fresh-clone suite). Any other state is not, nor
+    # a stale stop while the good source kept its rate.
+    good = np.array([t for t, kind in robot.published if t >= t0 and kind == "good"])
+    gap = float(np.diff(good).max()) * 1e-9
+    print(f"longest gap of the good source meanwhile {gap * 1e3:.0f} ms")
+    statuses = watch.statuses(t0)
+    assert statuses == {"TRACKING"} or (statuses == {"TRACKING", "ODOMETRY_STALE"}
+                                        and gap > ODOM_TIMEOUT - PERIOD)
     assert np.nanmax(e) < 0.05
 
 
