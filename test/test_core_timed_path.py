@@ -89,6 +89,25 @@ def test_past_the_end_the_reference_rests_on_its_last_pose():
     assert (end.x, end.y) == pytest.approx(traj.sample(5.0)[1:3], abs=1e-9)
 
 
+@pytest.mark.parametrize("poses", [2, 3, 4, 5, None])
+def test_the_segment_kept_between_samples_gives_what_a_fresh_path_gives(poses):
+    """``sample`` keeps the last segment's poses for the next tick: in any order of instants
+    (backward, jumps, on the stamps, before the start and past the end) every sample equals,
+    to the last bit, that of a path that has sampled nothing yet."""
+    traj = make_trajectory("C2", duration=8.0)
+    times = sample_times(traj, horizon=8.0)[slice(poses)]
+    x, y, yaw = sample_trajectory(traj, times)
+    args = (times + START_NS, x, y, yaw)
+    kept = TimedPath(*args)
+    end = int(times[-1])
+    rng = np.random.default_rng(3)
+    instants = np.concatenate([np.arange(-10**9, end + 10**9, 5_000_000),
+                               rng.integers(-10**9, end + 10**9, 1500), times,
+                               np.arange(end, 0, -7_000_000)]) + START_NS
+    for t_ns in instants.tolist():
+        assert kept.sample(t_ns) == TimedPath(*args).sample(t_ns), t_ns
+
+
 def test_ramp_end_is_a_pose_and_the_ramp_is_sampled_finely():
     traj = make_trajectory("C1")
     times = sample_times(traj, horizon=10.0, sample_period=0.02, ramp_sample_period=0.001)

@@ -249,6 +249,35 @@ def test_loop_fed_like_the_offline_closed_loop_gives_its_commands():
     assert diff < 1e-6
 
 
+@pytest.mark.parametrize("start", [START, 0], ids=["absolute", "relative"])
+def test_preparing_a_tick_changes_none_of_its_decisions(start):
+    """``prepare`` (the node's early wake, a little before the tick is due) leaves every
+    tick as it would have been: through waiting for odometry, tracking, a stale gap, a
+    latched stop and its release, and the end of the reference."""
+    traj, path = _path(start=start, horizon=4.0)
+    loops = [ControlLoop(controller_config({})) for _ in range(2)]
+    for loop in loops:
+        loop.set_reference(path)
+    ticks = ([], [])
+    for k in range(400):
+        t = START + k * T_NS
+        for loop, seen in zip(loops, ticks):
+            if loop is loops[1]:
+                loop.prepare(t - 300_000)
+            if 20 <= k < 150 or k >= 180:
+                behind = 2.0 if 230 <= k < 240 else 0.01
+                loop.on_odometry(_odom_on(traj, t, behind=behind))
+            if k == 260:
+                loop.release()
+            tick = loop.tick(t)
+            seen.append((tick, loop.state_values(tick)))
+    statuses = {tick.status for tick, _ in ticks[0]}
+    print(sorted(s.name for s in statuses))
+    assert {Status.NO_ODOMETRY, Status.TRACKING, Status.ODOMETRY_STALE,
+            Status.ODOMETRY_JUMP} <= statuses and statuses & {Status.GOAL_REACHED, Status.ENDED}
+    assert repr(ticks[0]) == repr(ticks[1])     # repr: exact floats, and NaN equals NaN
+
+
 # --- latched stops (issue 12) ---------------------------------------------------------
 
 def _far_then_back(loop, traj, *, far=2.0, start_k=100, ticks=40):

@@ -220,6 +220,36 @@ def test_a_timer_that_wakes_early_runs_at_its_due_time_never_before(rig):
     assert elapsed < 0.5 + 0.25       # 50 ticks of 10 ms, none skipped for long
 
 
+def test_work_before_due_runs_at_the_early_wake_ahead_of_the_call(rig):
+    """``before_due`` (the controller's reference segment ahead of its tick) runs at the
+    early wake of most calls, ahead of the call, and the call still comes when due."""
+    from rclpy.clock import Clock, ClockType
+
+    node, executor = rig
+    steady = Clock(clock_type=ClockType.STEADY_TIME)
+    events = []
+
+    def tick():
+        due = steady.now().nanoseconds + timer.time_until_next_call() - timer.timer_period_ns
+        events.append(("tick", due, time.monotonic_ns()))
+
+    timer = node.create_timer(0.01, tick, clock=steady)
+    timer.wake_early_ns = 300_000
+    timer.before_due = lambda: events.append(("before", None, time.monotonic_ns()))
+    spin_until(executor, lambda: sum(e[0] == "tick" for e in events) >= 50)
+    ticks = [e for e in events if e[0] == "tick"]
+    befores, prepared = [], 0
+    for kind, due, at in events:
+        if kind == "before":
+            befores.append(at)
+            continue
+        assert due <= at
+        prepared += bool(befores)
+        befores = []
+    print(f"{prepared} of {len(ticks)} ticks prepared at the early wake")
+    assert prepared >= 0.8 * len(ticks)
+
+
 def test_a_timer_on_sim_time_that_asks_to_wake_early_does_not_spin(rig):
     """A timer on sim time is due when /clock says so: there is no instant to wake early for,
     and the executor must wait, not poll (no /clock here: nothing is due)."""

@@ -77,6 +77,22 @@ def stamps_are_relative(first_stamp_ns: int) -> bool:
     return int(first_stamp_ns) == 0
 
 
+class _Stencil(NamedTuple):
+    """What :meth:`TimedPath.sample` needs of the segment ``[begin, end)`` (seconds after
+    the start): kept from one sample to the next, since ticks fall in the same segment."""
+
+    begin: float
+    end: float
+    origin: float
+    last: float
+    tn: list
+    s: list
+    theta: list
+    s_start: float
+    kappa: float
+    start: Pose
+
+
 class TimedPath:
     """Timed poses ``(stamp_ns, x, y, yaw)`` as a reference trajectory.
 
@@ -115,6 +131,7 @@ class TimedPath:
         self.y = y
         self.theta = np.unwrap(yaw)
         self.size = n
+        self._segment: _Stencil | None = None    # the last sample's (see sample)
         if n == 1:
             self.s = np.zeros(1)
             self.kappa = np.zeros(0)
@@ -141,6 +158,25 @@ class TimedPath:
             ([1] if np.any(moved & ~backward) else []) + ([-1] if np.any(backward) else [])) \
             or frozenset({self.direction})
 
+    def _stencil(self, s: float) -> _Stencil:
+        """The segment that holds ``s`` (s after the start) and the four poses around it."""
+        n = self.size
+        i = int(np.searchsorted(self.tau, s, side="right")) - 1
+        i = min(max(i, 0), n - 2)
+        lo = min(max(i - 1, 0), max(n - 4, 0))
+        hi = min(lo + 4, n)
+        # Plain floats (.tolist(), .item()): indexing numpy arrays element by element and
+        # computing with numpy scalars cost half of a tick; the values are the same.
+        origin = self.tau.item(i)
+        last = self.tau.item(-1)
+        return _Stencil(begin=-math.inf if i == 0 else origin,
+                        end=math.inf if i == n - 2 else self.tau.item(i + 1),
+                        origin=origin, last=last,
+                        tn=[v - origin for v in self.tau[lo:hi].tolist()],
+                        s=self.s[lo:hi].tolist(), theta=self.theta[lo:hi].tolist(),
+                        s_start=self.s.item(i), kappa=self.kappa.item(i),
+                        start=Pose(self.x.item(i), self.y.item(i), self.theta.item(i)))
+
     @property
     def span(self) -> PathSpan:
         return PathSpan(self.start_ns, self.end_ns)
@@ -156,23 +192,15 @@ class TimedPath:
             return RefSample(label, float(self.x[0]), float(self.y[0]),
                              wrap_angle(float(self.theta[0])), 0.0, 0.0, 0.0, 0.0)
         s = min(max(t_ns - self.start_ns, 0), self.end_ns - self.start_ns) * 1e-9
-        i = int(np.searchsorted(self.tau, s, side="right")) - 1
-        i = min(max(i, 0), n - 2)
-        lo = min(max(i - 1, 0), max(n - 4, 0))
-        hi = min(lo + 4, n)
-        # This runs at every control tick: the four poses around the segment as plain
-        # floats (.tolist(), .item()), since indexing numpy arrays element by element and
-        # computing with numpy scalars cost half of a tick; the values are the same.
-        origin = self.tau.item(i)
-        tn = [v - origin for v in self.tau[lo:hi].tolist()]
-        local = s - origin
-        s_near = self.s[lo:hi].tolist()
-        s_t, v, dv = _interpolate(tn, s_near, local)
-        th_t, w, dw = _interpolate(tn, self.theta[lo:hi].tolist(), local)
-        moved = s_t - s_near[i - lo]
-        start = Pose(self.x.item(i), self.y.item(i), self.theta.item(i))
-        pos = unicycle_step(start, moved, self.kappa.item(i) * moved, 1.0)
-        if s >= self.tau.item(-1):  # past its last pose the reference rests there, as the core's
+        seg = self._segment
+        if seg is None or not seg.begin <= s < seg.end:
+            seg = self._segment = self._stencil(s)
+        local = s - seg.origin
+        s_t, v, dv = _interpolate(seg.tn, seg.s, local)
+        th_t, w, dw = _interpolate(seg.tn, seg.theta, local)
+        moved = s_t - seg.s_start
+        pos = unicycle_step(seg.start, moved, seg.kappa * moved, 1.0)
+        if s >= seg.last:  # past its last pose the reference rests there, as the core's
             v = w = dv = dw = 0.0
         # A reference at rest (the start of a ramp-in) must read as exactly at rest: the
         # sign of v_r picks the sign of k2 (Theorem 2's rule), and round-off is not motion.

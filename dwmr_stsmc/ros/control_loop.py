@@ -205,6 +205,12 @@ class ControlLoop:
         return None if self.path is None else self.path.direction
 
     # --- the tick -------------------------------------------------------------------
+    def prepare(self, t_ns: int) -> None:
+        """Ahead of the tick at about ``t_ns``, what it needs without odometry: the
+        reference's segment there (kept by :meth:`TimedPath.sample`). Changes no decision."""
+        if self.path is not None:
+            self._sample(t_ns)
+
     def tick(self, t_ns: int) -> Tick:
         self.observe_time(t_ns)
         period = math.nan if self._prev_tick_ns is None else (t_ns - self._prev_tick_ns) * 1e-9

@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import gc
 import math
-from concurrent.futures import ThreadPoolExecutor
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Twist, TwistStamped
@@ -44,6 +43,7 @@ from .control_loop import ControlLoop
 from .control_status import REJECT_REASONS, ClockWatch, Status, frame_without_slash
 from .executor import drain
 from .loop_timing import LoopTiming
+from .ordered_reader import OrderedReader
 from .param_files import check_parameters
 from .params import CONTROLLER_NODE_PARAMETERS, controller_config, declare
 from .runtime import run_node, set_realtime_priority
@@ -98,17 +98,16 @@ class ControllerNode(Node):
                                                   raw=True)
         # Raw: the CDR is read in place (adapters.path_from_cdr); a long Path turned into
         # Python objects would hold the executor, and every tick, for tenths of a second.
-        # A reference is read (CDR -> TimedPath: 3-9 ms for 15,001 poses) in a thread of its
-        # own and applied in the loop's thread, in the order they came, once read: read in
-        # the callback, a long one held the tick behind it (the GIL is free while numpy
-        # works, which is most of the reading).
-        self._ref_reader = ThreadPoolExecutor(max_workers=1, thread_name_prefix="reference")
-        self._ref_pending: list = []    # (future of the TimedPath, reception ns), oldest first
-        self._ref_ready = self.create_guard_condition(self._apply_references)
+        # Read in a thread of its own and applied here in the order they came: read in
+        # the callback, a long one held the tick behind it (CI: tick gaps of 27-36 ms).
+        self._ref_reader = OrderedReader(self, self._read_reference, self._apply_reference,
+                                         self._refuse_reference, errors=(adapters.BadMessage,),
+                                         name="reference")
         self.create_subscription(Path, "reference", self._on_reference, qos.REFERENCE,
                                  raw=True)
         self._timer = self.create_timer(self.config.period, self._tick)
         self._timer.wake_early_ns = TICK_WAKE_EARLY_NS    # executor.LeanExecutor: on time
+        self._timer.before_due = self._before_tick
         self.create_service(Trigger, "~/reset", self._on_reset)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._last_diag_wall = 0
@@ -206,9 +205,7 @@ class ControllerNode(Node):
             self._publish_diagnostics(now, force=True)
 
     def _on_reference(self, data: bytes) -> None:
-        future = self._ref_reader.submit(self._read_reference, data)
-        self._ref_pending.append((future, self.get_clock().now().nanoseconds))
-        future.add_done_callback(lambda _done: self._ref_ready.trigger())
+        self._ref_reader.submit(data, self.get_clock().now().nanoseconds)
 
     def _read_reference(self, data: bytes):
         """The reference's TimedPath (in the reader thread), or BadMessage."""
@@ -219,19 +216,11 @@ class ControllerNode(Node):
                                       f"'{self.config.frame_id}' (frame_id)")
         return path
 
-    def _apply_references(self) -> None:
-        """Every reference read so far, in the order they came (the last one holds)."""
-        while self._ref_pending and self._ref_pending[0][0].done():
-            future, now = self._ref_pending.pop(0)
-            try:
-                path = future.result()
-            except adapters.BadMessage as err:
-                self.loop.set_reference(None)
-                self._reference_poses = 0
-                self.get_logger().error(f"reference refused, holding still: {err}")
-                self._publish_diagnostics(now, force=True)
-                continue
-            self._apply_reference(path, now)
+    def _refuse_reference(self, err: adapters.BadMessage, now: int) -> None:
+        self.loop.set_reference(None)
+        self._reference_poses = 0
+        self.get_logger().error(f"reference refused, holding still: {err}")
+        self._publish_diagnostics(now, force=True)
 
     def _apply_reference(self, path, now: int) -> None:
         conflicts = [d for d in sorted(path.directions) if self.loop.controller.k2_conflicts(d)]
@@ -289,12 +278,14 @@ class ControllerNode(Node):
                                 "~/reset or a new reference")
 
     # --- the tick -------------------------------------------------------------------
+    def _before_tick(self) -> None:
+        """At the tick's early wake (wall time only): its reference segment, ahead of it."""
+        self.loop.prepare(self.get_clock().now().nanoseconds
+                          + self._timer.time_until_next_call())
+
     def _tick(self) -> None:
         clock = self.get_clock()
         now_ns = clock.now().nanoseconds
-        # rcl has already moved the timer on by one period: its due instant is one
-        # period before the next call.
-        due_ns = now_ns + self._timer.time_until_next_call() - self._timer.timer_period_ns
         if self._pending is not None:
             self._apply_pending()
         if self._clock_state != "ok":
@@ -311,7 +302,12 @@ class ControllerNode(Node):
             self._log_latch()
         cfg = self.config
         self._publish_cmd(tick.v, tick.w, clock.now().nanoseconds)
+        # rcl has already moved the timer on by one period: its due instant is one period
+        # before the next call (read after the publish, to keep it off the tick's path;
+        # the time left first, so the figure errs long, not short).
+        left_ns = self._timer.time_until_next_call()
         published_ns = clock.now().nanoseconds
+        due_ns = published_ns + left_ns - self._timer.timer_period_ns
         tracking = tick.status is Status.TRACKING
         if tracking and self._was_tracking:  # loop timing while in control
             self.timing.add(tick.period - cfg.period, (published_ns - due_ns) * 1e-9)
@@ -443,7 +439,7 @@ class ControllerNode(Node):
 
     def destroy_node(self):
         self.publish_zero()
-        self._ref_reader.shutdown(wait=False, cancel_futures=True)
+        self._ref_reader.close()
         return super().destroy_node()
 
 

@@ -46,6 +46,10 @@ EVENT_POLL_NS = 50_000_000
 # machines under the default scheduler, most of the tick-to-publish budget (issue 10); the
 # poll costs N ns of CPU per period. Only timers on a clock that runs by itself (steady,
 # system, ROS time without /clock): a timer on sim time is due when /clock says so.
+# ``timer.before_due`` (optional, no arguments) runs at that early wake, before the poll
+# (again if a wait ends long before its time): work of the callback that can be done ahead
+# of its instant (the controller's reference segment), which also brings the callback's
+# code and data back into the caches: 0.3 ms after a 15 ms sleep, 0.04 ms warm (issue 10).
 MAX_WAKE_EARLY_NS = 1_000_000
 
 
@@ -152,6 +156,9 @@ class LeanExecutor(Executor):
         waitables += [e for e in events if e.is_ready(wait_set)]
         if early is not None and not (timers or subs or guards or clients or services
                                       or waitables):
+            before_due = getattr(early[0], "before_due", None)
+            if before_due is not None and not early[0].handle.is_timer_ready():
+                before_due()
             self._poll_until_due(early[0])
             timers = (early[0].handle.pointer,)
         if timers:
