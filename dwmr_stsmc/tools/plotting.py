@@ -25,9 +25,22 @@ def _pyplot():
     return plt
 
 
+# Fixed margins for the figures of every run (two panels over time, or the path): the
+# constrained layout's solver cost 0.3 s of the 0.8 s a run's three figures took, and
+# zlib's level 1 (PNG files about a fifth larger) saves most of the rest (issue 10).
+_TWO_PANELS = dict(left=0.1, right=0.97, bottom=0.09, top=0.9, hspace=0.2)
+_ONE_PANEL = dict(left=0.12, right=0.96, bottom=0.09, top=0.94)
+
+
+def _panels(plt, rows: int, figsize, margins: dict):
+    fig, axes = plt.subplots(rows, 1, figsize=figsize, sharex=True)
+    fig.subplots_adjust(**margins)
+    return fig, axes
+
+
 def _save(fig, path: Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=120, pil_kwargs={"compress_level": 1})
     import matplotlib.pyplot as plt
 
     plt.close(fig)
@@ -36,7 +49,7 @@ def _save(fig, path: Path) -> Path:
 
 def plot_errors(run, path: Path, *, title: str) -> Path:
     plt = _pyplot()
-    fig, (ax_e, ax_t) = plt.subplots(2, 1, figsize=(8, 6), sharex=True, constrained_layout=True)
+    fig, (ax_e, ax_t) = _panels(plt, 2, (8, 6), _TWO_PANELS)
     ax_e.plot(run.t, run.e, color="tab:blue", lw=1.2)
     ax_e.set_ylabel(r"$e(x_e, y_e)$ (m)")
     ax_e.set_title("(a) position error", loc="left", fontsize=10)
@@ -53,7 +66,7 @@ def plot_errors(run, path: Path, *, title: str) -> Path:
 
 def plot_path(run, path: Path, *, title: str) -> Path:
     plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(6.5, 6.5), constrained_layout=True)
+    fig, ax = _panels(plt, 1, (6.5, 6.5), _ONE_PANEL)
     ax.plot(run.x_r, run.y_r, "--", color="0.35", lw=1.4, label="reference")
     ax.plot(run.x, run.y, color="tab:blue", lw=1.2, label="robot (odometry)")
     ax.plot(run.x_r[:1], run.y_r[:1], "o", color="0.35", ms=6, label="reference start")
@@ -69,7 +82,7 @@ def plot_path(run, path: Path, *, title: str) -> Path:
 
 def plot_commands(run, path: Path, *, title: str) -> Path:
     plt = _pyplot()
-    fig, (ax_v, ax_w) = plt.subplots(2, 1, figsize=(8, 6), sharex=True, constrained_layout=True)
+    fig, (ax_v, ax_w) = _panels(plt, 2, (8, 6), _TWO_PANELS)
     if run.cmd_t.size:
         ax_v.step(run.cmd_t, run.v_cmd, where="post", color="tab:green", lw=1.0)
         ax_w.step(run.cmd_t, run.w_cmd, where="post", color="tab:purple", lw=1.0)
@@ -101,7 +114,7 @@ def plot_comparison(runs, out_dir: str | Path, *, labels=None) -> Path:
     """``e(t)`` and ``theta_e(t)`` of several runs on shared axes."""
     plt = _pyplot()
     labels = labels or [r.label for r in runs]
-    fig, (ax_e, ax_t) = plt.subplots(2, 1, figsize=(8, 6), sharex=True, constrained_layout=True)
+    fig, (ax_e, ax_t) = _panels(plt, 2, (8, 6), _TWO_PANELS)
     for run, label in zip(runs, labels):
         ax_e.plot(run.t, run.e, lw=1.1, label=label)
         ax_t.plot(run.t, run.theta_e, lw=1.1, label=label)
