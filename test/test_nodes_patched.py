@@ -7,11 +7,13 @@ import pytest
 from geometry_msgs.msg import Twist, TwistStamped
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from nav_msgs.msg import Odometry
+from nav_msgs.msg import Odometry, Path
 from rclpy.serialization import deserialize_message
+from rclpy.serialization import serialize_message
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import Float64MultiArray
 
+from dwmr_stsmc.bag.decode import path_columns
 from dwmr_stsmc.bag.state import STATE_FIELDS
 from dwmr_stsmc.ros import adapters, wire
 from dwmr_stsmc.ros.patched import PatchedMessage, TemplateError
@@ -49,6 +51,29 @@ def test_state_bytes_hold_the_state_message(values):
     assert got.layout == want.layout
     assert [math.isnan(a) and math.isnan(b) or a == b for a, b in zip(got.data, want.data)] \
         == [True] * len(values)
+
+
+@settings(max_examples=120, deadline=None, derandomize=True)
+@given(poses=st.lists(st.tuples(stamps, finite, finite, st.floats(-10.0, 10.0)), max_size=40),
+       frame=st.sampled_from(["odom", "", "m", "map", "world", "odom_1", "world_12",
+                              "a_much_longer_frame_name/with/slashes"]),
+       stamp=stamps)
+def test_path_bytes_hold_the_path_message(poses, frame, stamp):
+    """Any number of poses (a template of three is repeated) in any frame (the strings set
+    the padding): the bytes hold what adapters.path_msg builds."""
+    cols = [list(c) for c in zip(*poses)] or [[], [], [], []]
+    got = deserialize_message(wire.path_cdr(*cols, frame_id=frame, stamp_ns=stamp), Path)
+    assert got == adapters.path_msg(*cols, frame_id=frame, stamp_ns=stamp)
+
+
+def test_a_long_path_in_bytes_reads_back_as_published():
+    n = 15_001
+    t = [10**9 + k * 20_000_000 for k in range(n)]
+    x, y, yaw = [0.001 * k for k in range(n)], [0.0] * n, [0.0001 * k for k in range(n)]
+    data = wire.path_cdr(t, x, y, yaw, frame_id="map", stamp_ns=5)
+    assert len(data) == len(serialize_message(adapters.path_msg(t, x, y, yaw, frame_id="map")))
+    cols = path_columns(data)
+    assert cols.stamps_ns.tolist() == t and cols.x.tolist() == x and cols.frame_id == "map"
 
 
 def test_clock_bytes_hold_the_time():

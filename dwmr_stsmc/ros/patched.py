@@ -32,11 +32,15 @@ class TemplateError(RuntimeError):
 
 def _resolve(msg, path: str):
     """``(owner, attribute or index)`` of a dotted path (``pose.pose.position.x``,
-    ``data[3]``)."""
+    ``data[3]``, ``poses[1].pose.position.x``)."""
     *parents, last = path.split(".")
     owner = msg
     for name in parents:
-        owner = getattr(owner, name)
+        if name.endswith("]"):
+            name, _, index = name[:-1].partition("[")
+            owner = getattr(owner, name)[int(index)]
+        else:
+            owner = getattr(owner, name)
     if last.endswith("]"):
         name, _, index = last[:-1].partition("[")
         return getattr(owner, name), int(index)
@@ -97,6 +101,15 @@ class PatchedMessage:
             _set(owner, key, values[name])
         if deserialize_message(patched, type(self._msg)) != self._msg:
             raise TemplateError("the patched bytes do not hold the patched message")
+
+    @property
+    def template(self) -> bytes:
+        """The template's bytes (as :meth:`cdr` left them last)."""
+        return bytes(self._buf)
+
+    def offset(self, name: str) -> int:
+        """Where field ``name`` lies in the bytes."""
+        return self._offsets[self._names.index(name)]
 
     def cdr(self, **values) -> bytes:
         """The message's CDR bytes with ``values`` (by field name) written in."""

@@ -74,8 +74,8 @@ def build_trajectory(values: dict):
         duration=values["duration"] if values["duration"] > 0.0 else None)
 
 
-def build_path(values: dict, now_ns: int) -> tuple[Path, dict]:
-    """The Path message of the reference parameters, and a summary for the log."""
+def build_path(values: dict, now_ns: int) -> tuple[bytes, dict]:
+    """The Path of the reference parameters (its CDR bytes), and a summary for the log."""
     traj = build_trajectory(values)
     times = sample_times(traj, horizon=values["horizon"], sample_period=values["sample_period"],
                          ramp_sample_period=values["ramp_sample_period"])
@@ -86,8 +86,8 @@ def build_path(values: dict, now_ns: int) -> tuple[Path, dict]:
         start_ns = now_ns + int(round(values["start_delay"] * 1e9))
     else:
         start_ns = 0
-    msg = adapters.path_msg(times + start_ns, x, y, yaw, frame_id=values["frame_id"],
-                            stamp_ns=now_ns)
+    msg = wire.path_cdr(times + start_ns, x, y, yaw, frame_id=values["frame_id"],
+                        stamp_ns=now_ns)
     info = {"name": traj.name, "poses": len(times), "start_ns": start_ns,
             "length_s": float(times[-1]) * 1e-9,
             "direction": "backward" if getattr(traj, "direction", 1) < 0 else "forward"}
@@ -246,8 +246,8 @@ class ReferenceNode(Node):
         except adapters.BadMessage as err:
             raise PlanError(str(err)) from err
         stamps, x, y, yaw = reference_poses(traj, 0, self.values["sample_period"])
-        msg = adapters.path_msg(stamps + (0 if at_rest else start_ns), x, y, yaw,
-                                frame_id=self.values["frame_id"], stamp_ns=now)
+        msg = wire.path_cdr(stamps + (0 if at_rest else start_ns), x, y, yaw,
+                            frame_id=self.values["frame_id"], stamp_ns=now)
         if at_rest:
             # Relative: the controller starts it at its first tick that can track it,
             # however long the above took or the Path travelled; about now, for this node.
@@ -264,8 +264,8 @@ class ReferenceNode(Node):
         self._schedule(msg, 0 if at_rest else start_ns)   # at rest: publish at once
         return GoalMonitor(traj, self.follow, start_ns=start_ns)
 
-    def _schedule(self, msg: Path, due_ns: int) -> None:
-        """Publish ``msg`` at ``due_ns`` on the node clock (at once if that has passed)."""
+    def _schedule(self, msg: bytes, due_ns: int) -> None:
+        """Publish ``msg`` (a Path's bytes) at ``due_ns`` on the node clock (at once if that has passed)."""
         self._unschedule()
         if due_ns == 0:                      # relative: as soon as possible
             self._pub.publish(msg)
@@ -300,10 +300,10 @@ class ReferenceNode(Node):
         now = self._now()
         frame = self.values["frame_id"]
         if self.robot is None:
-            msg = adapters.path_msg([], [], [], [], frame_id=frame, stamp_ns=now)
+            msg = wire.path_cdr([], [], [], [], frame_id=frame, stamp_ns=now)
         else:
             r = self.robot.predicted(now)
-            msg = adapters.path_msg([now], [r.x], [r.y], [r.theta], frame_id=frame, stamp_ns=now)
+            msg = wire.path_cdr([now], [r.x], [r.y], [r.theta], frame_id=frame, stamp_ns=now)
         self._pub.publish(msg)
         self.get_logger().warning(f"robot stopped: {reason}")
 

@@ -12,7 +12,9 @@ builders patch a serialized template (:mod:`dwmr_stsmc.ros.patched`) into bytes 
 from __future__ import annotations
 
 import struct
+from functools import lru_cache
 
+import numpy as np
 from geometry_msgs.msg import Twist, TwistStamped
 from nav_msgs.msg import Odometry as OdometryMsg
 
@@ -20,7 +22,7 @@ from dwmr_stsmc.bag.state import STATE_FIELDS
 from dwmr_stsmc.core.geometry import yaw_to_quaternion
 
 from .adapters import (BadMessage, _odom_sample, controller_state_msg, odometry_from_msg,
-                       odometry_msg, twist_from_msg, twist_msg)
+                       odometry_msg, path_msg, twist_from_msg, twist_msg)
 from .control_status import OdomSample
 from .patched import PatchedMessage
 
@@ -175,3 +177,68 @@ class ClockCdr:
     def __call__(self, t_ns: int) -> bytes:
         sec, nsec = divmod(int(t_ns), 1_000_000_000)
         return self._patch.cdr(sec=sec, nsec=nsec)
+
+
+# --- a whole Path ----------------------------------------------------------------------
+
+_POSE_FIELDS = {"sec": "int32", "nsec": "uint32", "x": float, "y": float, "qz": float,
+                "qw": float}
+_POSE_PATHS = {"sec": "header.stamp.sec", "nsec": "header.stamp.nanosec",
+               "x": "pose.position.x", "y": "pose.position.y", "qz": "pose.orientation.z",
+               "qw": "pose.orientation.w"}
+
+
+@lru_cache(maxsize=8)
+def _path_layout(frame_id: str):
+    """A three-pose Path in ``frame_id`` patched: its bytes, where its fields lie."""
+    fields = {"sec": ("header.stamp.sec", "int32"), "nsec": ("header.stamp.nanosec", "uint32")}
+    for k in range(3):
+        fields.update({f"{name}{k}": (f"poses[{k}].{_POSE_PATHS[name]}", kind)
+                       for name, kind in _POSE_FIELDS.items()})
+    # Distinct poses, so that no two fields share the template's bytes.
+    patched = PatchedMessage(path_msg([1, 2, 3], [0.5, 1.5, 2.5], [0.25, 1.25, 2.25],
+                                      [0.1, 0.2, 0.3], frame_id=frame_id), fields)
+    stride = patched.offset("sec2") - patched.offset("sec1")
+    offsets = {name: [patched.offset(f"{name}{k}") for k in range(3)] for name in _POSE_FIELDS}
+    if any(o[2] - o[1] != stride for o in offsets.values()):
+        raise RuntimeError("the poses of a Path do not lie at one stride")
+    return patched, stride, offsets
+
+
+def path_cdr(stamps_ns, x, y, yaw, *, frame_id: str = "odom", stamp_ns: int = 0) -> bytes:
+    """``serialize_message(adapters.path_msg(...))``, built with numpy.
+
+    A long Path built as Python messages costs 38 us a pose (0.17 s of the reference
+    node's start for a 60 s run; 16,500 poses at the 300 s horizon). Every pose after the
+    first lies at one stride (as :func:`dwmr_stsmc.bag.decode.path_columns` reads them),
+    so a template of three poses gives the bytes of any number: the second pose's bytes
+    repeated, the first kept, and each field written into all of them at once.
+    """
+    stamps = np.asarray(stamps_ns, dtype=np.int64).reshape(-1)
+    n = stamps.size
+    if n < 3:
+        from rclpy.serialization import serialize_message
+
+        return serialize_message(path_msg(stamps, x, y, yaw, frame_id=frame_id,
+                                          stamp_ns=stamp_ns))
+    x = np.asarray(x, dtype=float).reshape(-1)
+    y = np.asarray(y, dtype=float).reshape(-1)
+    _, _, qz, qw = yaw_to_quaternion(np.asarray(yaw, dtype=float).reshape(-1))
+    sec, nsec = np.divmod(stamps, 1_000_000_000)
+    columns = {"sec": sec, "nsec": nsec, "x": x, "y": y, "qz": qz, "qw": qw}
+    patched, stride, offsets = _path_layout(frame_id)
+    head_sec, head_nsec = divmod(int(stamp_ns), 1_000_000_000)
+    template = patched.cdr(sec=head_sec, nsec=head_nsec)
+    first = offsets["sec"][1]                  # where the second pose begins
+    buf = bytearray(first + (n - 1) * stride)
+    buf[:first] = template[:first]
+    records = np.frombuffer(buf, np.uint8, offset=first).reshape(n - 1, stride)
+    records[:] = np.frombuffer(template, np.uint8, count=stride, offset=first)
+    struct.pack_into("<I", buf, offsets["sec"][0] - 4, n)      # the poses' count
+    for name, kind in _POSE_FIELDS.items():
+        dtype = "<f8" if kind is float else "<i4" if kind == "int32" else "<u4"
+        values = columns[name]
+        np.ndarray(1, dtype, buffer=buf, offset=offsets[name][0])[:] = values[:1]
+        np.ndarray(n - 1, dtype, buffer=buf, offset=offsets[name][1],
+                   strides=(stride,))[:] = values[1:]
+    return bytes(buf)
