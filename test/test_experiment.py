@@ -19,11 +19,20 @@ CLOCK_STEP = CONTROL_PERIOD  # s: the lockstep's /clock step
 pytestmark = pytest.mark.usefixtures("isolated_process")
 
 
+@pytest.fixture(scope="module")
+def zygote():
+    """The node processes forked from one zygote, as ``dwmr experiment`` starts them."""
+    from dwmr_stsmc.ros.procs import Zygote
+
+    with Zygote() as z:
+        yield z
+
+
 @pytest.mark.parametrize("controller", ["stsmc", "fosmc_bl"])
 @pytest.mark.parametrize("trajectory", ["C1", "C2"])
-def test_ros_run_matches_the_offline_core(tmp_path, trajectory, controller):
+def test_ros_run_matches_the_offline_core(tmp_path, trajectory, controller, zygote):
     spec = RunSpec(Experiment.of(trajectory, controller, duration=DURATION))
-    ros = run_experiment(spec, tmp_path)
+    ros = run_experiment(spec, tmp_path, zygote=zygote)
     core = spec.offline().run().metrics
     for key in ("e_rms", "theta_rms", "e_ss", "theta_ss", "e_max"):
         rel = abs(ros[key] - core[key]) / core[key]

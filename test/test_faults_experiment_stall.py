@@ -15,7 +15,7 @@ import os
 import signal
 import subprocess
 import time
-from pathlib import Path
+import psutil
 
 from support.paths import DWMR
 
@@ -25,17 +25,9 @@ STALL_S = 0.8      # > the simulator's 0.5 s wait for a command
 
 
 def _children(parent: int, name: str) -> list[int]:
-    """Node processes started by ``parent`` (DWMR_PARENT_PID, ros/procs.py) running ``name``."""
-    found = []
-    for pid in filter(str.isdigit, os.listdir("/proc")):
-        try:
-            cmd = Path(f"/proc/{pid}/cmdline").read_bytes()
-            env = Path(f"/proc/{pid}/environ").read_bytes().split(b"\0")
-        except OSError:
-            continue
-        if name.encode() in cmd and f"DWMR_PARENT_PID={parent}".encode() in env:
-            found.append(int(pid))
-    return found
+    """Node processes of ``parent`` named ``name`` (forked from its zygote, ros/procs.py)."""
+    return [p.pid for p in psutil.Process(parent).children(recursive=True)
+            if p.name() == name]
 
 
 def _wait_for(predicate, timeout: float) -> bool:
@@ -54,7 +46,7 @@ def test_a_stalled_controller_is_reported_as_a_broken_lockstep(tmp_path):
     try:
         assert _wait_for(lambda: sim_log.is_file() and "running" in sim_log.read_text(), 120.0), \
             "the run never started"
-        (ctrl,) = _children(proc.pid, "controller_node")
+        (ctrl,) = _children(proc.pid, "controller")
         time.sleep(0.3)                     # well inside the run (60 s of sim time)
         os.kill(ctrl, signal.SIGSTOP)
         time.sleep(STALL_S)

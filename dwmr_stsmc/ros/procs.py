@@ -30,6 +30,7 @@ import re
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -57,14 +58,130 @@ class NodeProcessError(DwmrError, RuntimeError):
     """A node process did not start, did not become ready, or died."""
 
 
+class Zygote:
+    """A process that has imported the package's nodes and forks each node process of this
+    one's requests (:mod:`dwmr_stsmc.ros.zygote`): a start without 0.4-0.6 s of imports.
+
+    ``NodeGroup(..., zygote=z)`` starts its package nodes through it; their children are
+    the zygote's, and :class:`ZygoteChild` gives :class:`NodeProcess` what it uses of a
+    ``Popen``. Closing it (or this process ending) ends the zygote, and the kernel then
+    sends its remaining children SIGTERM. Thread-safe (``dwmr experiment --jobs``).
+    """
+
+    def __init__(self, env: dict | None = None) -> None:
+        self._proc = subprocess.Popen([sys.executable, "-m", "dwmr_stsmc.ros.zygote"],
+                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                      env=dict(os.environ if env is None else env),
+                                      start_new_session=True)
+        self._lock = threading.Lock()                  # one request at a time
+        self._changed = threading.Condition()
+        self._replies: list[dict] = []
+        self._exits: dict[int, int] = {}
+        self._ended = False
+        threading.Thread(target=self._read, name="zygote", daemon=True).start()
+
+    def _read(self) -> None:
+        for line in self._proc.stdout:
+            message = json.loads(line)
+            with self._changed:
+                if "exit" in message:
+                    self._exits[message["exit"]] = message["code"]
+                else:
+                    self._replies.append(message)
+                self._changed.notify_all()
+        with self._changed:
+            self._ended = True
+            self._changed.notify_all()
+
+    def spawn(self, module: str, argv: list[str], env: dict, log: Path,
+              timeout: float = 30.0) -> "ZygoteChild":
+        request = json.dumps({"module": module, "argv": argv, "env": env, "log": str(log)})
+        with self._lock:
+            with self._changed:
+                if self._ended:
+                    raise NodeProcessError("the zygote has ended: cannot start a node")
+            self._proc.stdin.write(request.encode() + b"\n")
+            self._proc.stdin.flush()
+            with self._changed:
+                if not self._changed.wait_for(lambda: self._replies or self._ended, timeout):
+                    raise NodeProcessError(f"the zygote did not start {module} in {timeout} s")
+                if not self._replies:
+                    raise NodeProcessError(f"the zygote ended before it started {module}")
+                reply = self._replies.pop(0)
+        if "error" in reply:
+            raise NodeProcessError(f"the zygote could not start {module}: {reply['error']}")
+        return ZygoteChild(self, reply["pid"])
+
+    def exit_code(self, pid: int, timeout: float | None = 0.0) -> int | None:
+        """The child's exit code once it has ended (waiting up to ``timeout``), else None."""
+        def known():
+            return pid in self._exits or (self._ended and not _exists(pid))
+
+        with self._changed:
+            if not known() and timeout != 0.0:
+                self._changed.wait_for(known, timeout)
+            if pid in self._exits:
+                return self._exits[pid]
+            # Its parent ended without a word on it: the kernel's SIGTERM ended it.
+            return -signal.SIGTERM if known() else None
+
+    def close(self) -> None:
+        if self._proc.poll() is None:
+            self._proc.stdin.close()
+            try:
+                self._proc.wait(5.0)
+            except subprocess.TimeoutExpired:
+                self._proc.kill()
+                self._proc.wait()
+
+    def __enter__(self) -> "Zygote":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _exists(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+class ZygoteChild:
+    """What :class:`NodeProcess` uses of a ``Popen``, for a child of a :class:`Zygote`."""
+
+    def __init__(self, zygote: Zygote, pid: int) -> None:
+        self._zygote = zygote
+        self.pid = pid
+
+    @property
+    def returncode(self) -> int | None:
+        return self.poll()
+
+    def poll(self) -> int | None:
+        return self._zygote.exit_code(self.pid)
+
+    def wait(self, timeout: float | None = None) -> int:
+        code = self._zygote.exit_code(self.pid, timeout)
+        if code is None:
+            raise subprocess.TimeoutExpired(f"pid {self.pid}", timeout)
+        return code
+
+
 class NodeProcess:
     """One node as a child process (see the module docstring)."""
 
     def __init__(self, executable: str, *, name: str | None = None, params: dict | None = None,
                  remaps: dict | None = None, env: dict | None = None,
                  log_dir: str | Path = ".", ros_args: list[str] | None = None,
-                 log_level: str | None = None, args: list[str] | None = None) -> None:
+                 log_level: str | None = None, args: list[str] | None = None,
+                 zygote: Zygote | None = None) -> None:
         self.executable = executable
+        self.zygote = zygote if executable in NODE_MODULES else None
         self.args = list(args or [])
         self.name = name or executable
         self.params = dict(params or {})
@@ -107,6 +224,10 @@ class NodeProcess:
         # (The kernel watches the starting thread: start nodes from a thread that outlives
         # them, as dwmr experiment --jobs does from its pool's.)
         env = {**self.env, "DWMR_PARENT_PID": str(os.getpid())}
+        if self.zygote is not None:     # the same command, forked from the zygote
+            self.proc = self.zygote.spawn(NODE_MODULES[self.executable], self.command()[3:],
+                                          env, self.log_path)
+            return self
         self.proc = subprocess.Popen(self.command(), stdout=self._log_file,
                                      stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                      env=env, start_new_session=True)
@@ -235,14 +356,17 @@ def signal_then_kill(sig: int, grace: float = 20.0) -> tuple:
 class NodeGroup:
     """Nodes of one run: one domain, one log directory, stopped together (the first last)."""
 
-    def __init__(self, log_dir: str | Path, domain_id: int, *, env: dict | None = None) -> None:
+    def __init__(self, log_dir: str | Path, domain_id: int, *, env: dict | None = None,
+                 zygote: Zygote | None = None) -> None:
         self.log_dir = Path(log_dir)
         self.domain_id = domain_id
         self.env = isolated_env(domain_id, base=env)
+        self.zygote = zygote
         self.nodes: list[NodeProcess] = []
 
     def start(self, executable: str, *, name: str | None = None, params: dict | None = None,
               remaps: dict | None = None, **kwargs) -> NodeProcess:
+        kwargs.setdefault("zygote", self.zygote)
         node = NodeProcess(executable, name=name, params=params, remaps=remaps, env=self.env,
                            log_dir=self.log_dir, **kwargs)
         self.nodes.append(node.start())

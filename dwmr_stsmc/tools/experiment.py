@@ -142,12 +142,12 @@ def _table1(rows: list[dict]) -> str | None:
                          columns, trajectories=trajs)
 
 
-def _run_one(i: int, count: int, spec: RunSpec, args, log, cancel) -> dict:
+def _run_one(i: int, count: int, spec: RunSpec, args, log, cancel, zygote) -> dict:
     log(f"[{i}/{count}] {spec.name}: {spec.duration:g} s of sim time "
         f"({'lockstep' if spec.lockstep else f'rtf {spec.real_time_factor:g}'}, "
         f"profile {spec.experiment.profile})")
     row = run_experiment(spec, args.out, timeout=args.timeout, log=log, plots=args.plots,
-                         overwrite=args.overwrite, cancel=cancel)
+                         overwrite=args.overwrite, cancel=cancel, zygote=zygote)
     if args.compare:
         core = spec.offline().run().metrics
         row["core"] = {k: core[k] for k in ("e_rms", "theta_rms", "e_ss", "theta_ss")}
@@ -166,15 +166,16 @@ def _run_one(i: int, count: int, spec: RunSpec, args, log, cancel) -> dict:
     return row
 
 
-def _run_all(specs: list[RunSpec], args, log, jobs: int) -> list[dict]:
+def _run_all(specs: list[RunSpec], args, log, jobs: int, zygote=None) -> list[dict]:
     """Every run, ``jobs`` at once (threads: each run's work is in its node processes),
     rows in the order asked for. A failed run or Ctrl-C stops the others' nodes too."""
     cancel = threading.Event()
     count = len(specs)
     if jobs == 1:
-        return [_run_one(i, count, spec, args, log, None) for i, spec in enumerate(specs, 1)]
+        return [_run_one(i, count, spec, args, log, None, zygote)
+                for i, spec in enumerate(specs, 1)]
     with ThreadPoolExecutor(max_workers=jobs, thread_name_prefix="run") as pool:
-        futures = [pool.submit(_run_one, i, count, spec, args, log, cancel)
+        futures = [pool.submit(_run_one, i, count, spec, args, log, cancel, zygote)
                    for i, spec in enumerate(specs, 1)]
         try:
             return [f.result() for f in futures]
@@ -186,6 +187,7 @@ def _run_all(specs: list[RunSpec], args, log, jobs: int) -> list[dict]:
 
 
 def run(args: argparse.Namespace) -> int:
+    from dwmr_stsmc.ros.procs import Zygote
     from dwmr_stsmc.rosenv import isolate_this_process
 
     specs = specs_from_args(args)
@@ -196,7 +198,10 @@ def run(args: argparse.Namespace) -> int:
         print(text, file=sys.stderr, flush=True)
 
     jobs = min(len(specs), args.jobs or os.cpu_count() or 1)
-    rows = _run_all(specs, args, log, jobs)
+    # The node processes are forked from one that has imported them: 0.4-0.6 s of CPU
+    # less for each of a run's four (issue 10).
+    with Zygote() as zygote:
+        rows = _run_all(specs, args, log, jobs, zygote)
     if args.json:
         print(json.dumps(rows[0] if len(rows) == 1 else rows, indent=2, default=float))
         return 0

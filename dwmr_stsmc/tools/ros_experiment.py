@@ -142,7 +142,8 @@ class _Diagnostics:
 
 def run_experiment(spec: RunSpec, out_dir: str | Path, *, domain_id: int | None = None,
                    timeout: float | None = None, log=None, collect: bool = True,
-                   plots: bool = False, overwrite: bool = False, cancel=None) -> dict:
+                   plots: bool = False, overwrite: bool = False, cancel=None,
+                   zygote=None) -> dict:
     """Run ``spec`` through ROS, record it, and return its figures evaluated from the bag,
     with ``rtf``, ``bag`` and the run's metadata; with ``plots`` also write them.
 
@@ -150,7 +151,9 @@ def run_experiment(spec: RunSpec, out_dir: str | Path, *, domain_id: int | None 
     has ``rtf`` and ``wall_s`` but no figures. A previous run in ``OUT/<run>/`` is a
     :class:`ConfigError` unless ``overwrite``, which replaces it. ``cancel``: a
     ``threading.Event`` whose setting stops the run (its nodes, then ``KeyboardInterrupt``),
-    for a run in a thread of ``dwmr experiment --jobs``.
+    for a run in a thread of ``dwmr experiment --jobs``. ``zygote``: a
+    :class:`dwmr_stsmc.ros.procs.Zygote` to fork the nodes from (faster starts), or None
+    for a process each.
     """
     from dwmr_stsmc.ros.params import experiment_parameters
     from dwmr_stsmc.ros.probe import Probe
@@ -192,7 +195,7 @@ def run_experiment(spec: RunSpec, out_dir: str | Path, *, domain_id: int | None 
     own_domain = domain_id is None
     domain = claim_domain_id() if own_domain else domain_id
     try:
-        with NodeGroup(out / "logs", domain) as nodes, Probe(domain, name=f"experiment_{domain}") as probe:
+        with NodeGroup(out / "logs", domain, zygote=zygote) as nodes, Probe(domain, name=f"experiment_{domain}") as probe:
             def alive():
                 if cancel is not None and cancel.is_set():
                     raise KeyboardInterrupt
