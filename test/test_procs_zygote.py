@@ -71,6 +71,8 @@ def test_the_nodes_stop_when_the_zygote_is_killed(group):
     os.kill(zygote._proc.pid, signal.SIGKILL)
     assert node.wait(10.0) is not None, "the node outlived its zygote"
     assert "stopped (SIGTERM)" in node.log_text()
+    with pytest.raises(NodeProcessError, match="was stopped: the zygote its nodes"):
+        nodes.check_alive()
     with pytest.raises(NodeProcessError, match="zygote"):
         nodes.start("controller", name="after")
 

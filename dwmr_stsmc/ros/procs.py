@@ -162,6 +162,13 @@ class ZygoteChild:
     def returncode(self) -> int | None:
         return self.poll()
 
+    @property
+    def orphaned(self) -> bool:
+        """Whether its zygote ended first (its exit code is then the kernel's SIGTERM,
+        assumed, not reported)."""
+        return self._zygote.exit_code(self.pid) is not None and \
+            self.pid not in self._zygote._exits
+
     def poll(self) -> int | None:
         return self._zygote.exit_code(self.pid)
 
@@ -395,6 +402,9 @@ class NodeGroup:
     def check_alive(self) -> None:
         for node in self.nodes:
             if node.proc is not None and not node.running:
+                if getattr(node.proc, "orphaned", False):
+                    raise NodeProcessError(f"{node.name} was stopped: the zygote its nodes "
+                                           "are forked from (dwmr-zygote) ended")
                 raise NodeProcessError(f"{node.name} exited with {node.returncode}:\n"
                                        f"{node.log_tail()}")
 
