@@ -94,6 +94,24 @@ def test_stop_time_is_reported_once_and_holds_the_clock():
     assert "stopped" not in _kinds(later) and _clock(later) == [loop.sim_ns]   # held
 
 
+@pytest.mark.parametrize("answered", [True, False], ids=["answered", "timed-out"])
+def test_the_stop_comes_after_the_answer_to_the_last_instant(answered):
+    """The last instant is complete when the stop is reported: its command came (kept, not
+    applied), or the lockstep timeout passed."""
+    loop = _loop(start_ns=1000 * MS, stop_ns=1000 * MS + STEP)
+    loop.lockstep_poll(0)
+    events = loop.on_command(0.5, 0.0, None, 0, 1 * MS)        # to the stop instant
+    assert _clock(events) == [1000 * MS + STEP] and "stopped" not in _kinds(events)
+    assert loop.lockstep_poll(100 * MS) == [] and not loop.stop_reached
+    if answered:
+        events = loop.on_command(0.7, 0.0, None, 0, 101 * MS)
+    else:
+        events = loop.lockstep_poll(1 * MS + 501 * MS)
+    assert _kinds(events).count("stopped") == 1 and loop.stop_reached
+    assert loop.sim_ns == 1000 * MS + STEP and loop.lockstep_timeouts == 0
+    assert loop.plant.cmd == (0.5, 0.0)                        # the answer is not applied
+
+
 def test_pause_republishes_the_newest_odometry_for_late_subscribers():
     loop = _loop(start_ns=1000 * MS)
     loop.lockstep_poll(0)

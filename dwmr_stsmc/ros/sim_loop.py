@@ -203,6 +203,16 @@ class SimLoop:
         self.stop_reached = True
         return [Event("stopped", self.sim_ns)]
 
+    def _last_answer_pending(self, wall_ns: int) -> bool:
+        """In lockstep, at the stop time and still waiting (within the lockstep timeout) for
+        the controller's answer to that instant: the stop is reported once the run's last
+        instant is complete, so whoever waits for it need not guess how long that takes
+        (``dwmr experiment`` slept 0.3 s). The answer is kept, not applied, as at any stop."""
+        t = self.timing
+        return (t.stop_ns is not None and self.sim_ns is not None and self.sim_ns >= t.stop_ns
+                and not self.stop_reached and self._waiting_since is not None
+                and self._cmd is None and wall_ns - self._waiting_since < t.lockstep_timeout_ns)
+
     def real_time_factor(self, wall_ns: int) -> float:
         if self._anchor is None or self.sim_ns is None:
             return math.nan
@@ -240,6 +250,8 @@ class SimLoop:
 
     def lockstep_poll(self, wall_ns: int) -> list[Event]:
         t = self.timing
+        if not t.paused and self._last_answer_pending(wall_ns):
+            return []
         stopped = None if t.paused else self._stopped()
         if t.paused or stopped is not None:
             return (stopped or []) + self._hold(wall_ns)

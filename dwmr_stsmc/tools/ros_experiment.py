@@ -257,7 +257,12 @@ def run_experiment(spec: RunSpec, out_dir: str | Path, *, domain_id: int | None 
                     raise ExperimentError(f"{spec.name} did not finish within {timeout} s of "
                                           f"wall time; logs in {out}")
                 wall = time.monotonic() - wall0
-                probe.spin_until(lambda: False, 0.3)  # the last messages in flight
+                # The simulator reports the stop once the controller has answered the last
+                # instant (its command, state and reference sample go out together); the
+                # recorder, stopped last, takes whatever is still on its way. Its status,
+                # with the run's lockstep timeouts, may still be on the way here.
+                probe.spin_until(lambda: str(collector.status("simulator", "stopped")).lower()
+                                 == "true", 1.0)
                 codes = nodes.stop()
                 probe.spin_until(lambda: False, 0.1)
                 timeouts = collector.status("simulator", "lockstep_timeouts")
