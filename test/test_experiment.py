@@ -117,6 +117,36 @@ def test_runs_in_parallel_give_the_core_figures_and_whole_bags(tmp_path, capsys)
         assert row["recorder_dropped"] == 0 and row["lockstep_timeouts"] == 0
 
 
+def _log_span(log: Path) -> tuple[float, float]:
+    """The first and last ROS log times (s) of a node's log."""
+    import re
+
+    times = [float(t) for t in re.findall(r"^\[\w+\] \[(\d+\.\d+)\]", log.read_text(), re.M)]
+    return times[0], times[-1]
+
+
+def test_no_more_runs_than_jobs_have_nodes_at_once(tmp_path, capsys):
+    """Four runs, --jobs 2: a run's place is given back when its nodes stop (the next one
+    starts while its bag is evaluated), and never do three runs' nodes run together."""
+    code = cli.main(["experiment", "--trajectory", "C1", "--trajectory", "C2",
+                     "--controller", "stsmc", "--controller", "fosmc_bl", "--duration", "3",
+                     "--jobs", "2", "--no-plots", "--no-compare", "--out", str(tmp_path),
+                     "--json"])
+    rows = json.loads(capsys.readouterr().out)
+    assert code == 0 and len(rows) == 4
+    spans = {r["controller"] + "_" + r["trajectory"]: [
+        _log_span(tmp_path / f"{r['trajectory']}_{r['controller']}" / "logs" / f"{n}.log")
+        for n in ("recorder", "simulator", "reference", "controller")] for r in rows}
+    spans = {k: (min(s[0] for s in v), max(s[1] for s in v)) for k, v in spans.items()}
+    edges = sorted([(a, 1) for a, _ in spans.values()] + [(b, -1) for _, b in spans.values()])
+    running, most = 0, 0
+    for _, step in edges:
+        running += step
+        most = max(most, running)
+    print(f"nodes of each run (s): {spans}; at most {most} runs at once")
+    assert most == 2
+
+
 @pytest.mark.parametrize("argv, message", [
     (["--jobs", "0"], "--jobs must be >= 1"),
     (["--controller", "pid"], "unknown controller 'pid'"),

@@ -142,12 +142,35 @@ def _table1(rows: list[dict]) -> str | None:
                          columns, trajectories=trajs)
 
 
-def _run_one(i: int, count: int, spec: RunSpec, args, log, cancel, zygote) -> dict:
-    log(f"[{i}/{count}] {spec.name}: {spec.duration:g} s of sim time "
-        f"({'lockstep' if spec.lockstep else f'rtf {spec.real_time_factor:g}'}, "
-        f"profile {spec.experiment.profile})")
+class _Slot:
+    """One of the ``--jobs`` places for a run's nodes: taken when its nodes start, given
+    back when they stop, so that the next run starts while this one's bag is evaluated
+    (that evaluation had left a core idle for 2 s between the demo's two pairs of runs)."""
+
+    def __init__(self, places: threading.Semaphore, cancel, announce) -> None:
+        self._places, self._cancel, self._announce = places, cancel, announce
+
+    def __enter__(self) -> None:
+        self._places.acquire()
+        if self._cancel is not None and self._cancel.is_set():
+            self._places.release()
+            raise KeyboardInterrupt
+        self._announce()
+
+    def __exit__(self, *exc) -> None:
+        self._places.release()
+
+
+def _run_one(i: int, count: int, spec: RunSpec, args, log, cancel, zygote,
+             places: threading.Semaphore) -> dict:
+    def announce():
+        log(f"[{i}/{count}] {spec.name}: {spec.duration:g} s of sim time "
+            f"({'lockstep' if spec.lockstep else f'rtf {spec.real_time_factor:g}'}, "
+            f"profile {spec.experiment.profile})")
+
     row = run_experiment(spec, args.out, timeout=args.timeout, log=log, plots=args.plots,
-                         overwrite=args.overwrite, cancel=cancel, zygote=zygote)
+                         overwrite=args.overwrite, cancel=cancel, zygote=zygote,
+                         slot=_Slot(places, cancel, announce))
     if args.compare:
         core = spec.offline().run().metrics
         row["core"] = {k: core[k] for k in ("e_rms", "theta_rms", "e_ss", "theta_ss")}
@@ -171,11 +194,14 @@ def _run_all(specs: list[RunSpec], args, log, jobs: int, zygote=None) -> list[di
     rows in the order asked for. A failed run or Ctrl-C stops the others' nodes too."""
     cancel = threading.Event()
     count = len(specs)
+    places = threading.Semaphore(jobs)
     if jobs == 1:
-        return [_run_one(i, count, spec, args, log, None, zygote)
+        return [_run_one(i, count, spec, args, log, None, zygote, places)
                 for i, spec in enumerate(specs, 1)]
-    with ThreadPoolExecutor(max_workers=jobs, thread_name_prefix="run") as pool:
-        futures = [pool.submit(_run_one, i, count, spec, args, log, cancel, zygote)
+    # A thread a run (each waits for a place for its nodes), at most two evaluating at once
+    # beside the runs: the evaluation is the only work in this process.
+    with ThreadPoolExecutor(max_workers=min(count, 2 * jobs), thread_name_prefix="run") as pool:
+        futures = [pool.submit(_run_one, i, count, spec, args, log, cancel, zygote, places)
                    for i, spec in enumerate(specs, 1)]
         try:
             return [f.result() for f in futures]

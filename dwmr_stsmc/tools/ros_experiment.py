@@ -26,6 +26,7 @@ anything starts, in one line; ``overwrite`` replaces it.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import re
@@ -143,7 +144,7 @@ class _Diagnostics:
 def run_experiment(spec: RunSpec, out_dir: str | Path, *, domain_id: int | None = None,
                    timeout: float | None = None, log=None, collect: bool = True,
                    plots: bool = False, overwrite: bool = False, cancel=None,
-                   zygote=None) -> dict:
+                   zygote=None, slot=None) -> dict:
     """Run ``spec`` through ROS, record it, and return its figures evaluated from the bag,
     with ``rtf``, ``bag`` and the run's metadata; with ``plots`` also write them.
 
@@ -153,11 +154,10 @@ def run_experiment(spec: RunSpec, out_dir: str | Path, *, domain_id: int | None 
     ``threading.Event`` whose setting stops the run (its nodes, then ``KeyboardInterrupt``),
     for a run in a thread of ``dwmr experiment --jobs``. ``zygote``: a
     :class:`dwmr_stsmc.ros.procs.Zygote` to fork the nodes from (faster starts), or None
-    for a process each.
+    for a process each. ``slot``: a context manager held while the nodes run, not while the
+    bag is evaluated (``dwmr experiment --jobs``: the next run starts meanwhile).
     """
     from dwmr_stsmc.ros.params import experiment_parameters
-    from dwmr_stsmc.ros.probe import Probe
-    from dwmr_stsmc.ros.procs import NodeGroup, NodeProcessError
     from dwmr_stsmc.rosenv import claim_domain_id, release_domain_id
 
     log = log or (lambda text: None)
@@ -193,85 +193,15 @@ def run_experiment(spec: RunSpec, out_dir: str | Path, *, domain_id: int | None 
     ctrl_params = {**params["controller"], "use_sim_time": True, "diagnostics_period": 1.0,
                    "dist_stop": float(spec.dist_stop), "use_stamped": spec.lockstep}
     own_domain = domain_id is None
-    domain = claim_domain_id() if own_domain else domain_id
-    try:
-        with NodeGroup(out / "logs", domain, zygote=zygote) as nodes, Probe(domain, name=f"experiment_{domain}") as probe:
-            def alive():
-                if cancel is not None and cancel.is_set():
-                    raise KeyboardInterrupt
-                nodes.check_alive()
-
-            collector = _Diagnostics(probe)
-            try:
-                # Started first so it is stopped last: it closes the bag after the others.
-                recorder = nodes.start("recorder", params={
-                    "use_sim_time": True, "output": str(bag), "topics": RECORDED_TOPICS,
-                }) if collect else None
-                sim = nodes.start("simulator", params=sim_params)
-                unpause = _unpause_request(probe)    # discovered while the nodes start
-                ref = nodes.start("reference", params=ref_params)
-                ctrl = nodes.start("controller", params=ctrl_params)
-                for node in (sim, ref, ctrl):
-                    node.wait_ready(READY_TIMEOUT)
-                # (and /clock, by which the recorder gives each message its log time)
-                for topic in (*EVALUATED_TOPICS, "/clock") if collect else ():
-                    recorder.wait_for_log(rf"matched {topic} \(", READY_TIMEOUT)
-
-                # Ready when the controller has said, in its log, that it holds the
-                # reference and the odometry (its /diagnostics would reach this process only
-                # once discovery is done, which took seconds on a loaded machine).
-                def said(pattern):
-                    return re.search(pattern, ctrl.log_text()) is not None
-
-                if not probe.spin_until(lambda: said(r"\]: reference: \d+ poses")
-                                        and said(r"\]: first odometry received"),
-                                        READY_TIMEOUT, check=alive):
-                    raise ExperimentError("the controller did not receive the reference and the "
-                                          f"odometry within {READY_TIMEOUT} s; logs in {out}")
-                # ... and the publishers say they send to the recorder too (a subscription
-                # matched on the recorder's side may not be one yet on the publisher's:
-                # 33 control instants were missing at the start of a bag). /odom: the
-                # controller (the reference node reads none, follow_plans false).
-                wanted = [(ctrl, "/cmd_vel", 1 + collect), (sim, "/odom", 1 + collect)]
-                if collect:
-                    # /clock: the time sources of the three other nodes, and the recorder's
-                    # own subscription, which gives each message its log time.
-                    wanted += [(ctrl, "/controller_state", 1), (ctrl, "/reference_sample", 1),
-                               (sim, "/ground_truth", 1), (sim, "/clock", 4)]
-                if not probe.spin_until(lambda: all(_subscribers(node, topic) >= count
-                                                    for node, topic, count in wanted),
-                                        READY_TIMEOUT, check=alive):
-                    short = [f"{topic} ({_subscribers(node, topic)} of {count})"
-                             for node, topic, count in wanted
-                             if _subscribers(node, topic) < count]
-                    raise ExperimentError(f"publishers without their subscribers after "
-                                          f"{READY_TIMEOUT} s: {', '.join(short)}; logs in {out}")
-                wall0 = time.monotonic()
-                result = unpause().results[0]
-                if not result.successful:
-                    raise ExperimentError(f"cannot unpause the simulator: {result.reason}")
-                progress = _Progress(log, spec, collector, start_ns)
-                if not probe.spin_until(lambda: progress() and re.search(
-                        r"\]: stop time [\d.]+ s reached", sim.log_text()) is not None,
-                        timeout, check=alive):
-                    raise ExperimentError(f"{spec.name} did not finish within {timeout} s of "
-                                          f"wall time; logs in {out}")
-                wall = time.monotonic() - wall0
-                # The simulator reports the stop once the controller has answered the last
-                # instant (its command, state and reference sample go out together); the
-                # recorder, stopped last, takes whatever is still on its way. Its status,
-                # with the run's lockstep timeouts, may still be on the way here.
-                probe.spin_until(lambda: str(collector.status("simulator", "stopped")).lower()
-                                 == "true", 1.0)
-                codes = nodes.stop()
-                probe.spin_until(lambda: False, 0.1)
-                timeouts = collector.status("simulator", "lockstep_timeouts")
-                sim_rtf = collector.status("simulator", "real_time_factor")
-            except NodeProcessError as err:
-                raise ExperimentError(str(err)) from err
-    finally:
-        if own_domain:
-            release_domain_id(domain)
+    with contextlib.nullcontext() if slot is None else slot:
+        domain = claim_domain_id() if own_domain else domain_id
+        try:
+            wall, codes, timeouts, sim_rtf = _run_nodes(
+                spec, out, domain, (sim_params, ref_params, ctrl_params), zygote=zygote,
+                collect=collect, timeout=timeout, log=log, cancel=cancel, start_ns=start_ns)
+        finally:
+            if own_domain:
+                release_domain_id(domain)
     meta = dict(trajectory=exp.trajectory.name, controller=exp.controller, profile=exp.profile,
                 predict=exp.predict, settings=exp.settings(), lockstep=spec.lockstep, wall_s=wall,
                 rtf=spec.steps * exp.control_period / wall if wall > 0 else math.nan,
@@ -283,6 +213,94 @@ def run_experiment(spec: RunSpec, out_dir: str | Path, *, domain_id: int | None 
     result.update(meta, bag=str(bag))
     (out / "figures.json").write_text(json.dumps(result, indent=2, default=float))
     return result
+
+
+def _run_nodes(spec, out: Path, domain: int, params, *, zygote, collect, timeout, log, cancel,
+               start_ns):
+    """The nodes of a run (``params``: the simulator's, the reference's, the controller's),
+    from their start to their stop: (wall s of the run, exit codes, lockstep timeouts, the
+    simulator's real-time factor)."""
+    from dwmr_stsmc.ros.probe import Probe
+    from dwmr_stsmc.ros.procs import NodeGroup, NodeProcessError
+
+    sim_params, ref_params, ctrl_params = params
+    bag = out / "bag"
+    with NodeGroup(out / "logs", domain, zygote=zygote) as nodes, \
+            Probe(domain, name=f"experiment_{domain}") as probe:
+        def alive():
+            if cancel is not None and cancel.is_set():
+                raise KeyboardInterrupt
+            nodes.check_alive()
+
+        collector = _Diagnostics(probe)
+        try:
+            # Started first so it is stopped last: it closes the bag after the others.
+            recorder = nodes.start("recorder", params={
+                "use_sim_time": True, "output": str(bag), "topics": RECORDED_TOPICS,
+            }) if collect else None
+            sim = nodes.start("simulator", params=sim_params)
+            unpause = _unpause_request(probe)    # discovered while the nodes start
+            ref = nodes.start("reference", params=ref_params)
+            ctrl = nodes.start("controller", params=ctrl_params)
+            for node in (sim, ref, ctrl):
+                node.wait_ready(READY_TIMEOUT)
+            # (and /clock, by which the recorder gives each message its log time)
+            for topic in (*EVALUATED_TOPICS, "/clock") if collect else ():
+                recorder.wait_for_log(rf"matched {topic} \(", READY_TIMEOUT)
+
+            # Ready when the controller has said, in its log, that it holds the
+            # reference and the odometry (its /diagnostics would reach this process only
+            # once discovery is done, which took seconds on a loaded machine).
+            def said(pattern):
+                return re.search(pattern, ctrl.log_text()) is not None
+
+            if not probe.spin_until(lambda: said(r"\]: reference: \d+ poses")
+                                    and said(r"\]: first odometry received"),
+                                    READY_TIMEOUT, check=alive):
+                raise ExperimentError("the controller did not receive the reference and the "
+                                      f"odometry within {READY_TIMEOUT} s; logs in {out}")
+            # ... and the publishers say they send to the recorder too (a subscription
+            # matched on the recorder's side may not be one yet on the publisher's:
+            # 33 control instants were missing at the start of a bag). /odom: the
+            # controller (the reference node reads none, follow_plans false).
+            wanted = [(ctrl, "/cmd_vel", 1 + collect), (sim, "/odom", 1 + collect)]
+            if collect:
+                # /clock: the time sources of the three other nodes, and the recorder's
+                # own subscription, which gives each message its log time.
+                wanted += [(ctrl, "/controller_state", 1), (ctrl, "/reference_sample", 1),
+                           (sim, "/ground_truth", 1), (sim, "/clock", 4)]
+            if not probe.spin_until(lambda: all(_subscribers(node, topic) >= count
+                                                for node, topic, count in wanted),
+                                    READY_TIMEOUT, check=alive):
+                short = [f"{topic} ({_subscribers(node, topic)} of {count})"
+                         for node, topic, count in wanted
+                         if _subscribers(node, topic) < count]
+                raise ExperimentError(f"publishers without their subscribers after "
+                                      f"{READY_TIMEOUT} s: {', '.join(short)}; logs in {out}")
+            wall0 = time.monotonic()
+            result = unpause().results[0]
+            if not result.successful:
+                raise ExperimentError(f"cannot unpause the simulator: {result.reason}")
+            progress = _Progress(log, spec, collector, start_ns)
+            if not probe.spin_until(lambda: progress() and re.search(
+                    r"\]: stop time [\d.]+ s reached", sim.log_text()) is not None,
+                    timeout, check=alive):
+                raise ExperimentError(f"{spec.name} did not finish within {timeout} s of "
+                                      f"wall time; logs in {out}")
+            wall = time.monotonic() - wall0
+            # The simulator reports the stop once the controller has answered the last
+            # instant (its command, state and reference sample go out together); the
+            # recorder, stopped last, takes whatever is still on its way. Its status,
+            # with the run's lockstep timeouts, may still be on the way here.
+            probe.spin_until(lambda: str(collector.status("simulator", "stopped")).lower()
+                             == "true", 1.0)
+            codes = nodes.stop()
+            probe.spin_until(lambda: False, 0.1)
+            timeouts = collector.status("simulator", "lockstep_timeouts")
+            sim_rtf = collector.status("simulator", "real_time_factor")
+        except NodeProcessError as err:
+            raise ExperimentError(str(err)) from err
+    return wall, codes, timeouts, sim_rtf
 
 
 def _subscribers(node, topic: str) -> int:
