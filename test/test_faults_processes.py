@@ -197,46 +197,56 @@ def test_controller_recovers_from_a_simulator_restart_without_a_restart(closed_l
 STARTER = """
 import sys, time
 from pathlib import Path
-from dwmr_stsmc.ros.procs import NodeGroup
+from dwmr_stsmc.ros.procs import NodeGroup, Zygote
 from dwmr_stsmc.rosenv import claim_domain_id
-group = NodeGroup(Path(sys.argv[1]), claim_domain_id())
+zygote = Zygote() if sys.argv[2] == "zygote" else None
+group = NodeGroup(Path(sys.argv[1]), claim_domain_id(), zygote=zygote)
 node = group.start("simulator")
 node.wait_ready(60.0)
-print(node.pid, flush=True)
+print(node.pid, *([zygote._proc.pid] if zygote else []), flush=True)
 time.sleep(600)
 """
 
 
-def test_nodes_stop_when_the_process_that_started_them_is_killed(tmp_path):
+def _alive(pid: int) -> bool:
+    import psutil
+
+    try:
+        return psutil.Process(pid).status() != psutil.STATUS_ZOMBIE
+    except psutil.NoSuchProcess:
+        return False
+
+
+@pytest.mark.parametrize("start", ["process", "zygote"])
+def test_nodes_stop_when_the_process_that_started_them_is_killed(tmp_path, start):
     """A tool SIGKILLed mid-run (no chance to stop its nodes) does not leave them running in
     their own sessions: the kernel sends each SIGTERM (runtime.stop_with_parent), and the
-    node exits as on any SIGTERM."""
+    node exits as on any SIGTERM. Forked from a zygote (dwmr experiment), the zygote reads
+    end-of-file and ends, and the kernel sends its node SIGTERM."""
     import os
     import subprocess
     import sys
 
-    starter = subprocess.Popen([sys.executable, "-c", STARTER, str(tmp_path)],
+    starter = subprocess.Popen([sys.executable, "-c", STARTER, str(tmp_path), start],
                                stdout=subprocess.PIPE, text=True)
+    pids = []
     try:
-        pid = int(starter.stdout.readline())
+        pids = [int(p) for p in starter.stdout.readline().split()]
         starter.kill()
         starter.wait(10.0)
         killed = time.monotonic()
-        while time.monotonic() - killed < 10.0:
-            try:
-                os.kill(pid, 0)
-            except ProcessLookupError:
-                break
+        while time.monotonic() - killed < 10.0 and any(map(_alive, pids)):
             time.sleep(0.05)
         gone_s = time.monotonic() - killed
         log = (tmp_path / "simulator.log").read_text()
-        print(f"starter SIGKILLed: its simulator (pid {pid}) gone {gone_s * 1e3:.0f} ms later; "
-              f"its log ends: {log.strip().splitlines()[-1]}")
-        assert gone_s < 10.0, f"the node {pid} outlived its starter"
+        print(f"starter SIGKILLed: its simulator (pid {pids[0]}; {start}) gone "
+              f"{gone_s * 1e3:.0f} ms later; its log ends: {log.strip().splitlines()[-1]}")
+        assert gone_s < 10.0, f"{pids} outlived their starter"
         assert "stopped (SIGTERM)" in log
     finally:
         starter.kill()
-        try:
-            os.kill(pid, signal.SIGKILL)
-        except (ProcessLookupError, UnboundLocalError):
-            pass
+        for pid in pids:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass

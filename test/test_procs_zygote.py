@@ -1,11 +1,10 @@
 """Node processes forked from the zygote (``dwmr experiment``'s starts, issue 10) are the
 node processes ``python -m`` would start: their own session, environment, domain and log,
-real DDS, the same exit codes, and stopped by the kernel when whoever started them dies."""
+real DDS, the same exit codes, and stopped by the kernel when their zygote dies (and when
+the zygote's starter dies: test_faults_processes.py)."""
 
 import os
 import signal
-import subprocess
-import sys
 import time
 
 import psutil
@@ -75,47 +74,3 @@ def test_the_nodes_stop_when_the_zygote_is_killed(group):
         nodes.check_alive()
     with pytest.raises(NodeProcessError, match="zygote"):
         nodes.start("controller", name="after")
-
-
-STARTER = """
-import sys, time
-from pathlib import Path
-from dwmr_stsmc.ros.procs import NodeGroup, Zygote
-from dwmr_stsmc.rosenv import claim_domain_id
-zygote = Zygote()
-group = NodeGroup(Path(sys.argv[1]), claim_domain_id(), zygote=zygote)
-node = group.start("simulator")
-node.wait_ready(60.0)
-print(node.pid, zygote._proc.pid, flush=True)
-time.sleep(600)
-"""
-
-
-def test_the_zygote_and_its_nodes_stop_when_their_starter_is_killed(tmp_path):
-    """As for a node started as a process (test_faults_processes.py): a tool SIGKILLed
-    mid-run leaves nothing running. Its zygote reads end-of-file and ends; the kernel then
-    sends the node SIGTERM."""
-    starter = subprocess.Popen([sys.executable, "-c", STARTER, str(tmp_path)],
-                               stdout=subprocess.PIPE, text=True)
-    pids = []
-    try:
-        pids = [int(p) for p in starter.stdout.readline().split()]
-        starter.kill()
-        starter.wait(10.0)
-        killed = time.monotonic()
-        while time.monotonic() - killed < 10.0 and any(psutil.pid_exists(p) and psutil.Process(
-                p).status() != psutil.STATUS_ZOMBIE for p in pids):
-            time.sleep(0.05)
-        gone_s = time.monotonic() - killed
-        log = (tmp_path / "simulator.log").read_text()
-        print(f"starter SIGKILLed: its zygote and simulator gone {gone_s * 1e3:.0f} ms later; "
-              f"the log ends: {log.strip().splitlines()[-1]}")
-        assert gone_s < 10.0, f"{pids} outlived their starter"
-        assert "stopped (SIGTERM)" in log
-    finally:
-        starter.kill()
-        for pid in pids:
-            try:
-                os.kill(pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
