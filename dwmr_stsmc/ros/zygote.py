@@ -21,6 +21,7 @@ A child's command line stays the zygote's; its name (``/proc/<pid>/comm``: ``top
 
 from __future__ import annotations
 
+import gc
 import importlib
 import json
 import os
@@ -106,6 +107,10 @@ def serve() -> int:
     signal.signal(signal.SIGINT, signal.SIG_IGN)    # the client stops its nodes in order
     set_name("dwmr-zygote")
     modules = {name: importlib.import_module(name) for name in NODE_MODULES.values()}
+    # What exists now is never garbage: kept out of every child's collections, whose scans
+    # would otherwise walk (and, copy-on-write, copy) the whole inherited heap.
+    gc.collect()
+    gc.freeze()
     wakeup = os.pipe()
     for fd in wakeup:
         os.set_blocking(fd, False)
