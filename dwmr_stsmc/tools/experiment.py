@@ -13,6 +13,7 @@ one line; ``--overwrite`` replaces it. Runs of other names beside it are kept.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import itertools
 import json
 import math
@@ -142,27 +143,36 @@ def _table1(rows: list[dict]) -> str | None:
                          columns, trajectories=trajs)
 
 
-class _Slot:
-    """One of the ``--jobs`` places for a run's nodes: taken when its nodes start, given
-    back when they stop, so that the next run starts while this one's bag is evaluated
-    (that evaluation had left a core idle for 2 s between the demo's two pairs of runs)."""
+class _Places:
+    """The ``--jobs`` places for runs' nodes, taken in the order the runs were asked for and
+    given back when a run's nodes stop, so that the next run starts while that one's bag is
+    evaluated (the evaluation had left a core idle for 2 s between the demo's pairs)."""
 
-    def __init__(self, places: threading.Semaphore, cancel, announce) -> None:
-        self._places, self._cancel, self._announce = places, cancel, announce
+    def __init__(self, jobs: int, cancel) -> None:
+        self._free, self._next, self._cancel = jobs, 1, cancel
+        self._changed = threading.Condition()
 
-    def __enter__(self) -> None:
-        self._places.acquire()
-        if self._cancel is not None and self._cancel.is_set():
-            self._places.release()
-            raise KeyboardInterrupt
-        self._announce()
-
-    def __exit__(self, *exc) -> None:
-        self._places.release()
+    @contextlib.contextmanager
+    def place(self, i: int, announce):
+        with self._changed:
+            self._changed.wait_for(lambda: self._next == i and self._free > 0)
+            self._free -= 1
+            self._next += 1
+            if self._cancel is None or not self._cancel.is_set():
+                announce()                  # in order
+            self._changed.notify_all()
+        try:
+            if self._cancel is not None and self._cancel.is_set():
+                raise KeyboardInterrupt
+            yield
+        finally:
+            with self._changed:
+                self._free += 1
+                self._changed.notify_all()
 
 
 def _run_one(i: int, count: int, spec: RunSpec, args, log, cancel, zygote,
-             places: threading.Semaphore) -> dict:
+             places: _Places) -> dict:
     def announce():
         log(f"[{i}/{count}] {spec.name}: {spec.duration:g} s of sim time "
             f"({'lockstep' if spec.lockstep else f'rtf {spec.real_time_factor:g}'}, "
@@ -170,7 +180,7 @@ def _run_one(i: int, count: int, spec: RunSpec, args, log, cancel, zygote,
 
     row = run_experiment(spec, args.out, timeout=args.timeout, log=log, plots=args.plots,
                          overwrite=args.overwrite, cancel=cancel, zygote=zygote,
-                         slot=_Slot(places, cancel, announce))
+                         slot=places.place(i, announce))
     if args.compare:
         core = spec.offline().run().metrics
         row["core"] = {k: core[k] for k in ("e_rms", "theta_rms", "e_ss", "theta_ss")}
@@ -194,7 +204,7 @@ def _run_all(specs: list[RunSpec], args, log, jobs: int, zygote=None) -> list[di
     rows in the order asked for. A failed run or Ctrl-C stops the others' nodes too."""
     cancel = threading.Event()
     count = len(specs)
-    places = threading.Semaphore(jobs)
+    places = _Places(jobs, cancel)
     if jobs == 1:
         return [_run_one(i, count, spec, args, log, None, zygote, places)
                 for i, spec in enumerate(specs, 1)]
@@ -221,7 +231,8 @@ def run(args: argparse.Namespace) -> int:
     isolate_this_process()
 
     def log(text):
-        print(text, file=sys.stderr, flush=True)
+        sys.stderr.write(text + "\n")       # one write: runs log from several threads
+        sys.stderr.flush()
 
     jobs = min(len(specs), args.jobs or os.cpu_count() or 1)
     # The node processes are forked from one that has imported them: 0.4-0.6 s of CPU
