@@ -205,10 +205,7 @@ class Recorder(Node):
                         and types[0] == CLOCK_TYPE):
                     pubs = self.get_publishers_info_by_topic(name)
                     if pubs:
-                        self._clock_sub = self.create_subscription(
-                            import_message_type(CLOCK_TYPE), name, self._on_clock,
-                            subscription_qos([p.qos_profile for p in pubs], CLOCK_DEPTH),
-                            raw=True)
+                        self._clock_sub = self._follow_clock(name, pubs)
                         self._unmatched.add(name)
                         self.get_logger().info(f"following {name} for the log times")
                 continue
@@ -241,22 +238,28 @@ class Recorder(Node):
         stats = TopicStats(name, msgtype)
         stats.single_publisher = len(pubs) <= 1
         self.stats[name] = stats
-        clock = self.sim_time and name == CLOCK_TOPIC and msgtype == CLOCK_TYPE
-        qos = subscription_qos([p.qos_profile for p in pubs],
-                               max(self.depth, CLOCK_DEPTH) if clock else self.depth)
-
         def callback(data, info, stats=stats):
             self._take_clock()
             self.on_message(stats, data, info)
             self._drain(stats, self._subs[stats.name], cls)
 
-        self._subs[name] = self.create_subscription(
-            cls, name, self._on_clock if clock else callback, qos, raw=True)
-        if clock:
-            self._clock_sub = self._subs[name]
+        if self.sim_time and name == CLOCK_TOPIC and msgtype == CLOCK_TYPE:
+            self._subs[name] = self._clock_sub = self._follow_clock(name, pubs)
+        else:
+            self._subs[name] = self.create_subscription(
+                cls, name, callback, subscription_qos([p.qos_profile for p in pubs],
+                                                      self.depth), raw=True)
         self._unmatched.add(name)
         self.get_logger().info(f"recording {name} [{msgtype}]")
         self.publish_diagnostics()   # tell whoever waits for the recorder at once
+
+    def _follow_clock(self, name: str, pubs):
+        """The subscription to ``/clock`` by which messages get their log times (recorded
+        too if ``/clock`` is among the topics: :meth:`_on_clock`)."""
+        return self.create_subscription(
+            import_message_type(CLOCK_TYPE), name, self._on_clock,
+            subscription_qos([p.qos_profile for p in pubs], max(self.depth, CLOCK_DEPTH)),
+            raw=True)
 
     def _check_matched(self) -> None:
         """Log each subscription once it is matched with a publisher (see the docstring)."""
