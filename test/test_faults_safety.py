@@ -319,6 +319,11 @@ def test_no_clock_at_all_is_reported_by_name_not_as_no_reference(ros_run):
     assert not np.any(cmds[:, 1:])
     assert diag["status"] == "NO_CLOCK" and "/clock" in diag["_message"]
     assert diag["reference_poses"] > 0
+    # Odometry came (stamped ahead of a clock still at zero) and none is held: the line a
+    # tool waits for before it lets sim time run is not said (dwmr experiment had started
+    # runs on a refused first sample, their first tick without odometry).
+    assert diag["odom_received"] > 0 and diag["odom_rejected_future"] == diag["odom_received"]
+    assert "first odometry received" not in ctrl.log_text()
 
 
 # --- 5. a second odometry source ------------------------------------------------------------

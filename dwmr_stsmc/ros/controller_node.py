@@ -74,6 +74,7 @@ class ControllerNode(Node):
         self._last_status = None
         self._was_tracking = False
         self._odom_received = 0
+        self._odom_held = False
         self._reference_poses = 0
         self._odom_publishers = 0
         self._clock_jumps_logged = 0
@@ -187,8 +188,8 @@ class ControllerNode(Node):
             self.get_logger().warning(f"odometry ignored: {err}", throttle_duration_sec=1.0)
             return
         latched = self.loop.latch
-        if not self.loop.on_odometry(sample, now,
-                                     sequence=info.get("publication_sequence_number")):
+        held = self.loop.on_odometry(sample, now, sequence=info.get("publication_sequence_number"))
+        if not held:
             reason = self.loop.last_rejection
             detail = (f" ('{sample.frame_id}' -> '{sample.child_frame_id}', expected "
                       f"'{self.config.frame_id}' -> '{self.config.base_frame_id}')"
@@ -200,7 +201,11 @@ class ControllerNode(Node):
         if self.loop.latch is not None and latched is None:
             self._log_latch()
         self._odom_received += 1
-        if self._odom_received == 1:
+        # Said of the first sample it holds, not the first it got: under sim time the first
+        # can come before the first /clock and be refused (dwmr experiment waits for this line
+        # and then lets time run: a first tick without odometry is not the core's).
+        if held and not self._odom_held:
+            self._odom_held = True
             self.get_logger().info("first odometry received")
             self._publish_diagnostics(now, force=True)
 
