@@ -10,10 +10,14 @@ catches up instead of losing messages; a subscriber with a shallow queue (a robo
 driver) still sees only its newest few. ``PLAN`` is how the reference node listens to a
 planner's ``plan``: reliable and volatile, depth 1 (the newest plan is what counts), which
 matches nav2's planner server (reliable, volatile) and transient-local publishers alike.
+The recorder takes whatever its publishers offer: :func:`subscription_qos` matches them,
+:func:`offered_qos` is what it writes of them into ``metadata.yaml``.
 """
 
 from rclpy.event_handler import PublisherEventCallbacks
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from dwmr_stsmc.bag import qos_dict
 
 REFERENCE = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -36,3 +40,31 @@ def subscriber_log(node, topic: str) -> PublisherEventCallbacks:
             node.get_logger().info(f"{name}: {status.current_count} subscriber(s)")
 
     return PublisherEventCallbacks(matched=on_matched)
+
+
+# --- the recorder's: whatever its publishers offer --------------------------------------
+
+def offered_qos(profile) -> dict:
+    """A publisher's QoS as rosbag2 writes it into ``metadata.yaml``."""
+    def ns(duration) -> int:
+        return int(min(duration.nanoseconds, 2 ** 63 - 1))
+
+    return qos_dict(reliability=profile.reliability.name.lower(),
+                    durability=profile.durability.name.lower(),
+                    history=profile.history.name.lower(), depth=profile.depth,
+                    deadline_ns=ns(profile.deadline), lifespan_ns=ns(profile.lifespan),
+                    liveliness=profile.liveliness.name.lower(),
+                    lease_ns=ns(profile.liveliness_lease_duration),
+                    avoid_ros_namespace_conventions=profile.avoid_ros_namespace_conventions)
+
+
+def subscription_qos(profiles, depth: int) -> QoSProfile:
+    """Match the publishers (as rosbag2 does): reliable / transient-local only if all offer it."""
+    reliable = bool(profiles) and all(p.reliability == ReliabilityPolicy.RELIABLE for p in profiles)
+    latched = bool(profiles) and all(p.durability == DurabilityPolicy.TRANSIENT_LOCAL
+                                     for p in profiles)
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
+                      reliability=ReliabilityPolicy.RELIABLE if reliable
+                      else ReliabilityPolicy.BEST_EFFORT,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL if latched
+                      else DurabilityPolicy.VOLATILE)

@@ -61,13 +61,13 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from dwmr_stsmc.core.errors import ConfigError, DwmrError
-from dwmr_stsmc.bag import McapBagWriter, SimClockMap, message_definition, qos_dict
+from dwmr_stsmc.bag import McapBagWriter, SimClockMap, message_definition
 
 from . import wire
 from .adapters import BadMessage
+from .qos import offered_qos, subscription_qos
 from .param_files import check_parameters
 from .params import RECORDER_DEFAULT_TOPICS, RECORDER_NODE_PARAMETERS, coerce, declare
 from .runtime import run_node
@@ -100,32 +100,6 @@ def import_message_type(msgtype: str):
         return getattr(importlib.import_module(f"{pkg}.msg"), name)
     except (ImportError, AttributeError) as err:
         raise ConfigError(f"message type {msgtype} is not installed: {err}") from err
-
-
-def offered_qos(profile) -> dict:
-    """A publisher's QoS as rosbag2 writes it into ``metadata.yaml``."""
-    def ns(duration) -> int:
-        return int(min(duration.nanoseconds, 2 ** 63 - 1))
-
-    return qos_dict(reliability=profile.reliability.name.lower(),
-                    durability=profile.durability.name.lower(),
-                    history=profile.history.name.lower(), depth=profile.depth,
-                    deadline_ns=ns(profile.deadline), lifespan_ns=ns(profile.lifespan),
-                    liveliness=profile.liveliness.name.lower(),
-                    lease_ns=ns(profile.liveliness_lease_duration),
-                    avoid_ros_namespace_conventions=profile.avoid_ros_namespace_conventions)
-
-
-def subscription_qos(profiles, depth: int) -> QoSProfile:
-    """Match the publishers (as rosbag2 does): reliable / transient-local only if all offer it."""
-    reliable = bool(profiles) and all(p.reliability == ReliabilityPolicy.RELIABLE for p in profiles)
-    latched = bool(profiles) and all(p.durability == DurabilityPolicy.TRANSIENT_LOCAL
-                                     for p in profiles)
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
-                      reliability=ReliabilityPolicy.RELIABLE if reliable
-                      else ReliabilityPolicy.BEST_EFFORT,
-                      durability=DurabilityPolicy.TRANSIENT_LOCAL if latched
-                      else DurabilityPolicy.VOLATILE)
 
 
 class TopicStats:
