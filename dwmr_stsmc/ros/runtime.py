@@ -85,7 +85,18 @@ def set_realtime_priority(logger, priority: int) -> bool:
 
 PR_SET_TIMERSLACK = 29   # linux/prctl.h
 PR_SET_PDEATHSIG = 1
+PR_SET_NAME = 15
 PARENT_PID_VARIABLE = "DWMR_PARENT_PID"   # set by ros/procs.py for the nodes it starts
+
+
+def prctl(option: int, arg) -> bool:
+    """Linux's ``prctl(option, arg)``; False where it failed or is unavailable."""
+    try:
+        import ctypes
+
+        return ctypes.CDLL(None, use_errno=True).prctl(option, arg, 0, 0, 0) == 0
+    except (OSError, AttributeError):
+        return False
 
 
 def tighten_timer_slack() -> bool:
@@ -93,12 +104,13 @@ def tighten_timer_slack() -> bool:
     timed wait of the executor (the 15 ms tick's deadline, a poll with timeout 0) otherwise
     overruns by up to 50 us, which is the whole p99 budget of the loop (issue 10; a
     SCHED_FIFO thread has no slack anyway). Needs no privilege; False where unavailable."""
-    try:
-        import ctypes
+    return prctl(PR_SET_TIMERSLACK, 1)
 
-        return ctypes.CDLL(None, use_errno=True).prctl(PR_SET_TIMERSLACK, 1, 0, 0, 0) == 0
-    except (OSError, AttributeError):
-        return False
+
+def set_process_name(name: str) -> None:
+    """This process's name as the kernel shows it (``/proc/<pid>/comm``, 15 bytes: ``top``,
+    ``ps -e``, ``pgrep``); nothing where unavailable."""
+    prctl(PR_SET_NAME, name.encode()[:15])
 
 
 def stop_with_parent() -> None:
@@ -108,13 +120,7 @@ def stop_with_parent() -> None:
     held, publishing into the next run there. Linux only; nothing elsewhere, and nothing for
     a node started by ``ros2 run`` or launch."""
     expected = os.environ.get(PARENT_PID_VARIABLE)
-    if not expected:
-        return
-    try:
-        import ctypes
-
-        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
-    except (OSError, AttributeError):
+    if not expected or not prctl(PR_SET_PDEATHSIG, signal.SIGTERM):
         return
     if str(os.getppid()) != expected:      # it died before the request: stop now
         os.kill(os.getpid(), signal.SIGTERM)

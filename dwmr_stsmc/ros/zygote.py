@@ -30,21 +30,7 @@ import signal
 import sys
 
 from .procs import NODE_MODULES
-from .runtime import PARENT_PID_VARIABLE, node_label
-
-PR_SET_NAME = 15     # linux/prctl.h
-
-
-def set_name(name: str) -> None:
-    """This process's name as the kernel shows it (``/proc/<pid>/comm``, 15 bytes): the
-    forked nodes would all be ``python`` otherwise. Nothing where unavailable."""
-    try:
-        import ctypes
-
-        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_NAME, name.encode()[:15], 0, 0, 0)
-    except (OSError, AttributeError):
-        pass
-
+from .runtime import PARENT_PID_VARIABLE, node_label, set_process_name
 
 def _send(message: dict) -> None:
     data = (json.dumps(message) + "\n").encode()
@@ -74,7 +60,7 @@ def _child(request: dict, modules: dict, wakeup: tuple[int, int]) -> None:
         os.environ[PARENT_PID_VARIABLE] = str(os.getppid())
         module = modules[request["module"]]
         sys.argv = [module.__file__, *request["argv"]]
-        set_name(node_label(sys.argv))      # what top, ps -e and pgrep show
+        set_process_name(node_label(sys.argv))     # else every node would be "python"
         code = module.main()
     except SystemExit as exc:
         code = exc.code if isinstance(exc.code, int) else 1
@@ -105,7 +91,7 @@ def _reap() -> None:
 
 def serve() -> int:
     signal.signal(signal.SIGINT, signal.SIG_IGN)    # the client stops its nodes in order
-    set_name("dwmr-zygote")
+    set_process_name("dwmr-zygote")
     modules = {name: importlib.import_module(name) for name in NODE_MODULES.values()}
     # What exists now is never garbage: kept out of every child's collections, whose scans
     # would otherwise walk (and, copy-on-write, copy) the whole inherited heap.
