@@ -14,7 +14,7 @@ setup(
     name=package_name,
     version="0.1.0",
     packages=find_packages(exclude=["test", "test.*"]),
-    package_data={"dwmr_stsmc": ["ros/fastdds_discovery.xml"]},
+    package_data={"dwmr_stsmc": ["ros/process/fastdds_discovery.xml"]},
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
@@ -38,11 +38,11 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
-            "dwmr = dwmr_stsmc.tools.cli:main",
-            "controller = dwmr_stsmc.ros.controller_node:main",
-            "simulator = dwmr_stsmc.ros.simulator_node:main",
-            "reference = dwmr_stsmc.ros.reference_node:main",
-            "recorder = dwmr_stsmc.ros.recorder_node:main",
+            "dwmr = dwmr_stsmc.cli.main:main",
+            "controller = dwmr_stsmc.ros.nodes.controller:main",
+            "simulator = dwmr_stsmc.ros.nodes.simulator:main",
+            "reference = dwmr_stsmc.ros.nodes.reference:main",
+            "recorder = dwmr_stsmc.ros.nodes.recorder:main",
         ],
     },
 )

@@ -1,7 +1,13 @@
 """dwmr_stsmc: super-twisting sliding-mode trajectory tracking for a Powerbot.
 
-``dwmr_stsmc.core`` holds the paper's math and imports only the standard library and
-numpy; ``dwmr_stsmc.ros`` holds the rclpy nodes; ``dwmr_stsmc.tools`` the ``dwmr`` command.
+The layers, each importing only those before it:
+
+- ``core``: the paper's math and the emulated Powerbot (standard library and numpy only);
+- ``bag``: recordings in and out (rosbag2 MCAP, ROS 1, sqlite3), without rclpy;
+- ``ros``: the four nodes, their wire I/O, parameters and process machinery;
+- ``analysis``: evaluation of bags, replay, Monte Carlo studies and tuning;
+- ``testing``: what the tests and the benchmarks share (ping-pong, load, synthetic bags);
+- ``cli``: the ``dwmr`` command, one module per subcommand.
 """
 
 __version__ = "0.1.0"

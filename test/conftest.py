@@ -13,7 +13,7 @@ import pytest
 def pytest_configure(config):
     """Every DDS participant of the test process (a probe, the executor tests' node) and of
     what it starts keeps to this machine, however pytest was started (``scripts/test``
-    says so too; the nodes get it from :func:`dwmr_stsmc.rosenv.isolated_env`)."""
+    says so too; the nodes get it from :func:`dwmr_stsmc.ros.process.rosenv.isolated_env`)."""
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 
 
@@ -32,7 +32,7 @@ def isolated_process():
     """This process's own environment isolated (localhost discovery, a domain id of its own,
     kept to the end of the session) for the module's tools that run in it: ``dwmr
     experiment``, ``play``, ``replay --node`` called as functions."""
-    from dwmr_stsmc.rosenv import isolate_this_process
+    from dwmr_stsmc.ros.process.rosenv import isolate_this_process
 
     isolate_this_process()
 

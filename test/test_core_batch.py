@@ -1,6 +1,6 @@
 """The batch engine (core/batch.py): each run's metrics are the scalar core's; chunks agree.
 
-The scalar core (``Experiment.run()``) is the reference: the batch must give each run's
+The scalar core (``RunConfig.run()``) is the reference: the batch must give each run's
 metrics within 1e-9 relative (the issue's requirement) and, by construction, bit for bit.
 """
 
@@ -19,7 +19,7 @@ from dwmr_stsmc.core.geometry import (Pose, apply_math, unicycle_step, unicycle_
                                       wrap_angles)
 from dwmr_stsmc.core.plant import Powerbot, Uncertainty
 from dwmr_stsmc.core.trajectories import make_trajectory, sample_many
-from dwmr_stsmc.tools.batch_pool import run_pool
+from dwmr_stsmc.analysis.batch_pool import run_pool
 from support.experiments import run_config
 
 
@@ -35,7 +35,7 @@ TEXTBOOK = (("feedforward", "none"), ("integral_init", "zero"))
 REFERENCE_INIT = (("feedforward", "reference"), ("integral_init", "reference"))
 GAINS = (("a_v", 1.1), ("b_v", 0.3), ("a_w", 0.8), ("b_w", 0.25), ("k2", 4.0), ("k3", 2.5))
 
-# name -> Experiment; 20 s each (the ramp-in and the steady state), mixed time grids.
+# name -> RunConfig; 20 s each (the ramp-in and the steady state), mixed time grids.
 MIXED = {
     "C1-stsmc-nominal": run_config("C1", "stsmc", "nominal", 20.0),
     "C2-stsmc-harsh": run_config("C2", "stsmc", "harsh", 20.0),
@@ -284,8 +284,7 @@ def test_apply_math_is_the_math_function_element_by_element():
 # --- the benchmark --------------------------------------------------------------------
 
 def test_bench_study_reports_the_issue_figures(capsys):
-    from dwmr_stsmc.tools import cli
-
+    from dwmr_stsmc.cli import main as cli
     assert cli.main(["bench", "study", "--json", "--runs", "4", "--duration", "2",
                      "--scalar-sample", "2", "--repeat", "1", "--workers", "2"]) == 0
     figures = json.loads(capsys.readouterr().out)

@@ -7,7 +7,7 @@ import pytest
 
 from dwmr_stsmc.core import paper
 from dwmr_stsmc.core.closed_loop import run_closed_loop
-from dwmr_stsmc.core.experiment import Experiment
+from dwmr_stsmc.core.run_config import RunConfig
 from dwmr_stsmc.core.controllers import (equivalent_control, make_controller, sliding_mode_rate,
                                          sliding_surfaces)
 from dwmr_stsmc.core.errors import ConfigError
@@ -20,7 +20,7 @@ IDS = [f"{traj}-{key}" for traj, key in CELLS]
 
 @pytest.fixture(scope="module")
 def nominal():
-    return {(traj, kind): Experiment.of(traj, kind, "nominal").run().metrics
+    return {(traj, kind): RunConfig.of(traj, kind, "nominal").run().metrics
             for traj in paper.TRAJECTORIES for kind in paper.CONTROLLERS}
 
 
@@ -47,7 +47,7 @@ def test_stsmc_ten_times_better_than_fosmc_bl(nominal, traj, key):
 
 def run_backward(kind, duration=40.0):
     """Backward circle at C1 speeds, starting 0.15 m beside the reference and 0.1 rad off."""
-    exp = Experiment.of("backward_circle", kind, "nominal", duration)
+    exp = RunConfig.of("backward_circle", kind, "nominal", duration)
     traj, ctrl, plant = exp.build()
     plant.pose = plant.pose._replace(y=plant.pose.y + 0.15, theta=plant.pose.theta + 0.1)
     result = run_closed_loop(traj, ctrl, plant, duration=duration)
@@ -65,13 +65,13 @@ def test_backward_circle_converges_with_the_sign_rule(kind):
 def test_backward_fosmc_bl_settles_like_forward():
     """FOSMC-BL has a steady error set by rho and eps; backwards it is the forward one."""
     e, _ = run_backward("fosmc_bl")
-    forward = Experiment.of("C1", "fosmc_bl", "nominal", 40.0).run().metrics["e_ss"]
+    forward = RunConfig.of("C1", "fosmc_bl", "nominal", 40.0).run().metrics["e_ss"]
     print(f"FOSMC-BL steady e: backward {e[-1]:.4f} m, forward {forward:.4f} m")
     assert e[-1] == pytest.approx(forward, rel=0.1)
 
 
 def test_backward_circle_without_sign_rule_and_positive_k2_is_refused():
-    exp = Experiment.of("backward_circle", "stsmc", gains={"k2_sign_rule": False})
+    exp = RunConfig.of("backward_circle", "stsmc", gains={"k2_sign_rule": False})
     with pytest.raises(ConfigError, match="Theorem 2"):
         exp.run()
 
@@ -135,8 +135,8 @@ def test_stsmc_reaches_the_manifold_in_finite_time():
 def test_thinner_boundary_layer_trades_error_for_chattering(eps):
     """The paper's trade-off (Section 1): shrinking eps of (27) lowers the error and raises
     the chattering index (total variation of w_c per second)."""
-    wide = Experiment.of("C1", "fosmc_bl", "nominal", 30.0).run().metrics
-    thin = Experiment.of("C1", "fosmc_bl", "nominal", 30.0,
+    wide = RunConfig.of("C1", "fosmc_bl", "nominal", 30.0).run().metrics
+    thin = RunConfig.of("C1", "fosmc_bl", "nominal", 30.0,
                          gains={"eps_v": eps, "eps_w": eps}).run().metrics
     print(f"eps 0.1 -> {eps}: e_rms {wide['e_rms']:.3g} -> {thin['e_rms']:.3g} m, "
           f"tv_w {wide['tv_w']:.3g} -> {thin['tv_w']:.3g} rad/s^2")
@@ -145,8 +145,8 @@ def test_thinner_boundary_layer_trades_error_for_chattering(eps):
 
 
 def test_prediction_helps_with_100ms_odometry():
-    with_pred = Experiment.of("C2", "stsmc", "sip100", 30.0).run().metrics
-    without = Experiment.of("C2", "stsmc", "sip100", 30.0,
+    with_pred = RunConfig.of("C2", "stsmc", "sip100", 30.0).run().metrics
+    without = RunConfig.of("C2", "stsmc", "sip100", 30.0,
                             settings={"run.predict": False}).run().metrics
     print(f"SIP 100 ms, C2 STSMC e_rms: predicted {with_pred['e_rms']:.4g} m, "
           f"held {without['e_rms']:.4g} m")
@@ -154,6 +154,6 @@ def test_prediction_helps_with_100ms_odometry():
 
 
 def test_a_run_is_deterministic():
-    a = Experiment.of("C2", "stsmc", "harsh", 10.0).run()
-    b = Experiment.of("C2", "stsmc", "harsh", 10.0).run()
+    a = RunConfig.of("C2", "stsmc", "harsh", 10.0).run()
+    b = RunConfig.of("C2", "stsmc", "harsh", 10.0).run()
     np.testing.assert_array_equal(a.data, b.data)

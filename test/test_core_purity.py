@@ -12,12 +12,12 @@ import dwmr_stsmc.bag
 BAG_MODULES = sorted(f"dwmr_stsmc.bag.{m.name}"
                      for m in pkgutil.iter_modules(dwmr_stsmc.bag.__path__))
 PURE_MODULES = ["dwmr_stsmc.core.closed_loop", "dwmr_stsmc.core.gains", "dwmr_stsmc.core.paper",
-                "dwmr_stsmc.core.timed_path", "dwmr_stsmc.tools.table",
-                "dwmr_stsmc.tools.bench_core", "dwmr_stsmc.rosenv", "dwmr_stsmc.ros.control_loop",
-                "dwmr_stsmc.ros.sim_loop", "dwmr_stsmc.ros.params", "dwmr_stsmc.bag",
-                "dwmr_stsmc.core.batch", "dwmr_stsmc.tools.batch_pool",
-                "dwmr_stsmc.tools.bench_study", "dwmr_stsmc.core.timeparam",
-                "dwmr_stsmc.ros.follow_logic"]
+                "dwmr_stsmc.core.timed_path", "dwmr_stsmc.cli.table",
+                "dwmr_stsmc.cli.bench.core", "dwmr_stsmc.ros.process.rosenv", "dwmr_stsmc.ros.nodes.control_loop",
+                "dwmr_stsmc.ros.nodes.sim_loop", "dwmr_stsmc.ros.params", "dwmr_stsmc.bag",
+                "dwmr_stsmc.core.batch", "dwmr_stsmc.analysis.batch_pool",
+                "dwmr_stsmc.cli.bench.study", "dwmr_stsmc.core.timeparam",
+                "dwmr_stsmc.ros.nodes.follow_logic"]
 CHECK = """
 import importlib, sys
 for name in sys.argv[1:]:
@@ -34,7 +34,7 @@ USE_THE_BAG_LAYER = """
 import sys, tempfile
 from pathlib import Path
 from dwmr_stsmc.bag import decode_poses, open_bag
-from dwmr_stsmc.bag.synthetic import synthesize_closed_loop
+from dwmr_stsmc.testing.synthetic_bags import synthesize_closed_loop
 with tempfile.TemporaryDirectory() as tmp:
     synthesize_closed_loop(Path(tmp) / "bag", duration=0.5, state=True)
     with open_bag(Path(tmp) / "bag") as b:
@@ -55,7 +55,7 @@ def test_core_and_the_pure_node_loops_import_no_ros_and_no_matplotlib():
 def test_the_bag_layer_has_the_modules_of_its_map():
     assert {m.rsplit(".", 1)[1] for m in BAG_MODULES} >= {
         "cdr", "decode", "definitions", "errors", "lock", "metadata", "reader", "state",
-        "synthetic", "writer"}
+        "writer"}
 
 
 @pytest.mark.parametrize("module", BAG_MODULES, ids=lambda m: m.rsplit(".", 1)[1])

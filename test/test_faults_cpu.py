@@ -25,7 +25,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.serialization import deserialize_message
 from std_msgs.msg import Float64MultiArray
 
-from dwmr_stsmc.ros import adapters
+from dwmr_stsmc.ros.wire import adapters
 from support.defaults import ODOM_TIMEOUT, PERIOD, V_MAX, W_MAX
 from support.nodes import RosRun, start_pose, wait_log
 from support.watch import state_fields
@@ -182,10 +182,10 @@ def test_lockstep_under_full_cpu_load_equals_the_offline_core(tmp_path):
     """Issue 10: lockstep does not depend on how busy the machine is -- with both cores
     taken by the hog, a recorded run gives the offline core's figures (no timeout, every
     instant), as it does on an idle machine."""
-    from dwmr_stsmc.core.experiment import Experiment
-    from dwmr_stsmc.tools.ros_experiment import RunSpec, run_experiment
+    from dwmr_stsmc.core.run_config import RunConfig
+    from dwmr_stsmc.analysis.ros_run import RunSpec, run_experiment
 
-    spec = RunSpec(Experiment.of("C1", "stsmc", duration=LOCKSTEP_S))
+    spec = RunSpec(RunConfig.of("C1", "stsmc", duration=LOCKSTEP_S))
     hog = start_hog(WORKERS, 120.0)
     try:
         ros = run_experiment(spec, tmp_path)

@@ -17,8 +17,8 @@ from pathlib import Path
 
 import pytest
 
-from dwmr_stsmc.core.experiment import Experiment
-from dwmr_stsmc.tools.ros_experiment import RunSpec, check_out
+from dwmr_stsmc.core.run_config import RunConfig
+from dwmr_stsmc.analysis.ros_run import RunSpec, check_out
 from support.paths import timed_dwmr
 
 RUN = ["--trajectory", "C1", "--controller", "stsmc", "--duration", "2", "--no-plots",
@@ -90,8 +90,8 @@ def test_overwrite_replaces_the_previous_run(first, tmp_path):
 
 def test_a_run_of_another_name_beside_a_previous_run_is_not_refused(first):
     out, _, _ = first
-    check_out(out, [RunSpec(Experiment.of("C1", "fosmc_bl")), RunSpec(Experiment.of("C2", "stsmc"))],
+    check_out(out, [RunSpec(RunConfig.of("C1", "fosmc_bl")), RunSpec(RunConfig.of("C2", "stsmc"))],
               overwrite=False)
     with pytest.raises(Exception, match="holds a previous run"):
-        check_out(out, [RunSpec(Experiment.of("C2", "stsmc")),
-                        RunSpec(Experiment.of("C1", "stsmc"))], overwrite=False)
+        check_out(out, [RunSpec(RunConfig.of("C2", "stsmc")),
+                        RunSpec(RunConfig.of("C1", "stsmc"))], overwrite=False)

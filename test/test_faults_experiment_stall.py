@@ -25,7 +25,7 @@ STALL_S = 0.8      # > the simulator's 0.5 s wait for a command
 
 
 def _children(parent: int, name: str) -> list[int]:
-    """Node processes of ``parent`` named ``name`` (forked from its zygote, ros/procs.py)."""
+    """Node processes of ``parent`` named ``name`` (forked from its zygote, ros/process/procs.py)."""
     return [p.pid for p in psutil.Process(parent).children(recursive=True)
             if p.name() == name]
 

@@ -15,7 +15,7 @@ import time
 import pytest
 import yaml
 
-from dwmr_stsmc.ros.runtime import EXIT_CONFIG
+from dwmr_stsmc.ros.process.runtime import EXIT_CONFIG
 
 NODES = ["controller", "simulator", "reference", "recorder"]
 READY = {"controller": r"\]: ready\b", "simulator": r"\]: ready\b",

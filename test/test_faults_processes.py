@@ -14,7 +14,7 @@ import pytest
 from nav_msgs.msg import Odometry
 
 from dwmr_stsmc.core.plant import PowerbotParams
-from dwmr_stsmc.ros import adapters
+from dwmr_stsmc.ros.wire import adapters
 from support.defaults import ODOM_PERIOD, ODOM_TIMEOUT, PERIOD, WATCHDOG_S
 from support.nodes import ros_runs, start_pose, wait_log
 from support.robots import start_tracking, yaw_of
@@ -197,8 +197,8 @@ def test_controller_recovers_from_a_simulator_restart_without_a_restart(closed_l
 STARTER = """
 import sys, time
 from pathlib import Path
-from dwmr_stsmc.ros.procs import NodeGroup, Zygote
-from dwmr_stsmc.rosenv import claim_domain_id
+from dwmr_stsmc.ros.process.procs import NodeGroup, Zygote
+from dwmr_stsmc.ros.process.rosenv import claim_domain_id
 zygote = Zygote() if sys.argv[2] == "zygote" else None
 group = NodeGroup(Path(sys.argv[1]), claim_domain_id(), zygote=zygote)
 node = group.start("simulator")

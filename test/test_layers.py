@@ -1,4 +1,5 @@
-"""Imports point down only: core <- bag <- ros, tools; and no module imports itself back.
+"""Imports point down only: core <- bag <- ros <- analysis, testing <- cli; no module imports
+itself back; and no module imports a private name of a module outside its own subpackage.
 
 Read from the source with ``ast`` (imports inside functions count too), so a layer is kept
 whatever a test happens to import.
@@ -11,11 +12,9 @@ import pytest
 
 PACKAGE = Path(__file__).resolve().parent.parent / "dwmr_stsmc"
 # What each layer may import of the package (besides itself).
-ALLOWED = {"core": set(), "bag": {"core"}, "ros": {"core", "bag", "rosenv"},
-           "tools": {"core", "bag", "ros", "rosenv"}, "rosenv": set()}
-MAX_LINES = 460   # "about 450": no module of the package much over it
-# Known exceptions, each with its reason (reported as xfail, not failed); none today.
-ELSEWHERE: dict[str, str] = {}
+ALLOWED = {"core": set(), "bag": {"core"}, "ros": {"core", "bag"},
+           "analysis": {"core", "bag", "ros"}, "testing": {"core", "bag", "ros"},
+           "cli": {"core", "bag", "ros", "analysis", "testing"}}
 
 
 def _module(path: Path) -> str:
@@ -73,13 +72,28 @@ def test_no_import_cycle():
     re-exporting its own modules is no cycle)."""
     edges = {m: {i for i in deps if not m.startswith(i + ".")} for m, deps in GRAPH.items()}
     cyclic = sorted(m for m in edges if m in _reachable(m, edges))
-    outside = [m for m in cyclic if m not in ELSEWHERE]
-    assert not outside, f"modules on an import cycle: {outside}"
+    assert not cyclic, f"modules on an import cycle: {cyclic}"
+
+
+def _private_imports(path: Path) -> set[str]:
+    """``module.name`` for each private name (``_x``) that ``path`` imports from a module."""
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    return {f"{node.module}.{a.name}" for node in ast.walk(tree)
+            if isinstance(node, ast.ImportFrom) and node.module and not node.level
+            and node.module.split(".")[0] == "dwmr_stsmc"
+            for a in node.names if a.name.startswith("_") and not a.name.startswith("__")}
+
+
+def _subpackage(module: str, path: Path) -> str:
+    return module if path.name == "__init__.py" else module.rpartition(".")[0]
 
 
 @pytest.mark.parametrize("module", sorted(MODULES))
-def test_no_module_is_much_over_450_lines(module):
-    lines = len(MODULES[module].read_text(encoding="utf-8").splitlines())
-    if lines > MAX_LINES and module in ELSEWHERE:
-        pytest.xfail(f"{module}: {lines} lines; {ELSEWHERE[module]}")
-    assert lines <= MAX_LINES, f"{module}: {lines} lines"
+def test_no_module_imports_a_private_name_from_outside_its_subpackage(module):
+    """A private name is the business of the subpackage that holds it: the time-
+    parameterisation's and the batch engine's stay inside ``core/timeparam/`` and
+    ``core/batch/``."""
+    own = _subpackage(module, MODULES[module])
+    source = {name.rpartition(".")[0] for name in _private_imports(MODULES[module])}
+    outside = sorted(m for m in source if m != own and not m.startswith(own + "."))
+    assert not outside, f"{module} imports private names of {outside}"

@@ -22,14 +22,14 @@ The records lie in memory in one of two ways, behind one interface:
   field is gathered with index arrays.
 
 Which one is used follows from the data; the values read are the same
-(``test/test_eval_decode.py``, ``test/test_faults_fuzz.py``).
+(``test/test_bag_decode.py``, ``test/test_faults_fuzz.py``).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from .errors import CdrError
+from dwmr_stsmc.bag.errors import CdrError
 
 LITTLE_ENDIAN = b"\x00\x01"   # encapsulation of plain CDR, little endian
 HEADER_SIZE = 4

@@ -3,10 +3,10 @@
 The few fields evaluation needs (stamp, x, y, yaw, v, w) come straight from the CDR bytes
 of all messages at once (:class:`~dwmr_stsmc.bag.cdr.CdrRecords`) -- rosbags' per-message
 deserializer is what makes reading slow -- with rosbags' deserializer as the fallback for
-anything unusual (ROS 1, big endian, unknown layouts); ``test/test_eval_decode.py`` checks
+anything unusual (ROS 1, big endian, unknown layouts); ``test/test_bag_decode.py`` checks
 one against the other. :func:`path_columns` reads a serialized ``nav_msgs/Path`` in place
 (header, then a sequence of PoseStamped at one stride): the controller's reference input
-(:func:`dwmr_stsmc.ros.adapters.path_from_cdr`) and :func:`decode_path` both use it.
+(:func:`dwmr_stsmc.ros.wire.adapters.path_from_cdr`) and :func:`decode_path` both use it.
 Headings come from :func:`dwmr_stsmc.core.geometry.quaternion_to_yaw`.
 """
 
@@ -19,10 +19,10 @@ import numpy as np
 from dwmr_stsmc.core.geometry import quaternion_to_yaw
 from dwmr_stsmc.core.timed_path import stamps_are_relative
 
-from .cdr import CdrRecords
-from .errors import BagError, CdrError
-from .reader import Bag, RawTopic
-from .state import STATE_TYPE, state_time_ns, time_fields
+from dwmr_stsmc.bag.cdr import CdrRecords
+from dwmr_stsmc.bag.errors import BagError, CdrError
+from dwmr_stsmc.bag.reader import Bag, RawTopic
+from dwmr_stsmc.bag.state import STATE_TYPE, state_time_ns, time_fields
 
 POSE_TYPES = ("nav_msgs/msg/Odometry", "geometry_msgs/msg/PoseStamped",
               "geometry_msgs/msg/PoseWithCovarianceStamped")

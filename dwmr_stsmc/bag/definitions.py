@@ -13,7 +13,7 @@ import sys
 from pathlib import Path
 from typing import NamedTuple
 
-from .errors import BagError
+from dwmr_stsmc.bag.errors import BagError
 
 
 class MessageDefinition(NamedTuple):

@@ -15,8 +15,8 @@ import fcntl
 import os
 from pathlib import Path
 
-from .errors import BagError
-from .metadata import bag_files
+from dwmr_stsmc.bag.errors import BagError
+from dwmr_stsmc.bag.metadata import bag_files
 
 RECORDING_LOCK = ".dwmr-recording.lock"
 

@@ -40,8 +40,8 @@ import numpy as np
 
 from dwmr_stsmc.core.errors import ConfigError
 
-from .errors import BagError
-from .reader import Bag, open_bag
+from dwmr_stsmc.bag.errors import BagError
+from dwmr_stsmc.bag.reader import Bag, open_bag
 
 PLAY_DEPTH = 1000          # history of a volatile topic's publisher
 DEFAULT_CLOCK_HZ = 100.0   # /clock every 10 ms of bag time (``--clock`` without a value)
@@ -188,7 +188,7 @@ def ros1_converter(bag: Bag, msgtype: str, store, cache: dict):
                            dst_is2=True)
 
 
-def _jazzy_store():
+def jazzy_store():
     from rosbags.typesys import Stores, get_typestore
 
     return get_typestore(Stores.ROS2_JAZZY)
@@ -263,7 +263,7 @@ def load_playlist(path, *, topics=None, start: float = 0.0, duration: float | No
         bag_start, bag_end = bag.span_ns()
         raw = bag.read(names) if names else {}
         ros1 = bag.kind == "ros1"
-        store = _jazzy_store() if (ros1 or header_time) else None
+        store = jazzy_store() if (ros1 or header_time) else None
         cache: dict = {}
         play_topics, times, datas = [], [], []
         for name in names:

@@ -16,9 +16,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .errors import BagError, one_line
-from .lock import bag_in_use
-from .metadata import LATCHED, bag_files, qos_from_rosbags
+from dwmr_stsmc.bag.errors import BagError, one_line
+from dwmr_stsmc.bag.lock import bag_in_use
+from dwmr_stsmc.bag.metadata import LATCHED, bag_files, qos_from_rosbags
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 ROS1_MAGIC = b"#ROSBAG"

@@ -28,7 +28,7 @@ holds integers only up to 2**53, and epoch nanoseconds are about 1.8e18, so one 
 could not hold the stamp. Bags recorded before these two fields have one field ``t``
 (float seconds; at epoch times its steps are 0.2 us): they are still read, their times
 marked as not exact (:func:`state_time_ns`), and the tools snap those to the stamps they
-approximate (:func:`dwmr_stsmc.tools.evaluate.snap_times`).
+approximate (:func:`dwmr_stsmc.analysis.evaluate.snap_times`).
 """
 
 from __future__ import annotations

@@ -16,10 +16,10 @@ from pathlib import Path
 
 import yaml
 
-from .definitions import MessageDefinition, message_definition
-from .errors import BagError
-from .lock import recording_lock, release_recording_lock
-from .metadata import FileStats, TopicMeta, bag_metadata, write_metadata
+from dwmr_stsmc.bag.definitions import MessageDefinition, message_definition
+from dwmr_stsmc.bag.errors import BagError
+from dwmr_stsmc.bag.lock import recording_lock, release_recording_lock
+from dwmr_stsmc.bag.metadata import FileStats, TopicMeta, bag_metadata, write_metadata
 
 
 class McapBagWriter:

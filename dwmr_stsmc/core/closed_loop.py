@@ -14,11 +14,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .controllers import ControlOutput, Controller, check_k2_direction
-from .errors import ConfigError
-from .geometry import Pose, TrackingError, tracking_error, unicycle_step
-from .metrics import summarize
-from .plant import Odometry, Powerbot
+from dwmr_stsmc.core.controllers import ControlOutput, Controller, check_k2_direction
+from dwmr_stsmc.core.errors import ConfigError
+from dwmr_stsmc.core.geometry import Pose, TrackingError, tracking_error, unicycle_step
+from dwmr_stsmc.core.metrics import summarize
+from dwmr_stsmc.core.plant import Odometry, Powerbot
 
 CONTROL_PERIOD = 0.015  # s, paper Section 4.1
 

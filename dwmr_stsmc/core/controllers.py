@@ -18,11 +18,11 @@ import math
 from dataclasses import asdict, dataclass, fields
 from typing import ClassVar, Literal, NamedTuple, Union
 
-from .errors import ConfigError, NonFiniteInputError
-from .geometry import TrackingError, saturate, sign
-from .params import Param, coerce
-from .plant import PowerbotParams
-from .trajectories import RefSample
+from dwmr_stsmc.core.errors import ConfigError, NonFiniteInputError
+from dwmr_stsmc.core.geometry import TrackingError, saturate, sign
+from dwmr_stsmc.core.params import Param, coerce
+from dwmr_stsmc.core.plant import PowerbotParams
+from dwmr_stsmc.core.trajectories import RefSample
 
 
 class CommandBox(NamedTuple):

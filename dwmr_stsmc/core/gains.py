@@ -20,8 +20,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .controllers import g_w, k2_for_direction
-from .errors import ConfigError
+from dwmr_stsmc.core.controllers import g_w, k2_for_direction
+from dwmr_stsmc.core.errors import ConfigError
 
 
 class ChannelBounds(NamedTuple):

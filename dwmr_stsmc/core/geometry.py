@@ -13,7 +13,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .errors import NonFiniteInputError
+from dwmr_stsmc.core.errors import NonFiniteInputError
 
 TWO_PI = 2.0 * math.pi
 

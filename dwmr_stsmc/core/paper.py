@@ -13,8 +13,8 @@ CONTROLLERS = ("fosmc_bl", "stsmc")  # Section 4.2, Table 1 column order
 
 # The uncertainty setting (core.plant.Uncertainty's fields) under which the simulated STSMC
 # and FOSMC-BL both land within 15 % of TABLE1 in all eight cells (within 11 %, 60 s runs;
-# test/test_paper_lab.py): profile "paper_lab". Found by study: `python -m
-# dwmr_stsmc.tools.paper_lab --out DIR --trials 3072` (search seed 0, noise seed 1), a seeded
+# test/test_analysis_paper_lab.py): profile "paper_lab". Found by study: `python -m
+# dwmr_stsmc.analysis.study.paper_lab --out DIR --trials 3072` (search seed 0, noise seed 1), a seeded
 # evolution strategy over 18 fields, took it as the 564th of 576 candidates. Its noise seed
 # matters: 22 of 40 seeds hold every cell within 15 % (README, Robustness).
 PAPER_LAB = dict(

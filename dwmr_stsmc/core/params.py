@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .errors import ConfigError
+from dwmr_stsmc.core.errors import ConfigError
 
 
 @dataclass(frozen=True)

@@ -32,9 +32,9 @@ from collections import deque
 from dataclasses import dataclass, field, fields, replace
 from typing import NamedTuple
 
-from .errors import ConfigError
-from .geometry import Pose, saturate, sign, unicycle_step, wrap_angle
-from .paper import PAPER_LAB
+from dwmr_stsmc.core.errors import ConfigError
+from dwmr_stsmc.core.geometry import Pose, saturate, sign, unicycle_step, wrap_angle
+from dwmr_stsmc.core.paper import PAPER_LAB
 
 
 @dataclass(frozen=True)
@@ -164,7 +164,7 @@ PROFILES: dict[str, Uncertainty] = {
     "harsh": Uncertainty(payload=100.0, disturbance_force=30.0, disturbance_moment=5.0,
                          disturbance_freq=0.2, actuator_lag=0.02, command_latency=0.03,
                          odom_period=0.1, odom_noise_xy=0.002, odom_noise_theta=0.002, seed=1),
-    # Found by study (`python -m dwmr_stsmc.tools.paper_lab`; README, Robustness): core.paper
+    # Found by study (`python -m dwmr_stsmc.analysis.study.paper_lab`; README, Robustness): core.paper
     "paper_lab": Uncertainty(**PAPER_LAB),
 }
 
@@ -441,7 +441,7 @@ _UNCERTAINTY_DOC = {
 
 
 def _table(record, docs: dict) -> dict:
-    from .params import Param
+    from dwmr_stsmc.core.params import Param
 
     defaults = record()
     out = {}

@@ -29,9 +29,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .errors import DwmrError
-from .geometry import Pose, unicycle_step, wrap_angle
-from .trajectories import RefSample, sample_many
+from dwmr_stsmc.core.errors import DwmrError
+from dwmr_stsmc.core.geometry import Pose, unicycle_step, wrap_angle
+from dwmr_stsmc.core.trajectories import RefSample, sample_many
 
 # Defaults of the reference node (seconds): outside the ramp, during the ramp.
 SAMPLE_PERIOD = 0.02
@@ -72,7 +72,7 @@ def _interpolate(tn, yn, t: float) -> tuple[float, float, float]:
 def stamps_are_relative(first_stamp_ns: int) -> bool:
     """The meaning of a zero first stamp (this package's encoding): the poses' stamps are
     relative, due that long after the reference *starts*; the controller starts such a
-    reference when it can first track it (:mod:`dwmr_stsmc.ros.control_loop`). Any other
+    reference when it can first track it (:mod:`dwmr_stsmc.ros.nodes.control_loop`). Any other
     first stamp is an absolute time on the node clock."""
     return int(first_stamp_ns) == 0
 

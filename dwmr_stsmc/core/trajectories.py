@@ -25,8 +25,8 @@ from typing import Callable
 
 import numpy as np
 
-from .errors import TrajectoryError
-from .geometry import Pose, RefSample, apply_math, wrap_angle, wrap_angles  # noqa: F401
+from dwmr_stsmc.core.errors import TrajectoryError
+from dwmr_stsmc.core.geometry import Pose, RefSample, apply_math, wrap_angle, wrap_angles  # noqa: F401
 
 
 # A curve: tau -> (p, p', p'', p''') with each a pair (x, y).
@@ -383,7 +383,7 @@ def make_trajectory(name: str, *, v: float | None = None, w: float | None = None
         return Trajectory("figure8", FigureEight(size, period), start=start, ramp=ramp,
                           duration=duration, x0=x0, y0=y0, theta0=theta0)
     if lowered == "csv" or lowered.endswith(".csv"):
-        from .timeparam import Limits, load_path, read_path_csv   # (above this module)
+        from dwmr_stsmc.core.timeparam import Limits, load_path, read_path_csv   # (above this module)
 
         if read_path_csv(file or key) is not None:   # untimed x,y: time-parameterised
             limits = Limits(v_max=abs(v) if v else Limits.v_max, a_max=accel_limit)

@@ -19,13 +19,13 @@ import yaml
 
 from dwmr_stsmc.core.errors import ConfigError
 
-from .params import STRICT_PARAMETERS, declare
+from dwmr_stsmc.ros.params import STRICT_PARAMETERS, declare
 
 _command_line: list[str] | None = None   # what run_node gave rclpy.init() (sys.argv if None)
 
 
 def remember_command_line(argv: list[str]) -> None:
-    """Keep the command line :func:`dwmr_stsmc.ros.runtime.run_node` starts rclpy with."""
+    """Keep the command line :func:`dwmr_stsmc.ros.process.runtime.run_node` starts rclpy with."""
     global _command_line
     _command_line = list(argv)
 

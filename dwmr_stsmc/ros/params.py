@@ -29,7 +29,7 @@ import yaml
 from dwmr_stsmc.core.closed_loop import CONTROL_PERIOD
 from dwmr_stsmc.core.controllers import (CONTROLLER_KINDS, PARAMETERS, check_k2_direction,
                                          validate_params)
-from dwmr_stsmc.core.experiment import TRAJECTORY_PARAMETERS, Experiment, TrajectorySpec
+from dwmr_stsmc.core.run_config import TRAJECTORY_PARAMETERS, RunConfig, TrajectorySpec
 from dwmr_stsmc.core.params import Param, coerce
 from dwmr_stsmc.core.errors import ConfigError
 from dwmr_stsmc.core.plant import (POWERBOT_PARAMETERS, PROFILES, UNCERTAINTY_PARAMETERS,
@@ -350,7 +350,7 @@ def trajectory_spec(values: dict) -> TrajectorySpec:
                           values["file"])
 
 
-def experiment_parameters(exp: Experiment) -> dict[str, dict]:
+def experiment_parameters(exp: RunConfig) -> dict[str, dict]:
     """Every field of ``exp`` as the parameters of the node that uses it: the trajectory's
     options for ``reference``, the physical parameters and uncertainties for ``simulator``,
     the gains, period and prediction for ``controller`` (their placement, clock and safety

@@ -1,7 +1,7 @@
 """The DDS side of ``dwmr play``: a :class:`~dwmr_stsmc.bag.playback.Playlist` published.
 
 :class:`Player` creates one publisher per topic -- the message class imported for its type
-support (:func:`dwmr_stsmc.ros.recorder_node.import_message_type`), the QoS of
+support (:func:`dwmr_stsmc.ros.nodes.recorder.import_message_type`), the QoS of
 :func:`dwmr_stsmc.bag.playback.play_qos` -- and publishes the recorded CDR bytes as they
 are (rclpy's ``publish(bytes)``, ``publish_raw``). A topic whose message package is not
 installed here is left out (:attr:`Player.skipped`).
@@ -39,7 +39,7 @@ from rclpy.signals import SignalHandlerOptions
 from dwmr_stsmc.bag.playback import Playlist, PlayQos, timeline
 from dwmr_stsmc.core.errors import DwmrError
 
-from .recorder_node import import_message_type
+from dwmr_stsmc.ros.nodes.recorder import import_message_type
 
 ACK_EVERY = 100            # rate 0: wait for the acknowledgements after this many messages
 ACK_TIMEOUT_S = 5.0        # ... at most this long at a time

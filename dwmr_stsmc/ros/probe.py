@@ -2,8 +2,8 @@
 
 Collects messages (deserialized or raw CDR with their reception time), publishes, spins
 until a condition holds, and sets or gets the parameters of other nodes through their
-parameter services. Pair it with :class:`dwmr_stsmc.ros.procs.NodeGroup` on the same
-domain id. Call :func:`dwmr_stsmc.rosenv.isolate_this_process` (or rely on :class:`Probe`,
+parameter services. Pair it with :class:`dwmr_stsmc.ros.process.procs.NodeGroup` on the same
+domain id. Call :func:`dwmr_stsmc.ros.process.rosenv.isolate_this_process` (or rely on :class:`Probe`,
 which sets localhost discovery) before creating one.
 """
 
@@ -23,7 +23,7 @@ from rclpy.qos import QoSProfile
 from rclpy.signals import SignalHandlerOptions
 
 from dwmr_stsmc.core.errors import DwmrError
-from dwmr_stsmc.rosenv import use_discovery_profile
+from dwmr_stsmc.ros.process.rosenv import use_discovery_profile
 
 
 class ProbeError(DwmrError, RuntimeError):

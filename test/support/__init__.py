@@ -4,7 +4,7 @@
 recording); the helpers live here, one home each:
 
 - :mod:`.nodes`: nodes as processes in a domain of the test's own (``RosRun``, through
-  :mod:`dwmr_stsmc.ros.procs`, the package's one process helper), an environment of its own
+  :mod:`dwmr_stsmc.ros.process.procs`, the package's one process helper), an environment of its own
   for a process started alone, the recorder, waiting for a log line while the probe spins,
   a trajectory's start pose for the simulator.
 - :mod:`.robots`: the one fake robot (``FakeRobot``: standing still, or on a reference,

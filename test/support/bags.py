@@ -1,7 +1,7 @@
 """Bags written and read for the tests: odometry written like the recorder, a killed writer,
 and independent readers (rosbags' ``AnyReader``, ``metadata.yaml``).
 
-The package's own synthetic recordings (:mod:`dwmr_stsmc.bag.synthetic`, which ``dwmr bench
+The package's own synthetic recordings (:mod:`dwmr_stsmc.testing.synthetic_bags`, which ``dwmr bench
 eval`` uses too) stay in the package; what only the tests need is here.
 """
 
@@ -14,7 +14,7 @@ import yaml
 from rosbags.typesys import Stores, get_typestore
 
 from dwmr_stsmc.bag import McapBagWriter, qos_dict
-from dwmr_stsmc.bag.synthetic import message_builders
+from dwmr_stsmc.testing.synthetic_bags import message_builders
 
 STORE = get_typestore(Stores.ROS2_JAZZY)
 B = message_builders(STORE)

@@ -1,13 +1,13 @@
 """Nodes as processes in a domain of the test's own, and waiting on what they log.
 
 :class:`RosRun` is a domain id of the test's own, a
-:class:`~dwmr_stsmc.ros.procs.NodeGroup` logging into a directory of the test's and a
+:class:`~dwmr_stsmc.ros.process.procs.NodeGroup` logging into a directory of the test's and a
 :class:`~dwmr_stsmc.ros.probe.Probe` in the same domain; :func:`ros_runs` makes one for a
 ``with`` block and closes it after (the nodes stopped: SIGINT, then SIGTERM, then SIGKILL;
 their logs printed, which pytest shows for a failed test). The ``ros_run`` fixture
 (``test/conftest.py``) is one of them for a test.
 
-Every node a test starts goes through :mod:`dwmr_stsmc.ros.procs` (``NodeGroup.start`` here,
+Every node a test starts goes through :mod:`dwmr_stsmc.ros.process.procs` (``NodeGroup.start`` here,
 ``NodeProcess`` for the recorder and the load publisher, which get an environment of their
 own from :func:`own_env`).
 
@@ -25,8 +25,8 @@ from contextlib import contextmanager
 
 from dwmr_stsmc.core.trajectories import make_trajectory
 from dwmr_stsmc.ros.probe import Probe
-from dwmr_stsmc.ros.procs import NodeGroup, NodeProcess
-from dwmr_stsmc.rosenv import claim_domain_id, isolated_env, release_domain_id
+from dwmr_stsmc.ros.process.procs import NodeGroup, NodeProcess
+from dwmr_stsmc.ros.process.rosenv import claim_domain_id, isolated_env, release_domain_id
 
 START_TIMEOUT = 60.0  # s for a node to log "ready" on a busy 2-core machine
 

@@ -1,7 +1,7 @@
 """The recorder under load, stopped by a signal: the one scenario of the recorder's tests.
 
 :func:`record_and_signal` records the load publisher
-(:func:`dwmr_stsmc.ros.load_publisher.recording_under_load`: ``odom`` and ``cmd_vel`` at
+(:func:`dwmr_stsmc.testing.load_publisher.recording_under_load`: ``odom`` and ``cmd_vel`` at
 ``rate`` each) into ``tmp/bag`` and sends the recorder a signal: ``after_s`` s into the
 publishing (a kill or an interrupt mid-run), or once the publisher is done (a recording
 finished by SIGINT or SIGTERM). ``while_recording(rec, pub)`` runs first, while it records
@@ -13,8 +13,8 @@ from __future__ import annotations
 import shutil
 import time
 
-from dwmr_stsmc.ros.load_publisher import recording_under_load
-from dwmr_stsmc.ros.procs import signal_then_kill
+from dwmr_stsmc.testing.load_publisher import recording_under_load
+from dwmr_stsmc.ros.process.procs import signal_then_kill
 
 from .nodes import own_env
 

@@ -1,0 +1,326 @@
+"""``dwmr study``: a Monte Carlo study of the controllers on sampled robots.
+
+    dwmr study --trajectory C2 --controller stsmc --controller fosmc_bl --runs 1000 \\
+        --duration 60 --vary payload=0:100 --vary odom_period=0.005:0.1 --out DIR [--json]
+    dwmr study STUDY.yaml [--out DIR]          (the same keys; DIR/study.yaml reproduces)
+
+What runs is :class:`~dwmr_stsmc.analysis.study.spec.StudySpec` (sampling, common random
+numbers, controller variants). Its runs go in chunks (hundreds of runs per task) through
+the batch engine (or ``--engine scalar``, the scalar closed loop, for cross-checking) on a
+local process pool, or on a Dask cluster with ``--scheduler tcp://HOST:PORT``
+(:mod:`dwmr_stsmc.analysis.batch_pool`); the same seeds give the same bits on any of them.
+
+Each chunk's metrics are stored in ``DIR/chunks/<key>.json`` the moment the chunk is
+done; the key is a hash of the chunk's runs (every field of each), the engine and the
+core's code (:func:`~dwmr_stsmc.analysis.batch_pool.code_tag`), so an interrupted study
+rerun with the same configuration computes only the chunks that are missing, and a
+changed one never reuses a stale result. At the end: ``runs.csv`` (and ``runs.parquet``
+with pyarrow), ``summary.json``, the plots and ``report.md``
+(:mod:`dwmr_stsmc.analysis.study.report`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Callable, Sequence, TextIO
+
+import numpy as np
+
+from dwmr_stsmc.core.batch import split_chunks
+from dwmr_stsmc.core.errors import ConfigError
+from dwmr_stsmc.core.plant import PROFILES
+
+from dwmr_stsmc.analysis.batch_pool import MAX_CHUNK, code_tag, engine_task, open_backend
+from dwmr_stsmc.cli.options import add_settings_argument, read_yaml, settings_from_args
+from dwmr_stsmc.analysis.study.parse import parse_variant, parse_vary, spec_from_mapping
+from dwmr_stsmc.analysis.study.results import study_table, summarize_study, worst_histories, write_runs
+from dwmr_stsmc.analysis.study.spec import ENGINES, StudySpec, chunk_for
+
+
+# --- chunks and their store ----------------------------------------------------------
+
+def chunk_key(chunk: Sequence, engine: str) -> str:
+    """The content hash of a chunk: every field of every run (their reprs: floats to the
+    last bit), the engine and the core's code."""
+    digest = hashlib.sha256(f"{code_tag()}\0{engine}\0".encode())
+    for exp in chunk:
+        digest.update(repr(exp).encode())
+        digest.update(b"\n")
+    return digest.hexdigest()[:32]
+
+
+class ChunkStore:
+    """``DIR/chunks/<key>.json``: a finished chunk's metrics, written atomically."""
+
+    def __init__(self, root: Path) -> None:
+        self.root = Path(root) / "chunks"
+
+    def path(self, key: str) -> Path:
+        return self.root / f"{key}.json"
+
+    def load(self, key: str, runs: int):
+        """The stored metrics of a chunk of ``runs`` runs, or ``None`` (missing, cut short)."""
+        try:
+            doc = json.loads(self.path(key).read_text())
+        except (OSError, ValueError):
+            return None
+        metrics = doc.get("metrics") if isinstance(doc, dict) else None
+        if doc.get("code") != code_tag() or not isinstance(metrics, list) or len(metrics) != runs:
+            return None
+        return tuple(metrics)
+
+    def save(self, key: str, engine: str, metrics) -> None:
+        self.root.mkdir(parents=True, exist_ok=True)
+        tmp = self.path(key).with_suffix(f".tmp{os.getpid()}")
+        tmp.write_text(json.dumps({"code": code_tag(), "engine": engine,
+                                   "metrics": list(metrics)}))
+        os.replace(tmp, self.path(key))
+
+
+class Progress:
+    """Runs done, runs per second and time left on ``stream``, at most every
+    ``interval`` seconds (a terminal: one line rewritten; a log: a line each time)."""
+
+    def __init__(self, total: int, kept: int, stream: TextIO | None, *,
+                 interval: float | None = None) -> None:
+        self.total, self.done, self.kept = total, kept, kept
+        self.stream = stream
+        self.tty = bool(stream is not None and getattr(stream, "isatty", lambda: False)())
+        self.interval = interval if interval is not None else (1.0 if self.tty else 10.0)
+        self.start = self.last = time.perf_counter()
+        self.lines = 0
+
+    def line(self) -> str:
+        elapsed = max(time.perf_counter() - self.start, 1e-9)
+        computed = self.done - self.kept
+        rate = computed / elapsed
+        left = (self.total - self.done) / rate if rate > 0 else math.inf
+        kept = f" ({self.kept} kept from before)" if self.kept else ""
+        left_text = f"{left:.0f} s left" if math.isfinite(left) else "time left unknown"
+        return (f"study: {self.done}/{self.total} runs{kept}, {rate:.0f} runs/s, "
+                f"{left_text}")
+
+    def update(self, runs: int) -> None:
+        self.done += runs
+        now = time.perf_counter()
+        if self.stream is not None and (now - self.last >= self.interval
+                                        or self.done == self.total):
+            self.last = now
+            self._write(self.line())
+
+    def _write(self, text: str) -> None:
+        end = "" if self.tty and self.done < self.total else "\n"
+        self.stream.write(("\r" if self.tty else "") + text + end)
+        self.stream.flush()
+        self.lines += 1
+
+
+# --- the study -----------------------------------------------------------------------
+
+class StudyInterrupted(KeyboardInterrupt):
+    """A study interrupted after some chunks: they are stored; a rerun resumes. Its text
+    says so (``dwmr`` prints it and exits with 130)."""
+
+
+def run_study(spec: StudySpec, out: Path, *, workers: int | None = None,
+              scheduler: str | None = None, progress: TextIO | None = None,
+              on_chunk: Callable[[int], None] | None = None, plots: bool = True,
+              max_chunk: int = MAX_CHUNK, argv: Sequence[str] | None = None) -> dict:
+    """Run ``spec`` into ``out``; the summary (also ``out/summary.json``).
+
+    ``on_chunk(n)`` is called after each chunk is stored (``n`` chunks computed so far):
+    what an interrupt test hooks. ``argv``: the command line, for the report.
+    """
+    out = Path(out)
+    rows = spec.rows()                          # every run built and checked first
+    backend = open_backend(workers=workers, scheduler=scheduler)   # a cluster reached
+    out.mkdir(parents=True, exist_ok=True)
+    write_spec(spec, out / "study.yaml")
+    experiments = [exp for *_, exp in rows]
+    size = spec.chunk or chunk_for(len(experiments), max_chunk)
+    chunks = split_chunks(experiments, size)
+    keys = [chunk_key(c, spec.engine) for c in chunks]
+    store = ChunkStore(out)
+    results: list = [store.load(k, len(c)) for k, c in zip(keys, chunks)]
+    todo = [i for i, r in enumerate(results) if r is None]
+    kept_runs = sum(len(chunks[i]) for i in range(len(chunks)) if results[i] is not None)
+    meter = Progress(len(experiments), kept_runs, progress)
+    t0 = time.perf_counter()
+    computed = 0
+    backend_name = backend.name
+    try:
+        with backend:
+            def keep(j: int, metrics) -> None:
+                nonlocal computed
+                i = todo[j]
+                store.save(keys[i], spec.engine, metrics)
+                results[i] = tuple(metrics)
+                computed += 1
+                meter.update(len(metrics))
+                if on_chunk is not None:
+                    on_chunk(computed)
+
+            if todo:
+                backend.run(engine_task, [chunks[i] for i in todo], keep,
+                            keys=[keys[i] for i in todo], engine=spec.engine)
+    except KeyboardInterrupt:
+        if meter.tty and meter.lines:
+            progress.write("\n")                # end the progress line being rewritten
+        stored = sum(r is not None for r in results)
+        raise StudyInterrupted(f"interrupted: {stored} of {len(chunks)} chunks are stored in "
+                               f"{out / 'chunks'}; rerun the same study to compute the "
+                               f"{len(chunks) - stored} missing") from None
+    wall = time.perf_counter() - t0
+    metrics = [m for part in results for m in part]
+    table = study_table(rows, metrics, spec)
+    write_runs(table, out)
+    summary = summarize_study(spec, rows, metrics)
+    summary.update(wall_s=wall, backend=backend_name, engine=spec.engine,
+                   chunks={"total": len(chunks), "computed": computed,
+                           "kept": len(chunks) - computed, "runs_per_chunk": size},
+                   code=code_tag())
+    if plots:
+        from dwmr_stsmc.analysis.study import report as study_report
+        worst = worst_histories(rows, metrics, spec)
+        summary["plots"] = study_report.write_plots(spec, table, worst, out)
+        summary["worst"] = {traj: {label: {k: v for k, v in w.items() if k != "history"}
+                                   for label, w in by.items()} for traj, by in worst.items()}
+        study_report.write_report(spec, summary, out, argv=argv)
+    summary = clean_json(summary)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    return summary
+
+
+def write_spec(spec: StudySpec, path: Path) -> None:
+    """``study.yaml``: the configuration; ``dwmr study DIR/study.yaml`` reruns it into DIR."""
+    import yaml
+
+    doc = {**spec.to_mapping(), "out": "."}
+    header = ("# dwmr study configuration: `dwmr study THIS_FILE` reruns it into this folder\n"
+              "# (only missing chunks are computed); `--out OTHER` elsewhere.\n")
+    path.write_text(header + yaml.safe_dump(doc, sort_keys=False))
+
+
+def clean_json(value):
+    """``value`` with NaN and infinities as ``None`` and numpy scalars as Python's: strict
+    JSON, which every reader takes."""
+    if isinstance(value, dict):
+        return {str(k): clean_json(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [clean_json(v) for v in value]
+    if isinstance(value, (np.floating, np.integer, np.bool_)):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+# --- the command ---------------------------------------------------------------------
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("file", nargs="?", metavar="STUDY.yaml",
+                        help="a study file (the keys below; DIR/study.yaml of a study "
+                             "reruns it); options given here override it")
+    parser.add_argument("--trajectory", action="append", metavar="NAME",
+                        help="C1, C2, figure8, ... (repeatable; default: C1 and C2)")
+    parser.add_argument("--controller", action="append", metavar="[LABEL=]KIND[:NAME=VALUE]",
+                        help="a controller variant (repeatable; default: stsmc and fosmc_bl): "
+                             "stsmc, fosmc_bl:eps_v=0:eps_w=0, stsmc:ff=none (ff: the kind's "
+                             "feed-forward option), tuned=stsmc:a_v=1.2")
+    parser.add_argument("--runs", type=int, default=None,
+                        help="sampled robots (per cell of the grids; default 100)")
+    parser.add_argument("--duration", type=float, default=None, help="s per run (60)")
+    parser.add_argument("--seed", type=int, default=None, help="seed of the sampling (0)")
+    parser.add_argument("--profile", default=None, choices=tuple(PROFILES),
+                        help="uncertainty profile the fields start from (nominal)")
+    parser.add_argument("--vary", action="append", default=[], metavar="NAME=LO:HI|a,b,c",
+                        help="sample NAME uniformly on [LO, HI), or run it on a grid "
+                             "(repeatable; grids multiply)")
+    add_settings_argument(parser)
+    parser.add_argument("--engine", default=None, choices=ENGINES,
+                        help="batch (default) or scalar (the closed loop one run at a time: "
+                             "slow, the same rows)")
+    parser.add_argument("--chunk", type=int, default=None,
+                        help=f"runs per task (default: {MAX_CHUNK}, or half a smaller study)")
+    parser.add_argument("--workers", type=int, default=None,
+                        help="local processes (default: the CPUs)")
+    parser.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
+                        help="run the chunks on this Dask cluster instead")
+    parser.add_argument("--out", default=None, metavar="DIR", help="output folder")
+    parser.add_argument("--json", action="store_true", help="print the summary as JSON")
+    parser.add_argument("--plots", action=argparse.BooleanOptionalAction, default=True,
+                        help="write the PNG plots and report.md (default: on)")
+    parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
+
+
+def spec_from_args(args: argparse.Namespace) -> tuple[StudySpec, Path]:
+    """The study and its output folder from the command line (and the study file)."""
+    doc, base = {}, Path.cwd()
+    if args.file:
+        doc = read_yaml(args.file, "study file")
+        if not isinstance(doc, dict):
+            raise ConfigError(f"study file {args.file}: a study file is a mapping")
+        base = Path(args.file).resolve().parent
+    doc = dict(doc)
+    out = args.out or (str(base / doc["out"]) if isinstance(doc.get("out"), str) else None)
+    params_file = doc.pop("params_file", None)
+    doc.pop("out", None)
+    spec = spec_from_mapping(doc, source=f"study file {args.file}" if args.file else "study")
+    changes: dict = {}
+    if args.trajectory:
+        changes["trajectories"] = tuple(args.trajectory)
+    if args.controller:
+        changes["controllers"] = tuple(parse_variant(c) for c in args.controller)
+    for name in ("runs", "duration", "seed", "profile", "engine", "chunk"):
+        value = getattr(args, name)
+        if value is not None:
+            changes[name] = value
+    if args.vary:
+        given = {v.name: v for v in spec.vary}
+        for text in args.vary:
+            v = parse_vary(text)
+            given[v.name] = v
+        changes["vary"] = tuple(given.values())
+    if params_file and not getattr(args, "params_file", None):
+        args.params_file = str(base / params_file)
+    settings = {**dict(spec.settings), **settings_from_args(args)}
+    changes["settings"] = tuple(settings.items())
+    spec = replace(spec, **changes)
+    if args.workers is not None and args.workers < 1:
+        raise ConfigError(f"--workers must be >= 1, got {args.workers}")
+    if out is None:
+        raise ConfigError("--out DIR is needed (or out: in the study file)")
+    return spec, Path(out)
+
+
+def format_summary(summary: dict) -> str:
+    from dwmr_stsmc.analysis.study.report import summary_table
+
+    head = (f"{summary['rows']} runs ({summary['runs']} robots x "
+            f"{len(summary['controllers'])} controllers x {len(summary['trajectories'])} "
+            f"trajectories) in {summary['wall_s']:.1f} s on {summary['backend']}, "
+            f"engine {summary['engine']}; {summary['chunks']['kept']} of "
+            f"{summary['chunks']['total']} chunks kept from before")
+    return head + "\n\n" + summary_table(summary)
+
+
+def run(args: argparse.Namespace) -> int:
+    spec, out = spec_from_args(args)
+    argv = ["dwmr", *sys.argv[1:]]
+    summary = run_study(spec, out, workers=args.workers, scheduler=args.scheduler,
+                        progress=None if args.quiet else sys.stderr, plots=args.plots,
+                        argv=argv)
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        print(format_summary(summary))
+        print(f"\n{out}: runs.csv, summary.json" + (", report.md, plots" if args.plots else ""))
+    return 0

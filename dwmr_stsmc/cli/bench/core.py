@@ -1,0 +1,66 @@
+"""``dwmr bench core``: speed of one controller step and of a 60 s closed loop, no ROS.
+
+Prints medians and p99s measured in this run. Targets on the 2-core reference machine:
+a controller step at most 20 us, a 60 s closed loop at most 0.25 s (240x real time).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from dwmr_stsmc.core.closed_loop import CONTROL_PERIOD
+from dwmr_stsmc.core.run_config import RunConfig
+from dwmr_stsmc.core.controllers import CONTROLLER_KINDS, make_controller
+from dwmr_stsmc.core.geometry import Pose, tracking_error
+from dwmr_stsmc.core.trajectories import make_trajectory
+
+TARGETS = {"controller_step_us": 20.0, "closed_loop_60s_s": 0.25}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--steps", type=int, default=20000, help="controller steps per kind")
+    parser.add_argument("--runs", type=int, default=7, help="60 s closed-loop runs")
+
+
+def _step_times_us(kind: str, steps: int) -> np.ndarray:
+    """Wall time of each ``error (10) + step`` call, in microseconds, on C2 samples."""
+    traj = make_trajectory("C2")
+    ctrl = make_controller(kind)
+    refs = [traj.sample(CONTROL_PERIOD * k) for k in range(steps)]
+    rng = np.random.default_rng(0)
+    poses = [Pose(r.x + float(dx), r.y + float(dy), r.theta + float(dth))
+             for r, (dx, dy, dth) in zip(refs, rng.normal(0.0, 0.02, (steps, 3)))]
+    out = np.empty(steps)
+    clock = time.perf_counter_ns
+    for k in range(steps):
+        t0 = clock()
+        ctrl.step(tracking_error(poses[k], refs[k].pose), refs[k], CONTROL_PERIOD)
+        out[k] = clock() - t0
+    return out / 1e3
+
+
+def run_bench(args: argparse.Namespace) -> dict:
+    from dwmr_stsmc.cli.bench import check_options
+
+    check_options(positive={"steps": args.steps, "runs": args.runs})
+    result: dict = {}
+    per_kind = {kind: _step_times_us(kind, args.steps) for kind in CONTROLLER_KINDS}
+    stsmc = per_kind["stsmc"]
+    result["controller_step_us"] = float(np.median(stsmc))
+    result["controller_step_p99_us"] = float(np.percentile(stsmc, 99))
+    for kind, times in per_kind.items():
+        result[f"{kind}_step_us"] = float(np.median(times))
+    loops = []
+    for _ in range(args.runs):
+        t0 = time.perf_counter()
+        RunConfig.of("C2", "stsmc", "harsh", 60.0).run()
+        loops.append(time.perf_counter() - t0)
+    result["closed_loop_60s_s"] = float(np.median(loops))
+    result["closed_loop_60s_p99_s"] = float(np.percentile(loops, 99))
+    result["closed_loop_realtime_factor"] = 60.0 / result["closed_loop_60s_s"]
+    result["targets"] = TARGETS
+    result["within_targets"] = all(result[k] <= v for k, v in TARGETS.items())
+    return result

@@ -1,0 +1,362 @@
+"""What the controller node does at each tick, without ROS: safety decisions around the core.
+
+:class:`ControlLoop` holds the newest odometry, the reference path and the core controller;
+:meth:`ControlLoop.tick` returns the command for a control instant and why. The node only
+converts messages and publishes. Each tick runs the core's
+:func:`dwmr_stsmc.core.closed_loop.control_step`, the sequence of the offline closed loop.
+
+The command is zero, and the controller's state reset, whenever tracking is not possible:
+no reference, a reference not started yet or ended, no odometry or odometry older than
+``odom_timeout``, a non-finite input, or ``k2`` with the wrong sign for the reference's
+direction (Theorem 2, when the sign rule is off). When tracking resumes the controller
+starts afresh (``dt = 0``) and its command ramps from the robot's measured velocity within
+the rate limits. The returned command is always finite and within ``v_max``, ``w_max``.
+
+Two stops are **latched** (:data:`LATCHING`): the robot farther than ``dist_stop`` from the
+reference (``TOO_FAR``) and odometry that jumps (``ODOMETRY_JUMP``: two sources mixed on
+``odom``, or a driver reset). The robot then stays stopped, whatever the error does
+afterwards, until :meth:`ControlLoop.release` (the node's ``~/reset`` service) or a new
+reference; if the cause persists, the next tick latches again.
+
+The goal. Once the reference has ended, its last pose is the goal: within
+``goal_xy_tolerance`` and ``goal_theta_tolerance`` of it the controller commands zero and
+reports ``GOAL_REACHED`` until a new reference comes (it holds the goal: a later push does
+not make it drive again). Outside the tolerance it keeps closing on the goal (the reference
+at rest there, ``SETTLING``) for up to ``goal_settle_time``, then holds still (``ENDED``).
+``goal_xy_tolerance: 0`` turns this off: zero command from the end on (``ENDED``).
+
+Reference timing. A Path stamped absolutely is due at its stamps. A Path whose first stamp
+is zero is *relative*: it starts at the first tick at which the controller holds it and
+fresh odometry, i.e. when it can first be tracked (not on reception, which would let it run
+ahead while the odometry source is still starting). A backward jump of the clock (a bag
+played in a loop, a simulator restarted) drops the odometry held, resets the controller and
+restarts a relative reference at the next trackable tick; absolute references keep their
+stamps.
+"""
+
+from __future__ import annotations
+
+import math
+
+from dwmr_stsmc.bag.state import state_row
+from dwmr_stsmc.core.closed_loop import control_step, predict_pose
+from dwmr_stsmc.core.controllers import gains_for, make_controller
+from dwmr_stsmc.core.errors import ConfigError, NonFiniteInputError, TrajectoryError
+from dwmr_stsmc.core.geometry import Pose, saturate, tracking_error, wrap_angle
+from dwmr_stsmc.core.plant import Odometry
+from dwmr_stsmc.core.trajectories import RefSample
+
+from dwmr_stsmc.core.timed_path import TimedPath
+
+from dwmr_stsmc.ros.nodes.control_status import (CLOCK_JUMP_NS, CONTROLLING, REJECT_REASONS, Latch, OdomSample,
+                             Status, Tick, frame_without_slash)
+from dwmr_stsmc.ros.params import ControllerConfig
+
+
+class ControlLoop:
+    """The controller's decisions, tick by tick (see the module docstring)."""
+
+    def __init__(self, config: ControllerConfig) -> None:
+        self.config = config
+        self.controller = make_controller(config.controller, **config.gain_dict)
+        self.path: TimedPath | None = None
+        self.anchor_ns: int | None = None       # where a relative path's zero lies
+        self.odom: OdomSample | None = None
+        self.latch: Latch | None = None
+        self._last_tick_ns: int | None = None   # last tick that stepped the controller
+        self._last_cmd = (0.0, 0.0)             # its command
+        self._prev_tick_ns: int | None = None   # last tick of any kind
+        # Latest time seen, per stream: the ticks' instants, the odometry's receptions. A
+        # tick reads its time before it takes the odometry queued meanwhile, so the two
+        # streams interleave out of order by the length of a drain; each is monotonic.
+        self._latest_ns: dict[str, int] = {}
+        self._last_seq: int | None = None
+        self.counts = {status: 0 for status in Status}
+        self.rejected_odometry = 0
+        self.rejected_by_reason = {reason: 0 for reason in REJECT_REASONS}
+        self.last_rejection: str | None = None
+        self.sequence_resets = 0                # publication numbers that went back
+        self.clock_jumps = 0
+        self.last_clock_jump: tuple[int, int] | None = None   # (from_ns, to_ns)
+        self.goal_reached_ns: int | None = None  # when the goal of this reference was reached
+        self.goal_error: tuple[float, float] | None = None   # (m, rad) from it, after the end
+        self.status = Status.NO_REFERENCE
+
+    # --- inputs ---------------------------------------------------------------------
+    def configure(self, config: ControllerConfig) -> bool:
+        """Apply a validated configuration; a new controller kind resets its state.
+
+        Returns whether the controller was rebuilt.
+        """
+        rebuilt = config.controller != self.config.controller
+        if rebuilt:
+            self.controller = make_controller(config.controller, **config.gain_dict)
+            self._last_tick_ns = None
+        else:
+            self.controller.gains = gains_for(config.controller, config.gain_dict)
+        self.config = config
+        return rebuilt
+
+    def set_reference(self, path: TimedPath | None) -> Latch | None:
+        """Replace the reference (``None``: an unusable one, hold still). A new reference
+        releases a latched stop (returned); the controller's state carries over (the same
+        trajectory republished), and is reset by the stop that an unusable one causes."""
+        self.path = path
+        self.anchor_ns = None
+        self.goal_reached_ns = None
+        self.goal_error = None
+        released, self.latch = self.latch, None
+        return released
+
+    def release(self) -> Latch | None:
+        """Release a latched stop (an operator's or the application's decision); the
+        released latch, or None. If its cause persists the next tick latches again."""
+        released, self.latch = self.latch, None
+        return released
+
+    def observe_time(self, now_ns: int, stream: str = "tick") -> bool:
+        """Note the node's time as seen by ``stream`` (``tick`` or ``odometry``); on a
+        backward jump reset the time bookkeeping (odometry held, controller state, a
+        relative reference's start) and return True."""
+        latest = self._latest_ns.get(stream)
+        if latest is not None and now_ns < latest - CLOCK_JUMP_NS:
+            self.clock_jumps += 1
+            self.last_clock_jump = (latest, now_ns)
+            self.odom = None
+            self._last_seq = None
+            self._last_tick_ns = self._prev_tick_ns = None
+            self.controller.reset()
+            if self.path is not None and self.path.relative:
+                self.anchor_ns = None
+            self._latest_ns = {s: now_ns for s in ("tick", "odometry")}  # seen once, by one
+            return True
+        if latest is None or now_ns > latest:
+            self._latest_ns[stream] = now_ns
+        return False
+
+    def on_odometry(self, odom: OdomSample, now_ns: int | None = None, *,
+                    sequence: int | None = None) -> bool:
+        """Keep ``odom`` if it is usable and newer than the one held; count and drop it
+        otherwise (the reason in :attr:`last_rejection`).
+
+        Dropped: frames other than the configured ones (``check_frames``); with the
+        reception time ``now_ns``, odometry stamped more than ``odom_timeout`` before it
+        (very late) or after it (a clock that jumped ahead: held, a sample from the future
+        would make every good one after it look old); and a pose farther than
+        ``odom_jump_xy`` / ``odom_jump_theta`` from the previous sample's prediction, which
+        also latches a stop (REP 105: odometry is continuous). ``sequence`` is the message's
+        publication sequence number: one going back means a second publisher (or a
+        restarted one), counted in :attr:`sequence_resets`.
+        """
+        cfg = self.config
+        if now_ns is not None:
+            self.observe_time(now_ns, "odometry")
+        if sequence is not None:
+            if self._last_seq is not None and sequence <= self._last_seq:
+                self.sequence_resets += 1
+            self._last_seq = sequence
+        if cfg.check_frames and (
+                frame_without_slash(odom.frame_id) != frame_without_slash(cfg.frame_id)
+                or frame_without_slash(odom.child_frame_id)
+                != frame_without_slash(cfg.base_frame_id)):
+            return self.reject_odometry("frame")
+        if now_ns is not None:
+            age = (now_ns - odom.t_ns) * 1e-9
+            if age > cfg.odom_timeout:
+                return self.reject_odometry("late")
+            if age < -cfg.odom_timeout:
+                return self.reject_odometry("future")
+        held = self.odom
+        if held is not None and odom.t_ns <= held.t_ns:
+            return self.reject_odometry("not_newer")
+        if held is not None and self._jumped(held, odom):
+            return self.reject_odometry("jump")
+        self.odom = odom
+        return True
+
+    def _jumped(self, held: OdomSample, odom: OdomSample) -> bool:
+        """Whether ``odom`` lies beyond the jump bounds from ``held`` predicted to its stamp
+        (checked between samples at most ``odom_timeout`` apart); latches the stop."""
+        cfg = self.config
+        dt = (odom.t_ns - held.t_ns) * 1e-9
+        if dt > cfg.odom_timeout:
+            return False        # after a gap the source may have been restarted: no basis
+        guess = predict_pose(Odometry(0.0, held.x, held.y, held.theta, held.v, held.w), dt)
+        dxy = math.hypot(odom.x - guess.x, odom.y - guess.y)
+        dth = abs(wrap_angle(odom.theta - guess.theta))
+        if not ((cfg.odom_jump_xy > 0.0 and dxy > cfg.odom_jump_xy)
+                or (cfg.odom_jump_theta > 0.0 and dth > cfg.odom_jump_theta)):
+            return False
+        if self.latch is None:
+            self.latch = Latch(Status.ODOMETRY_JUMP, odom.t_ns,
+                               f"odometry jumped {dxy:.3f} m / {dth:.3f} rad from the "
+                               f"previous sample's prediction over {dt * 1e3:.0f} ms")
+        return True
+
+    def reject_odometry(self, reason: str = "invalid") -> bool:
+        """Count a dropped odometry message; ``reason`` one of :data:`REJECT_REASONS`."""
+        self.rejected_odometry += 1
+        self.rejected_by_reason[reason] += 1
+        self.last_rejection = reason
+        return False
+
+    @property
+    def direction(self) -> int | None:
+        return None if self.path is None else self.path.direction
+
+    # --- the tick -------------------------------------------------------------------
+    def prepare(self, t_ns: int) -> None:
+        """Ahead of the tick at about ``t_ns``, what it needs without odometry: the
+        reference's segment there (kept by :meth:`TimedPath.sample`). Changes no decision."""
+        if self.path is not None:
+            self._sample(t_ns)
+
+    def tick(self, t_ns: int) -> Tick:
+        self.observe_time(t_ns)
+        period = math.nan if self._prev_tick_ns is None else (t_ns - self._prev_tick_ns) * 1e-9
+        self._prev_tick_ns = t_ns
+        result = self._decide(t_ns, period)
+        return self._record(result)
+
+    def hold(self, t_ns: int, status: Status) -> Tick:
+        """A zero command for a reason found outside the tick (a lost clock: no ticks)."""
+        return self._record(Tick(t_ns, status, 0.0, 0.0))
+
+    def _record(self, result: Tick) -> Tick:
+        self.status = result.status
+        self.counts[result.status] += 1
+        if result.status not in CONTROLLING:
+            self.controller.reset()
+            self._last_tick_ns = None
+        return result
+
+    def _stop(self, t_ns, status, period, **extra) -> Tick:
+        return Tick(t_ns, status, 0.0, 0.0, period=period, **extra)
+
+    def _fresh(self, t_ns: int) -> bool:
+        odom = self.odom
+        return odom is not None and abs(t_ns - odom.t_ns) * 1e-9 <= self.config.odom_timeout
+
+    def _decide(self, t_ns: int, period: float) -> Tick:
+        cfg, path, odom = self.config, self.path, self.odom
+        if path is None:
+            return self._stop(t_ns, Status.NO_REFERENCE, period)
+        if self.latch is not None:      # the reference is still shown (reference_sample)
+            return self._stop(t_ns, self.latch.status, period, ref=self._sample(t_ns))
+        if any(self.controller.k2_conflicts(d) for d in path.directions):
+            return self._stop(t_ns, Status.K2_SIGN, period)
+        if path.relative and self.anchor_ns is None:
+            if not self._fresh(t_ns):       # it starts when it can first be tracked
+                status = Status.NO_ODOMETRY if odom is None else Status.ODOMETRY_STALE
+                return self._stop(t_ns, status, period)
+            self.anchor_ns = t_ns
+        offset = self.anchor_ns if path.relative else 0
+        start_ns, end_ns = path.start_ns + offset, path.end_ns + offset
+        if t_ns < start_ns:
+            return self._stop(t_ns, Status.NOT_STARTED, period)
+        settling = t_ns > end_ns
+        if settling:
+            done = self._at_goal(t_ns, end_ns, offset, period)
+            if done is not None:
+                return done
+        # Times relative to the path's start keep the float seconds small and exact.
+        t = (t_ns - start_ns) * 1e-9
+        try:
+            ref = path.sample(t_ns - offset, t)
+        except (TrajectoryError, ValueError):
+            return self._stop(t_ns, Status.NON_FINITE, period)
+        if odom is None:
+            return self._stop(t_ns, Status.NO_ODOMETRY, period, ref=ref)
+        age = (t_ns - odom.t_ns) * 1e-9
+        if age > cfg.odom_timeout or age < -cfg.odom_timeout:
+            return self._stop(t_ns, Status.ODOMETRY_STALE, period, ref=ref, odom_age=age)
+        # dt <= 0 (the clock stepped back less than a jump): no integration this tick.
+        dt = (0.0 if self._last_tick_ns is None or t_ns <= self._last_tick_ns
+              else (t_ns - self._last_tick_ns) * 1e-9)
+        core_odom = Odometry((odom.t_ns - start_ns) * 1e-9, odom.x, odom.y, odom.theta,
+                             odom.v, odom.w)
+        # Rate limits from the last command while tracking; after a (re)start from the
+        # robot's measured velocity (the odometry's twist), so the command ramps from it.
+        prev = None if self._last_tick_ns is None else self._last_cmd
+        try:
+            err, out = control_step(self.controller, ref, core_odom, t, dt, prev=prev,
+                                    period=cfg.period, predict=cfg.predict_odometry)
+        except (NonFiniteInputError, ConfigError):
+            return self._stop(t_ns, Status.NON_FINITE, period, ref=ref, odom_age=age)
+        distance = err.distance
+        if cfg.dist_stop > 0.0 and distance > cfg.dist_stop:
+            self.latch = Latch(Status.TOO_FAR, t_ns, f"robot {distance:.3f} m from the "
+                                                     f"reference (dist_stop {cfg.dist_stop} m)")
+            return self._stop(t_ns, Status.TOO_FAR, period, ref=ref, err=err, odom_age=age,
+                              distance=distance)
+        v, w = out.v, out.w
+        v_max, w_max = self.controller.gains.v_max, self.controller.gains.w_max
+        if not (math.isfinite(v) and math.isfinite(w)):
+            return self._stop(t_ns, Status.NON_FINITE, period, ref=ref, err=err, odom_age=age)
+        self._last_tick_ns = t_ns
+        self._last_cmd = (v, w)
+        status = Status.SETTLING if settling else Status.TRACKING
+        return Tick(t_ns, status, saturate(v, v_max), saturate(w, w_max),
+                    ref=ref, err=err, out=out, odom_age=age, period=period, distance=distance)
+
+    def _at_goal(self, t_ns: int, end_ns: int, offset: int, period: float) -> Tick | None:
+        """After the reference's end: the stop at the goal (``GOAL_REACHED``) or after the
+        settle time (``ENDED``), or None to keep closing on the goal (see the module doc)."""
+        cfg, odom = self.config, self.odom
+        if cfg.goal_xy_tolerance <= 0.0:
+            return self._stop(t_ns, Status.ENDED, period)
+        goal = self.path.sample(end_ns - offset, (end_ns - self.path.start_ns - offset) * 1e-9)
+        if self.goal_reached_ns is not None:
+            return self._stop(t_ns, Status.GOAL_REACHED, period, ref=goal)
+        if self._fresh(t_ns):
+            err = tracking_error(Pose(odom.x, odom.y, odom.theta), goal.pose)
+            self.goal_error = (err.distance, abs(err.theta_e))
+            if (err.distance <= cfg.goal_xy_tolerance
+                    and abs(err.theta_e) <= cfg.goal_theta_tolerance):
+                self.goal_reached_ns = t_ns
+                return self._stop(t_ns, Status.GOAL_REACHED, period, ref=goal, err=err,
+                                  distance=err.distance)
+        if t_ns > end_ns + int(round(cfg.goal_settle_time * 1e9)):
+            return self._stop(t_ns, Status.ENDED, period, ref=goal)
+        return None
+
+    def _sample(self, t_ns: int) -> RefSample | None:
+        """The reference at ``t_ns`` if it has started and not ended, else None."""
+        path = self.path
+        if path.relative and self.anchor_ns is None:
+            return None
+        offset = self.anchor_ns if path.relative else 0
+        if not path.start_ns + offset <= t_ns <= path.end_ns + offset:
+            return None
+        try:
+            return path.sample(t_ns - offset, (t_ns - path.start_ns - offset) * 1e-9)
+        except (TrajectoryError, ValueError):
+            return None
+
+    @property
+    def reference_start(self) -> str:
+        """When the reference starts, for ``/diagnostics``."""
+        path = self.path
+        if path is None:
+            return "none"
+        if not path.relative:
+            return f"{path.start_ns * 1e-9:.3f}"
+        if self.anchor_ns is None:
+            return "at the first tick with fresh odometry"
+        return f"{self.anchor_ns * 1e-9:.3f}"
+
+    def state_values(self, tick: Tick) -> tuple[float, ...]:
+        """The ``controller_state`` values of a tick, in the order of
+        :data:`dwmr_stsmc.bag.state.STATE_FIELDS` (:func:`~dwmr_stsmc.bag.state.state_row`)."""
+        nan = math.nan
+        err, out = tick.err, tick.out
+        x_e, y_e, th_e = (nan, nan, nan) if err is None else err
+        e = nan if err is None else err.distance
+        if out is None:
+            sv = sw = iv = iw = vr = wr = nan
+        else:
+            sv, sw, iv, iw, vr, wr = (out.sigma_v, out.sigma_w, out.int_v, out.int_w,
+                                      out.v_raw, out.w_raw)
+        return state_row(tick.t_ns, x_e=x_e, y_e=y_e, theta_e=th_e, e=e, sigma_v=sv, sigma_w=sw,
+                         int_v=iv, int_w=iw, v_raw=vr, w_raw=wr, v_cmd=tick.v, w_cmd=tick.w,
+                         period=tick.period, odom_age=tick.odom_age)

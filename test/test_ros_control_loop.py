@@ -1,0 +1,496 @@
+"""The controller node's decisions, tick by tick, without ROS (dwmr_stsmc.ros.nodes.control_loop)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from dwmr_stsmc.core.closed_loop import CONTROL_PERIOD
+from dwmr_stsmc.core.run_config import RunConfig
+from dwmr_stsmc.core.trajectories import make_trajectory
+from dwmr_stsmc.ros.wire.adapters import OdomSample
+from dwmr_stsmc.ros.nodes.control_loop import ControlLoop
+from dwmr_stsmc.ros.nodes.control_status import ClockWatch, Status
+from dwmr_stsmc.ros.params import controller_config
+from dwmr_stsmc.core.timed_path import TimedPath, sample_times, sample_trajectory
+
+T_NS = round(CONTROL_PERIOD * 1e9)
+FRAMES = ("odom", "base_link")   # the controller's default frame_id, base_frame_id
+START = 10_000_000_000
+
+
+def _path(name="C1", start=START, horizon=30.0, **kw):
+    traj = make_trajectory(name, **kw)
+    times = sample_times(traj, horizon=horizon)
+    x, y, yaw = sample_trajectory(traj, times)
+    return traj, TimedPath(times + start, x, y, yaw)
+
+
+def _loop(**params):
+    loop = ControlLoop(controller_config(params))
+    traj, path = _path()
+    loop.set_reference(path)
+    return loop, traj
+
+
+def _odom_on(traj, t_ns, behind=0.0):
+    """Odometry on the reference robot at ``t_ns``, ``behind`` metres back along its heading."""
+    ref = traj.sample((t_ns - START) * 1e-9)
+    return OdomSample(t_ns, ref.x - behind * math.cos(ref.theta),
+                      ref.y - behind * math.sin(ref.theta), ref.theta, ref.v, ref.w, *FRAMES)
+
+
+def test_tracks_with_fresh_odometry_on_the_reference():
+    loop, traj = _loop()
+    t = START + 200 * T_NS
+    loop.on_odometry(_odom_on(traj, t, behind=0.01))
+    tick = loop.tick(t)
+    assert tick.status is Status.TRACKING
+    assert tick.v > 0.0  # behind the reference: drive on
+    assert tick.err.x_e == pytest.approx(0.01, rel=1e-3)
+
+
+@pytest.mark.parametrize("case, status", [
+    ("no-reference", Status.NO_REFERENCE),
+    ("before-start", Status.NOT_STARTED),
+    ("after-end", Status.GOAL_REACHED),
+    ("no-odometry", Status.NO_ODOMETRY),
+    ("stale-odometry", Status.ODOMETRY_STALE),
+    ("far-away", Status.TOO_FAR),
+], ids=["no-reference", "before-start", "after-end", "no-odometry", "stale-odometry",
+        "far-away"])
+def test_zero_command_when_tracking_is_impossible(case, status):
+    loop, traj = _loop()
+    t = START + 100 * T_NS
+    end = loop.path.end_ns
+    if case == "no-reference":
+        loop.set_reference(None)
+    if case == "before-start":
+        t = START - T_NS
+    if case == "after-end":
+        t = end + T_NS
+    if case != "no-odometry":
+        age = 300_000_000 if case == "stale-odometry" else 0
+        behind = 2.0 if case == "far-away" else 0.0
+        loop.on_odometry(_odom_on(traj, min(t, end) - age, behind=behind))
+    tick = loop.tick(t)
+    assert tick.status is status
+    assert (tick.v, tick.w) == (0.0, 0.0)
+
+
+def _ended_loop(**params):
+    """A loop on a 2 s line, past its end; odometry given by the caller."""
+    loop = ControlLoop(controller_config({"dist_stop": 0.0, **params}))
+    traj = make_trajectory("line", ramp_in=False, duration=2.0)
+    times = sample_times(traj, horizon=2.0)
+    x, y, yaw = sample_trajectory(traj, times)
+    loop.set_reference(TimedPath(times + START, x, y, yaw))
+    return loop, traj, loop.path.end_ns
+
+
+def test_the_goal_is_reached_within_the_tolerance_and_held():
+    loop, traj, end = _ended_loop()
+    t = end + T_NS
+    loop.on_odometry(OdomSample(t, 1.0 - 0.03, 0.01, 0.05, 0.0, 0.0, *FRAMES))
+    tick = loop.tick(t)
+    assert tick.status is Status.GOAL_REACHED and (tick.v, tick.w) == (0.0, 0.0)
+    assert loop.goal_error == pytest.approx((math.hypot(0.03, 0.01), 0.05))
+    # Held: pushed 10 cm away afterwards (outside the tolerance), it still holds still.
+    loop.on_odometry(OdomSample(t + 5 * T_NS, 0.87, 0.0, 0.0, 0.0, 0.0, *FRAMES))
+    tick = loop.tick(t + 6 * T_NS)
+    assert tick.status is Status.GOAL_REACHED and (tick.v, tick.w) == (0.0, 0.0)
+
+
+def test_outside_the_tolerance_it_closes_on_the_goal_then_holds_still():
+    loop, traj, end = _ended_loop(goal_settle_time=0.5, goal_xy_tolerance=0.02)
+    t = end + T_NS
+    loop.on_odometry(OdomSample(t, 0.9, 0.0, 0.0, 0.0, 0.0, *FRAMES))   # 10 cm short
+    tick = loop.tick(t)
+    assert tick.status is Status.SETTLING and tick.v > 0.0        # drives on to the goal
+    t = end + int(0.6e9)
+    loop.on_odometry(OdomSample(t, 0.9, 0.0, 0.0, 0.0, 0.0, *FRAMES))
+    tick = loop.tick(t)
+    assert tick.status is Status.ENDED and (tick.v, tick.w) == (0.0, 0.0)
+
+
+def test_no_goal_check_ends_at_the_end():
+    loop, traj, end = _ended_loop(goal_xy_tolerance=0.0)
+    t = end + T_NS
+    loop.on_odometry(OdomSample(t, 0.9, 0.0, 0.0, 0.0, 0.0, *FRAMES))
+    assert loop.tick(t).status is Status.ENDED
+
+
+def test_a_path_with_a_cusp_needs_the_k2_sign_rule():
+    """Theorem 2: k2 must follow the sign of v_r, so a path driven both ways is refused with
+    the sign rule off (either sign of k2 is wrong on one of its legs)."""
+    from dwmr_stsmc.core.timeparam import time_parameterise
+
+    traj = time_parameterise([[0, 0], [2, 0], [1, 0]])
+    times = sample_times(traj, horizon=traj.duration)
+    x, y, yaw = sample_trajectory(traj, times)
+    path = TimedPath(times + START, x, y, yaw)
+    assert path.directions == {1, -1}
+    for rule, status in ((False, Status.K2_SIGN), (True, Status.TRACKING)):
+        loop = ControlLoop(controller_config({"k2_sign_rule": rule, "k2": 5.0}))
+        loop.set_reference(path)
+        t = START + 100 * T_NS
+        loop.on_odometry(_odom_on(traj, t))
+        assert loop.tick(t).status is status
+
+
+def test_odometry_just_within_the_timeout_is_used():
+    loop, traj = _loop(odom_timeout=0.2)
+    t = START + 100 * T_NS
+    loop.on_odometry(_odom_on(traj, t - 199_000_000))
+    assert loop.tick(t).status is Status.TRACKING
+
+
+def test_non_finite_odometry_stops_instead_of_commanding():
+    loop, traj = _loop()
+    t = START + 100 * T_NS
+    loop.on_odometry(OdomSample(t, math.nan, 0.0, 0.0, 0.0, 0.0, *FRAMES))
+    tick = loop.tick(t)
+    assert tick.status is Status.NON_FINITE
+    assert (tick.v, tick.w) == (0.0, 0.0)
+
+
+def test_k2_against_the_direction_stops_when_the_sign_rule_is_off():
+    loop = ControlLoop(controller_config({"k2_sign_rule": False, "k2": 5.0}))
+    traj, path = _path("backward_circle")
+    loop.set_reference(path)
+    t = START + 100 * T_NS
+    loop.on_odometry(_odom_on(traj, t))
+    assert loop.tick(t).status is Status.K2_SIGN
+
+
+def test_older_or_repeated_odometry_is_dropped_and_counted():
+    loop, traj = _loop()
+    t = START + 100 * T_NS
+    assert loop.on_odometry(_odom_on(traj, t))
+    assert not loop.on_odometry(_odom_on(traj, t))
+    assert not loop.on_odometry(_odom_on(traj, t - T_NS))
+    assert loop.rejected_odometry == 2
+    assert loop.odom.t_ns == t
+
+
+@pytest.mark.parametrize("kind", ["stsmc", "fosmc_bl", "kanayama"])
+def test_commands_stay_within_the_limits(kind):
+    loop, traj = _loop(controller=kind, v_max=0.3, w_max=0.2, dist_stop=0.0)
+    rng = np.random.default_rng(3)
+    for k in range(300):
+        t = START + (50 + k) * T_NS
+        odom = _odom_on(traj, t)
+        loop.on_odometry(odom._replace(x=odom.x + rng.normal(0, 0.5), y=odom.y + rng.normal(0, 0.5),
+                                       theta=odom.theta + rng.normal(0, 1.0)))
+        tick = loop.tick(t)
+        assert abs(tick.v) <= 0.3 and abs(tick.w) <= 0.2, (k, tick)
+        assert math.isfinite(tick.v) and math.isfinite(tick.w)
+
+
+def test_changing_the_kind_resets_the_controller_state():
+    loop, traj = _loop()
+    for k in range(100):
+        t = START + (100 + k) * T_NS
+        loop.on_odometry(_odom_on(traj, t, behind=0.05))
+        loop.tick(t)
+    assert loop.controller.int_v != 0.0
+    rebuilt = loop.configure(loop.config.with_values({"controller": "fosmc_bl"}))
+    assert rebuilt and loop.controller.kind == "fosmc_bl"
+    assert (loop.controller.int_v, loop.controller.int_w) == (0.0, 0.0)
+
+
+def test_a_gain_change_keeps_the_integral_state():
+    loop, traj = _loop()
+    for k in range(50):
+        t = START + (100 + k) * T_NS
+        loop.on_odometry(_odom_on(traj, t, behind=0.05))
+        loop.tick(t)
+    before = loop.controller.int_v
+    assert not loop.configure(loop.config.with_values({"a_v": 0.9}))
+    assert loop.controller.int_v == before
+    assert loop.controller.gains.a_v == 0.9
+
+
+def test_a_stop_resets_and_the_restart_steps_from_zero():
+    loop, traj = _loop()
+    t = START + 100 * T_NS
+    loop.on_odometry(_odom_on(traj, t, behind=0.05))
+    loop.tick(t)
+    loop.tick(t + 20 * T_NS)  # odometry now 0.3 s old
+    assert loop.controller.int_v == 0.0
+    t2 = t + 21 * T_NS
+    loop.on_odometry(_odom_on(traj, t2, behind=0.05))
+    tick = loop.tick(t2)
+    assert tick.status is Status.TRACKING
+    assert tick.out.int_v == 0.0  # dt = 0 on the first step after a stop
+
+
+def test_loop_fed_like_the_offline_closed_loop_gives_its_commands():
+    """The node-side sequence (plant odometry -> ControlLoop) is run_closed_loop's."""
+    exp = RunConfig.of("C2", "stsmc", "sip100", duration=5.0)
+    traj, ctrl, plant = exp.build()
+    offline = exp.run()
+    loop = ControlLoop(controller_config({}))
+    times = sample_times(traj, horizon=6.0)
+    x, y, yaw = sample_trajectory(traj, times)
+    loop.set_reference(TimedPath(times + START, x, y, yaw))
+    v_cmd = []
+    for k in range(offline.data.shape[0]):
+        t_ns = START + k * T_NS
+        for o in plant.take_odometry():
+            loop.on_odometry(OdomSample(START + round(o.t * 1e9), o.x, o.y, o.theta, o.v, o.w,
+                                        *FRAMES))
+        tick = loop.tick(t_ns)
+        plant.command(k * CONTROL_PERIOD, tick.v, tick.w)
+        plant.advance((k + 1) * CONTROL_PERIOD)
+        v_cmd.append(tick.v)
+    diff = np.max(np.abs(np.array(v_cmd) - offline.column("v_c")))
+    print(f"max |v_node - v_core| over 5 s: {diff:.1e} m/s")
+    assert diff < 1e-6
+
+
+@pytest.mark.parametrize("start", [START, 0], ids=["absolute", "relative"])
+def test_preparing_a_tick_changes_none_of_its_decisions(start):
+    """``prepare`` (the node's early wake, a little before the tick is due) leaves every
+    tick as it would have been: through waiting for odometry, tracking, a stale gap, a
+    latched stop and its release, and the end of the reference."""
+    traj, path = _path(start=start, horizon=4.0)
+    loops = [ControlLoop(controller_config({})) for _ in range(2)]
+    for loop in loops:
+        loop.set_reference(path)
+    ticks = ([], [])
+    for k in range(400):
+        t = START + k * T_NS
+        for loop, seen in zip(loops, ticks):
+            if loop is loops[1]:
+                loop.prepare(t - 300_000)
+            if 20 <= k < 150 or k >= 180:
+                behind = 2.0 if 230 <= k < 240 else 0.01
+                loop.on_odometry(_odom_on(traj, t, behind=behind))
+            if k == 260:
+                loop.release()
+            tick = loop.tick(t)
+            seen.append((tick, loop.state_values(tick)))
+    statuses = {tick.status for tick, _ in ticks[0]}
+    print(sorted(s.name for s in statuses))
+    assert {Status.NO_ODOMETRY, Status.TRACKING, Status.ODOMETRY_STALE,
+            Status.ODOMETRY_JUMP} <= statuses and statuses & {Status.GOAL_REACHED, Status.ENDED}
+    assert repr(ticks[0]) == repr(ticks[1])     # repr: exact floats, and NaN equals NaN
+
+
+# --- latched stops (issue 12) ---------------------------------------------------------
+
+def _far_then_back(loop, traj, *, far=2.0, start_k=100, ticks=40):
+    """Ticks with the robot ``far`` m behind the reference, then on it: the statuses."""
+    seen = []
+    for k in range(ticks):
+        t = START + (start_k + k) * T_NS
+        loop.on_odometry(_odom_on(traj, t, behind=far if k < ticks // 2 else 0.0))
+        seen.append(loop.tick(t))
+    return seen
+
+
+def test_too_far_stop_is_latched_when_the_robot_comes_back():
+    loop, traj = _loop(dist_stop=1.0)
+    ticks = _far_then_back(loop, traj)
+    assert {t.status for t in ticks} == {Status.TOO_FAR}
+    assert all((t.v, t.w) == (0.0, 0.0) for t in ticks)
+    assert loop.latch.status is Status.TOO_FAR and "2.000 m" in loop.latch.detail
+
+
+def test_reset_releases_the_latch_and_tracking_resumes():
+    loop, traj = _loop(dist_stop=1.0)
+    _far_then_back(loop, traj)
+    released = loop.release()
+    assert released.status is Status.TOO_FAR and loop.latch is None
+    t = START + 141 * T_NS
+    loop.on_odometry(_odom_on(traj, t, behind=0.01))
+    assert loop.tick(t).status is Status.TRACKING
+
+
+def test_release_while_still_far_latches_again_at_the_next_tick():
+    loop, traj = _loop(dist_stop=1.0)
+    _far_then_back(loop, traj, ticks=10)      # far throughout the first half only
+    loop.on_odometry(_odom_on(traj, START + 111 * T_NS, behind=3.0))
+    loop.release()
+    assert loop.tick(START + 111 * T_NS).status is Status.TOO_FAR
+    assert loop.latch is not None
+
+
+def test_a_new_reference_releases_the_latch():
+    loop, traj = _loop(dist_stop=1.0)
+    _far_then_back(loop, traj)
+    released = loop.set_reference(_path()[1])
+    assert released.status is Status.TOO_FAR and loop.latch is None
+
+
+# --- when a relative reference starts ---------------------------------------------------
+
+def test_relative_reference_starts_at_the_first_tick_with_fresh_odometry():
+    loop = ControlLoop(controller_config({}))
+    traj, path = _path(start=0)                 # stamps from zero: relative
+    assert path.relative
+    loop.set_reference(path)
+    for k in range(50):                         # 0.75 s without odometry: it does not run
+        assert loop.tick(START + k * T_NS).status is Status.NO_ODOMETRY
+    t0 = START + 50 * T_NS
+    ref = traj.sample(0.0)
+    loop.on_odometry(OdomSample(t0, ref.x, ref.y, ref.theta, 0.0, 0.0, *FRAMES))
+    tick = loop.tick(t0)
+    assert tick.status is Status.TRACKING and loop.anchor_ns == t0
+    assert (tick.ref.x, tick.ref.y, tick.ref.theta) == pytest.approx((ref.x, ref.y, ref.theta))
+
+
+# --- odometry from elsewhere --------------------------------------------------------------
+
+def test_odometry_in_another_frame_is_refused_and_counted():
+    loop, traj = _loop()
+    t = START + 100 * T_NS
+    for frames in (("map", "base_link"), ("odom", "base_footprint")):
+        assert not loop.on_odometry(_odom_on(traj, t)._replace(frame_id=frames[0],
+                                                               child_frame_id=frames[1]))
+    assert loop.rejected_by_reason["frame"] == 2 and loop.odom is None
+    assert loop.on_odometry(_odom_on(traj, t)._replace(frame_id="/odom"))   # ROS 1 style
+
+
+def test_a_pose_jump_is_refused_and_latches_a_stop():
+    loop, traj = _loop()
+    t = START + 100 * T_NS
+    loop.on_odometry(_odom_on(traj, t))
+    assert loop.tick(t).status is Status.TRACKING
+    other = _odom_on(traj, t + 20_000_000)
+    jumped = other._replace(x=other.x + 0.3 * math.cos(other.theta + 1.0),
+                            y=other.y + 0.3 * math.sin(other.theta + 1.0),
+                            theta=other.theta + 0.3)
+    assert not loop.on_odometry(jumped)
+    assert loop.rejected_by_reason["jump"] == 1
+    assert loop.latch.status is Status.ODOMETRY_JUMP
+    t2 = t + 2 * T_NS
+    loop.on_odometry(_odom_on(traj, t2))          # the good source goes on
+    assert loop.tick(t2).status is Status.ODOMETRY_JUMP
+
+
+def test_odometry_after_a_gap_is_not_compared_for_a_jump():
+    loop, traj = _loop()
+    t = START + 100 * T_NS
+    loop.on_odometry(_odom_on(traj, t))
+    later = _odom_on(traj, t + 300_000_000)     # 0.3 s later: > odom_timeout
+    assert loop.on_odometry(later._replace(x=later.x + 0.5)) and loop.latch is None
+
+
+def test_publication_numbers_going_back_are_counted():
+    loop, traj = _loop()
+    for k, seq in enumerate([10, 11, 3, 12, 4]):
+        loop.on_odometry(_odom_on(traj, START + k * T_NS), sequence=seq)
+    assert loop.sequence_resets == 2
+
+
+# --- the clock ----------------------------------------------------------------------------
+
+def test_backward_clock_jump_resets_and_tracks_again_at_once():
+    loop, traj = _loop()
+    t = START + 400 * T_NS
+    loop.on_odometry(_odom_on(traj, t), t)
+    assert loop.tick(t).status is Status.TRACKING
+    back = t - 3_000_000_000                     # a bag played in a loop
+    assert loop.on_odometry(_odom_on(traj, back), back)   # not "not newer" than the old one
+    assert loop.clock_jumps == 1 and loop.last_clock_jump == (t, back)
+    tick = loop.tick(back)
+    assert tick.status is Status.TRACKING and tick.out.int_v == 0.0   # state reset
+
+
+def test_small_step_back_of_the_clock_is_not_a_jump_and_integrates_nothing():
+    """The system clock corrected by 10 ms (seen on this machine) is not a bag loop: no
+    reset, the relative reference keeps its start, the integral terms do not move back."""
+    loop = ControlLoop(controller_config({}))
+    traj, path = _path(start=0)
+    loop.set_reference(path)
+    t = START + 400 * T_NS
+    loop.on_odometry(_odom_on(traj, START)._replace(t_ns=t), t)     # at the path's start
+    assert loop.tick(t).status is Status.TRACKING
+    anchor = loop.anchor_ns
+    for k in range(1, 6):
+        tk = t + k * T_NS
+        loop.on_odometry(_odom_on(traj, tk - anchor + START, behind=0.01)._replace(t_ns=tk), tk)
+        last = loop.tick(tk)
+    back = t + 5 * T_NS - 10_000_000                 # 10 ms back
+    tick = loop.tick(back)
+    assert loop.clock_jumps == 0 and loop.anchor_ns == anchor
+    assert tick.status is Status.TRACKING
+    assert (tick.out.int_v, tick.out.int_w) == (last.out.int_v, last.out.int_w)
+
+
+def test_backward_clock_jump_restarts_a_relative_reference():
+    loop = ControlLoop(controller_config({}))
+    traj, path = _path(start=0)
+    loop.set_reference(path)
+    t = START + 400 * T_NS
+    loop.on_odometry(_odom_on(traj, t)._replace(t_ns=t), t)
+    loop.tick(t)
+    assert loop.anchor_ns == t
+    back = t - 3_000_000_000
+    loop.tick(back)
+    assert loop.anchor_ns is None      # restarts with the next fresh odometry
+
+
+def test_clock_watch_tells_never_lost_and_ok():
+    watch = ClockWatch(0.5, start_wall_ns=0)
+    assert watch.state(0, 400_000_000) == "ok"            # give /clock its timeout
+    assert watch.state(0, 600_000_000) == "never"
+    assert watch.state(5_000_000_000, 700_000_000) == "ok"
+    assert watch.state(5_000_000_000, 1_100_000_000) == "ok"
+    assert watch.state(5_000_000_000, 1_300_000_000) == "lost"
+    assert watch.state(5_015_000_000, 1_310_000_000) == "ok"
+
+
+def test_hold_reports_the_reason_and_resets_the_controller():
+    loop, traj = _loop()
+    t = START + 100 * T_NS
+    loop.on_odometry(_odom_on(traj, t, behind=0.05))
+    loop.tick(t)
+    loop.tick(t + T_NS)
+    tick = loop.hold(t + T_NS, Status.CLOCK_LOST)
+    assert (tick.v, tick.w, loop.status) == (0.0, 0.0, Status.CLOCK_LOST)
+    assert loop.controller.int_v == 0.0
+
+
+# --- rate limits ----------------------------------------------------------------------------
+
+def test_restart_ramps_from_the_robots_velocity_within_the_rate_limit():
+    """0.6 m behind and at rest: the first command is at most accel_v_max * period."""
+    loop, traj = _loop()
+    g = loop.controller.gains
+    t = START + 400 * T_NS
+    v_prev = 0.0
+    for k in range(20):
+        tk = t + k * T_NS
+        loop.on_odometry(_odom_on(traj, tk, behind=0.6)._replace(v=0.0, w=0.0))
+        tick = loop.tick(tk)
+        assert tick.status is Status.TRACKING
+        assert abs(tick.v - v_prev) <= g.accel_v_max * CONTROL_PERIOD + 1e-12, (k, tick.v)
+        v_prev = tick.v
+    assert tick.out.v_raw > 0.9 and tick.v == pytest.approx(tick.out.v_raw)  # ramp done
+
+
+def test_odometry_received_during_a_tick_is_not_a_clock_jump():
+    """The node reads a tick's time, then takes the odometry queued meanwhile (its reception
+    times a few ms later, on a busy machine), then ticks at the time it read: no jump."""
+    loop, traj = _loop()
+    t = START + 400 * T_NS
+    loop.on_odometry(_odom_on(traj, t - T_NS), t - T_NS)
+    loop.tick(t - T_NS)
+    for k in range(1, 4):                       # received 1-3 ms after the tick's instant
+        loop.on_odometry(_odom_on(traj, t + k * 1_000_000), t + k * 1_000_000)
+    assert loop.tick(t).status is Status.TRACKING
+    assert loop.clock_jumps == 0
+
+
+def test_a_jump_seen_by_the_odometry_first_is_counted_once():
+    loop, traj = _loop()
+    t = START + 400 * T_NS
+    loop.on_odometry(_odom_on(traj, t), t)
+    loop.tick(t)
+    back = t - 3_000_000_000
+    loop.on_odometry(_odom_on(traj, back), back)
+    assert loop.tick(back + 1_000_000).status is Status.TRACKING
+    assert loop.clock_jumps == 1

@@ -1,0 +1,161 @@
+"""The controller node as a process over DDS: parameters, QoS, safety stops, signals.
+
+The test process plays the robot and the reference through a probe node (odometry at
+50 Hz on the reference's pose, a transient-local Path), so each behaviour is isolated
+from the simulator.
+"""
+
+import signal
+import time
+
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import Twist, TwistStamped
+from nav_msgs.msg import Odometry
+from rclpy.qos import ReliabilityPolicy
+from std_msgs.msg import Float64MultiArray
+
+from dwmr_stsmc.ros.wire import adapters
+from support.defaults import PERIOD
+from support.robots import FakeRobot
+
+ROBOT_DELAY = 0.5     # s: the reference starts this long after the fake robot
+
+
+def _moving(cmds):
+    return any(abs(adapters.twist_from_msg(m)[0]) > 0.05 for m in cmds.messages[-5:])
+
+
+def _start_tracking(ros_run, params=None, **robot):
+    ctrl = ros_run.start("controller", params=params or {})
+    cmd_type = TwistStamped if (params or {}).get("use_stamped") else Twist
+    cmds = ros_run.probe.subscribe("cmd_vel", cmd_type, 1000)
+    robot = FakeRobot(ros_run.probe, **{"delay": ROBOT_DELAY, **robot})
+    assert ros_run.spin_until(lambda: _moving(cmds), 30.0), "controller never drove"
+    return ctrl, cmds, robot
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_signal_publishes_a_zero_command_before_exit(ros_run, sig):
+    ctrl, cmds, _ = _start_tracking(ros_run)
+    ctrl.send(sig)
+    assert ctrl.wait(15.0) == 0, ctrl.log_tail()
+    ros_run.probe.spin_for(0.3)
+    v, w, _ = adapters.twist_from_msg(cmds.last)
+    print(f"{sig.name}: last command ({v}, {w}) after {len(cmds)} commands")
+    assert (v, w) == (0.0, 0.0)
+    assert "zero command published" in ctrl.log_text()
+
+
+def test_stale_odometry_gives_zero_within_the_timeout(ros_run):
+    ctrl, cmds, robot = _start_tracking(ros_run, params={"odom_timeout": 0.2})
+    robot.stop()
+    stopped_at = time.monotonic()
+    assert ros_run.spin_until(lambda: adapters.twist_from_msg(cmds.last)[:2] == (0.0, 0.0), 5.0)
+    delay = time.monotonic() - stopped_at
+    print(f"zero command {delay * 1e3:.0f} ms after the odometry stopped (timeout 200 ms, "
+          "last sample up to 20 ms before)")
+    assert delay < 0.2 + PERIOD + 0.1  # timeout + one tick + scheduling slack
+    ctrl.wait_for_log("odometry_stale", 5.0)
+
+
+@pytest.mark.parametrize("reliability", [ReliabilityPolicy.RELIABLE, ReliabilityPolicy.BEST_EFFORT],
+                         ids=["reliable", "best-effort"])
+def test_odometry_publishers_of_either_reliability_are_heard(ros_run, reliability):
+    _start_tracking(ros_run, reliability=reliability)
+
+
+def test_twist_stamped_by_parameter(ros_run):
+    _, cmds, _ = _start_tracking(ros_run, params={"use_stamped": True})
+    msg = cmds.last
+    assert isinstance(msg, TwistStamped) and msg.header.frame_id == "base_link"
+    assert abs(adapters.time_to_ns(msg.header.stamp) - time.time_ns()) < 1e9
+
+
+def test_each_tick_publishes_reference_state_and_diagnostics(ros_run):
+    probe = ros_run.probe
+    refs = probe.subscribe("reference_sample", Odometry)
+    states = probe.subscribe("controller_state", Float64MultiArray)
+    diags = probe.subscribe("/diagnostics", DiagnosticArray)
+    _, _, robot = _start_tracking(ros_run)
+    probe.spin_for(1.0)
+    state = adapters.controller_state_from_msg(states.last)
+    assert list(state) == list(adapters.STATE_FIELDS)
+    assert state["e"] == pytest.approx(robot.behind, abs=0.01)  # the fake robot is 2 cm behind
+    assert refs.last.child_frame_id == "reference" and refs.last.twist.twist.linear.x > 0
+    values = adapters.diagnostics_values(diags.last, "controller")
+    assert values["status"] == "TRACKING" and values["_level"] == 0
+    assert values["measured_period_s"] == pytest.approx(PERIOD, abs=0.005)
+    n = len(states)
+    probe.spin_for(1.0)
+    print(f"{len(states) - n} controller_state messages in 1 s")
+    # one a period (15 ms: 66.7 a second), 55 to 75 counted
+    assert round(0.825 / PERIOD) <= len(states) - n <= round(1.125 / PERIOD)
+
+
+def test_parameters_carry_descriptions_and_ranges(ros_run):
+    ros_run.start("controller")
+    desc = ros_run.probe.describe_parameters("controller", ["k1", "period", "controller"])
+    assert "Remark 3" in desc["k1"].description
+    assert desc["k1"].floating_point_range[0].from_value > 0.0
+    assert desc["period"].floating_point_range[0].to_value == 1.0
+    assert "stsmc" in desc["controller"].additional_constraints
+
+
+@pytest.mark.parametrize("changes, reason", [
+    ({"k1": -1.0}, "out of range"),
+    ({"period": 0.0}, "out of range"),
+    ({"k2": 0.0}, "k2 must be non-zero"),
+    ({"controller": "pid"}, "controller must be one of"),
+], ids=["k1-negative", "period-zero", "k2-zero", "unknown-kind"])
+def test_bad_parameter_is_refused_and_the_old_value_kept(ros_run, changes, reason):
+    ros_run.start("controller")
+    (name, value), = changes.items()
+    before = ros_run.probe.get_parameters("controller", [name])[name]
+    (result,) = ros_run.probe.set_parameters("controller", changes)
+    print(f"{name} = {value!r}: {result.reason}")
+    assert not result.successful and reason in result.reason
+    assert ros_run.probe.get_parameters("controller", [name])[name] == before
+
+
+def test_k2_against_the_reference_direction_is_refused(ros_run):
+    ros_run.start("controller", params={"k2_sign_rule": False})
+    states = ros_run.probe.subscribe("controller_state", Float64MultiArray)
+    FakeRobot(ros_run.probe, "backward_circle", delay=ROBOT_DELAY)  # k2 must be < 0
+    assert ros_run.spin_until(lambda: len(states) > 0, 20.0)
+    ros_run.probe.spin_for(0.3)
+    (bad,) = ros_run.probe.set_parameters("controller", {"k2": 5.0})
+    (good,) = ros_run.probe.set_parameters("controller", {"k2": -5.0})
+    print(f"k2 = 5 for a backward reference: {bad.reason}")
+    assert not bad.successful and "wrong sign" in bad.reason
+    assert good.successful
+
+
+def test_limit_change_applies_at_the_next_tick(ros_run):
+    _, cmds, _ = _start_tracking(ros_run, behind=0.3)
+    (result,) = ros_run.probe.set_parameters("controller", {"v_max": 0.2})
+    assert result.successful
+    n = len(cmds)
+    ros_run.probe.spin_for(0.5)
+    later = [adapters.twist_from_msg(m)[0] for m in cmds.messages[n + 2:]]
+    assert later and max(abs(v) for v in later) <= 0.2
+
+
+def test_changing_the_controller_kind_resets_its_state(ros_run):
+    ctrl, _, _ = _start_tracking(ros_run, behind=0.05)
+    states = ros_run.probe.subscribe("controller_state", Float64MultiArray)
+    ros_run.probe.spin_for(1.0)
+    assert adapters.controller_state_from_msg(states.last)["int_v"] != 0.0
+    (result,) = ros_run.probe.set_parameters("controller", {"controller": "fosmc_bl"})
+    assert result.successful
+    ctrl.wait_for_log(r"applied controller fosmc_bl \(state reset\)", 10.0)
+    n = len(states)
+    ros_run.probe.spin_for(0.3)
+    after = [adapters.controller_state_from_msg(m) for m in states.messages[n + 2:]]
+    assert after and all(s["int_v"] == 0.0 and s["int_w"] == 0.0 for s in after)
+
+
+def test_bad_parameter_type_at_start_is_a_one_line_error(ros_run):
+    ctrl = ros_run.start("controller", params={"k1": "high"}, wait=False)
+    assert ctrl.wait(30.0) == 2
+    assert "cannot start" in ctrl.log_text() and "Traceback" not in ctrl.log_text()
