@@ -426,7 +426,7 @@ def test_the_dwmr_command_loads_no_cluster_optimiser_or_plotting_library():
     """Building any subcommand's parser (its ``--help``) loads none of the heavy libraries
     of the study and the tuner: they load only when they run."""
     code = ("import sys, dwmr_stsmc.cli.main; cli = dwmr_stsmc.cli.main; "
-            "[cli.build_parser(name) for name, _, _ in cli.SUBCOMMANDS]; "
+            "[cli.build_parser([name]) for name, _, _ in cli.SUBCOMMANDS]; "
             "print(','.join(sorted(m for m in ('distributed', 'dask', 'optuna', 'matplotlib', "
             "'pyarrow', 'pandas', 'rclpy') if m in sys.modules)))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,

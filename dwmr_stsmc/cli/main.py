@@ -43,32 +43,41 @@ SUBCOMMANDS = (
 )
 
 
-def build_parser(command: str | None = None) -> argparse.ArgumentParser:
-    """The parser of ``dwmr``, with the arguments of ``command`` alone (its module imported);
-    the other subcommands are listed with their help line only."""
+def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
+    """The parser of ``dwmr`` for the command line ``argv``: every subcommand listed with its
+    help line, and only the one that ``argv`` names built (its module imported), nested
+    registries (``bench``) likewise."""
     parser = argparse.ArgumentParser(
         prog="dwmr", description="STSMC tracking of a Powerbot: the paper's Table 1, "
         "experiments through ROS 2, evaluation of recorded bags, benchmarks.")
     parser.add_argument("--version", action="version", version=f"dwmr_stsmc {__version__}")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for name, module_name, help_text in SUBCOMMANDS:
-        p = sub.add_parser(name, help=help_text, description=help_text)
-        if name == command:
-            module = importlib.import_module(module_name)
-            module.add_arguments(p)
-            p.set_defaults(func=module.run)
+    _add_subcommands(parser, SUBCOMMANDS, list(argv or []), "command")
     return parser
 
 
-def _command(argv: list[str]) -> str | None:
-    """The subcommand named on the command line: its first word that is not an option
-    (``dwmr`` itself has only ``--help`` and ``--version``)."""
-    return next((a for a in argv if not a.startswith("-")), None)
+def _add_subcommands(parser: argparse.ArgumentParser, registry, argv: list[str],
+                     dest: str) -> None:
+    sub = parser.add_subparsers(dest=dest, metavar=dest.upper(), required=True)
+    # The subcommand named: the first word that is not an option (no level has an option
+    # that takes a value before its subcommand).
+    chosen = next((i for i, a in enumerate(argv) if not a.startswith("-")), None)
+    name_chosen = argv[chosen] if chosen is not None else None
+    for name, module_name, help_text in registry:
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        if name != name_chosen:
+            continue
+        module = importlib.import_module(module_name)
+        nested = getattr(module, "SUBCOMMANDS", None)
+        if nested:
+            _add_subcommands(p, nested, argv[chosen + 1:], name)
+        else:
+            module.add_arguments(p)
+            p.set_defaults(func=module.run)
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
-    parser = build_parser(_command(argv))
+    parser = build_parser(argv)
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)

@@ -1,25 +1,28 @@
 """``dwmr bench {core,ros,eval,study} [--json] [options]``: benchmarks that print figures.
 
-Each benchmark is a module of ``dwmr_stsmc.tools`` (``bench_core``, ``bench_ros``,
-``bench_eval``, ``bench_study``) with ``run_bench(args) -> dict`` and, optionally, ``add_arguments(parser)``
-for its own options. The module is imported only when its benchmark runs, so ``dwmr``
-starts fast and a benchmark's dependencies load only for it.
+Each benchmark is a nested subcommand (:data:`SUBCOMMANDS`, read by ``dwmr_stsmc.cli.main``
+like its own registry) and a module of this package with ``add_arguments(parser)``,
+``run_bench(args) -> dict`` and ``run(args)``, which prints the figures
+(:func:`report`). Only the module of the benchmark named on the command line is imported,
+so ``dwmr bench --help`` lists them all and a benchmark's dependencies load only for it.
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib
 import json
 import math
 
 from dwmr_stsmc.core.errors import DwmrError
 
-BENCHES = {"core": ("core", "one controller step and the offline closed loop, no ROS"),
-           "ros": ("ros", "controller loop timing, cmd_vel transport, lockstep speed"),
-           "eval": ("eval", "evaluating a one-hour recording; the recorder's load"),
-           "study": ("study", "the batch engine on 1,000 Monte Carlo runs against the "
-                                    "scalar core")}
+# (benchmark, module, one-line help)
+SUBCOMMANDS = (
+    ("core", "dwmr_stsmc.cli.bench.core", "one controller step and the offline closed loop, no ROS"),
+    ("ros", "dwmr_stsmc.cli.bench.ros", "controller loop timing, cmd_vel transport, lockstep speed"),
+    ("eval", "dwmr_stsmc.cli.bench.eval", "evaluating a one-hour recording; the recorder's load"),
+    ("study", "dwmr_stsmc.cli.bench.study",
+     "the batch engine on 1,000 Monte Carlo runs against the scalar core"),
+)
 
 
 class BenchError(DwmrError, RuntimeError):
@@ -37,21 +40,8 @@ def check_options(*, positive: dict | None = None, non_negative: dict | None = N
                                  f"got {value}")
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("bench", choices=tuple(BENCHES), help="which benchmark")
-    parser.add_argument("options", nargs=argparse.REMAINDER,
-                        help="--json, and the benchmark's own options (see "
-                             "`dwmr bench NAME --help`)")
-
-
-def _load(name: str):
-    module_name, _ = BENCHES[name]
-    try:
-        return importlib.import_module(f"dwmr_stsmc.cli.bench.{module_name}")
-    except ModuleNotFoundError as err:
-        if err.name != f"dwmr_stsmc.cli.bench.{module_name}":
-            raise
-        raise BenchError(f"benchmark {name!r} is not installed ({module_name})") from err
+def add_json_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--json", action="store_true", help="print the figures as JSON")
 
 
 def _format(value) -> str:
@@ -62,16 +52,9 @@ def _format(value) -> str:
     return str(value)
 
 
-def run(args: argparse.Namespace) -> int:
-    module = _load(args.bench)
-    parser = argparse.ArgumentParser(prog=f"dwmr bench {args.bench}",
-                                     description=BENCHES[args.bench][1])
-    parser.add_argument("--json", action="store_true", help="print the figures as JSON")
-    if hasattr(module, "add_arguments"):
-        module.add_arguments(parser)
-    options = parser.parse_args(args.options)
-    result = module.run_bench(options)
-    if options.json:
+def report(result: dict, as_json: bool) -> int:
+    """A benchmark's figures on stdout: one ``name  value`` line each, or JSON."""
+    if as_json:
         print(json.dumps(result, indent=2, default=float))
     else:
         width = max(len(k) for k in result) if result else 0

@@ -16,11 +16,13 @@ from dwmr_stsmc.core.run_config import RunConfig
 from dwmr_stsmc.core.controllers import CONTROLLER_KINDS, make_controller
 from dwmr_stsmc.core.geometry import Pose, tracking_error
 from dwmr_stsmc.core.trajectories import make_trajectory
+from dwmr_stsmc.cli.bench import add_json_option, report
 
 TARGETS = {"controller_step_us": 20.0, "closed_loop_60s_s": 0.25}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_json_option(parser)
     parser.add_argument("--steps", type=int, default=20000, help="controller steps per kind")
     parser.add_argument("--runs", type=int, default=7, help="60 s closed-loop runs")
 
@@ -64,3 +66,7 @@ def run_bench(args: argparse.Namespace) -> dict:
     result["targets"] = TARGETS
     result["within_targets"] = all(result[k] <= v for k, v in TARGETS.items())
     return result
+
+
+def run(args) -> int:
+    return report(run_bench(args), args.json)

@@ -35,9 +35,11 @@ import numpy as np
 from dwmr_stsmc.bag import open_bag
 from dwmr_stsmc.testing.synthetic_bags import synthesize_run
 from dwmr_stsmc.core.errors import DwmrError
+from dwmr_stsmc.cli.bench import add_json_option, report
 
 
 def add_arguments(parser) -> None:
+    add_json_option(parser)
     parser.add_argument("--hours", type=float, default=1.0,
                         help="length of the synthetic recording (default 1 h = 480,000 messages)")
     parser.add_argument("--cache", default=os.path.join(os.environ.get("TMPDIR", "/tmp"),
@@ -143,6 +145,10 @@ def run_bench(args) -> dict:
     if args.recorder_seconds > 0:
         out.update(bench_recorder(args.recorder_seconds, args.rate, cache))
     return out
+
+
+def run(args) -> int:
+    return report(run_bench(args), args.json)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -37,6 +37,7 @@ import tempfile
 import time
 
 from dwmr_stsmc.core.errors import DwmrError
+from dwmr_stsmc.cli.bench import add_json_option, report
 
 TARGETS = {"period_dev_p99_ms": 0.5, "tick_to_publish_p99_ms": 0.5, "transport_p99_ms": 2.0}
 # Lockstep speed: at least (absolute, fraction of pingpong_rtf)
@@ -52,6 +53,7 @@ class BenchRosError(DwmrError, RuntimeError):
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_json_option(parser)
     parser.add_argument("--duration", type=float, default=60.0,
                         help="s of wall-clock tracking (>= 60 for the reported figures)")
     parser.add_argument("--lockstep-duration", type=float, default=60.0,
@@ -194,3 +196,7 @@ def run_bench(args: argparse.Namespace) -> dict:
     if args.duration < 60.0:
         result["note"] = "shorter than the 60 s the targets are stated for"
     return result
+
+
+def run(args) -> int:
+    return report(run_bench(args), args.json)

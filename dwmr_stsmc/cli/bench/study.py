@@ -23,6 +23,7 @@ import time
 import numpy as np
 
 from dwmr_stsmc.core.run_config import RunConfig
+from dwmr_stsmc.cli.bench import add_json_option, report
 
 TARGETS = {"batch_1000x60s_s": 5.0, "speedup_vs_scalar": 25.0, "dask_vs_pool": 1.5}
 
@@ -67,6 +68,7 @@ def harsh_class_experiments(runs: int, *, duration: float = 60.0, seed: int = 0,
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_json_option(parser)
     parser.add_argument("--runs", type=int, default=1000, help="runs in the batch (1000)")
     parser.add_argument("--duration", type=float, default=60.0, help="seconds per run (60)")
     parser.add_argument("--scalar-sample", type=int, default=7,
@@ -138,3 +140,7 @@ def run_bench(args: argparse.Namespace) -> dict:
     result["targets"] = TARGETS
     result["within_targets"] = within
     return result
+
+
+def run(args) -> int:
+    return report(run_bench(args), args.json)
