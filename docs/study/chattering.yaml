@@ -1,4 +1,4 @@
-# Chattering (README, Robustness): the commands' total variation and averaged power of
+# Chattering (docs/robustness.md): the commands' total variation and averaged power of
 # STSMC, FOSMC-BL and the first-order law without its boundary layer (eps = 0, pure
 # switching), each with and without the feed-forward, across the actuator lag and the
 # odometry period, on the nominal robot otherwise (deterministic: one robot per cell):

@@ -1,4 +1,4 @@
-# The README's robustness study (README, Robustness):
+# The robustness study of docs/robustness.md:
 #   dwmr study docs/study/harsh.yaml --out out/study-harsh
 # The harsh class of `dwmr bench study` without the odometry's drifts (wheel slip, a
 # mis-calibrated wheel radius or track): no controller that sees only odometry can correct

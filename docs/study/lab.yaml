@@ -1,4 +1,4 @@
-# Background of the one-at-a-time sweeps (README, Robustness, where each controller breaks):
+# Background of the one-at-a-time sweeps (docs/robustness.md, where each controller breaks):
 # the nominal Powerbot with odometry noise and start offsets sampled, so that p95 is over
 # robots that differ only by what a lab cannot fix; the swept quantity on a grid:
 #   dwmr study docs/study/lab.yaml --vary command_latency=0,0.025,0.05,... --out DIR
