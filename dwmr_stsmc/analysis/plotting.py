@@ -27,7 +27,7 @@ def _pyplot():
 
 # Fixed margins for the figures of every run (two panels over time, or the path): the
 # constrained layout's solver cost 0.3 s of the 0.8 s a run's three figures took, and
-# zlib's level 1 (PNG files about a fifth larger) saves most of the rest (issue 10).
+# zlib's level 1 (PNG files about a fifth larger) saves most of the rest.
 _TWO_PANELS = dict(left=0.1, right=0.97, bottom=0.09, top=0.9, hspace=0.2)
 _ONE_PANEL = dict(left=0.12, right=0.96, bottom=0.09, top=0.94)
 

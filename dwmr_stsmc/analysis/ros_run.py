@@ -187,7 +187,7 @@ def run_experiment(spec: RunSpec, out_dir: str | Path, *, domain_id: int | None 
         "use_stamped": spec.lockstep,
     }
     # follow_plans false: a run has its own trajectory and no planner, and the reference
-    # node then reads no odometry (one process less woken at every sample; issue 10).
+    # node then reads no odometry (one process less woken at every sample).
     ref_params = {**params["reference"], "use_sim_time": True, "start_time": START_TIME,
                   "horizon": exp.duration + PATH_MARGIN, "follow_plans": False}
     ctrl_params = {**params["controller"], "use_sim_time": True, "diagnostics_period": 1.0,

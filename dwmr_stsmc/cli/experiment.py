@@ -236,7 +236,7 @@ def run(args: argparse.Namespace) -> int:
 
     jobs = min(len(specs), args.jobs or os.cpu_count() or 1)
     # The node processes are forked from one that has imported them: 0.4-0.6 s of CPU
-    # less for each of a run's four (issue 10).
+    # less for each of a run's four.
     with Zygote() as zygote:
         rows = _run_all(specs, args, log, jobs, zygote)
     if args.json:

@@ -107,7 +107,7 @@ def quaternion_to_yaw(x, y, z, w):
 
 
 def sign(value: float) -> float:
-    """``sign(x)`` with ``sign(0) = 0`` (DESIGN.md, discretisation)."""
+    """``sign(x)`` with ``sign(0) = 0`` (a choice the paper leaves open: docs/design.md)."""
     return 1.0 if value > 0.0 else (-1.0 if value < 0.0 else 0.0)
 
 

@@ -2,7 +2,7 @@
 
 Functions take numpy arrays sampled at the controller's instants and return floats; the
 same code serves the offline closed loop (scalar and batch) and the evaluation of
-recordings. Beyond Table 1 (issue 9): settling time, control effort, chattering as the
+recordings. Beyond Table 1: settling time, control effort, chattering as the
 power of the command's increments, and a divergence flag.
 """
 

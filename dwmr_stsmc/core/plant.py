@@ -15,7 +15,7 @@ the firmware's velocity loop computes ``u`` with the PD with filtered derivative
 *nominal* model (no payload); the difference to the true model, the disturbance, the
 actuator lag and the sensing effects are the uncertainties ``psi`` of (3).
 
-Effects a real robot has and (2) lacks (issue 9; each off by default, see
+Effects a real robot has and (2) lacks (each off by default, see
 :class:`Uncertainty`): wheel friction, Coulomb and viscous, acting at the wheels' contact
 as a part of ``psi``; a torque limit reduced by battery sag; a constant longitudinal slip
 ratio ``s``, so the body moves ``(1 - s)`` of the wheels' surface speed; odometry that
@@ -39,7 +39,7 @@ from dwmr_stsmc.core.paper import PAPER_LAB
 
 @dataclass(frozen=True)
 class PowerbotParams:
-    """Physical and firmware parameters, with their sources (DESIGN.md section 2)."""
+    """Physical and firmware parameters, each with its source beside it."""
 
     mass: float = 120.0          # kg, paper Section 4.1 and the public URDF
     inertia: float = 3.68        # kg m^2 about z at the centre of mass, public URDF
@@ -71,8 +71,8 @@ class PowerbotParams:
                 raise ConfigError(f"Powerbot parameter {f.name} must be finite and > 0, got {value!r}")
 
 
-# Inclusive ranges of the Uncertainty fields added by issue 9 (the older fields keep their
-# own checks below); the simulator node's parameter table reads them.
+# Inclusive ranges of the Uncertainty fields that model effects (2) lacks (the others have
+# their own checks below); the simulator node's parameter table reads them.
 UNCERTAINTY_RANGES: dict[str, tuple[float, float]] = {
     "friction_coulomb": (0.0, 300.0),
     "friction_viscous": (0.0, 200.0),

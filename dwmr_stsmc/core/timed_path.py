@@ -1,6 +1,6 @@
 """The time-parameterised reference as the controller receives it: timed poses -> RefSample.
 
-Encoding (DESIGN.md section 3): a ``nav_msgs/Path`` whose poses carry the time each is due
+Encoding (docs/nodes.md): a ``nav_msgs/Path`` whose poses carry the time each is due
 in ``header.stamp``. This module holds the math on both sides of that encoding and imports
 no ROS: :func:`sample_times` and :func:`sample_trajectory` choose and fill the poses the
 reference node publishes; :class:`TimedPath` turns them back into the reference robot

@@ -33,7 +33,7 @@ from dwmr_stsmc.core.run_config import TRAJECTORY_PARAMETERS, RunConfig, Traject
 from dwmr_stsmc.core.params import Param, coerce
 from dwmr_stsmc.core.errors import ConfigError
 from dwmr_stsmc.core.plant import (POWERBOT_PARAMETERS, PROFILES, UNCERTAINTY_PARAMETERS,
-                                   PowerbotParams, Uncertainty)
+                                   Uncertainty)
 
 # --- controller node ------------------------------------------------------------------
 
@@ -77,7 +77,6 @@ CONTROLLER_NODE_PARAMETERS: dict[str, Param] = {
 
 # --- simulator node -------------------------------------------------------------------
 
-POWERBOT_FIELDS = tuple(f.name for f in fields(PowerbotParams))
 UNCERTAINTY_FIELDS = tuple(f.name for f in fields(Uncertainty))
 
 SIMULATOR_NODE_PARAMETERS: dict[str, Param] = {

@@ -115,7 +115,7 @@ class Probe:
         """``_complete`` of an idempotent request (``request()`` makes its future), asked
         again when no answer comes within its share of ``timeout``: a service that answers
         before its response reaches the client's reader through discovery drops the answer
-        ("failed to send response (timeout)" in its log; seen in CI on a loaded machine)."""
+        ("failed to send response (timeout)" in its log), which a loaded machine makes likely."""
         for _ in range(attempts):
             future = request()
             if self.spin_until(future.done, timeout / attempts):

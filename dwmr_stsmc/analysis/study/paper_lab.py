@@ -37,7 +37,7 @@ from dwmr_stsmc.core.run_config import RunConfig, field_named
 
 
 # The fields searched and their ranges: a Powerbot in a lab, from nominal to beyond
-# "harsh". Commands reach the motors in the next SIP cycle (DESIGN.md, section 2), so the
+# "harsh". Commands reach the motors in the next SIP cycle (the robot's 100 ms cycle), so the
 # command latency goes up to a little more than the 100 ms cycle.
 SEARCH = (
     ("payload", 0.0, 100.0), ("odom_period", 0.005, 0.1), ("command_latency", 0.0, 0.12),

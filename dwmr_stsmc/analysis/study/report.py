@@ -64,11 +64,6 @@ def _save(fig, path: Path) -> str:
     return path.name
 
 
-def _finite(values) -> np.ndarray:
-    a = np.asarray([np.nan if v is None else v for v in values], dtype=float)
-    return a[np.isfinite(a)]
-
-
 def _log_scale(values: np.ndarray) -> bool:
     positive = values[values > 0]
     return positive.size > 0 and positive.size == values.size and \

@@ -25,7 +25,7 @@ Phase 2: the speed of lockstep (``dwmr experiment``'s loop), against what DDS al
   ``lockstep_rtf_recorded``: the same with the recorder recording every topic of a
   ``dwmr experiment`` run (median of ``--repeat`` each); with their ratios to the anchor.
 
-Targets (issues 3 and 10): p99 period deviation <= 0.5 ms and p99 tick-to-publish <= 0.5 ms
+Targets: p99 period deviation <= 0.5 ms and p99 tick-to-publish <= 0.5 ms
 under the default scheduler (``--realtime-priority 0``), p99 transport <= 2 ms; lockstep
 >= 20x and >= 0.6 of the anchor; recorded >= 15x and >= 0.45 of the anchor.
 """
@@ -44,7 +44,7 @@ TARGETS = {"period_dev_p99_ms": 0.5, "tick_to_publish_p99_ms": 0.5, "transport_p
 TARGET_RTF = {"lockstep_rtf": (20.0, 0.6), "lockstep_rtf_recorded": (15.0, 0.45)}
 PINGPONG_S = 5.0
 WARMUP_S = 3.0        # reference delay before tracking starts
-DEFAULT_PRIORITY = 0   # the default scheduler, as most users run (issue 10); 20: SCHED_FIFO
+DEFAULT_PRIORITY = 0   # the default scheduler, as most users run; 20: SCHED_FIFO
 READY_TIMEOUT = 60.0
 
 

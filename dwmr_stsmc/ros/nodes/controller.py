@@ -56,7 +56,7 @@ STATS_EVERY_NS = 1_000_000_000
 HEARTBEAT_S = 1.0         # /diagnostics at least this often in wall time, even if time stands
 CLOCK_CHECK_S = 0.05      # wall time between checks of the node's clock (use_sim_time)
 # The tick's wait ends this long before it is due, and the executor polls until it is
-# (executor.MAX_WAKE_EARLY_NS): 2 % of a core at 15 ms, for a tick on time (issue 10).
+# (executor.MAX_WAKE_EARLY_NS): 2 % of a core at 15 ms, for a tick on time.
 TICK_WAKE_EARLY_NS = 300_000
 
 
@@ -104,7 +104,7 @@ class ControllerNode(Node):
         # Raw: the CDR is read in place (adapters.path_from_cdr); a long Path turned into
         # Python objects would hold the executor, and every tick, for tenths of a second.
         # Read in a thread of its own and applied here in the order they came: read in
-        # the callback, a long one held the tick behind it (CI: tick gaps of 27-36 ms).
+        # the callback, a long one held the tick behind it (tick gaps up to 36 ms).
         self._ref_reader = OrderedReader(self, self._read_reference, self._apply_reference,
                                          self._refuse_reference, errors=(adapters.BadMessage,),
                                          name="reference")

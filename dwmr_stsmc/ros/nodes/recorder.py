@@ -69,12 +69,12 @@ from dwmr_stsmc.ros.wire import tick as wire
 from dwmr_stsmc.ros.wire.adapters import BadMessage
 from dwmr_stsmc.ros.wire.qos import offered_qos, subscription_qos
 from dwmr_stsmc.ros.param_files import check_parameters
-from dwmr_stsmc.ros.params import RECORDER_DEFAULT_TOPICS, RECORDER_NODE_PARAMETERS, coerce, declare
+from dwmr_stsmc.ros.params import RECORDER_NODE_PARAMETERS, coerce, declare
 from dwmr_stsmc.ros.process.runtime import run_node
 
 # Pause after a callback that took fewer than BATCH_MIN messages: each wake-up of the
 # recorder competes for a core with the nodes it records (in lockstep 5 ms cost a fifth of
-# the recorded run's speed against 50 ms; issue 10). Messages wait in their DDS queues
+# the recorded run's speed against 50 ms). Messages wait in their DDS queues
 # (queue_depth) meanwhile, and log times are those of arrival (SimClockMap).
 BATCH_PAUSE_S = 0.05
 BATCH_MIN = 20
@@ -85,7 +85,6 @@ PRELOAD_TYPES = ("nav_msgs/msg/Odometry", "nav_msgs/msg/Path", "geometry_msgs/ms
                  "geometry_msgs/msg/TwistStamped", "std_msgs/msg/Float64MultiArray",
                  "diagnostic_msgs/msg/DiagnosticArray", "rosgraph_msgs/msg/Clock",
                  "tf2_msgs/msg/TFMessage")
-DEFAULT_TOPICS = list(RECORDER_DEFAULT_TOPICS)
 CLOCK_TOPIC = "/clock"
 CLOCK_TYPE = "rosgraph_msgs/msg/Clock"
 CLOCK_DEPTH = 20_000    # /clock updates kept queued (at least): 10 s of a 2 kHz lockstep clock

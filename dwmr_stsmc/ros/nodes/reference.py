@@ -148,7 +148,7 @@ class ReferenceNode(Node):
         parameters (a change republishes) and keeps its clock. It then looks every
         :data:`IDLE_PAUSE_S`, not at each ``/clock`` (the time source keeps only the newest):
         in lockstep that wake-up at every tick cost a fifth of the recorded run's speed on
-        two cores (issue 10). (runtime.run_node calls this after each turn of the spin loop.)"""
+        two cores. (runtime.run_node calls this after each turn of the spin loop.)"""
         if not self.values["follow_plans"]:
             time.sleep(IDLE_PAUSE_S)
 

@@ -4,8 +4,8 @@ rclpy's ``SingleThreadedExecutor`` rebuilds its wait set for every callback it r
 walks every node's entities through generators, enters each handle's context, allocates a
 new ``WaitSet``, and hands over one callback per ``spin_once``. With the parameter
 services, the QoS event handlers and the time source, a node here has twenty-odd entities,
-and that bookkeeping -- not DDS -- was most of a lockstep tick (issue 10: about 1.8 ms of
-a 3.6 ms tick under cProfile). :class:`LeanExecutor` keeps one wait set per set of
+and that bookkeeping -- not DDS -- was most of a lockstep tick (about 1.8 ms of a 3.6 ms
+tick under cProfile). :class:`LeanExecutor` keeps one wait set per set of
 entities (rebuilt only when a node gains or loses one), waits once, and runs every ready
 callback of that wait in the order rclpy would pick them (timers, subscriptions, guard
 conditions, clients, services, then waitables such as action servers and QoS events; the
@@ -16,8 +16,8 @@ Same contract as the standard executor for what this package's nodes use: plain 
 conditions, waitables (action servers, QoS events), ``create_task`` tasks, ``wake()``,
 ``shutdown()``; an exception raised by a callback propagates out of :meth:`spin_once`.
 Callback groups are ignored: one thread runs every callback, so none can overlap. rclpy's
-EventsExecutor is not an alternative here (DESIGN.md: its timers never fire in these
-wheels, and it ignores SIGTERM).
+EventsExecutor is not an alternative here (in the Jazzy wheels from PyPI its timers never
+fire, and it ignores SIGTERM).
 """
 
 from __future__ import annotations
@@ -37,19 +37,19 @@ def _is_async(callback) -> bool:
 
 # QoS events (matched, incompatible QoS or type: two or three for every publisher and
 # subscription, twenty-odd a node) join a wait at most this often, not every time: adding
-# and checking them each wait was a tenth of a lockstep node's CPU (issue 10). An event
+# and checking them each wait was a tenth of a lockstep node's CPU. An event
 # stays pending until taken, so none is lost; it is served up to this much later.
 EVENT_POLL_NS = 50_000_000
 # A timer may ask to be run on time (``timer.wake_early_ns = N``, the controller's tick):
 # the wait then ends N ns before it is due and the executor polls the timer until it is.
 # Waking from a timed wait costs 0.1 ms at the median and 0.35 ms at p99 on these 2-core
-# machines under the default scheduler, most of the tick-to-publish budget (issue 10); the
+# machines under the default scheduler, most of the tick-to-publish budget; the
 # poll costs N ns of CPU per period. Only timers on a clock that runs by itself (steady,
 # system, ROS time without /clock): a timer on sim time is due when /clock says so.
 # ``timer.before_due`` (optional, no arguments) runs at that early wake, before the poll
 # (again if a wait ends long before its time): work of the callback that can be done ahead
 # of its instant (the controller's reference segment), which also brings the callback's
-# code and data back into the caches: 0.3 ms after a 15 ms sleep, 0.04 ms warm (issue 10).
+# code and data back into the caches: 0.3 ms after a 15 ms sleep, 0.04 ms warm.
 MAX_WAKE_EARLY_NS = 1_000_000
 
 

@@ -17,7 +17,7 @@ the node's name (``[controller]: cannot start: params file x.yaml: no such file`
 Nodes spin on :class:`dwmr_stsmc.ros.process.executor.LeanExecutor` (``DWMR_EXECUTOR=rclpy``: rclpy's
 SingleThreadedExecutor). With ``DWMR_PROFILE=DIR`` in the environment, the spin loop runs under cProfile and its
 statistics are written to ``DIR/<node>.prof`` at exit (``python -m pstats``), to see where a
-node's time goes (issue 10).
+node's time goes.
 
 A node may define ``after_spin_once()``, called after each turn of the spin loop (the
 recorder pauses there to let messages queue into batches), and ``on_shutdown(reason)``
@@ -102,7 +102,7 @@ def prctl(option: int, arg) -> bool:
 def tighten_timer_slack() -> bool:
     """Ask Linux for 1 ns of timer slack on this thread instead of the default 50 us: every
     timed wait of the executor (the 15 ms tick's deadline, a poll with timeout 0) otherwise
-    overruns by up to 50 us, which is the whole p99 budget of the loop (issue 10; a
+    overruns by up to 50 us, which is the whole p99 budget of the loop (a
     SCHED_FIFO thread has no slack anyway). Needs no privilege; False where unavailable."""
     return prctl(PR_SET_TIMERSLACK, 1)
 

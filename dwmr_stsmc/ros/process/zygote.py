@@ -2,9 +2,9 @@
 
 A node process started as ``python -m dwmr_stsmc.ros.<node>`` spends 0.5-0.8 s of CPU
 before it does anything: the interpreter, then rclpy, numpy, the messages and the package
-(measured per node on 2026-12-18: 0.42-0.57 s of it before the node's constructor). A
+(0.4-0.6 s of CPU per node before its constructor). A
 ``dwmr experiment`` run starts four of them, on a machine that is already busy with the
-other job's lockstep (issue 10: a sixth of the demo's CPU). This process pays that once:
+other job's lockstep (a sixth of the demo's CPU). This process pays that once:
 it imports everything, then forks one child per request, which sets its session, its
 environment, its argv and its log, and runs the node's ``main()`` as the module would.
 It never calls ``rclpy.init``: no DDS thread exists when it forks.

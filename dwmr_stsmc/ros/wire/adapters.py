@@ -120,14 +120,6 @@ def odometry_msg(t_ns: int, x: float, y: float, theta: float, v: float, w: float
     return msg
 
 
-def reference_sample_msg(t_ns: int, ref, *, frame_id: str = "odom",
-                         child_frame_id: str = "reference",
-                         out: OdometryMsg | None = None) -> OdometryMsg:
-    """The sampled reference robot (a :class:`RefSample`) as nav_msgs/Odometry."""
-    return odometry_msg(t_ns, ref.x, ref.y, ref.theta, ref.v, ref.w, frame_id=frame_id,
-                        child_frame_id=child_frame_id, out=out)
-
-
 # --- commands -------------------------------------------------------------------------
 
 def twist_msg(v: float, w: float, *, stamped: bool = False, stamp_ns: int = 0,
