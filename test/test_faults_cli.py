@@ -52,6 +52,8 @@ def make_inputs(root: Path) -> None:
         damaged[i] = rng.randrange(256)
     _mcap_file(root / "damaged_chunk").write_bytes(bytes(damaged))
     shutil.copytree(root / "good", root / "bad_metadata")
+    shutil.copytree(root / "good", root / "metadata_only")
+    _mcap_file(root / "metadata_only").unlink()
     (root / "bad_metadata" / "metadata.yaml").write_text("{{{ not: yaml\n  - [\n")
     (root / "random.mcap").write_bytes(random.Random(1).randbytes(5000))
     (root / "magic_only.mcap").write_bytes(b"\x89MCAP0\r\n")
@@ -121,6 +123,14 @@ ERRORS = [
     ("replay-empty-file", ["replay", "{x}/empty.mcap", "--controller", "stsmc"], "empty file"),
     ("replay-wrong-types", ["replay", "{x}/wrong_types", "--controller", "stsmc"],
      "/odom [Twist, 10]"),
+    ("replay-missing-no-controller", ["replay", "{x}/missing"], "no such file or directory"),
+    ("replay-not-a-bag-no-controller", ["replay", "{x}/notabag"], "not a bag"),
+    ("replay-empty-file-no-controller", ["replay", "{x}/empty.mcap"], "empty file"),
+    ("replay-tolerance-negative", ["replay", "{x}/good_run", "--controller", "stsmc",
+                                   "--tolerance", "-1"], "--tolerance must be >= 0"),
+    ("eval-metadata-only", ["eval", "{x}/metadata_only"], "no storage file"),
+    ("play-metadata-only", ["play", "{x}/metadata_only"], "no storage file"),
+    ("play-cut-in-chunk", ["play", "{x}/cut_in_chunk"], "cut short before its first complete"),
     ("replay-csv-not-a-number", ["replay", "{x}/good_run", "--controller", "stsmc",
                                  "--trajectory", "{x}/csv-not-a-number.csv"], ":3: not a number"),
     ("repair-missing", ["repair", "{x}/missing"], "no such file or directory"),
@@ -195,6 +205,14 @@ def test_malformed_input_is_a_one_line_error(results, case, argv, fragment):
     assert proc.returncode != 0
     assert len(lines) == 1 and lines[0].startswith(f"dwmr {command}: error: "), proc.stderr
     assert fragment in lines[0]
+
+
+def test_a_bad_tolerance_is_refused_before_the_replay_runs(results):
+    """``--tolerance -1`` on a good run: refused with nothing replayed (no result printed)."""
+    _, res = results
+    proc = res["replay-tolerance-negative"]
+    print(f"dwmr replay ... --tolerance -1 -> exit {proc.returncode}, stdout {proc.stdout!r}")
+    assert proc.returncode == 1 and proc.stdout == ""
 
 
 @pytest.mark.parametrize("case, argv, fragment", WARNINGS, ids=[c[0] for c in WARNINGS])

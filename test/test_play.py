@@ -413,6 +413,79 @@ def test_loop_plays_the_bag_over_and_over_until_sigint(ros_run, tmp_path):
     assert "dwmr play: stopped: " in play.stderr and "loop(s) completed" in play.stderr
 
 
+def test_a_remap_is_applied_once_so_two_topics_can_swap(ros_run, experiment_bag, tmp_path):
+    """``--remap`` is the player's alone: rcl, reading the command line too, applied it a
+    second time and undid a swap (everything on /truth_odom, nothing on /odom)."""
+    bag = recorded(experiment_bag)
+    odometry = msg_class("nav_msgs/msg/Odometry")
+    inboxes = {name: ros_run.probe.subscribe(name, odometry, RELIABLE, raw=True)
+               for name in ("/odom", "/truth_odom", "/ground_truth")}
+    play = Play(experiment_bag, "--topics", "/odom", "/ground_truth", "--remap",
+                "/odom:=/truth_odom", "--remap", "/ground_truth:=/odom", "--rate", 0,
+                "--wait-for-subscribers", 30, domain=ros_run.domain, tmp_path=tmp_path)
+    expected = {"/odom": len(bag["/ground_truth"].data), "/truth_odom": len(bag["/odom"].data)}
+    play_to_end(ros_run, play, inboxes, expected)
+    counts = {name: len(inbox) for name, inbox in inboxes.items()}
+    print(f"swap /odom <-> /ground_truth: received {counts}, expected {expected} "
+          f"(and none on /ground_truth)")
+    assert inboxes["/odom"].messages == on_the_wire(bag["/ground_truth"].data)
+    assert inboxes["/truth_odom"].messages == on_the_wire(bag["/odom"].data)
+    assert counts["/ground_truth"] == 0
+
+
+def _loop_for(ros_run, path, topic, msgtype, seconds, tmp_path, *options):
+    """``dwmr play PATH --loop`` for about ``seconds`` after its first message arrives;
+    the reception times (s) on ``topic``."""
+    inbox = ros_run.probe.subscribe(topic, msg_class(msgtype), RELIABLE, raw=True)
+    play = Play(path, "--loop", "--wait-for-subscribers", 30, *options,
+                domain=ros_run.domain, tmp_path=tmp_path)
+    try:
+        assert ros_run.probe.spin_until(lambda: len(inbox) >= 1, PLAY_TIMEOUT), play.stderr
+        ros_run.probe.spin_for(seconds)
+        play.proc.send_signal(signal.SIGINT)
+        ros_run.probe.spin_until(lambda: not play.running(), 10.0)
+    finally:
+        play.kill()
+    assert play.wait(5.0) == 0, play.stderr
+    return np.array([t for t, _ in inbox.items]) * 1e-9, play
+
+
+def test_loop_of_a_latched_reference_alone_republishes_it_once_a_pass(ros_run, experiment_bag,
+                                                                     tmp_path):
+    """``--topics /reference --loop``: one latched Path in a 3 s bag. A pass lasts the bag's
+    span (at rate 4: 0.75 s), so the Path goes out once a pass, not in a busy loop (217,050
+    times in 3.4 s)."""
+    bag = recorded(experiment_bag)
+    bag_end = max(int(r.log_ns[-1]) for r in bag.values())
+    pass_s = (bag_end - int(bag["/reference"].log_ns[0])) * 1e-9 / 4.0
+    recv, play = _loop_for(ros_run, experiment_bag, "/reference", "nav_msgs/msg/Path", 3.0,
+                           tmp_path, "--topics", "/reference", "--rate", 4)
+    span = recv[-1] - recv[0]
+    gaps = np.diff(recv)
+    print(f"--loop of /reference alone at rate 4 (a pass {pass_s:.3f} s): {len(recv)} messages "
+          f"in {span:.3f} s, gaps {gaps.min():.3f}-{gaps.max():.3f} s; "
+          f"{play.stderr.strip().splitlines()[-1]}")
+    assert len(recv) >= 3
+    assert len(recv) <= span / pass_s + 2
+    assert np.median(gaps) > 0.9 * pass_s
+
+
+def test_loop_of_a_bag_of_one_message_is_republished_at_a_bounded_rate(ros_run, tmp_path):
+    """A bag of one message spans no time: each pass lasts LOOP_PASS_MIN_S of wall time."""
+    from dwmr_stsmc.ros.player import LOOP_PASS_MIN_S
+
+    path = tmp_path / "one"
+    synthesize_run(path, duration=0.0, cmd_topic=None, reference=None)
+    assert [len(r.data) for r in recorded(path).values()] == [1]
+    recv, play = _loop_for(ros_run, path, "/odom", "nav_msgs/msg/Odometry", 2.0, tmp_path)
+    span = recv[-1] - recv[0]
+    print(f"--loop of a bag of one message: {len(recv)} messages in {span:.3f} s "
+          f"({len(recv) / max(span, 1e-9):.1f} per s; at most one per {LOOP_PASS_MIN_S} s); "
+          f"{play.stderr.strip().splitlines()[-1]}")
+    assert len(recv) >= 5
+    assert len(recv) <= span / LOOP_PASS_MIN_S + 2
+
+
 def test_sigint_stops_publishing_and_exits_0_with_a_summary(ros_run, rosbag2_bag, tmp_path):
     bag = recorded(rosbag2_bag)
     odom = ros_run.probe.subscribe("/odom", msg_class("nav_msgs/msg/Odometry"), RELIABLE,
@@ -515,6 +588,11 @@ ERRORS = {
     "remap without :=": (lambda p, b: [str(b), "--remap", "odom"], "--remap needs FROM:=TO"),
     "remap of an unknown topic": (lambda p, b: [str(b), "--remap", "/x:=/y"], "no topic /x"),
     "clock nan": (lambda p, b: [str(b), "--clock", "nan"], "--clock must be a finite"),
+    "start 1e300": (lambda p, b: [str(b), "--start", "1e300"], "no message to play"),
+    "clock 1e-300": (lambda p, b: [str(b), "--clock", "1e-300"],
+                     "less than one message in 292 years"),
+    "rate 1e-300": (lambda p, b: [str(b), "--rate", "1e-300"], "more than the 292 years"),
+    "delay 1e300": (lambda p, b: [str(b), "--delay", "1e300"], "--delay must be at most"),
 }
 
 
@@ -597,6 +675,27 @@ def test_load_playlist_window_remap_and_latched_first(experiment_bag):
     assert part.counts()["/odom"] == int(np.count_nonzero(
         (full.log_ns >= part.start_ns) & (full.log_ns <= part.start_ns + 500_000_000)
         & (full.topic == [t.name for t in full.topics].index("/odom"))))
+
+
+def test_a_duration_past_the_end_plays_the_whole_bag(rosbag2_bag):
+    """A window longer than int64 ns holds (1e300 s, 1e10 s from 1 s in) is the rest of the
+    bag, not an OverflowError."""
+    full = load_playlist(rosbag2_bag)
+    for start, duration in ((0.0, 1e300), (0.0, 1e10), (1.0, 1e300)):
+        part = load_playlist(rosbag2_bag, start=start, duration=duration)
+        print(f"--start {start:g} --duration {duration:g}: {len(part)} of {len(full)} messages, "
+              f"window to {(part.window_end_ns - full.bag_start_ns) * 1e-9:.3f} s")
+        assert part.window_end_ns == full.bag_end_ns and part.end_ns == full.end_ns
+        assert np.array_equal(part.log_ns[part.latched_first:],
+                              full.log_ns[full.log_ns >= part.start_ns])
+        assert (len(part) == len(full)) == (start == 0.0)
+
+
+def test_timeline_with_an_end_keeps_the_clock_going_to_it():
+    log = np.array([0, 3], dtype=np.int64) + 1000
+    assert list(timeline(log, 10, 1025)) == [(1000, -1), (1000, 0), (1003, -1), (1003, 1),
+                                             (1010, -1), (1020, -1), (1025, -1)]
+    assert list(timeline(log, 0, 1025)) == list(timeline(log))
 
 
 def test_parse_remap_refuses_what_is_not_a_remap():

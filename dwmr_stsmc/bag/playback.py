@@ -25,7 +25,9 @@ Time (:func:`timeline`): each message at its log time (or with ``header_time`` a
 header stamp, where it has one: :func:`load_playlist`); with a clock period, ``/clock``
 events every period of bag time from the first message and at each message's log time
 before the message (when it is later than the last clock), so a node on ``use_sim_time``
-sees the message's time when the message arrives. All times are integer nanoseconds.
+sees the message's time when the message arrives. All times are integer nanoseconds, and
+every time that follows from an option (``--start``, ``--duration``, the clock period) is
+checked to lie in the bag or in int64 before it is made one (:data:`MAX_NS`).
 """
 
 from __future__ import annotations
@@ -41,10 +43,11 @@ import numpy as np
 from dwmr_stsmc.core.errors import ConfigError
 
 from .errors import BagError
-from .reader import Bag, open_bag
+from .reader import Bag, describe_topics, open_bag
 
 PLAY_DEPTH = 1000          # history of a volatile topic's publisher
 DEFAULT_CLOCK_HZ = 100.0   # /clock every 10 ms of bag time (``--clock`` without a value)
+MAX_NS = 2**63 - 1         # the longest time in int64 nanoseconds (292 years)
 _NAME = re.compile(r"^[~/A-Za-z_{][A-Za-z0-9_/{}~]*$")
 
 
@@ -92,8 +95,11 @@ class Playlist:
     into :attr:`topics`) and ``data`` (bytes) per message.
 
     ``bag_start_ns`` / ``bag_end_ns`` span the whole bag (``--start`` counts from the
-    first); ``start_ns`` / ``end_ns`` the window played. ``skipped``: topics left out, and
-    why; ``latched_first``: latched messages from before the window, played first.
+    first); ``start_ns`` / ``end_ns`` the window played, to its last message;
+    ``window_end_ns`` the end of the window asked for (the bag's last message, or
+    ``--start`` + ``--duration``), where a pass of ``--loop`` ends. ``skipped``: topics
+    left out, and why; ``latched_first``: latched messages from before the window, played
+    first.
     """
 
     path: str
@@ -106,6 +112,7 @@ class Playlist:
     bag_end_ns: int
     start_ns: int
     end_ns: int
+    window_end_ns: int
     skipped: dict = field(default_factory=dict)
     warnings: list = field(default_factory=list)
     truncated: bool = False
@@ -159,14 +166,6 @@ def bag_topic(bag: Bag, name: str) -> str | None:
     return None
 
 
-def describe_topics(bag: Bag) -> str:
-    """The bag's topics with their types and counts, for an error message."""
-    if not bag.topics:
-        return "no topics at all"
-    return ", ".join(f"{n} [{t.split('/')[-1]}, {bag.counts.get(n, 0)}]"
-                     for n, t in sorted(bag.topics.items()))
-
-
 def ros1_converter(bag: Bag, msgtype: str, store, cache: dict):
     """``(ros2_type, convert)`` for a ROS 1 type of ``bag``: ``convert(bytes) -> CDR bytes``
     of the ROS 2 (Jazzy) type in ``store``; ``(None, reason)`` where rosbags knows no ROS 2
@@ -199,6 +198,24 @@ def _seconds(value, what: str, *, positive: bool = False) -> float:
     if not math.isfinite(v) or v < 0 or (positive and v == 0):
         raise ConfigError(f"{what} must be {'> 0' if positive else '>= 0'} s, got {value}")
     return v
+
+
+def clock_period_ns(hz: float) -> int:
+    """The ``/clock`` period of ``--clock HZ`` in ns (0 for none); :class:`ConfigError`
+    (one line) for a rate that is not one or whose period is not a whole number of ns
+    that int64 holds."""
+    hz = float(hz)
+    if not (math.isfinite(hz) and hz >= 0):
+        raise ConfigError(f"--clock must be a finite rate >= 0 Hz, got {hz:g}")
+    if hz == 0:
+        return 0
+    period = 1e9 / hz
+    if period < 1:
+        raise ConfigError(f"--clock {hz:g} Hz is more than one message a nanosecond")
+    if period > MAX_NS:
+        raise ConfigError(f"--clock {hz:g} Hz is less than one message in 292 years "
+                          "(the longest period the player times)")
+    return int(round(period))
 
 
 def has_header(store, msgtype: str) -> bool:
@@ -297,7 +314,7 @@ def load_playlist(path, *, topics=None, start: float = 0.0, duration: float | No
             datas.append(data)
         kind, truncated = bag.kind, bag.truncated
     if not play_topics:
-        why = "; ".join(f"{n} ({w})" for n, w in skipped.items()) or "no topics"
+        why = "; ".join(f"{n} ({w})" for n, w in skipped.items()) or describe_topics(bag)
         raise BagError(f"{path}: nothing to play: {why}")
     log = np.concatenate(times) if times else np.zeros(0, dtype=np.int64)
     index = np.concatenate([np.full(t.size, i, dtype=np.int64) for i, t in enumerate(times)])
@@ -306,8 +323,12 @@ def load_playlist(path, *, topics=None, start: float = 0.0, duration: float | No
     log, index = log[order], index[order]
     if (header_time or not bag_start) and log.size:
         bag_start, bag_end = int(log[0]), int(log[-1])
-    lo_ns = bag_start + int(round(start * 1e9))
-    hi_ns = bag_end if duration is None else lo_ns + int(round(duration * 1e9))
+    # The window in ns, made of the options only where it lies in the bag: a start or a
+    # duration beyond its end (1e300 s) is the bag's end, not an int64 overflow.
+    span_ns = bag_end - bag_start
+    lo_ns = bag_start + int(round(start * 1e9)) if start * 1e9 <= span_ns else bag_end + 1
+    hi_ns = (bag_end if duration is None or duration * 1e9 >= bag_end - lo_ns
+             else lo_ns + int(round(duration * 1e9)))
     lo, hi = np.searchsorted(log, lo_ns, side="left"), np.searchsorted(log, hi_ns, side="right")
     if hi <= lo:
         span = (bag_end - bag_start) * 1e-9
@@ -327,13 +348,15 @@ def load_playlist(path, *, topics=None, start: float = 0.0, duration: float | No
     log_sel[:len(first)] = lo_ns
     return Playlist(str(path), kind, play_topics, log_sel, index[sel],
                     [flat[order[j]] for j in sel], bag_start, bag_end, lo_ns,
-                    int(log[hi - 1]), skipped, warnings, truncated, len(first))
+                    int(log[hi - 1]), hi_ns, skipped, warnings, truncated, len(first))
 
 
-def timeline(log_ns: np.ndarray, clock_period_ns: int = 0):
+def timeline(log_ns: np.ndarray, clock_period_ns: int = 0, end_ns: int | None = None):
     """``(bag_ns, i)`` in the order to publish: message ``i`` at its log time and, with
     ``clock_period_ns`` > 0, clock events (``i == -1``) every period from the first message
-    and at each message's time before it (see the module docstring)."""
+    and at each message's time before it (see the module docstring); with ``end_ns``,
+    clock events go on after the last message up to it (a pass of ``--loop`` lasts to the
+    window's end, and the clock keeps going meanwhile)."""
     n = len(log_ns)
     if n == 0:
         return
@@ -357,8 +380,14 @@ def timeline(log_ns: np.ndarray, clock_period_ns: int = 0):
         if grid <= t:
             grid += period * ((t - grid) // period + 1)
         yield t, i
+    if end_ns is not None:
+        while grid < end_ns:
+            yield grid, -1
+            grid += period
+        if end_ns > last:
+            yield int(end_ns), -1
 
 
-__all__ = ["DEFAULT_CLOCK_HZ", "PLAY_DEPTH", "PlayQos", "PlayTopic", "Playlist", "bag_topic",
-           "describe_topics", "has_header", "header_stamps", "load_playlist", "parse_remap",
-           "play_qos", "ros1_converter", "timeline"]
+__all__ = ["DEFAULT_CLOCK_HZ", "MAX_NS", "PLAY_DEPTH", "PlayQos", "PlayTopic", "Playlist",
+           "bag_topic", "clock_period_ns", "describe_topics", "has_header", "header_stamps",
+           "load_playlist", "parse_remap", "play_qos", "ros1_converter", "timeline"]

@@ -5,7 +5,8 @@ rosbags' ``AnyReader`` for rosbag2 directories (MCAP, sqlite3), single ``.mcap``
 is salvaged record by record with the ``mcap`` library's ``StreamReader``
 (:func:`scan_mcap`) as far as it goes, and the bag says so in :attr:`Bag.warnings` (as
 truncated, or as being recorded when :func:`.lock.bag_in_use`). A :class:`Bag` hands out
-the raw messages of topics (:class:`RawTopic`); :mod:`.decode` turns them into arrays.
+the raw messages of topics (:class:`RawTopic`); :mod:`.decode` turns them into arrays;
+:func:`describe_topics` says what a bag holds, in the error messages of every command.
 """
 
 from __future__ import annotations
@@ -123,6 +124,18 @@ class Bag:
         return False
 
 
+def describe_topics(bag: Bag) -> str:
+    """The bag's topics with their types and counts, for an error message; for a bag
+    without any, why (being recorded, or cut short before anything could be read)."""
+    if not bag.topics:
+        if bag.being_recorded:
+            return "no topics yet (it is being recorded: nothing flushed so far)"
+        return "no topics at all" + (" (it is cut short before its first complete chunk; "
+                                     "nothing could be read)" if bag.truncated else "")
+    return ", ".join(f"{n} [{t.split('/')[-1]}, {bag.counts.get(n, 0)}]"
+                     for n, t in sorted(bag.topics.items()))
+
+
 def _sniff(path: Path) -> bytes:
     with open(path, "rb") as f:
         return f.read(16)
@@ -140,6 +153,9 @@ def open_bag(path: str | Path) -> Bag:
         raise BagError(f"{path}: no such file or directory")
     if path.is_dir():
         files = bag_files(path)
+        if not files and (path / "metadata.yaml").is_file():
+            raise BagError(f"{path}: no storage file: it has a metadata.yaml but no .mcap or "
+                           ".db3 file")
         if not files:
             raise BagError(f"{path}: not a bag (no metadata.yaml, .mcap or .db3 file in it)")
         empty = [f for f in files if f.stat().st_size == 0]

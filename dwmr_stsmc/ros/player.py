@@ -16,16 +16,22 @@ slow subscriber has not received. With ``clock_hz`` it publishes ``/clock``
 (rosgraph_msgs/Clock, reliable, which matches the best-effort subscription of
 ``use_sim_time`` nodes) from the bag's time: every ``1/clock_hz`` s of bag time and before
 each message (:func:`dwmr_stsmc.bag.playback.timeline`). With ``loop`` the bag starts over
-at its end, and its time (and ``/clock``) jumps back. At the end the player waits (at most
-:data:`FLUSH_TIMEOUT_S`) until reliable subscribers have every message.
+at the end of its window, and its time (and ``/clock``) jumps back: a pass lasts the
+window's span of bag time (``/clock`` goes on to its end), and never less than
+:data:`LOOP_PASS_MIN_S` of wall time, so a window of one message -- a latched reference
+alone -- is republished at a bounded rate, not in a busy loop. At the end the player
+waits (at most :data:`FLUSH_TIMEOUT_S`) until reliable subscribers have every message.
 
 rclpy runs on a context of the player's own (no signal handlers: the caller owns SIGINT),
-in the environment's ``ROS_DOMAIN_ID`` and discovery range.
+in the environment's ``ROS_DOMAIN_ID`` and discovery range, and without the process's
+command line: ``dwmr play --remap FROM:=TO`` is the player's, and rcl would read the
+``FROM:=TO`` there as a remap of its own and apply it a second time.
 """
 
 from __future__ import annotations
 
 import os
+import threading
 import time
 from dataclasses import dataclass, field
 
@@ -36,7 +42,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
-from dwmr_stsmc.bag.playback import Playlist, PlayQos, timeline
+from dwmr_stsmc.bag.playback import Playlist, PlayQos, clock_period_ns, timeline
 from dwmr_stsmc.core.errors import DwmrError
 
 from .recorder_node import import_message_type
@@ -44,6 +50,7 @@ from .recorder_node import import_message_type
 ACK_EVERY = 100            # rate 0: wait for the acknowledgements after this many messages
 ACK_TIMEOUT_S = 5.0        # ... at most this long at a time
 FLUSH_TIMEOUT_S = 5.0      # at the end: for the last messages to be acknowledged
+LOOP_PASS_MIN_S = 0.1      # loop: the shortest pass over the bag, s of wall time
 CLOCK_TOPIC = "/clock"
 
 
@@ -120,15 +127,21 @@ class Player:
                  clock_hz: float = 0.0, node_name: str = "dwmr_player") -> None:
         if not (rate >= 0.0 and rate < float("inf")):
             raise PlayerError(f"rate must be a finite number >= 0, got {rate}")
-        if not (clock_hz >= 0.0 and clock_hz < float("inf")):
-            raise PlayerError(f"clock rate must be a finite number >= 0 Hz, got {clock_hz}")
+        self.clock_period_ns = clock_period_ns(clock_hz)
+        span_ns = playlist.window_end_ns - playlist.start_ns
+        # The wall time of a pass is waited for with threading's timeouts, which end at
+        # TIMEOUT_MAX (292 years): a rate that slow is refused, not an OverflowError.
+        if rate > 0.0 and span_ns * 1e-9 / rate > threading.TIMEOUT_MAX:
+            raise PlayerError(f"rate {rate:g} would play the {span_ns * 1e-9:.3f} s of bag time "
+                              f"in {span_ns * 1e-9 / rate:.3g} s: more than the 292 years the "
+                              "player times")
         self.rate = float(rate)
         self.loop = bool(loop)
-        self.clock_period_ns = int(round(1e9 / clock_hz)) if clock_hz > 0 else 0
         profile = _fast_acknowledgements()
         self.context = Context()
         try:
-            rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
+            rclpy.init(args=["dwmr_play"], context=self.context,
+                       signal_handler_options=SignalHandlerOptions.NO)
         except Exception as err:  # noqa: BLE001 - rclpy raises RCLError and others
             raise PlayerError(f"cannot start rclpy: {' '.join(str(err).split())}") from err
         self.node = None
@@ -189,20 +202,32 @@ class Player:
         ``threading.Event``) is set. ``progress(stats)`` is called after each message and
         clock (keep it cheap; it throttles itself)."""
         stats = PlayStats(per_topic={t.out: 0 for t in self.playlist.topics})
+        pl = self.playlist
+        span_ns = pl.window_end_ns - int(pl.log_ns[0]) if len(pl) else 0
+        pass_ns = max(int(span_ns / self.rate) if self.rate > 0.0 else 0,
+                      int(LOOP_PASS_MIN_S * 1e9))
         wall0 = time.monotonic()
+        start = time.monotonic_ns()
         while not stop.is_set():
-            if self._play_once(stop, stats, progress):
+            if self._play_once(stop, stats, progress, start):
                 break
             if not self.loop:
                 break
             stats.loops += 1
+            # The next pass starts a pass after this one did (or now, if this one ran
+            # late: catching up would send its start in a burst).
+            start = max(start + pass_ns, time.monotonic_ns())
+            wait = start - time.monotonic_ns()
+            if wait > 0 and stop.wait(wait * 1e-9):
+                break
         stats.stopped = stop.is_set()
         stats.unacked = self._flush()
         stats.wall_s = time.monotonic() - wall0
         return stats
 
-    def _play_once(self, stop, stats: PlayStats, progress) -> bool:
-        """One pass over the playlist; True if it was stopped."""
+    def _play_once(self, stop, stats: PlayStats, progress, start: int) -> bool:
+        """One pass over the playlist, its first message due at ``start`` (steady clock,
+        ns); True if it was stopped."""
         pl = self.playlist
         log, index, data, pubs = pl.log_ns, pl.topic, pl.data, self._pubs
         names = [t.out for t in pl.topics]
@@ -212,8 +237,8 @@ class Player:
         rate = self.rate
         clock_pub = self._clock_pub
         t0 = int(log[0])
-        start = time.monotonic_ns()
-        for t, i in timeline(log, self.clock_period_ns):
+        end = pl.window_end_ns if self.loop else None
+        for t, i in timeline(log, self.clock_period_ns, end):
             if rate > 0.0:
                 delay = start + (t - t0) / rate - time.monotonic_ns()
                 if delay > 200_000 and stop.wait(delay * 1e-9):

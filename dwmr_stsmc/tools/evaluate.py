@@ -34,6 +34,7 @@ from dwmr_stsmc.core.trajectories import make_trajectory, sample_many
 from dwmr_stsmc.bag import (PATH_TYPE, POSE_TYPES, STATE_TYPE, TWIST_TYPES, Bag, BagError,
                            CmdSeries, PoseSeries, decode_controller_state, decode_path,
                            decode_poses, decode_twists, open_bag)
+from dwmr_stsmc.bag.reader import describe_topics as _describe
 
 # Topics tried after the one asked for, when that one is missing (RosAria, ROS 1).
 ODOM_ALIASES = ("/RosAria/pose",)
@@ -79,16 +80,6 @@ class Run:
     def label(self) -> str:
         p = Path(self.bag)
         return p.stem if p.suffix in (".mcap", ".db3", ".bag") else p.name
-
-
-def _describe(bag: Bag) -> str:
-    if not bag.topics:
-        if bag.being_recorded:
-            return "no topics yet (it is being recorded: nothing flushed so far)"
-        return "no topics at all" + (" (it is cut short before its first complete chunk; "
-                                     "nothing could be read)" if bag.truncated else "")
-    return ", ".join(f"{n} [{t.split('/')[-1]}, {bag.counts.get(n, 0)}]"
-                     for n, t in sorted(bag.topics.items()))
 
 
 def find_topic(bag: Bag, name: str, aliases=(), types=None) -> str | None:

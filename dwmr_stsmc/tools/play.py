@@ -78,16 +78,19 @@ def add_arguments(parser) -> None:
 
 def check_options(args) -> None:
     """Every option checked before the bag is read or rclpy starts (one line each)."""
+    from dwmr_stsmc.bag.playback import clock_period_ns
+
     if not (math.isfinite(args.rate) and args.rate >= 0):
         raise ConfigError(f"--rate must be a finite number >= 0, got {args.rate:g}")
-    if not (math.isfinite(args.clock) and args.clock >= 0):
-        raise ConfigError(f"--clock must be a finite rate >= 0 Hz, got {args.clock:g}")
-    if args.clock and 1e9 / args.clock < 1:
-        raise ConfigError(f"--clock {args.clock:g} Hz is more than one message a nanosecond")
+    clock_period_ns(args.clock)
     for name in ("start", "delay"):
         value = getattr(args, name)
         if not (math.isfinite(value) and value >= 0):
             raise ConfigError(f"--{name} must be >= 0 s, got {value:g}")
+    # The delay is waited for with a threading timeout, which ends at TIMEOUT_MAX.
+    if args.delay > threading.TIMEOUT_MAX:
+        raise ConfigError(f"--delay must be at most {threading.TIMEOUT_MAX:.0f} s (292 years), "
+                          f"got {args.delay:g}")
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         raise ConfigError(f"--duration must be > 0 s, got {args.duration:g}")
     wait = args.wait_for_subscribers

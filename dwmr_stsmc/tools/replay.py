@@ -273,6 +273,9 @@ def _controller_and_params(args) -> tuple[str, dict, bool]:
     recorded = recorded_run(args.bag)
     kind = args.controller or recorded.get("controller")
     if not kind:
+        # A path that is no bag is said so first: no controller would replay it.
+        with open_bag(args.bag):
+            pass
         raise DwmrError(f"{args.bag}: give --controller (no figures.json of `dwmr experiment` "
                         "beside the bag says which controller recorded it)")
     params = {}
@@ -297,6 +300,8 @@ def _print_node(res: dict) -> None:
 
 
 def run(args) -> int:
+    if args.tolerance is not None and not args.tolerance >= 0:
+        raise DwmrError(f"--tolerance must be >= 0, got {args.tolerance}")
     kind, params, predict = _controller_and_params(args)
     if args.node:
         from .replay_node import ANSWER_TIMEOUT_S
@@ -323,11 +328,8 @@ def run(args) -> int:
                             "not of the controller: give --node")
         res = _offline(args, kind, gains, predict)
         worst = max(res["v_max_diff"], res["w_max_diff"])
-    if args.tolerance is not None:
-        if not args.tolerance >= 0:
-            raise DwmrError(f"--tolerance must be >= 0, got {args.tolerance}")
-        if worst > args.tolerance:
-            return 2
+    if args.tolerance is not None and worst > args.tolerance:
+        return 2
     return 0
 
 
