@@ -16,7 +16,7 @@ import pytest
 from rclpy.serialization import serialize_message
 
 from dwmr_stsmc.testing.synthetic_bags import synthesize_closed_loop, synthesize_run
-from dwmr_stsmc.ros.wire.tick import adapters
+from dwmr_stsmc.ros.wire import adapters
 from support.bags import write_odometry
 from support.paths import run_dwmr
 

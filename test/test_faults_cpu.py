@@ -25,7 +25,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.serialization import deserialize_message
 from std_msgs.msg import Float64MultiArray
 
-from dwmr_stsmc.ros.wire.tick import adapters
+from dwmr_stsmc.ros.wire import adapters
 from support.defaults import ODOM_TIMEOUT, PERIOD, V_MAX, W_MAX
 from support.nodes import RosRun, start_pose, wait_log
 from support.watch import state_fields

@@ -22,8 +22,8 @@ from dwmr_stsmc.core.controllers import CONTROLLER_KINDS, PARAMETERS, make_contr
 from dwmr_stsmc.core.errors import NonFiniteInputError
 from dwmr_stsmc.core.geometry import TrackingError, yaw_to_quaternion
 from dwmr_stsmc.core.trajectories import RefSample
-from dwmr_stsmc.ros.wire.tick import adapters
-from dwmr_stsmc.ros.wire.tick import tick as wire
+from dwmr_stsmc.ros.wire import adapters
+from dwmr_stsmc.ros.wire import tick as wire
 from dwmr_stsmc.ros.wire.adapters import BadMessage
 from dwmr_stsmc.ros.nodes.control_loop import ControlLoop
 from dwmr_stsmc.ros.params import controller_config

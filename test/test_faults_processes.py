@@ -14,7 +14,7 @@ import pytest
 from nav_msgs.msg import Odometry
 
 from dwmr_stsmc.core.plant import PowerbotParams
-from dwmr_stsmc.ros.wire.tick import adapters
+from dwmr_stsmc.ros.wire import adapters
 from support.defaults import ODOM_PERIOD, ODOM_TIMEOUT, PERIOD, WATCHDOG_S
 from support.nodes import ros_runs, start_pose, wait_log
 from support.robots import start_tracking, yaw_of

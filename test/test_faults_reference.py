@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from nav_msgs.msg import Path
 
-from dwmr_stsmc.ros.wire.tick import adapters
+from dwmr_stsmc.ros.wire import adapters
 from support.defaults import PERIOD
 from support.nodes import ros_runs, wait_log
 from support.robots import FakeRobot, start_tracking

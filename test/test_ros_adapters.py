@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 from nav_msgs.msg import Odometry
 from rclpy.serialization import serialize_message
 
-from dwmr_stsmc.ros.wire.tick import adapters
+from dwmr_stsmc.ros.wire import adapters
 angles = st.floats(-math.pi, math.pi, allow_nan=False)
 coords = st.floats(-1e4, 1e4, allow_nan=False)
 

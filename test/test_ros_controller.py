@@ -15,7 +15,7 @@ from nav_msgs.msg import Odometry
 from rclpy.qos import ReliabilityPolicy
 from std_msgs.msg import Float64MultiArray
 
-from dwmr_stsmc.ros.wire.tick import adapters
+from dwmr_stsmc.ros.wire import adapters
 from support.defaults import PERIOD
 from support.robots import FakeRobot
 

@@ -20,7 +20,7 @@ from nav_msgs.msg import Odometry, Path
 from std_msgs.msg import Float64MultiArray
 
 from dwmr_stsmc.core.timeparam import time_parameterise
-from dwmr_stsmc.ros.wire.tick import adapters
+from dwmr_stsmc.ros.wire import adapters
 from dwmr_stsmc.ros.nodes.follow_logic import FOLLOW_PARAMETERS
 from support.defaults import ACCEL_V, PERIOD
 from support.nav2 import require_nav2_msgs

@@ -15,8 +15,8 @@ from std_msgs.msg import Float64MultiArray
 
 from dwmr_stsmc.bag.decode import path_columns
 from dwmr_stsmc.bag.state import STATE_FIELDS
-from dwmr_stsmc.ros.wire.tick import adapters
-from dwmr_stsmc.ros.wire.tick import tick as wire
+from dwmr_stsmc.ros.wire import adapters
+from dwmr_stsmc.ros.wire import tick as wire
 from dwmr_stsmc.ros.wire.patched import PatchedMessage, TemplateError
 
 FUZZ = settings(max_examples=300, deadline=None, derandomize=True)

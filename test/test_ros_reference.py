@@ -5,7 +5,7 @@ import pytest
 from nav_msgs.msg import Path
 
 from dwmr_stsmc.core.trajectories import make_trajectory
-from dwmr_stsmc.ros.wire.tick import adapters
+from dwmr_stsmc.ros.wire import adapters
 from dwmr_stsmc.ros.wire.qos import REFERENCE as LATCHED
 
 

@@ -11,7 +11,7 @@ from nav_msgs.msg import Odometry
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 
-from dwmr_stsmc.ros.wire.tick import adapters
+from dwmr_stsmc.ros.wire import adapters
 from support.defaults import PERIOD
 
 CLOCK_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.BEST_EFFORT)

@@ -38,11 +38,11 @@ from std_srvs.srv import Trigger
 from dwmr_stsmc.core.controllers import PARAMETERS
 from dwmr_stsmc.core.errors import ConfigError
 
-from dwmr_stsmc.ros.wire.tick import adapters
+from dwmr_stsmc.ros.wire import adapters
 
-from dwmr_stsmc.ros.wire.tick import qos
+from dwmr_stsmc.ros.wire import qos
 
-from dwmr_stsmc.ros.wire.tick import tick as wire
+from dwmr_stsmc.ros.wire import tick as wire
 from dwmr_stsmc.ros.nodes.control_loop import ControlLoop
 from dwmr_stsmc.ros.nodes.control_status import REJECT_REASONS, ClockWatch, Status, frame_without_slash
 from dwmr_stsmc.ros.process.executor import drain

@@ -65,7 +65,7 @@ from rclpy.node import Node
 from dwmr_stsmc.core.errors import ConfigError, DwmrError
 from dwmr_stsmc.bag import McapBagWriter, SimClockMap, message_definition
 
-from dwmr_stsmc.ros.wire.tick import tick as wire
+from dwmr_stsmc.ros.wire import tick as wire
 from dwmr_stsmc.ros.wire.adapters import BadMessage
 from dwmr_stsmc.ros.wire.qos import offered_qos, subscription_qos
 from dwmr_stsmc.ros.param_files import check_parameters

@@ -49,11 +49,11 @@ from rclpy.task import Future
 from dwmr_stsmc.core.errors import ConfigError, DwmrError
 from dwmr_stsmc.core.timed_path import sample_times, sample_trajectory
 
-from dwmr_stsmc.ros.wire.tick import adapters
+from dwmr_stsmc.ros.wire import adapters
 
-from dwmr_stsmc.ros.wire.tick import qos
+from dwmr_stsmc.ros.wire import qos
 
-from dwmr_stsmc.ros.wire.tick import tick as wire
+from dwmr_stsmc.ros.wire import tick as wire
 from dwmr_stsmc.ros.nodes.follow_logic import (CODE_NAMES, FOLLOW_PARAMETERS, INVALID_PATH, NONE, UNKNOWN,
                            GoalMonitor, Outcome, PlanError, RobotState, reference_poses,
                            timed_plan)

@@ -43,11 +43,11 @@ from dwmr_stsmc.core.errors import ConfigError
 from dwmr_stsmc.core.geometry import Pose, yaw_to_quaternion
 from dwmr_stsmc.core.plant import Powerbot, PowerbotParams, Uncertainty
 
-from dwmr_stsmc.ros.wire.tick import adapters
+from dwmr_stsmc.ros.wire import adapters
 
-from dwmr_stsmc.ros.wire.tick import qos
+from dwmr_stsmc.ros.wire import qos
 
-from dwmr_stsmc.ros.wire.tick import tick as wire
+from dwmr_stsmc.ros.wire import tick as wire
 from dwmr_stsmc.ros.param_files import check_parameters
 from dwmr_stsmc.ros.params import (SIMULATOR_DYNAMIC, SIMULATOR_NODE_PARAMETERS, coerce,
                      declare, simulator_tables)
