@@ -2,6 +2,7 @@
 every printed sample, rest at the end, one-line errors with exit code 1."""
 
 import json
+import resource
 
 import numpy as np
 import pytest
@@ -9,10 +10,17 @@ import pytest
 from support.paths import TEST_PATH, run_dwmr
 
 LIMITS = ("--v-max", "0.8", "--a-max", "0.5", "--w-max", "1.0", "--a-lat-max", "0.5")
+MEMORY_CAP = 2 << 30     # bytes of address space: dwmr timeparam needs a few hundred MB
 
 
 def dwmr(*args):
     return run_dwmr(*args, timeout=60)
+
+
+def _capped():
+    """In the child: an allocation the size of a hostile input fails at once (MemoryError)
+    instead of filling the machine's memory."""
+    resource.setrlimit(resource.RLIMIT_AS, (MEMORY_CAP, MEMORY_CAP))
 
 
 def _rows(text: str) -> np.ndarray:
@@ -89,14 +97,60 @@ def test_the_timed_csv_is_itself_a_trajectory_file(tmp_path):
     ("x,y\n0,0\n1,1\n", ("--v-max", "0"), "--v-max = 0.0 is outside"),
     ("x,y\n0,0\n1,1\n", ("--w-max", "nan"), "--w-max = nan is outside"),
     ("x,y\n0,0\n1,1\n", ("--sample-period", "0.05"), "--sample-period must be in (0, 0.02]"),
+    ("x,y\n0,0\n1e300,0\n0,1\n", (), "point 1 of the path is more than 1e+09 m from the origin"),
+    ("x,y\n0,0\n5,0\n", ("--sample-period", "1e-9"),
+     "11 s at one sample every 1e-09 s is 1.1e+10 samples, more than 200000"),
+    ("x,y\n0,0\n10000000,0\n", (), "the path takes 2e+07 s, more than 8388608 s"),
 ], ids=["missing", "timed", "no-rows", "one-point", "duplicates-only", "nan", "text",
-        "v-max-zero", "w-max-nan", "sample-period"])
+        "v-max-zero", "w-max-nan", "sample-period", "coordinate-1e300", "sample-period-1e-9",
+        "far"])
 def test_bad_input_is_one_line_and_exit_1(tmp_path, content, args, message):
     f = tmp_path / "p.csv"
     if content is not None:
         f.write_text(content)
-    out = dwmr("timeparam", str(f), *args)
+    out = run_dwmr("timeparam", str(f), *args, timeout=60, preexec_fn=_capped)
     print(out.stderr.strip())
     assert out.returncode == 1 and out.stdout == ""
     assert message in out.stderr and len(out.stderr.strip().splitlines()) == 1
     assert out.stderr.startswith("dwmr timeparam: error: ") and "Traceback" not in out.stderr
+
+
+def test_out_refuses_an_existing_file_without_overwrite(tmp_path):
+    target = tmp_path / "timed.csv"
+    target.write_text("kept\n")
+    out = dwmr("timeparam", str(TEST_PATH), "--out", str(target))
+    print(out.stderr.strip())
+    assert out.returncode == 1 and out.stdout == "" and target.read_text() == "kept\n"
+    assert out.stderr == (f"dwmr timeparam: error: {target} exists: pass --overwrite to "
+                          "replace it, or choose another --out\n")
+    out = dwmr("timeparam", str(TEST_PATH), "--out", str(target), "--overwrite")
+    assert out.returncode == 0, out.stderr
+    assert _rows(target.read_text()).shape[1] == 6
+
+
+def test_the_csv_reads_back_as_the_samples_and_within_the_limits(tmp_path):
+    """Past 100 s samples can be microseconds apart: the CSV must carry every digit, or the
+    accelerations recomputed from it break a_max."""
+    zigzag = tmp_path / "zigzag.csv"
+    zigzag.write_text("x,y\n" + "".join(f"{2.0 * k},{1.5 * (k % 2)}\n" for k in range(40))
+                      + "76,3\n")                        # a cusp at an angle: a turn in place
+    limits = ("--v-max", "0.8", "--a-max", "0.8", "--w-max", "1.0", "--a-lat-max", "0.5",
+              "--alpha-max", "1.0")
+    target = tmp_path / "timed.csv"
+    out = dwmr("timeparam", str(zigzag), *limits, "--out", str(target))
+    assert out.returncode == 0, out.stderr
+    rows = _rows(target.read_text())
+    doc = json.loads(dwmr("timeparam", str(zigzag), *limits, "--json").stdout)
+    t, v, w = rows[:, 0], rows[:, 4], rows[:, 5]
+    dt = np.diff(t)
+    accel = np.diff(np.abs(v)) / dt
+    turning = (v[:-1] == 0.0) & (v[1:] == 0.0)         # in place: alpha_max holds
+    alpha = np.abs(np.diff(w)[turning] / dt[turning])
+    worst = {"a": max(accel.max(), -accel.min()) / 0.8, "v": np.abs(v).max() / 0.8,
+             "w": np.abs(w).max() / 1.0, "v w": np.abs(v * w).max() / 0.5,
+             "alpha": alpha.max() / 1.0}
+    print(f"{len(rows)} samples over {t[-1]:.1f} s, {dt.min() * 1e6:.1f} us apart at least; "
+          "worst over its limit: " + ", ".join(f"{k} {x:.12f}" for k, x in worst.items()))
+    assert t[-1] > 100.0 and dt.min() < 1e-4 and turning.any()
+    assert rows.tolist() == doc["samples"]               # every digit of every number
+    assert all(x <= 1.0 + 1e-6 for x in worst.values()), worst

@@ -20,7 +20,8 @@ so the path stays within ``corner_tolerance`` of the polyline and passes within
 ``corner_tolerance`` of every given point. A blend's curvature rises from zero along a
 half-cosine ramp, stays constant (a circular arc) and falls back to zero, so the curvature,
 its derivative and ``w_r`` are continuous from the straight runs into the corners. The
-heading is the tangent's (plus pi in reverse).
+heading is the tangent's (plus pi in reverse). A coordinate beyond :data:`MAX_COORDINATE` is
+a :class:`TrajectoryError` too.
 """
 
 from __future__ import annotations
@@ -35,6 +36,9 @@ from .errors import TrajectoryError
 from .geometry import wrap_angle
 
 DUPLICATE_DISTANCE = 1e-3    # m: a point this close to the previous kept one is dropped
+# m: a float resolves 0.12 um this far from the origin, about a thousandth of the smallest
+# corner tolerance, and the squares and sums of the geometry stay far from overflowing.
+MAX_COORDINATE = 1e9
 BLEND_RAMP = 0.25            # fraction of a blend over which its curvature ramps up (and down)
 MAX_BLEND_TURN = 0.5 * math.pi   # a turn sharper than this is a stop (a cusp or a pivot)
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(12)
@@ -203,6 +207,12 @@ def _clean(points, headings) -> tuple[np.ndarray, np.ndarray | None, list[str]]:
         i = int(bad[0])
         raise TrajectoryError(f"point {i} of the path is not finite: ({pts[i, 0]!r}, "
                               f"{pts[i, 1]!r})")
+    far = np.flatnonzero(np.any(np.abs(pts) > MAX_COORDINATE, axis=1))
+    if far.size:
+        i = int(far[0])
+        raise TrajectoryError(f"point {i} of the path is more than {MAX_COORDINATE:g} m from "
+                              f"the origin in x or y: ({float(pts[i, 0])!r}, "
+                              f"{float(pts[i, 1])!r})")
     hd = None
     if headings is not None:
         hd = np.asarray(headings, dtype=float)

@@ -2,8 +2,10 @@
 
 Reads ``PATH.csv`` (rows of ``x,y``, or a header naming ``x``, ``y`` and optionally
 ``theta``), time-parameterises it (:mod:`dwmr_stsmc.core.timeparam`) within the limits
-given, and prints the timed waypoints as CSV with the header ``t,x,y,theta,v,w`` (``--out``
-writes them to a file), or with ``--json`` ``{"duration": s, "samples": [[t, x, y, theta,
+given, and prints the timed waypoints as CSV with the header ``t,x,y,theta,v,w``, each
+number the shortest text that reads back as the same float, so the limits hold as well
+when recomputed from the file (``--out`` writes them to a file, and refuses one that exists
+unless ``--overwrite``), or with ``--json`` ``{"duration": s, "samples": [[t, x, y, theta,
 v, w], ...]}``. Samples are at most ``--sample-period`` (20 ms) apart, with one at every
 change of phase of the profile and one at the end, where the robot is at rest on the last
 point. What was dropped or lowered (duplicate points, a start speed) is one ``note:`` line
@@ -17,13 +19,9 @@ import json
 import sys
 from pathlib import Path
 
-import numpy as np
-
 from dwmr_stsmc.core.errors import ConfigError
 from dwmr_stsmc.core.params import coerce
-from dwmr_stsmc.core.timed_path import sample_times
-from dwmr_stsmc.core.timeparam import TIMEPARAM_PARAMETERS, Limits, load_path
-from dwmr_stsmc.core.trajectories import sample_many
+from dwmr_stsmc.core.timeparam import TIMEPARAM_PARAMETERS, Limits, load_path, timed_samples
 
 MAX_SAMPLE_PERIOD = 0.02   # s: the samples are at most this far apart
 COLUMNS = ("t", "x", "y", "theta", "v", "w")
@@ -40,16 +38,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="time between samples, s (at most 0.02)")
     out = parser.add_mutually_exclusive_group()
     out.add_argument("--json", action="store_true", help="print {duration, samples} as JSON")
-    out.add_argument("--out", metavar="FILE.csv", help="write the timed CSV to FILE.csv")
+    out.add_argument("--out", metavar="FILE.csv", help="write the timed CSV to FILE.csv (one "
+                     "that exists is refused unless --overwrite)")
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     parser.add_argument("--plot", metavar="FILE.png", help="also draw the path and its profile")
-
-
-def timed_samples(traj, sample_period: float = MAX_SAMPLE_PERIOD) -> np.ndarray:
-    """``(n, 6)`` rows ``t, x, y, theta, v, w`` of ``traj``, at most ``sample_period`` apart."""
-    times = sample_times(traj, horizon=traj.duration, sample_period=sample_period) * 1e-9
-    rows = sample_many(traj, traj.start + times)
-    rows[:, 0] = times
-    return rows[:, :6]
 
 
 def run(args: argparse.Namespace) -> int:
@@ -58,6 +50,9 @@ def run(args: argparse.Namespace) -> int:
     period = args.sample_period
     if not (0.0 < period <= MAX_SAMPLE_PERIOD):
         raise ConfigError(f"--sample-period must be in (0, {MAX_SAMPLE_PERIOD}], got {period!r}")
+    if args.out and not args.overwrite and Path(args.out).exists():
+        raise ConfigError(f"{args.out} exists: pass --overwrite to replace it, or choose "
+                          "another --out")
     traj = load_path(args.path, Limits.of(values), corner_tolerance=values["corner_tolerance"])
     for note in traj.notes:
         print(f"dwmr timeparam: note: {note}", file=sys.stderr)
@@ -70,8 +65,10 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps({"duration": traj.duration, "samples": rows.tolist()}))
         return 0
-    text = ",".join(COLUMNS) + "\n" + "\n".join(",".join(f"{v:.9g}" for v in row)
-                                                for row in rows) + "\n"
+    # repr: the shortest text that reads back as the same float (samples can be microseconds
+    # apart at times of hundreds of seconds, so fewer digits break the limits between them).
+    text = ",".join(COLUMNS) + "\n" + "\n".join(",".join(map(repr, row))
+                                                for row in rows.tolist()) + "\n"
     if args.out:
         Path(args.out).write_text(text)
         print(f"dwmr timeparam: {len(rows)} samples over {traj.duration:.3f} s "
@@ -82,4 +79,4 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-__all__ = ["add_arguments", "run", "timed_samples"]
+__all__ = ["add_arguments", "run"]
