@@ -3,10 +3,15 @@ every printed sample, rest at the end, one-line errors with exit code 1."""
 
 import json
 import resource
+import tracemalloc
 
 import numpy as np
 import pytest
 
+from dwmr_stsmc.core.errors import ConfigError
+from dwmr_stsmc.core.timed_path import MAX_POSES
+from dwmr_stsmc.core.timeparam import Limits, time_parameterise
+from dwmr_stsmc.tools.timeparam import timed_samples
 from support.paths import TEST_PATH, run_dwmr
 
 LIMITS = ("--v-max", "0.8", "--a-max", "0.5", "--w-max", "1.0", "--a-lat-max", "0.5")
@@ -154,3 +159,20 @@ def test_the_csv_reads_back_as_the_samples_and_within_the_limits(tmp_path):
     assert t[-1] > 100.0 and dt.min() < 1e-4 and turning.any()
     assert rows.tolist() == doc["samples"]               # every digit of every number
     assert all(x <= 1.0 + 1e-6 for x in worst.values()), worst
+
+
+def test_too_many_samples_are_refused_before_they_are_allocated():
+    """A 5 m line sampled every nanosecond would be 7.85e9 samples (63 GB of times alone)."""
+    traj = time_parameterise([[0, 0], [5, 0]], Limits(v_max=0.8, a_max=0.5))
+    tracemalloc.start()
+    try:
+        with pytest.raises(ConfigError, match=r"7.85 s at one sample every 1e-09 s is "
+                                              rf"7.85e\+09 samples, more than {MAX_POSES}"):
+            timed_samples(traj, 1e-9)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    rows = timed_samples(traj, traj.duration / MAX_POSES * 1.001)   # just within: sampled
+    print(f"1e-9 s: refused, peak {peak / 1e3:.1f} kB allocated; {len(rows)} samples at "
+          f"{traj.duration / MAX_POSES * 1.001:.4g} s")
+    assert peak < 1e6 and MAX_POSES * 0.99 < len(rows) <= MAX_POSES

@@ -12,9 +12,8 @@ from dwmr_stsmc.core.closed_loop import run_closed_loop
 from dwmr_stsmc.core.errors import ConfigError, TrajectoryError
 from dwmr_stsmc.core.geometry import wrap_angle
 from dwmr_stsmc.core.plant import Powerbot, PowerbotParams, PROFILES
-from dwmr_stsmc.core.timed_path import MAX_POSES, PathError
 from dwmr_stsmc.core.timeparam import (DUPLICATE_DISTANCE, MAX_DURATION, Limits, load_path,
-                                       read_path_csv, time_parameterise, timed_samples)
+                                       read_path_csv, time_parameterise)
 from dwmr_stsmc.core.trajectories import load_waypoints, make_trajectory, sample_many
 from support.paths import TEST_PATH
 LIMITS = Limits(v_max=0.8, a_max=0.5, w_max=1.0, a_lat_max=0.5)
@@ -319,25 +318,6 @@ def test_the_longest_path_is_accepted_up_to_its_bound():
     traj = time_parameterise([[0, 0], [length, 0]], LIMITS)
     print(f"{length:.4g} m in {traj.duration:.6g} s (bound {MAX_DURATION:.0f} s)")
     assert 0.99 * MAX_DURATION < traj.duration <= MAX_DURATION
-
-
-def test_too_many_samples_are_refused_before_they_are_allocated():
-    """A 5 m line sampled every nanosecond would be 7.85e9 samples (63 GB of times alone)."""
-    import tracemalloc
-
-    traj = time_parameterise([[0, 0], [5, 0]], LIMITS)
-    tracemalloc.start()
-    try:
-        with pytest.raises(PathError, match=r"7.85 s at one sample every 1e-09 s is 7.85e\+09 "
-                                            rf"samples, more than {MAX_POSES}"):
-            timed_samples(traj, 1e-9)
-        peak = tracemalloc.get_traced_memory()[1]
-    finally:
-        tracemalloc.stop()
-    rows = timed_samples(traj, traj.duration / MAX_POSES * 1.001)   # just within: sampled
-    print(f"1e-9 s: refused, peak {peak / 1e3:.1f} kB allocated; {len(rows)} samples at "
-          f"{traj.duration / MAX_POSES * 1.001:.4g} s")
-    assert peak < 1e6 and MAX_POSES * 0.99 < len(rows) <= MAX_POSES
 
 
 def test_duplicate_points_are_dropped_with_a_reason():

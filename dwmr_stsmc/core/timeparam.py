@@ -10,9 +10,8 @@ The path's shape (cleaning, simplification, corner blends, sections) is
 :mod:`dwmr_stsmc.core.path_shape`; the speed along it and the turns in place (the limits,
 phases of constant acceleration) :mod:`dwmr_stsmc.core.speed_profile`. This module joins
 them from the robot's start into a :class:`TimedTrajectory` (at most :data:`MAX_DURATION`
-long), samples one (:func:`timed_samples`) and reads untimed CSV files; the public names
-(:class:`Limits`, :data:`TIMEPARAM_PARAMETERS`, :data:`DUPLICATE_DISTANCE`) are importable
-from here.
+long) and reads untimed CSV files; the public names (:class:`Limits`,
+:data:`TIMEPARAM_PARAMETERS`, :data:`DUPLICATE_DISTANCE`) are importable from here.
 
 **The start.** ``v0`` is the robot's speed along ``start_heading``. At rest the robot first
 turns to the path. Moving within :data:`ALIGN_TOLERANCE` of the first leg's direction, the
@@ -39,8 +38,6 @@ from .params import coerce
 from .path_shape import DUPLICATE_DISTANCE, _clean, _directions, _Piece, _Section, _sections
 from .speed_profile import (TIMEPARAM_PARAMETERS, Limits, _Move, _speed_phases, _Turn,
                             _turn_phases)
-from .timed_path import MAX_POSES, SAMPLE_PERIOD, PathError, sample_times
-from .trajectories import sample_many
 
 ALIGN_TOLERANCE = 0.5        # rad: a moving robot heading this close to the path joins it
 REST_SPEED = 1e-3            # m/s: below this the robot is taken to be at rest
@@ -239,20 +236,6 @@ def time_parameterise(points, limits: Limits | None = None, *, headings=None,
                            first_pose=first_pose, last_pose=last_pose)
 
 
-def timed_samples(traj: TimedTrajectory, sample_period: float = SAMPLE_PERIOD) -> np.ndarray:
-    """``(n, 6)`` rows ``t, x, y, theta, v, w`` of ``traj``, at most ``sample_period`` apart
-    (:func:`dwmr_stsmc.core.timed_path.sample_times`); a :class:`PathError`, before anything
-    of that size is allocated, when they would be more than ``MAX_POSES``."""
-    count = traj.duration / sample_period if sample_period > 0.0 else math.inf
-    if not count <= MAX_POSES:
-        raise PathError(f"{traj.duration:.6g} s at one sample every {sample_period:g} s is "
-                        f"{count:.3g} samples, more than {MAX_POSES}")
-    times = sample_times(traj, horizon=traj.duration, sample_period=sample_period) * 1e-9
-    rows = sample_many(traj, traj.start + times)
-    rows[:, 0] = times
-    return rows[:, :6]
-
-
 # --- untimed CSV files ---------------------------------------------------------------------
 
 def read_path_csv(path: str | Path) -> tuple[np.ndarray, np.ndarray | None] | None:
@@ -326,4 +309,4 @@ def load_path(path: str | Path, limits: Limits | None = None, *, start: float = 
 
 __all__ = ["ALIGN_TOLERANCE", "DUPLICATE_DISTANCE", "Limits", "MAX_DURATION",
            "TIMEPARAM_PARAMETERS", "TimedTrajectory", "load_path", "read_path_csv",
-           "time_parameterise", "timed_samples"]
+           "time_parameterise"]

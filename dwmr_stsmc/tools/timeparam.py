@@ -16,12 +16,17 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from dwmr_stsmc.core.errors import ConfigError
 from dwmr_stsmc.core.params import coerce
-from dwmr_stsmc.core.timeparam import TIMEPARAM_PARAMETERS, Limits, load_path, timed_samples
+from dwmr_stsmc.core.timed_path import MAX_POSES, sample_times
+from dwmr_stsmc.core.timeparam import TIMEPARAM_PARAMETERS, Limits, load_path
+from dwmr_stsmc.core.trajectories import sample_many
 
 MAX_SAMPLE_PERIOD = 0.02   # s: the samples are at most this far apart
 COLUMNS = ("t", "x", "y", "theta", "v", "w")
@@ -42,6 +47,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                      "that exists is refused unless --overwrite)")
     parser.add_argument("--overwrite", action="store_true", help="replace an existing --out")
     parser.add_argument("--plot", metavar="FILE.png", help="also draw the path and its profile")
+
+
+def timed_samples(traj, sample_period: float = MAX_SAMPLE_PERIOD) -> np.ndarray:
+    """``(n, 6)`` rows ``t, x, y, theta, v, w`` of ``traj``, at most ``sample_period`` apart;
+    a :class:`ConfigError`, before anything of that size is allocated, for more samples than
+    a reference path holds (``MAX_POSES``)."""
+    count = traj.duration / sample_period if sample_period > 0.0 else math.inf
+    if not count <= MAX_POSES:
+        raise ConfigError(f"{traj.duration:.6g} s at one sample every {sample_period:g} s is "
+                          f"{count:.3g} samples, more than {MAX_POSES}")
+    times = sample_times(traj, horizon=traj.duration, sample_period=sample_period) * 1e-9
+    rows = sample_many(traj, traj.start + times)
+    rows[:, 0] = times
+    return rows[:, :6]
 
 
 def run(args: argparse.Namespace) -> int:
@@ -79,4 +98,4 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-__all__ = ["add_arguments", "run"]
+__all__ = ["add_arguments", "run", "timed_samples"]
