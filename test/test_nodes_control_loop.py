@@ -494,3 +494,98 @@ def test_a_jump_seen_by_the_odometry_first_is_counted_once():
     loop.on_odometry(_odom_on(traj, back), back)
     assert loop.tick(back + 1_000_000).status is Status.TRACKING
     assert loop.clock_jumps == 1
+
+
+# --- a finished reference and a clock jump ----------------------------------------------------
+
+def _finish_line(start, *, seconds=3.0):
+    """A loop on a line (``start`` 0: relative), the robot on it to its goal and the command
+    braked to zero there: the loop, the last tick's time, and the goal."""
+    loop = ControlLoop(controller_config({"dist_stop": 0.0}))
+    traj = make_trajectory("line", duration=seconds)
+    times = sample_times(traj, horizon=seconds)
+    x, y, yaw = sample_trajectory(traj, times)
+    loop.set_reference(TimedPath(times + start, x, y, yaw))
+    t, at_rest = START, 0
+    while at_rest < 10:          # at the goal, the command braked to zero
+        origin = START if start else (loop.anchor_ns or t)
+        ref = traj.sample(max(t - origin, 0) * 1e-9)
+        loop.on_odometry(OdomSample(t, ref.x, ref.y, ref.theta, ref.v, ref.w, *FRAMES), t)
+        tick = loop.tick(t)
+        done = tick.status is Status.GOAL_REACHED and (tick.v, tick.w) == (0.0, 0.0)
+        at_rest = at_rest + 1 if done else 0
+        t += T_NS
+    return loop, t - T_NS, traj.sample(seconds)
+
+
+@pytest.mark.parametrize("start", [0, START], ids=["relative", "absolute"])
+def test_a_finished_reference_stays_finished_across_a_clock_jump(start):
+    """The goal reached, the clock jumps back 3 s (a use_sim_time toggle, a bag looped): the
+    robot sits on the goal; the path must not start again under it (a relative path's start
+    was reset: it drove the 1.5 m again, or latched TOO_FAR with dist_stop)."""
+    loop, t, goal = _finish_line(start)
+    statuses = []
+    for k in range(1, 41):
+        tk = t - 3_000_000_000 + k * T_NS
+        loop.on_odometry(OdomSample(tk, goal.x, goal.y, goal.theta, 0.0, 0.0, *FRAMES), tk)
+        tick = loop.tick(tk)
+        statuses.append(tick.status)
+        assert (tick.v, tick.w) == (0.0, 0.0), (k, tick)
+    print(f"{'relative' if start == 0 else 'absolute'} path at its goal, clock 3 s back: "
+          f"{loop.clock_jumps} jump, 40 ticks {sorted({s.name for s in statuses})}")
+    assert loop.clock_jumps == 1 and set(statuses) == {Status.GOAL_REACHED}
+
+
+def test_a_reference_published_again_after_a_jump_starts_again():
+    """What dwmr play --loop does: the clock back, then the latched reference again."""
+    loop, t, goal = _finish_line(0)
+    back = t - 3_000_000_000
+    loop.on_odometry(OdomSample(back, goal.x, goal.y, goal.theta, 0.0, 0.0, *FRAMES), back)
+    assert loop.tick(back).status is Status.GOAL_REACHED
+    loop.set_reference(loop.path)
+    tk = back + T_NS
+    loop.on_odometry(OdomSample(tk, goal.x, goal.y, goal.theta, 0.0, 0.0, *FRAMES), tk)
+    tick = loop.tick(tk)
+    assert tick.status is Status.TRACKING and loop.anchor_ns == tk
+
+
+# --- the end of a reference that ends while moving ---------------------------------------------
+
+def test_a_reference_ending_while_moving_brakes_within_the_rate_limits():
+    """A 2 s line cut at 0.5 m/s, the robot on it: at the goal the command comes down to zero
+    within accel_v_max (it stepped from 0.5 m/s to 0 in one tick, 33 m/s^2)."""
+    loop = ControlLoop(controller_config({}))
+    traj = make_trajectory("line", ramp_in=False, duration=2.0)
+    times = sample_times(traj, horizon=2.0)
+    x, y, yaw = sample_trajectory(traj, times)
+    loop.set_reference(TimedPath(times + START, x, y, yaw))
+    g = loop.controller.gains
+    v = []
+    statuses = []
+    for k in range(1, 200):
+        t = START + k * T_NS
+        ref = traj.sample(k * CONTROL_PERIOD)       # the robot on it, at rest after its end
+        loop.on_odometry(OdomSample(t, ref.x, ref.y, ref.theta, ref.v, ref.w, *FRAMES), t)
+        tick = loop.tick(t)
+        v.append(tick.v)
+        statuses.append(tick.status)
+    v = np.array(v)
+    accel = np.abs(np.diff(v)) / CONTROL_PERIOD
+    end_k = next(i for i, s in enumerate(statuses) if s is not Status.TRACKING)
+    zero_k = next(i for i in range(end_k, len(v)) if v[i] == 0.0)
+    print(f"line cut at {v[end_k - 1]:.3f} m/s: {statuses[end_k].name}, zero "
+          f"{zero_k - end_k + 1} tick(s) later; max |dv/dt| {accel.max():.2f} m/s^2 "
+          f"(accel_v_max {g.accel_v_max})")
+    assert v[end_k - 1] > 0.4 and Status.GOAL_REACHED in statuses
+    assert accel.max() <= g.accel_v_max + 1e-9
+    assert zero_k - end_k + 1 <= math.ceil(v[end_k - 1] / (g.accel_v_max * CONTROL_PERIOD))
+    assert not np.any(v[zero_k:])
+
+
+def test_a_safety_stop_while_moving_is_still_immediate():
+    loop, traj = _loop()
+    t = START + 200 * T_NS
+    loop.on_odometry(_odom_on(traj, t, behind=0.01))
+    assert loop.tick(t).v > 0.3
+    tick = loop.tick(t + 20 * T_NS)              # the odometry 0.3 s old
+    assert tick.status is Status.ODOMETRY_STALE and (tick.v, tick.w) == (0.0, 0.0)

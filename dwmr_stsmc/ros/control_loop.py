@@ -8,9 +8,11 @@ converts messages and publishes. Each tick runs the core's
 The command is zero, and the controller's state reset, whenever tracking is not possible:
 no reference, a reference not started yet or ended, no odometry or odometry older than
 ``odom_timeout``, a non-finite input, or ``k2`` with the wrong sign for the reference's
-direction (Theorem 2, when the sign rule is off). When tracking resumes the controller
-starts afresh (``dt = 0``) and its command ramps from the robot's measured velocity within
-the rate limits. The returned command is always finite and within ``v_max``, ``w_max``.
+direction (Theorem 2, when the sign rule is off). Those stops are for safety and immediate;
+at the reference's normal end (``GOAL_REACHED``, ``ENDED``: :data:`BRAKING`) the command
+brakes to zero within the rate limits instead. When tracking resumes the controller starts
+afresh (``dt = 0``) and its command ramps from the robot's measured velocity within the
+rate limits. The returned command is always finite and within ``v_max``, ``w_max``.
 
 Two stops are **latched** (:data:`LATCHING`): the robot farther than ``dist_stop`` from the
 reference (``TOO_FAR``) and odometry that jumps (``ODOMETRY_JUMP``: two sources mixed on
@@ -31,12 +33,15 @@ fresh odometry, i.e. when it can first be tracked (not on reception, which would
 ahead while the odometry source is still starting). A backward jump of the clock (a bag
 played in a loop, a simulator restarted) drops the odometry held, resets the controller and
 restarts a relative reference at the next trackable tick; absolute references keep their
-stamps.
+stamps. A reference that has ended stays ended: its end is kept as far behind the clock as
+it was, so a jump alone never drives a finished path again; a reference published again
+(``dwmr play --loop`` republishes the latched one) starts again.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 from dwmr_stsmc.bag.state import state_row
 from dwmr_stsmc.core.closed_loop import control_step, predict_pose
@@ -48,8 +53,8 @@ from dwmr_stsmc.core.trajectories import RefSample
 
 from dwmr_stsmc.core.timed_path import TimedPath
 
-from .control_status import (CLOCK_JUMP_NS, CONTROLLING, REJECT_REASONS, Latch, OdomSample,
-                             Status, Tick, frame_without_slash)
+from .control_status import (BRAKING, CLOCK_JUMP_NS, CONTROLLING, REJECT_REASONS, Latch,
+                             OdomSample, Status, Tick, frame_without_slash)
 from .params import ControllerConfig
 
 
@@ -60,11 +65,15 @@ class ControlLoop:
         self.config = config
         self.controller = make_controller(config.controller, **config.gain_dict)
         self.path: TimedPath | None = None
-        self.anchor_ns: int | None = None       # where a relative path's zero lies
+        # Where the path's stamps lie on the node clock: 0 for absolute stamps; None for a
+        # relative path not started yet, then the tick it started at.
+        self.anchor_ns: int | None = None
+        self.ended = False                      # a tick has passed the reference's end
         self.odom: OdomSample | None = None
         self.latch: Latch | None = None
         self._last_tick_ns: int | None = None   # last tick that stepped the controller
         self._last_cmd = (0.0, 0.0)             # its command
+        self._last_out = (0.0, 0.0)             # the command of the last tick of any kind
         self._prev_tick_ns: int | None = None   # last tick of any kind
         # Latest time seen, per stream: the ticks' instants, the odometry's receptions. A
         # tick reads its time before it takes the odometry queued meanwhile, so the two
@@ -102,7 +111,8 @@ class ControlLoop:
         releases a latched stop (returned); the controller's state carries over (the same
         trajectory republished), and is reset by the stop that an unusable one causes."""
         self.path = path
-        self.anchor_ns = None
+        self.anchor_ns = None if path is None or path.relative else 0
+        self.ended = False
         self.goal_reached_ns = None
         self.goal_error = None
         released, self.latch = self.latch, None
@@ -126,7 +136,10 @@ class ControlLoop:
             self._last_seq = None
             self._last_tick_ns = self._prev_tick_ns = None
             self.controller.reset()
-            if self.path is not None and self.path.relative:
+            if self.ended:
+                # Finished stays finished: the end as far behind the clock as before.
+                self.anchor_ns += now_ns - latest
+            elif self.path is not None and self.path.relative:
                 self.anchor_ns = None
             self._latest_ns = {s: now_ns for s in ("tick", "odometry")}  # seen once, by one
             return True
@@ -216,13 +229,24 @@ class ControlLoop:
         period = math.nan if self._prev_tick_ns is None else (t_ns - self._prev_tick_ns) * 1e-9
         self._prev_tick_ns = t_ns
         result = self._decide(t_ns, period)
+        if result.status in BRAKING:
+            result = self._brake(result)
         return self._record(result)
 
     def hold(self, t_ns: int, status: Status) -> Tick:
         """A zero command for a reason found outside the tick (a lost clock: no ticks)."""
         return self._record(Tick(t_ns, status, 0.0, 0.0))
 
+    def _brake(self, result: Tick) -> Tick:
+        """``result`` with the command brought towards zero from the last one within the
+        rate limits (at the nominal period after a reset, when no period is known)."""
+        dt = result.period if result.period > 0.0 else self.config.period
+        box = self.controller.rate_box(*self._last_out, dt)
+        return replace(result, v=min(max(0.0, box.v_lo), box.v_hi),
+                       w=min(max(0.0, box.w_lo), box.w_hi))
+
     def _record(self, result: Tick) -> Tick:
+        self._last_out = (result.v, result.w)
         self.status = result.status
         self.counts[result.status] += 1
         if result.status not in CONTROLLING:
@@ -245,24 +269,25 @@ class ControlLoop:
             return self._stop(t_ns, self.latch.status, period, ref=self._sample(t_ns))
         if any(self.controller.k2_conflicts(d) for d in path.directions):
             return self._stop(t_ns, Status.K2_SIGN, period)
-        if path.relative and self.anchor_ns is None:
+        if self.anchor_ns is None:
             if not self._fresh(t_ns):       # it starts when it can first be tracked
                 status = Status.NO_ODOMETRY if odom is None else Status.ODOMETRY_STALE
                 return self._stop(t_ns, status, period)
             self.anchor_ns = t_ns
-        offset = self.anchor_ns if path.relative else 0
+        offset = self.anchor_ns
         start_ns, end_ns = path.start_ns + offset, path.end_ns + offset
-        if t_ns < start_ns:
+        settling = self.ended or t_ns > end_ns
+        if t_ns < start_ns and not settling:
             return self._stop(t_ns, Status.NOT_STARTED, period)
-        settling = t_ns > end_ns
         if settling:
+            self.ended = True
             done = self._at_goal(t_ns, end_ns, offset, period)
             if done is not None:
                 return done
         # Times relative to the path's start keep the float seconds small and exact.
         t = (t_ns - start_ns) * 1e-9
-        try:
-            ref = path.sample(t_ns - offset, t)
+        try:         # once ended, the goal (its last pose), whatever the clock did since
+            ref = path.sample((max(t_ns, end_ns) if settling else t_ns) - offset, t)
         except (TrajectoryError, ValueError):
             return self._stop(t_ns, Status.NON_FINITE, period)
         if odom is None:
@@ -322,10 +347,9 @@ class ControlLoop:
 
     def _sample(self, t_ns: int) -> RefSample | None:
         """The reference at ``t_ns`` if it has started and not ended, else None."""
-        path = self.path
-        if path.relative and self.anchor_ns is None:
+        path, offset = self.path, self.anchor_ns
+        if offset is None:
             return None
-        offset = self.anchor_ns if path.relative else 0
         if not path.start_ns + offset <= t_ns <= path.end_ns + offset:
             return None
         try:
@@ -339,11 +363,9 @@ class ControlLoop:
         path = self.path
         if path is None:
             return "none"
-        if not path.relative:
-            return f"{path.start_ns * 1e-9:.3f}"
         if self.anchor_ns is None:
             return "at the first tick with fresh odometry"
-        return f"{self.anchor_ns * 1e-9:.3f}"
+        return f"{(path.start_ns + self.anchor_ns) * 1e-9:.3f}"
 
     def state_values(self, tick: Tick) -> tuple[float, ...]:
         """The ``controller_state`` values of a tick, in the order of

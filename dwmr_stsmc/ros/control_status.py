@@ -81,6 +81,10 @@ class Status(enum.Enum):
 
 LATCHING = frozenset({Status.TOO_FAR, Status.ODOMETRY_JUMP})
 CONTROLLING = frozenset({Status.TRACKING, Status.SETTLING})   # the controller's state runs on
+# The normal ends of a reference: the command brakes to zero within the rate limits. Every
+# other stop is for safety (no or stale odometry, a lost clock, a latch, a bad input) and
+# commands zero at once.
+BRAKING = frozenset({Status.GOAL_REACHED, Status.ENDED})
 
 
 @dataclass(frozen=True)
