@@ -107,3 +107,34 @@ def test_good_set_after_refusals_still_applies(rig):
     value = _all(run)["k1"]
     run.probe.set_parameters("controller", {"k1": PARAMETERS["k1"].default})
     assert result.successful and value == 1.5
+
+
+# An integer set at run time where a node declares a double (``ros2 param set /controller k1
+# 2`` sends an INTEGER value): taken as that double, as a params file's ``k1: 2`` is. Each
+# node's dynamic double; the recorder has none (all read-only), so its refusal must say that,
+# not name the type.
+RUN_TIME_INTEGER = {"controller": ("k1", 2), "simulator": ("real_time_factor", 2),
+                    "reference": ("size", 3), "recorder": ("flush_period", 1)}
+START_PARAMS = {"controller": {}, "simulator": {}, "reference": {"horizon": 5.0},
+                "recorder": {"topics": ["odom"]}}
+
+
+@pytest.mark.parametrize("node", list(RUN_TIME_INTEGER), ids=list(RUN_TIME_INTEGER))
+def test_an_integer_set_for_a_double_at_run_time_is_that_double(ros_run, tmp_path, node):
+    name, value = RUN_TIME_INTEGER[node]
+    params = dict(START_PARAMS[node])
+    if node == "recorder":
+        params["output"] = str(tmp_path / "bag")
+    proc = ros_run.nodes.start(node, params=params)
+    proc.wait_for_log(r"\]: ready\b" if node != "recorder" else r"\]: recording to ", 60.0)
+    (result,) = ros_run.probe.set_parameters(node, {name: value})
+    back = ros_run.probe.get_parameters(node, [name])[name]
+    print(f"{node}: set {name} {value} (INTEGER): successful {result.successful} "
+          f"'{result.reason}', read back {back!r}")
+    assert "Wrong parameter type" not in result.reason
+    if node == "recorder":
+        assert not result.successful and "read-only" in result.reason
+        return
+    assert result.successful and type(back) is float and back == float(value)
+    (bad,) = ros_run.probe.set_parameters(node, {name: True})     # a bool stays refused
+    assert not bad.successful and "Wrong parameter type" in bad.reason

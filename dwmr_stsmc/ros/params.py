@@ -202,11 +202,14 @@ def declare(node, table: dict[str, Param], *, read_only=(), defaults: dict | Non
     """Declare every parameter of ``table`` on ``node``; return their current values.
 
     ``defaults`` overrides a spec's default (e.g. a profile's value); names in
-    ``read_only`` can be set only at start-up. An integer given for a double (``k1: 2`` in a params file, ``-p k1:=2``) is taken as
-    that double; any other type than the parameter's is a :class:`ConfigError` naming it.
+    ``read_only`` can be set only at start-up. An integer given for a double (``k1: 2`` in a
+    params file, ``-p k1:=2``, and at run time ``ros2 param set /controller k1 2``) is taken
+    as that double; any other type than the parameter's is a :class:`ConfigError` naming it
+    at start, and refused by rclpy at run time.
     """
     from rclpy.exceptions import InvalidParameterTypeException
 
+    _accept_integers_for_doubles_at_run_time(node)
     values = {}
     for name, spec in table.items():
         default = spec.default if defaults is None else defaults.get(name, spec.default)
@@ -239,6 +242,26 @@ def _accept_integer_for_double(node, name: str, spec: Param) -> None:
     if (given is not None and isinstance(spec.default, float)
             and type(given.value) is int):   # noqa: E721 - bool is an int, and stays refused
         overrides[name] = Parameter(name, value=float(given.value))
+
+
+def _accept_integers_for_doubles_at_run_time(node) -> None:
+    """Make an integer set for a declared double parameter (SetParameters with an INTEGER
+    value: ``ros2 param set /controller k1 2``) that double, before rclpy checks its type
+    against the descriptor; once per node (rclpy joins the lists its pre-set callbacks
+    return, so a second one would set each parameter twice)."""
+    from rclpy.parameter import Parameter
+
+    if getattr(node, "_dwmr_integers_for_doubles", False):
+        return
+    node._dwmr_integers_for_doubles = True
+
+    def as_doubles(params):
+        return [Parameter(p.name, Parameter.Type.DOUBLE, float(p.value))
+                if p.type_ is Parameter.Type.INTEGER and node.has_parameter(p.name)
+                and node.describe_parameter(p.name).type == Parameter.Type.DOUBLE.value
+                else p for p in params]
+
+    node.add_pre_set_parameters_callback(as_doubles)
 
 
 def _type_name(value) -> str:
