@@ -14,7 +14,7 @@ import pytest
 from nav_msgs.msg import Path
 
 from dwmr_stsmc.ros import adapters
-from support.defaults import PERIOD
+from support.defaults import ACCEL_V, ACCEL_W, PERIOD
 from support.nodes import ros_runs, wait_log
 from support.robots import FakeRobot, start_tracking
 from support.watch import Watch, finite_and_limited
@@ -116,7 +116,19 @@ def test_unusable_reference_mid_run_holds_still_and_says_why(rig, kind):
     assert diag["status"] == "NO_REFERENCE" and diag["reference_poses"] == 0
 
 
-def test_reference_that_ends_holds_still_after_its_end(rig):
+def _commands_of_ticks(watch, since_ns):
+    """The controller's ticks after ``since_ns`` as it stamped them (``controller_state``):
+    their instants (int64 ns: a float64 holds epoch ns only to 256 ns) and ``(v_cmd, w_cmd)``
+    rows. Rates from these are the controller's, not this process's lag."""
+    rows = [r for r in watch.state_rows() if r["t_ns"] > since_ns]
+    return (np.array([r["t_ns"] for r in rows], dtype=np.int64),
+            np.array([(r["v_cmd"], r["w_cmd"]) for r in rows], dtype=float).reshape(-1, 2))
+
+
+def test_reference_that_ends_while_moving_brakes_within_the_rate_limits(rig):
+    """A 0.6 s line that ends at 0.5 m/s, the robot 2 cm behind: the end is a normal one, so
+    the command comes down to zero within accel_v_max, then holds still (it stepped from
+    0.5 m/s to zero in one tick, 33 m/s^2)."""
     run, ctrl, watch, robot = rig
     _follow_new(run, ctrl, robot)
     _wait_tracking(run, watch)
@@ -128,10 +140,21 @@ def test_reference_that_ends_holds_still_after_its_end(rig):
     run.probe.spin_for(0.4)
     before_end = watch.commands(end_ns - int(0.3 * 1e9))
     before_end = before_end[before_end[:, 0] < end_ns]
-    print(f"reference ended: {before_end.shape[0]} moving commands in its last 0.3 s, zero "
-          f"from {(watch.first_zero_after(end_ns) - end_ns) * 1e-6:.1f} ms after its end")
+    t_ns, cmd = _commands_of_ticks(watch, end_ns - int(0.1 * 1e9))
+    dt = np.diff(t_ns) * 1e-9
+    accel_v = np.abs(np.diff(cmd[:, 0])) / dt
+    accel_w = np.abs(np.diff(cmd[:, 1])) / dt
+    v_end = cmd[t_ns <= end_ns][-1, 0]
+    zero_at = int(t_ns[np.all(cmd == 0.0, axis=1)][0])
+    brake_s = abs(v_end) / ACCEL_V + PERIOD
+    print(f"reference ended: {before_end.shape[0]} moving commands in its last 0.3 s; "
+          f"{v_end:.3f} m/s at its end, zero {(zero_at - end_ns) * 1e-6:.1f} ms after it "
+          f"(braking bound {brake_s * 1e3:.0f} ms); max |dv/dt| {accel_v.max():.2f} m/s^2, "
+          f"|dw/dt| {accel_w.max():.2f} rad/s^2 (limits {ACCEL_V}, {ACCEL_W})")
     assert before_end.shape[0] > 5 and np.all(before_end[:, 1] != 0.0)
-    assert _held_still(watch, end_ns)
+    assert accel_v.max() <= ACCEL_V * (1 + 1e-9) and accel_w.max() <= ACCEL_W * (1 + 1e-9)
+    assert zero_at - end_ns <= (brake_s + TICK_SLACK_S) * 1e9
+    assert _held_still(watch, zero_at, settle_s=0.0)
     assert watch.last_diagnostics()["status"] == "GOAL_REACHED"
 
 
@@ -227,3 +250,28 @@ def test_robot_drifting_away_is_stopped_at_dist_stop(ros_run):
     assert all(r["v_cmd"] == 0.0 and r["w_cmd"] == 0.0 for r in far)
     assert max(r["e"] for r in moving) <= 0.5
     assert diag["status"] == "TOO_FAR" and diag["_level"] == 2
+
+
+def test_a_trajectory_cut_while_moving_comes_to_rest_within_its_acceleration_limit(ros_run):
+    """The reference node's duration cuts C1 at 3 s, at 0.5 m/s: by default the published
+    reference then comes to rest within accel_limit (it ended at 0.5 m/s: a step the
+    controller could only follow by a stop)."""
+    from dwmr_stsmc.core.experiment import TRAJECTORY_PARAMETERS
+    from dwmr_stsmc.ros.qos import REFERENCE as LATCHED
+
+    limit = TRAJECTORY_PARAMETERS["accel_limit"].default
+    ros_run.start("reference", params={"trajectory": "C1", "duration": 3.0})
+    inbox = ros_run.probe.subscribe("reference", Path, LATCHED)
+    assert ros_run.spin_until(lambda: len(inbox) >= 1, 20.0), "no reference path arrived"
+    path = adapters.path_from_msg(inbox.messages[0])
+    ticks = np.arange(path.start_ns, path.end_ns + 20 * int(PERIOD * 1e9), int(PERIOD * 1e9))
+    samples = [path.sample(int(t)) for t in ticks]
+    v = np.array([s.v for s in samples])
+    rate = np.abs(np.diff(v)) / PERIOD                  # what the controller's ticks read
+    read_back = max(abs(s.dv) for s in samples)          # the path's own dv_r
+    cut = v[ticks <= path.start_ns + 3_000_000_000][-1]
+    print(f"C1 cut at 3 s: {cut:.3f} m/s at the cut, at rest {(path.end_ns - 3e9) * 1e-9:.3f} s "
+          f"later ({path.size} poses); largest dv_r read back {read_back:.4f} m/s^2, tick to "
+          f"tick {rate.max():.4f} m/s^2 (accel_limit {limit})")
+    assert cut > 0.49 and v[-1] == 0.0
+    assert read_back <= limit * (1 + 1e-3) and rate.max() <= limit * (1 + 1e-3)

@@ -15,7 +15,8 @@ def _received(ros_run, inbox, count=1):
 
 
 def test_late_subscriber_gets_the_path_with_due_times(ros_run):
-    ros_run.start("reference", params={"trajectory": "C2", "start_time": 100.0, "horizon": 20.0})
+    ros_run.start("reference", params={"trajectory": "C2", "start_time": 100.0, "horizon": 20.0,
+                                       "ramp_out": False})   # cut at the horizon, at speed
     ros_run.probe.spin_for(0.5)
     inbox = ros_run.probe.subscribe("reference", Path, LATCHED)  # after publication
     path = _received(ros_run, inbox)
@@ -28,7 +29,7 @@ def test_late_subscriber_gets_the_path_with_due_times(ros_run):
 
 
 def test_start_time_zero_stamps_from_zero(ros_run):
-    ros_run.start("reference", params={"trajectory": "line", "horizon": 5.0})
+    ros_run.start("reference", params={"trajectory": "line", "horizon": 5.0, "ramp_out": False})
     inbox = ros_run.probe.subscribe("reference", Path, LATCHED)
     stamps = [adapters.time_to_ns(p.header.stamp) for p in _received_msg(ros_run, inbox).poses]
     assert stamps[0] == 0 and stamps[-1] == 5_000_000_000

@@ -67,7 +67,7 @@ CONTROLLER_NODE_PARAMETERS: dict[str, Param] = {
                                 "for this long of wall time, s", 0.01, 60.0),
     "goal_xy_tolerance": Param(0.05, "after the reference ends: the goal (its last pose) is "
                                      "reached within this distance, m (0: no goal check, "
-                                     "zero command at the end)", 0.0, 10.0),
+                                     "brake to zero at the end)", 0.0, 10.0),
     "goal_theta_tolerance": Param(0.1, "after the reference ends: the goal is reached within "
                                        "this heading error, rad", 0.0, 3.15),
     "goal_settle_time": Param(1.0, "after the reference ends outside the goal tolerance: keep "
@@ -131,8 +131,12 @@ REFERENCE_NODE_PARAMETERS: dict[str, Param] = {
     "start_delay": Param(0.0, "with start_time 0: start this long after publication, s",
                          0.0, 3600.0),
     "duration": Param(0.0, "end the trajectory after this long, s (0: as the shape, endless "
-                           "shapes up to horizon)", 0.0, 1e6),
-    "horizon": Param(300.0, "how far an endless trajectory is published, s", 1.0, 1e6),
+                           "shapes up to horizon); see ramp_out", 0.0, 1e6),
+    "horizon": Param(300.0, "how far an endless trajectory is published, s; see ramp_out",
+                     1.0, 1e6),
+    "ramp_out": Param(True, "a trajectory that duration or horizon cuts while moving comes to "
+                            "rest after the cut within accel_limit (a half cosine, the ramp-in "
+                            "reversed; C1: 1.57 s) instead of ending at speed"),
     "sample_period": Param(0.02, "time between published poses, s", 1e-3, 10.0),
     "ramp_sample_period": Param(0.001, "time between published poses during the ramp-in, s",
                                 1e-4, 10.0),

@@ -9,8 +9,10 @@ Publishes ``reference`` transient-local (late subscribers get it). Three sources
   pose's ``header.stamp`` is the time it is due: absolute (``start_time`` on the node clock,
   wall or sim) or, with ``start_time`` 0, from zero, which the controller reads as "starting
   when it can first track it" (``start_delay`` makes it absolute: that long after
-  publication). Endless shapes are published up to ``horizon``; poses are ``sample_period``
-  apart, ``ramp_sample_period`` during the ramp-in (see :mod:`dwmr_stsmc.core.timed_path`).
+  publication). Endless shapes are published up to ``horizon``; one that ``duration`` or
+  ``horizon`` cuts while moving then comes to rest within ``accel_limit`` (``ramp_out``, on
+  by default); poses are ``sample_period`` apart, ``ramp_sample_period`` during the ramp-in
+  (see :mod:`dwmr_stsmc.core.timed_path`).
 * **``plan``** (nav_msgs/Path from any planner; its stamps are ignored): time-parameterised
   from the robot's pose and speed (``odom``, best effort) within ``v_max``, ``a_max``,
   ``decel_max``, ``w_max``, ``a_lat_max``, ``alpha_max``, ``corner_tolerance``, and
@@ -47,6 +49,7 @@ from rclpy.node import Node
 from rclpy.task import Future
 
 from dwmr_stsmc.core.errors import ConfigError, DwmrError
+from dwmr_stsmc.core.ramp_out import RampOut
 from dwmr_stsmc.core.timed_path import sample_times, sample_trajectory
 
 from . import adapters, qos, wire
@@ -68,17 +71,32 @@ def check_source(values: dict) -> None:
 
 
 def build_trajectory(values: dict):
-    """The core trajectory of the reference parameters (``ConfigError`` / ``TrajectoryError``)."""
-    return trajectory_spec(values).build(
-        x0=values["x0"], y0=values["y0"], theta0=values["theta0"],
-        duration=values["duration"] if values["duration"] > 0.0 else None)
+    """The core trajectory of the reference parameters (``ConfigError`` / ``TrajectoryError``):
+    cut at ``duration``, or by ``horizon``; with ``ramp_out``, a cut while moving brought to
+    rest after it (:class:`~dwmr_stsmc.core.ramp_out.RampOut`)."""
+    duration = values["duration"] if values["duration"] > 0.0 else None
+    spec = trajectory_spec(values)
+    pose = dict(x0=values["x0"], y0=values["y0"], theta0=values["theta0"])
+    if values["ramp_out"]:
+        whole = spec.build(**pose)
+        cut = min(duration or math.inf, values["horizon"])
+        if whole.duration > cut:
+            return RampOut(whole, cut, values["accel_limit"])
+    return spec.build(**pose, duration=duration)
+
+
+def reference_times(values: dict):
+    """The trajectory of the reference parameters and the due times of its poses (ns after
+    its start): up to ``horizon``, and through a ramp-out that follows it."""
+    traj = build_trajectory(values)
+    horizon = values["horizon"] + getattr(traj, "ramp_out", 0.0)
+    return traj, sample_times(traj, horizon=horizon, sample_period=values["sample_period"],
+                              ramp_sample_period=values["ramp_sample_period"])
 
 
 def build_path(values: dict, now_ns: int) -> tuple[bytes, dict]:
     """The Path of the reference parameters (its CDR bytes), and a summary for the log."""
-    traj = build_trajectory(values)
-    times = sample_times(traj, horizon=values["horizon"], sample_period=values["sample_period"],
-                         ramp_sample_period=values["ramp_sample_period"])
+    traj, times = reference_times(values)
     x, y, yaw = sample_trajectory(traj, times)
     if values["start_time"] > 0.0:
         start_ns = int(round(values["start_time"] * 1e9))
@@ -173,9 +191,7 @@ class ReferenceNode(Node):
                     follow[p.name] = coerce(p.name, FOLLOW_PARAMETERS[p.name], p.value)
             check_source(candidate)
             if candidate["trajectory"].strip().lower() != NO_TRAJECTORY:
-                sample_times(build_trajectory(candidate), horizon=candidate["horizon"],
-                             sample_period=candidate["sample_period"],
-                             ramp_sample_period=candidate["ramp_sample_period"])
+                reference_times(candidate)
         except (DwmrError, ValueError) as err:
             return SetParametersResult(successful=False, reason=str(err))
         changed = candidate != self.values
