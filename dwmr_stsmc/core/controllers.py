@@ -76,10 +76,10 @@ PARAMETERS: dict[str, Param] = {
     # defaults lie above what tracking C1 and C2 asks of any controller, nominal or harsh
     # (at most 7.7 m/s^2 and 21 rad/s^2 measured), so Table 1 is unchanged; they bound a
     # lurch: after a (re)start the command ramps from the robot's own velocity.
-    "accel_v_max": Param(8.0, "largest rate of change of v_c, m/s^2 (a stop to zero is "
-                              "immediate)", 1e-3, 1e4),
-    "accel_w_max": Param(25.0, "largest rate of change of w_c, rad/s^2 (a stop to zero is "
-                               "immediate)", 1e-3, 1e4),
+    "accel_v_max": Param(8.0, "largest rate of change of v_c, m/s^2 (a safety stop to "
+                              "zero is immediate)", 1e-3, 1e4),
+    "accel_w_max": Param(25.0, "largest rate of change of w_c, rad/s^2 (a safety stop to "
+                               "zero is immediate)", 1e-3, 1e4),
     "feedforward": Param("reference", "STSMC velocity feed-forward added to (25): none (the "
                          "paper's printed law) or reference (v_r cos theta_e, w_r); FOSMC-BL "
                          "has its own (feedforward_bl)", choices=("none", "reference")),
