@@ -9,8 +9,8 @@ The command is zero, and the controller's state reset, whenever tracking is not 
 no reference, a reference not started yet or ended, no odometry or odometry older than
 ``odom_timeout``, a non-finite input, or ``k2`` with the wrong sign for the reference's
 direction (Theorem 2, when the sign rule is off). Those stops are for safety and immediate;
-at the reference's normal end (``GOAL_REACHED``, ``ENDED``: :data:`BRAKING`) the command
-brakes to zero within the rate limits instead. When tracking resumes the controller starts
+at the normal end of a reference of more than one pose (``GOAL_REACHED``, ``ENDED``:
+:data:`BRAKING`) the command brakes to zero within the rate limits instead. When tracking resumes the controller starts
 afresh (``dt = 0``) and its command ramps from the robot's measured velocity within the
 rate limits. The returned command is always finite and within ``v_max``, ``w_max``.
 
@@ -229,7 +229,9 @@ class ControlLoop:
         period = math.nan if self._prev_tick_ns is None else (t_ns - self._prev_tick_ns) * 1e-9
         self._prev_tick_ns = t_ns
         result = self._decide(t_ns, period)
-        if result.status in BRAKING:
+        # A reference of one pose is not an end but a stop where the robot is (the reference
+        # node's on a cancel or a failure, as nav2's zero velocity): zero at once.
+        if result.status in BRAKING and self.path is not None and self.path.size > 1:
             result = self._brake(result)
         return self._record(result)
 
