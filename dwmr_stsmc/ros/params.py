@@ -67,7 +67,7 @@ CONTROLLER_NODE_PARAMETERS: dict[str, Param] = {
                                 "for this long of wall time, s", 0.01, 60.0),
     "goal_xy_tolerance": Param(0.05, "after the reference ends: the goal (its last pose) is "
                                      "reached within this distance, m (0: no goal check, "
-                                     "zero command at the end)", 0.0, 10.0),
+                                     "brake to zero at the end)", 0.0, 10.0),
     "goal_theta_tolerance": Param(0.1, "after the reference ends: the goal is reached within "
                                        "this heading error, rad", 0.0, 3.15),
     "goal_settle_time": Param(1.0, "after the reference ends outside the goal tolerance: keep "
@@ -131,8 +131,12 @@ REFERENCE_NODE_PARAMETERS: dict[str, Param] = {
     "start_delay": Param(0.0, "with start_time 0: start this long after publication, s",
                          0.0, 3600.0),
     "duration": Param(0.0, "end the trajectory after this long, s (0: as the shape, endless "
-                           "shapes up to horizon)", 0.0, 1e6),
-    "horizon": Param(300.0, "how far an endless trajectory is published, s", 1.0, 1e6),
+                           "shapes up to horizon); see ramp_out", 0.0, 1e6),
+    "horizon": Param(300.0, "how far an endless trajectory is published, s; see ramp_out",
+                     1.0, 1e6),
+    "ramp_out": Param(True, "a trajectory that duration or horizon cuts while moving comes to "
+                            "rest after the cut within accel_limit (a half cosine, the ramp-in "
+                            "reversed; C1: 1.57 s) instead of ending at speed"),
     "sample_period": Param(0.02, "time between published poses, s", 1e-3, 10.0),
     "ramp_sample_period": Param(0.001, "time between published poses during the ramp-in, s",
                                 1e-4, 10.0),
@@ -202,11 +206,14 @@ def declare(node, table: dict[str, Param], *, read_only=(), defaults: dict | Non
     """Declare every parameter of ``table`` on ``node``; return their current values.
 
     ``defaults`` overrides a spec's default (e.g. a profile's value); names in
-    ``read_only`` can be set only at start-up. An integer given for a double (``k1: 2`` in a params file, ``-p k1:=2``) is taken as
-    that double; any other type than the parameter's is a :class:`ConfigError` naming it.
+    ``read_only`` can be set only at start-up. An integer given for a double (``k1: 2`` in a
+    params file, ``-p k1:=2``, and at run time ``ros2 param set /controller k1 2``) is taken
+    as that double; any other type than the parameter's is a :class:`ConfigError` naming it
+    at start, and refused by rclpy at run time.
     """
     from rclpy.exceptions import InvalidParameterTypeException
 
+    _accept_integers_for_doubles_at_run_time(node)
     values = {}
     for name, spec in table.items():
         default = spec.default if defaults is None else defaults.get(name, spec.default)
@@ -239,6 +246,26 @@ def _accept_integer_for_double(node, name: str, spec: Param) -> None:
     if (given is not None and isinstance(spec.default, float)
             and type(given.value) is int):   # noqa: E721 - bool is an int, and stays refused
         overrides[name] = Parameter(name, value=float(given.value))
+
+
+def _accept_integers_for_doubles_at_run_time(node) -> None:
+    """Make an integer set for a declared double parameter (SetParameters with an INTEGER
+    value: ``ros2 param set /controller k1 2``) that double, before rclpy checks its type
+    against the descriptor; once per node (rclpy joins the lists its pre-set callbacks
+    return, so a second one would set each parameter twice)."""
+    from rclpy.parameter import Parameter
+
+    if getattr(node, "_dwmr_integers_for_doubles", False):
+        return
+    node._dwmr_integers_for_doubles = True
+
+    def as_doubles(params):
+        return [Parameter(p.name, Parameter.Type.DOUBLE, float(p.value))
+                if p.type_ is Parameter.Type.INTEGER and node.has_parameter(p.name)
+                and node.describe_parameter(p.name).type == Parameter.Type.DOUBLE.value
+                else p for p in params]
+
+    node.add_pre_set_parameters_callback(as_doubles)
 
 
 def _type_name(value) -> str:
