@@ -147,3 +147,38 @@ def test_unusable_paths_are_refused_with_the_reason(stamps, xs, message):
 def test_sampling_options_must_be_positive(option):
     with pytest.raises(PathError, match=option):
         sample_times(make_trajectory("C1"), **{"horizon": 10.0, option: 0.0})
+
+
+def test_a_path_of_too_many_poses_is_refused_before_they_are_made():
+    """A plan 5e4 m long (1e5 s at 0.5 m/s: 5e6 poses at 20 ms, 40 MB of stamps) and one
+    1e13 m long (2e13 s: its nanoseconds beyond int64) are refused with the count, and no
+    array of that size is made on the way: the peak allocation stays below what
+    MAX_POSES stamps take."""
+    import tracemalloc
+
+    from dwmr_stsmc.core.timed_path import MAX_POSES
+    from dwmr_stsmc.core.timeparam import time_parameterise
+
+    for far in (5e4, 1e13):
+        traj = time_parameterise(np.array([[0.0, 0.0], [far, 0.0]]))
+        tracemalloc.start()
+        try:
+            with pytest.raises(PathError, match=f"^\\d+ poses .*exceed {MAX_POSES}") as err:
+                sample_times(traj, horizon=traj.duration)
+            peak = tracemalloc.get_traced_memory()[1]
+        finally:
+            tracemalloc.stop()
+        print(f"{far:g} m ({traj.duration:g} s): {err.value}; peak allocation {peak} B")
+        assert peak < MAX_POSES * 8
+
+
+def test_the_pose_limit_is_exact():
+    """The count made before the poses refuses only what the poses themselves would: a
+    horizon giving exactly MAX_POSES poses (ramp-in included) is published, one more is not."""
+    from dwmr_stsmc.core.timed_path import MAX_POSES
+
+    traj = make_trajectory("C1")
+    horizon = 3000.0 + (MAX_POSES - sample_times(traj, horizon=3000.0).size) * 0.02
+    assert sample_times(traj, horizon=horizon).size == MAX_POSES
+    with pytest.raises(PathError, match=f"{MAX_POSES + 1} poses"):
+        sample_times(traj, horizon=horizon + 0.02)

@@ -218,18 +218,29 @@ def sample_times(trajectory, *, horizon: float, sample_period: float = SAMPLE_PE
     Covers the trajectory up to its end, or ``horizon`` seconds for endless ones;
     ``ramp_sample_period`` during the ramp-in with a pose exactly at its end, the knots of a
     waypoint trajectory, and ``ramp_sample_period`` poses around the ``kinks`` (the changes
-    of acceleration) of a time-parameterised path.
+    of acceleration) of a time-parameterised path. A :class:`PathError` for more than
+    :data:`MAX_POSES` poses, counted before they are made.
     """
     for label, value in (("sample_period", sample_period), ("horizon", horizon),
                          ("ramp_sample_period", ramp_sample_period)):
         if not (math.isfinite(value) and value > 0.0):
             raise PathError(f"{label} must be finite and > 0, got {value!r}")
     length = min(float(trajectory.duration), float(horizon))
-    end_ns = int(round(length * 1e9))
-    period_ns = max(int(round(sample_period * 1e9)), 1)
-    parts = [np.arange(0, end_ns, period_ns, dtype=np.int64), np.array([end_ns], dtype=np.int64)]
     warp = getattr(trajectory, "warp", None)
     ramp = float(warp.ramp) if warp is not None else 0.0
+    # The number of poses follows from the input (a plan's length, a horizon, the periods):
+    # it is counted, in floats, before any array of that size is made and before the
+    # length is turned into int64 nanoseconds, which a long enough one overflows. The fine
+    # poses and the coarse ones after them do not overlap: their sum is at most the final
+    # count (the margin: the periods are rounded to whole nanoseconds).
+    fine = min(ramp + RAMP_MARGIN * ramp_sample_period, length) if ramp > 0.0 else 0.0
+    least = (length - fine) / sample_period + fine / ramp_sample_period
+    if least > MAX_POSES + RAMP_MARGIN + 2:
+        raise _too_many(least, length)
+    end_ns = int(round(length * 1e9))
+    period_ns = max(int(round(sample_period * 1e9)), 1)
+    parts = [np.array([end_ns], dtype=np.int64)]
+    coarse_from = 0
     if ramp > 0.0:
         ramp_ns = min(int(round(ramp * 1e9)), end_ns)
         fine_ns = max(int(round(ramp_sample_period * 1e9)), 1)
@@ -238,7 +249,8 @@ def sample_times(trajectory, *, horizon: float, sample_period: float = SAMPLE_PE
         fine_end = min(ramp_ns + RAMP_MARGIN * fine_ns, end_ns)
         parts.append(np.arange(0, fine_end, fine_ns, dtype=np.int64))
         parts.append(np.array([ramp_ns, fine_end], dtype=np.int64))
-        parts[0] = parts[0][parts[0] > fine_end]
+        coarse_from = (fine_end // period_ns + 1) * period_ns    # the coarse grid after it
+    parts.append(np.arange(coarse_from, end_ns, period_ns, dtype=np.int64))
     knots = getattr(trajectory, "t", None)
     if knots is not None and warp is None:
         parts.append(np.round(np.asarray(knots, dtype=float) * 1e9).astype(np.int64))
@@ -253,9 +265,13 @@ def sample_times(trajectory, *, horizon: float, sample_period: float = SAMPLE_PE
     times = np.unique(np.concatenate(parts))
     times = times[(times >= 0) & (times <= end_ns)]
     if times.size > MAX_POSES:
-        raise PathError(f"{times.size} poses exceed {MAX_POSES}: lengthen sample_period or "
-                        "shorten horizon")
+        raise _too_many(times.size, length)
     return times
+
+
+def _too_many(poses: float, length: float) -> PathError:
+    return PathError(f"{poses:.0f} poses over {length:.6g} s exceed {MAX_POSES}: lengthen "
+                     "sample_period or shorten the trajectory (or its horizon)")
 
 
 def sample_trajectory(trajectory, times_ns: np.ndarray
