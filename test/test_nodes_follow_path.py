@@ -15,15 +15,14 @@ import time
 import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import PoseStamped, Twist
+from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry, Path
 from std_msgs.msg import Float64MultiArray
 
-from dwmr_stsmc.core.timeparam import time_parameterise
 from dwmr_stsmc.ros import adapters
 from dwmr_stsmc.ros.follow_logic import FOLLOW_PARAMETERS
 from support.defaults import ACCEL_V, PERIOD
-from support.nav2 import require_nav2_msgs
+from support.nav2 import plan_msg, require_nav2_msgs
 from support.nodes import RosRun, ros_runs, wait_log
 from support.paths import TEST_PATH
 from support.robots import FakeRobot, yaw_of
@@ -35,28 +34,6 @@ GOAL_XY = FOLLOW_PARAMETERS["goal_xy_tolerance"].default
 GOAL_THETA = FOLLOW_PARAMETERS["goal_theta_tolerance"].default
 WALL_TIMEOUT = 90.0
 SPEED_UP = 2.0        # sim seconds a wall second: what the probe's inboxes keep up with
-
-
-def plan_msg(points, *, frame="odom", final_yaw=None) -> Path:
-    """An untimed Path (zero stamps) through ``points``, as a planner gives it: identity
-    orientations but the last, the goal's (``final_yaw``; default: the path's own end
-    heading, so the robot does not turn at the end)."""
-    msg = Path()
-    msg.header.frame_id = frame
-    pts = np.asarray(points, dtype=float).reshape(-1, 2)
-    if final_yaw is None and len(pts) >= 2 and np.all(np.isfinite(pts)):
-        try:
-            final_yaw = time_parameterise(pts).last_pose.theta
-        except Exception:   # noqa: BLE001 - a path the node is to refuse
-            final_yaw = 0.0
-    for i, (x, y) in enumerate(pts.tolist()):
-        pose = PoseStamped()
-        pose.header.frame_id = frame
-        pose.pose.position.x, pose.pose.position.y = x, y
-        yaw = float(final_yaw or 0.0) if i == len(pts) - 1 else 0.0
-        pose.pose.orientation.z, pose.pose.orientation.w = math.sin(yaw / 2), math.cos(yaw / 2)
-        msg.poses.append(pose)
-    return msg
 
 
 class Rig:

@@ -3,7 +3,9 @@
 A plan (``nav_msgs/Path`` on ``plan``, or the path of a ``nav2_msgs/action/FollowPath``
 goal) carries poses whose stamps mean nothing. :func:`check_plan` refuses what cannot be
 followed -- no poses, one pose, a non-finite pose, another frame than the node's
-``frame_id``, no recent odometry -- with a :class:`PlanError` whose ``code`` is FollowPath's
+``frame_id``, no recent odometry; after the time-parameterisation, a plan whose timed poses
+would be more than a Path may carry (:data:`~dwmr_stsmc.core.timed_path.MAX_POSES`, counted
+before they are made) -- with a :class:`PlanError` whose ``code`` is FollowPath's
 result code (``INVALID_PATH``; ``TF_ERROR`` when the robot's pose is unknown, as nav2's
 controller server says when it cannot look the robot up). :func:`timed_plan` makes the timed
 reference: from the robot's pose predicted to the reference's start and its speed there
@@ -31,7 +33,7 @@ from dwmr_stsmc.core.geometry import Pose, unicycle_step, wrap_angle
 from dwmr_stsmc.core.params import Param
 from dwmr_stsmc.core.timeparam import DUPLICATE_DISTANCE, TIMEPARAM_PARAMETERS, Limits, \
     time_parameterise
-from dwmr_stsmc.core.timed_path import sample_times
+from dwmr_stsmc.core.timed_path import PathError, sample_times
 from dwmr_stsmc.core.trajectories import sample_many
 
 # nav2_msgs/action/FollowPath result codes (ROS 2 Jazzy), so that this module needs no nav2_msgs.
@@ -237,9 +239,19 @@ def _nearest_on_start(xy: np.ndarray, p, reach: float) -> tuple[int, float, floa
     return best
 
 
+def _plan_times(traj, sample_period: float):
+    """:func:`sample_times` over the whole of a plan's ``traj``; a plan too long for that
+    many poses is one that cannot be followed (INVALID_PATH), refused before they are made."""
+    try:
+        return sample_times(traj, horizon=traj.duration, sample_period=sample_period)
+    except PathError as err:
+        raise PlanError(f"the plan is too long to follow ({traj.length:.6g} m in "
+                        f"{traj.duration:.6g} s): {err}") from err
+
+
 def reference_poses(traj, start_ns: int, sample_period: float):
     """Stamps (absolute ns) and poses of the reference Path of ``traj``."""
-    times = sample_times(traj, horizon=traj.duration, sample_period=sample_period)
+    times = _plan_times(traj, sample_period)
     rows = sample_many(traj, traj.start + times * 1e-9)
     return times + start_ns, rows[:, 1], rows[:, 2], rows[:, 3]
 
@@ -261,7 +273,7 @@ class GoalMonitor:
         self.values = values
         self.start_ns = start_ns
         self.end_ns = start_ns + int(round(traj.duration * 1e9))
-        times = sample_times(traj, horizon=traj.duration, sample_period=sample_period)
+        times = _plan_times(traj, sample_period)
         rows = sample_many(traj, traj.start + times * 1e-9)
         self._t = times * 1e-9
         self._xy = rows[:, 1:3]

@@ -17,7 +17,7 @@ recording); the helpers live here, one home each:
   read by independent readers.
 - :mod:`.defaults`: the package's defaults under the tests' short names (imported).
 - :mod:`.paths`: the repository, its test path, the ``dwmr`` command.
-- :mod:`.nav2`: the stand-in nav2_msgs of ``scripts/build-test-interfaces``.
+- :mod:`.nav2`: the stand-in nav2_msgs of ``scripts/build-test-interfaces``, a planner's plan.
 - :mod:`.experiments`: core experiments from the fields a test varies.
 
 Pytest's default (``prepend``) import mode puts ``test/`` on ``sys.path`` (the tests and

@@ -1,4 +1,5 @@
-"""nav2_msgs for the tests: the test interface package built by scripts/build-test-interfaces.
+"""nav2 for the tests: nav2_msgs (the test interface package built by
+scripts/build-test-interfaces), and a plan as nav2's planner gives it (:func:`plan_msg`).
 
 :func:`require_nav2_msgs` makes ``from nav2_msgs.action import FollowPath`` work in this
 process and in the node processes it starts, and returns the prefix. A real nav2_msgs (ROS
@@ -16,10 +17,12 @@ from __future__ import annotations
 
 import ctypes
 import importlib
+import math
 import os
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from .paths import ROOT
@@ -75,3 +78,30 @@ def require_nav2_msgs() -> Path | None:
     importlib.invalidate_caches()
     importlib.import_module("nav2_msgs.action")
     return prefix
+
+
+def plan_msg(points, *, frame="odom", final_yaw=None):
+    """An untimed Path (zero stamps) through ``points``, as a planner gives it: identity
+    orientations but the last, the goal's (``final_yaw``; default: the path's own end
+    heading, so the robot does not turn at the end)."""
+    from geometry_msgs.msg import PoseStamped
+    from nav_msgs.msg import Path as PathMsg
+
+    from dwmr_stsmc.core.timeparam import time_parameterise
+
+    msg = PathMsg()
+    msg.header.frame_id = frame
+    pts = np.asarray(points, dtype=float).reshape(-1, 2)
+    if final_yaw is None and len(pts) >= 2 and np.all(np.isfinite(pts)):
+        try:
+            final_yaw = time_parameterise(pts).last_pose.theta
+        except Exception:   # noqa: BLE001 - a path the node is to refuse
+            final_yaw = 0.0
+    for i, (x, y) in enumerate(pts.tolist()):
+        pose = PoseStamped()
+        pose.header.frame_id = frame
+        pose.pose.position.x, pose.pose.position.y = x, y
+        yaw = float(final_yaw or 0.0) if i == len(pts) - 1 else 0.0
+        pose.pose.orientation.z, pose.pose.orientation.w = math.sin(yaw / 2), math.cos(yaw / 2)
+        msg.poses.append(pose)
+    return msg
