@@ -279,3 +279,36 @@ def test_a_callback_error_propagates(rig):
     node.create_timer(0.01, fail)
     with pytest.raises(RuntimeError, match="from a callback"):
         spin_until(executor, lambda: False, 1.0)
+
+
+@pytest.mark.parametrize("by", ["itself", "a subscription"])
+def test_a_timer_destroyed_by_a_callback_is_not_touched_in_the_same_wait(rig, by):
+    """A timer destroyed by a callback while a message and the timer were ready in the same
+    wait (the reference node's scheduled publish, or a plan that unschedules it): the rest of
+    that spin_once leaves the timer alone (it raised ``timer argument is null``)."""
+    node, executor = rig
+    calls = []
+    sub_calls = []
+
+    def once():
+        calls.append(time.monotonic())
+        if by == "itself":
+            node.destroy_timer(timer)
+
+    def on_message(_msg):
+        sub_calls.append(1)
+        if by == "a subscription" and timer in node.timers:
+            node.destroy_timer(timer)
+
+    node.create_subscription(Twist, "both", on_message, 10)
+    pub = node.create_publisher(Twist, "both", 10)
+    assert spin_until(executor, lambda: pub.get_subscription_count() == 1)
+    timer = node.create_timer(0.01, once)
+    pub.publish(Twist())
+    time.sleep(0.05)        # the timer due and the message there: one wait returns both
+    executor.spin_once(timeout_sec=0.05)
+    spin_until(executor, lambda: False, 0.1)
+    print(f"destroyed by {by}: timer called {len(calls)} time(s), message taken "
+          f"{len(sub_calls)} time(s); the node keeps {len(list(node.timers))} timer(s)")
+    assert sub_calls == [1] and timer not in node.timers
+    assert len(calls) == 1

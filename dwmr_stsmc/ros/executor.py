@@ -210,9 +210,13 @@ class LeanExecutor(Executor):
             pass
 
     def _run_due_timers(self, ready=None) -> None:
-        """Call every timer that is due (among the ``ready`` pointers of a wait, if given)."""
+        """Call every timer that is due (among the ``ready`` pointers of a wait, if given).
+
+        A timer a callback of this wait destroyed is still in the cached list; its handle's
+        pointer is then 0, and rcl refuses to look at it."""
         for timer in self._timers:
-            if (ready is None or timer.handle.pointer in ready) and timer.handle.is_timer_ready():
+            pointer = timer.handle.pointer
+            if pointer and (ready is None or pointer in ready) and timer.handle.is_timer_ready():
                 timer.handle.call_timer()
                 self._call(timer, timer.callback)
 
