@@ -1,11 +1,11 @@
 """Hostile FollowPath goals: a pose far away (a plan whose timed poses would not fit in
-memory) sent while the robot drives.
+memory) sent while the robot drives, and a burst of goals sent back to back.
 
 The simulator, the controller and the reference node run as processes on the wall clock; the
-test process is the FollowPath client (rclpy's ``ActionClient``, default QoS, as any client
-outside the project) and reads ``cmd_vel`` and ``ground_truth``. A client must get an answer
-to every goal, at once for a goal that cannot be followed, and the robot must not drive on a
-goal reported as ended.
+test process is the FollowPath client (rclpy's ``ActionClient``, as any client outside the
+project; default QoS but for the burst's, see :class:`Rig`) and reads ``cmd_vel`` and
+``ground_truth``. A client must get an answer to every goal, at once for a goal that cannot
+be followed, and the robot must not drive on a goal reported as ended.
 
 The reference node's address space is capped at what it maps when ready plus
 :data:`MEMORY_HEADROOM`: a node that tried to allocate a plan's worth of poses fails the test
@@ -22,7 +22,9 @@ import numpy as np
 import pytest
 from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 
+from dwmr_stsmc.ros.probe import Probe
 from support.defaults import PERIOD
 from support.nav2 import plan_msg, require_nav2_msgs
 from support.nodes import RosRun, wait_log
@@ -32,6 +34,7 @@ MEMORY_HEADROOM = 1 << 30    # bytes of address space the reference node may add
 ANSWER_BOUND_S = 2.0         # a goal refused for its size is answered within this
 GROWTH_BOUND_KB = 50_000     # ... and the node's peak RSS grows by less than this
 STOP_SLACK_S = 0.1           # the zero command after the answer: a tick, and DDS
+BURST_QUEUE = 100            # the burst client's response queues (see Rig)
 
 
 def _status_kb(pid: int, field: str) -> int:
@@ -68,6 +71,15 @@ class Rig:
         pid = self.ref.pid
         limit = _status_kb(pid, "VmSize") * 1024 + MEMORY_HEADROOM
         resource.prlimit(pid, resource.RLIMIT_AS, (limit, resource.RLIM_INFINITY))
+        # The burst's client: a node of its own that does nothing else, its response queues
+        # deep enough for the burst (rclpy's default of 10 would lose answers on its side
+        # whenever the server answers faster than it takes them: not the server's to fix).
+        self.burst_probe = Probe(self.run.domain, name="burst_client")
+        deep = QoSProfile(depth=BURST_QUEUE, reliability=ReliabilityPolicy.RELIABLE)
+        self.burst_client = ActionClient(self.burst_probe.node, FollowPath, "follow_path",
+                                         goal_service_qos_profile=deep,
+                                         result_service_qos_profile=deep)
+        assert self.burst_probe.spin_until(self.burst_client.server_is_ready, 30.0)
 
     def speed(self) -> float:
         return abs(self.truth.last.twist.twist.linear.x)
@@ -94,6 +106,8 @@ class Rig:
 
     def close(self) -> None:
         self.client.destroy()
+        self.burst_client.destroy()
+        self.burst_probe.close()
         self.run.close()
 
 
@@ -155,3 +169,32 @@ def test_a_pose_far_away_mid_run_is_invalid_path_at_once_and_the_robot_stops(rig
     assert preempted.result().status == GoalStatus.STATUS_ABORTED
     assert growth_kb < GROWTH_BOUND_KB
     assert len(late) > 0.5 / PERIOD and len(moving) == 0, moving[:5]
+
+
+@pytest.mark.parametrize("n", [20, 50])
+def test_a_burst_of_goals_gets_an_answer_for_every_goal(rig, n):
+    """``n`` goals sent back to back with the same path, then their results asked for back
+    to back: every goal gets its response (accepted) and its result: each preempted by the
+    next (ABORTED) but the last, which the robot drives to its end (SUCCEEDED)."""
+    from action_msgs.msg import GoalStatus
+
+    rig.settle()
+    client, spin = rig.burst_client, rig.burst_probe.spin_until
+    goal = rig.FollowPath.Goal(path=plan_msg(rig.ahead([0.0, 1.0])))
+    sent = time.monotonic()
+    goals = [client.send_goal_async(goal) for _ in range(n)]
+    spin(lambda: all(g.done() for g in goals), 20.0, check=rig.run.nodes.check_alive)
+    responses_s = time.monotonic() - sent
+    handles = [g.result() for g in goals if g.done() and g.result().accepted]
+    results = [h.get_result_async() for h in handles]
+    spin(lambda: all(r.done() for r in results), 60.0, check=rig.run.nodes.check_alive)
+    results_s = time.monotonic() - sent
+    done = [r.result().status for r in results if r.done()]
+    print(f"burst of {n} goals: {sum(g.done() for g in goals)} goal responses in "
+          f"{responses_s:.2f} s, {len(handles)} accepted; {len(done)} results in "
+          f"{results_s:.2f} s: {done.count(GoalStatus.STATUS_ABORTED)} aborted (preempted), "
+          f"{done.count(GoalStatus.STATUS_SUCCEEDED)} succeeded")
+    assert all(g.done() for g in goals) and len(handles) == n
+    assert len(done) == n
+    assert done[:-1] == [GoalStatus.STATUS_ABORTED] * (n - 1)
+    assert done[-1] == GoalStatus.STATUS_SUCCEEDED

@@ -10,6 +10,10 @@ catches up instead of losing messages; a subscriber with a shallow queue (a robo
 driver) still sees only its newest few. ``PLAN`` is how the reference node listens to a
 planner's ``plan``: reliable and volatile, depth 1 (the newest plan is what counts), which
 matches nav2's planner server (reliable, volatile) and transient-local publishers alike.
+``ACTION_SERVICES`` are the goal, cancel and result services of the reference node's
+FollowPath server: :data:`ACTION_QUEUE` requests deep. At rclpy's default of 10, the goals of
+a burst beyond that get no answer at all: the server takes one request a wait, and DDS keeps
+only the newest ``depth`` of those not yet taken.
 The recorder takes whatever its publishers offer: :func:`subscription_qos` matches them,
 :func:`offered_qos` is what it writes of them into ``metadata.yaml``.
 """
@@ -25,6 +29,11 @@ ODOMETRY = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
 DATA = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE)
 PLAN = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                   durability=DurabilityPolicy.VOLATILE)
+# Requests of one burst a client may send that are all answered; each held is a goal's
+# path, so the depth bounds the memory a burst can take.
+ACTION_QUEUE = 100
+ACTION_SERVICES = QoSProfile(depth=ACTION_QUEUE, reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.VOLATILE)
 
 
 def subscriber_log(node, topic: str) -> PublisherEventCallbacks:

@@ -323,7 +323,10 @@ class ReferenceNode(Node):
         return ActionServer(self, FollowPath, "follow_path", execute_callback=self._execute,
                             goal_callback=lambda _goal: GoalResponse.ACCEPT,
                             cancel_callback=lambda _handle: CancelResponse.ACCEPT,
-                            callback_group=ReentrantCallbackGroup())
+                            callback_group=ReentrantCallbackGroup(),
+                            goal_service_qos_profile=qos.ACTION_SERVICES,
+                            cancel_service_qos_profile=qos.ACTION_SERVICES,
+                            result_service_qos_profile=qos.ACTION_SERVICES)
 
     async def _execute(self, handle):
         """Serve one goal: start it, then wait (without blocking the executor) until the
