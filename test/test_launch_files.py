@@ -3,9 +3,11 @@ installs (setup.py's entry points) and parameter files that exist."""
 
 import ast
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 
+from support.launch_file import robot_launch
 from support.paths import ROOT
 
 LAUNCH_FILES = sorted((ROOT / "launch").glob("*.launch.py"))
@@ -76,6 +78,47 @@ def test_robot_launch_remaps_the_controller_onto_the_ros2aria_driver():
     remapped = {ast.literal_eval(t.elts[0]) for t in ctrl["_remappings"].elts}
     assert remapped == {"odom", "cmd_vel"}
     assert "simulator" not in {c.get("executable") for c in calls}
+
+
+def test_robot_launch_gives_every_node_the_drivers_topics_and_frames():
+    """ros2aria publishes odom in robot_ns + "/odom" -> robot_ns + "/base_link" (with a
+    leading slash, which the frame checks ignore): the nodes that read odometry or the
+    reference are set to those frames, their topics remapped onto the driver's."""
+    launch = robot_launch(robot_ns="r2", record="true")
+    assert launch.node("ros2aria")["namespace"] == "r2"
+    ctrl, ref, rec = (launch.node(n) for n in ("controller", "reference", "recorder"))
+    print({n["name"]: (n["remappings"], {k: v for k, v in n["parameters"].items()
+                                          if "frame" in k}) for n in (ctrl, ref, rec)})
+    assert ctrl["parameters"]["frame_id"] == ref["parameters"]["frame_id"] == "r2/odom"
+    assert ctrl["parameters"]["base_frame_id"] == "r2/base_link"
+    assert ctrl["remappings"] == rec["remappings"] == {"odom": "/r2/odom",
+                                                         "cmd_vel": "/r2/cmd_vel"}
+    assert ref["remappings"] == {"odom": "/r2/odom"}
+
+
+def test_robot_launch_passes_the_driver_only_parameters_it_declares():
+    """ros2aria declares use_sonar, num_of_sonars and use_safety_system, nothing else (a
+    port parameter would be ignored); with its safety system on it zeroes every command."""
+    params = robot_launch().node("ros2aria")["parameters"]
+    assert set(params) <= {"use_sonar", "num_of_sonars", "use_safety_system"}
+    assert params["use_safety_system"] is False
+
+
+@pytest.mark.parametrize("port", ["/dev/ttyUSB0", "/dev/ttyS1"])
+def test_robot_launch_refuses_a_port_the_driver_would_not_open(port):
+    check = robot_launch().function("refuse_other_port")
+    with pytest.raises(RuntimeError) as err:
+        check(SimpleNamespace(launch_configurations={"port": port}))
+    print(err.value)
+    assert str(err.value).startswith(f"port:={port}: ros2aria always opens /dev/ttyS0")
+    assert "\n" not in str(err.value)
+
+
+def test_robot_launch_accepts_the_drivers_own_port():
+    launch = robot_launch()
+    assert launch.arguments["port"] == "/dev/ttyS0"
+    assert launch.function("refuse_other_port")(
+        SimpleNamespace(launch_configurations=dict(launch.arguments))) == []
 
 
 def test_setup_installs_the_launch_and_config_files():
