@@ -192,7 +192,8 @@ class ControllerNode(Node):
         if not held:
             reason = self.loop.last_rejection
             detail = (f" ('{sample.frame_id}' -> '{sample.child_frame_id}', expected "
-                      f"'{self.config.frame_id}' -> '{self.config.base_frame_id}')"
+                      f"'{self.config.frame_id}' -> '{self.config.base_frame_id}'; set "
+                      f"frame_id and base_frame_id to the odometry's frames)"
                       if reason == "frame" else "")
             self.get_logger().warning(f"odometry ignored: {REJECT_REASONS[reason]}{detail} "
                                       f"(stamp {sample.t_ns * 1e-9:.3f} s)",
