@@ -268,9 +268,9 @@ def test_an_interrupted_study_keeps_its_chunks_and_a_rerun_computes_only_the_res
 def test_a_changed_configuration_reuses_no_chunk(tmp_path):
     out = tmp_path / "c"
     run_study(resume_spec(), out, workers=1, plots=False)
-    changed = run_study(resume_spec(duration=2.5), out, workers=1, plots=False)
+    changed = run_study(resume_spec(duration=2.5), out, workers=1, plots=False, overwrite=True)
     assert changed["chunks"]["kept"] == 0
-    reseeded = run_study(resume_spec(seed=1), out, workers=1, plots=False)
+    reseeded = run_study(resume_spec(seed=1), out, workers=1, plots=False, overwrite=True)
     assert reseeded["chunks"]["kept"] == 0
 
 

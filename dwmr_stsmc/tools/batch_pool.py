@@ -21,13 +21,16 @@ difference: same chunks, same bits, whichever machine runs them.
 from __future__ import annotations
 
 import hashlib
+import importlib.util
+import itertools
 import math
 import os
 import signal
-from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
+import time
+from concurrent.futures import FIRST_COMPLETED, Executor, ProcessPoolExecutor, wait
 from functools import lru_cache
 from pathlib import Path
-from typing import TYPE_CHECKING, Callable, Sequence
+from typing import TYPE_CHECKING, Callable, Iterable, Sequence
 
 from dwmr_stsmc.core.batch import run_chunk, split_chunks
 from dwmr_stsmc.core.errors import ConfigError, DwmrError
@@ -36,6 +39,12 @@ if TYPE_CHECKING:
     from dwmr_stsmc.core.experiment import Experiment
 
 MAX_CHUNK = 500   # runs per task: wide arrays, and still several tasks per worker at 10^4 runs
+# Tasks queued per worker: one running and one waiting keeps it busy, and bounds what is
+# built ahead of the workers.
+IN_FLIGHT = 2
+# s a scheduler has to answer in (a loaded one answers in milliseconds): the whole
+# probe and the client's connection stay within a user's patience.
+PROBE_TIMEOUT = 4.0
 
 
 def default_workers() -> int:
@@ -164,22 +173,42 @@ class LocalBackend:
             self._pool.shutdown(wait=True, cancel_futures=True)
             self._pool = None
 
-    def run(self, fn: Callable, chunks: Sequence, on_result: OnResult, *,
-            keys: Sequence[str] | None = None, **kwargs) -> None:
+    def run(self, fn: Callable, chunks: Iterable, on_result: OnResult, *,
+            keys: Iterable[str] | None = None, **kwargs) -> None:
         """``on_result(index, fn(chunk, **kwargs)["metrics"])`` for each chunk as it
         completes (in order when inline). An exception in ``on_result`` (an interrupt)
         cancels the chunks not started; the running ones finish first."""
-        if self.workers == 1 or len(chunks) <= 1:
-            for index, chunk in enumerate(chunks):
+        self.run_tasks(fn, _tasks(chunks, keys), on_result, **kwargs)
+
+    def run_tasks(self, fn: Callable, tasks: Iterable[tuple[str | None, Sequence]],
+                  on_result: OnResult, **kwargs) -> None:
+        """:meth:`run` of ``(key, chunk)`` pairs, taken from ``tasks`` only as workers come
+        free (at most :data:`IN_FLIGHT` per worker queued), so a study builds its chunks
+        while the pool runs them, not all before."""
+        tasks = iter(tasks)
+        first = list(itertools.islice(tasks, 2))
+        tasks = itertools.chain(first, tasks)
+        if self.workers == 1 or len(first) <= 1:
+            for index, (_, chunk) in enumerate(tasks):
                 on_result(index, _checked(fn(chunk, **kwargs)))
             return
         if self._pool is None:
             self._pool = ProcessPoolExecutor(max_workers=self.workers, initializer=_ignore_sigint)
-        futures = {self._pool.submit(fn, chunk, **kwargs): index
-                   for index, chunk in enumerate(chunks)}
+        futures: dict = {}
+        numbered = enumerate(tasks)
+
+        def fill() -> None:
+            for index, (_, chunk) in itertools.islice(
+                    numbered, IN_FLIGHT * self.workers - len(futures)):
+                futures[self._pool.submit(fn, chunk, **kwargs)] = index
+
         try:
-            for future in as_completed(futures):
-                on_result(futures[future], _checked(future.result()))
+            fill()
+            while futures:
+                done, _ = wait(futures, return_when=FIRST_COMPLETED)
+                for future in done:
+                    on_result(futures.pop(future), _checked(future.result()))
+                fill()
         except BaseException:
             for future in futures:
                 future.cancel()
@@ -191,13 +220,13 @@ class DaskBackend:
     processes; README, "A cluster"). Each task's key carries its chunk's content hash
     (``keys``), so resubmitting a chunk is the same task; results come as they complete."""
 
-    def __init__(self, address: str, *, timeout: float = 10.0) -> None:
-        try:
-            from distributed import Client
-        except ImportError as err:
+    def __init__(self, address: str, *, timeout: float = PROBE_TIMEOUT) -> None:
+        if importlib.util.find_spec("distributed") is None:
             raise BackendError("--scheduler needs Dask's distributed: pip install "
-                               "'dwmr_stsmc[study]'") from err
-        _probe(address, timeout)
+                               "'dwmr_stsmc[study]'")
+        _probe(address, timeout)        # before distributed is imported: seconds of its own
+        from distributed import Client
+
         try:
             self.client = Client(address, timeout=timeout, set_as_default=False)
         except (OSError, TimeoutError, ValueError) as err:
@@ -224,45 +253,118 @@ class DaskBackend:
     def close(self) -> None:
         self.client.close()
 
-    def run(self, fn: Callable, chunks: Sequence, on_result: OnResult, *,
-            keys: Sequence[str] | None = None, **kwargs) -> None:
+    def run(self, fn: Callable, chunks: Iterable, on_result: OnResult, *,
+            keys: Iterable[str] | None = None, **kwargs) -> None:
+        self.run_tasks(fn, _tasks(chunks, keys), on_result, **kwargs)
+
+    def run_tasks(self, fn: Callable, tasks: Iterable[tuple[str | None, Sequence]],
+                  on_result: OnResult, **kwargs) -> None:
+        """As :meth:`LocalBackend.run_tasks`: at most :data:`IN_FLIGHT` tasks per worker
+        thread submitted at a time."""
         from distributed import as_completed as dask_completed
 
-        futures = {}
-        for index, chunk in enumerate(chunks):
-            # The content hash names the task (its place too: two equal chunks of a study
-            # are two tasks); without keys, every submission is a new task.
-            key = f"dwmr-{index}-{keys[index]}" if keys is not None else None
-            future = self.client.submit(fn, chunk, key=key, pure=False, **kwargs)
-            futures[future] = index
+        futures: dict = {}
+        numbered = enumerate(tasks)
+        window = IN_FLIGHT * self.workers
+
+        def submit(count: int) -> list:
+            new = []
+            for index, (key, chunk) in itertools.islice(numbered, count):
+                # The content hash names the task (its place too: two equal chunks of a
+                # study are two tasks); without a key, every submission is a new task.
+                name = f"dwmr-{index}-{key}" if key is not None else None
+                future = self.client.submit(fn, chunk, key=name, pure=False, **kwargs)
+                futures[future] = index
+                new.append(future)
+            return new
+
         try:
-            for future in dask_completed(list(futures), loop=self.client.loop):
-                on_result(futures[future], _checked(future.result()))
+            pending = dask_completed(submit(window), loop=self.client.loop)
+            for future in pending:
+                on_result(futures.pop(future), _checked(future.result()))
+                for new in submit(window - len(futures)):
+                    pending.add(new)
         except BaseException:
             self.client.cancel(list(futures))
             raise
 
 
+def _tasks(chunks: Iterable, keys: Iterable[str] | None):
+    """``(key, chunk)`` pairs of ``chunks`` and ``keys`` in step (keys ``None`` if not given)."""
+    return zip(itertools.repeat(None) if keys is None else keys, chunks)
+
+
+# The longest a scheduler's first message (its handshake: a few dozen bytes) may be; a
+# server announcing more is not a Dask scheduler, and nothing of its size is allocated.
+HANDSHAKE_MAX = 1 << 16
+SCHEMES = ("tcp", "tls")
+
+
 def _probe(address: str, timeout: float) -> None:
-    """A refused ``tcp://HOST:PORT`` fails at once (distributed would retry until its
-    timeout); other addresses are left to distributed."""
+    """Whether a Dask scheduler answers at ``address``, within ``timeout`` in all, or one
+    line (:class:`BackendError`). distributed's own client waits without a bound for the
+    first message of a server that accepts and says nothing, takes what another protocol
+    answers for the length of a message to allocate, and on failure leaves a client whose
+    finaliser blocks the exit for 20 s. A Dask server speaks first on a new connection
+    (its handshake, a length-prefixed msgpack message): over ``tcp://`` that is read here
+    and decoded, so a client is made only for a server that speaks Dask; over ``tls://``
+    only the connection is tried."""
     import socket
     from urllib.parse import urlsplit
 
-    if not address.startswith("tcp://"):
-        return
+    scheme, sep, _ = address.partition("://")
     try:
         parts = urlsplit(address)
         host, port = parts.hostname, parts.port
     except ValueError:
-        raise BackendError(f"no Dask scheduler at {address}: not tcp://HOST:PORT") from None
-    if not host or not port:
+        host = port = None
+    if not sep or scheme not in SCHEMES or not host or not port:
         raise BackendError(f"no Dask scheduler at {address}: not tcp://HOST:PORT")
+    deadline = time.monotonic() + timeout
     try:
-        socket.create_connection((host, port), timeout=timeout).close()
+        with socket.create_connection((host, port), timeout=timeout) as sock:
+            if scheme == "tcp":
+                _read_handshake(sock, address, deadline)
+    except socket.timeout:
+        raise BackendError(f"no Dask scheduler at {address}: it accepts connections but "
+                           f"sent nothing Dask speaks within {timeout:g} s") from None
     except OSError as err:
         reason = err.strerror or type(err).__name__
         raise BackendError(f"no Dask scheduler at {address}: {reason}") from None
+
+
+def _read_handshake(sock, address: str, deadline: float) -> None:
+    """Read and decode the first message of the server on ``sock`` (raises
+    ``socket.timeout`` past ``deadline``)."""
+    import struct
+
+    def exactly(n: int) -> bytes:
+        data = b""
+        while len(data) < n:
+            sock.settimeout(max(1e-3, deadline - time.monotonic()))
+            part = sock.recv(n - len(data))
+            if not part:
+                raise BackendError(f"no Dask scheduler at {address}: it closed the "
+                                   "connection without a Dask handshake")
+            data += part
+        return data
+
+    (size,) = struct.unpack("<Q", exactly(8))
+    if not 0 < size <= HANDSHAKE_MAX:
+        raise BackendError(f"no Dask scheduler at {address}: it answers, but not in Dask's "
+                           "protocol")
+    payload = exactly(size)
+    from distributed.protocol.core import loads
+    from distributed.protocol.utils import unpack_frames
+
+    try:
+        frames, more = unpack_frames(payload, partial=True)
+        message = None if more else loads(frames, deserialize=False)
+    except Exception:   # whatever a foreign payload makes the decoder raise
+        message = None
+    if not isinstance(message, dict):
+        raise BackendError(f"no Dask scheduler at {address}: it answers, but not in Dask's "
+                           "protocol")
 
 
 def open_backend(*, workers: int | None = None, scheduler: str | None = None):

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import hashlib
+import itertools
 import json
 import math
 import os
@@ -34,14 +35,15 @@ from typing import Callable, Sequence, TextIO
 
 import numpy as np
 
-from dwmr_stsmc.core.batch import split_chunks
 from dwmr_stsmc.core.errors import ConfigError
 from dwmr_stsmc.core.plant import PROFILES
 
 from .batch_pool import MAX_CHUNK, code_tag, engine_task, open_backend
 from .options import add_settings_argument, read_yaml, settings_from_args
 from .study_parse import parse_variant, parse_vary, spec_from_mapping
-from .study_results import study_table, summarize_study, worst_histories, write_runs
+from .study_results import (RunTable, metric_kinds, summarize_study, worst_histories,
+                            write_runs)
+from .study_size import check_size
 from .study_spec import ENGINES, StudySpec, chunk_for
 
 
@@ -108,8 +110,11 @@ class Progress:
         return (f"study: {self.done}/{self.total} runs{kept}, {rate:.0f} runs/s, "
                 f"{left_text}")
 
-    def update(self, runs: int) -> None:
+    def update(self, runs: int, *, kept: bool = False) -> None:
+        """``runs`` more done: computed, or ``kept`` from before (read back)."""
         self.done += runs
+        if kept:
+            self.kept += runs
         now = time.perf_counter()
         if self.stream is not None and (now - self.last >= self.interval
                                         or self.done == self.total):
@@ -133,64 +138,88 @@ class StudyInterrupted(KeyboardInterrupt):
 def run_study(spec: StudySpec, out: Path, *, workers: int | None = None,
               scheduler: str | None = None, progress: TextIO | None = None,
               on_chunk: Callable[[int], None] | None = None, plots: bool = True,
-              max_chunk: int = MAX_CHUNK, argv: Sequence[str] | None = None) -> dict:
+              max_chunk: int = MAX_CHUNK, argv: Sequence[str] | None = None,
+              overwrite: bool = False) -> dict:
     """Run ``spec`` into ``out``; the summary (also ``out/summary.json``).
+
+    The runs are built chunk by chunk as the backend takes them; what is held per run is
+    its row's numbers (:class:`~dwmr_stsmc.tools.study_results.RunTable`). Before anything
+    runs: ``out`` holding another study is refused unless ``overwrite``
+    (:func:`check_out`), and so is a study whose rows would not fit in memory or on disk
+    (:func:`~dwmr_stsmc.tools.study_size.check_size`).
 
     ``on_chunk(n)`` is called after each chunk is stored (``n`` chunks computed so far):
     what an interrupt test hooks. ``argv``: the command line, for the report.
     """
     out = Path(out)
-    rows = spec.rows()                          # every run built and checked first
+    check_out(spec, out, overwrite=overwrite)
+    check_size(spec, out)
+    robots = spec.robots_sampled()
+    spec.check_runs(robots)                     # what every run shares, before anything runs
     backend = open_backend(workers=workers, scheduler=scheduler)   # a cluster reached
     out.mkdir(parents=True, exist_ok=True)
+    if overwrite:
+        clear_results(out)
     write_spec(spec, out / "study.yaml")
-    experiments = [exp for *_, exp in rows]
-    size = spec.chunk or chunk_for(len(experiments), max_chunk)
-    chunks = split_chunks(experiments, size)
-    keys = [chunk_key(c, spec.engine) for c in chunks]
+    total = spec.total
+    size = spec.chunk or chunk_for(total, max_chunk)
+    count = math.ceil(total / size)
     store = ChunkStore(out)
-    results: list = [store.load(k, len(c)) for k, c in zip(keys, chunks)]
-    todo = [i for i, r in enumerate(results) if r is None]
-    kept_runs = sum(len(chunks[i]) for i in range(len(chunks)) if results[i] is not None)
-    meter = Progress(len(experiments), kept_runs, progress)
+    table = RunTable(spec, robots, metric_kinds())
+    meter = Progress(total, 0, progress)
+    handed: dict[int, tuple[int, str]] = {}     # place among those handed out -> (row, key)
+    places = itertools.count()
+    stored = computed = 0
+
+    def tasks():
+        """Each chunk built in turn; a stored one is read back, the others handed out."""
+        nonlocal stored
+        for j in range(count):
+            start = j * size
+            chunk = spec.experiments(robots, start, min(start + size, total))
+            key = chunk_key(chunk, spec.engine)
+            metrics = store.load(key, len(chunk))
+            if metrics is not None:
+                table.put(start, metrics)
+                stored += 1
+                meter.update(len(chunk), kept=True)
+                continue
+            handed[next(places)] = (start, key)
+            yield key, chunk
+
+    def keep(j: int, metrics) -> None:
+        nonlocal computed, stored
+        start, key = handed.pop(j)
+        store.save(key, spec.engine, metrics)
+        table.put(start, metrics)
+        stored += 1
+        computed += 1
+        meter.update(len(metrics))
+        if on_chunk is not None:
+            on_chunk(computed)
+
     t0 = time.perf_counter()
-    computed = 0
     backend_name = backend.name
     try:
         with backend:
-            def keep(j: int, metrics) -> None:
-                nonlocal computed
-                i = todo[j]
-                store.save(keys[i], spec.engine, metrics)
-                results[i] = tuple(metrics)
-                computed += 1
-                meter.update(len(metrics))
-                if on_chunk is not None:
-                    on_chunk(computed)
-
-            if todo:
-                backend.run(engine_task, [chunks[i] for i in todo], keep,
-                            keys=[keys[i] for i in todo], engine=spec.engine)
+            backend.run_tasks(engine_task, tasks(), keep, engine=spec.engine)
     except KeyboardInterrupt:
         if meter.tty and meter.lines:
             progress.write("\n")                # end the progress line being rewritten
-        stored = sum(r is not None for r in results)
-        raise StudyInterrupted(f"interrupted: {stored} of {len(chunks)} chunks are stored in "
+        raise StudyInterrupted(f"interrupted: {stored} of {count} chunks are stored in "
                                f"{out / 'chunks'}; rerun the same study to compute the "
-                               f"{len(chunks) - stored} missing") from None
+                               f"{count - stored} missing") from None
     wall = time.perf_counter() - t0
-    metrics = [m for part in results for m in part]
-    table = study_table(rows, metrics, spec)
     write_runs(table, out)
-    summary = summarize_study(spec, rows, metrics)
+    summary = summarize_study(spec, table)
     summary.update(wall_s=wall, backend=backend_name, engine=spec.engine,
-                   chunks={"total": len(chunks), "computed": computed,
-                           "kept": len(chunks) - computed, "runs_per_chunk": size},
+                   chunks={"total": count, "computed": computed,
+                           "kept": count - computed, "runs_per_chunk": size},
                    code=code_tag())
     if plots:
         from . import study_report
 
-        worst = worst_histories(rows, metrics, spec)
+        worst = worst_histories(table)
         summary["plots"] = study_report.write_plots(spec, table, worst, out)
         summary["worst"] = {traj: {label: {k: v for k, v in w.items() if k != "history"}
                                    for label, w in by.items()} for traj, by in worst.items()}
@@ -198,6 +227,49 @@ def run_study(spec: StudySpec, out: Path, *, workers: int | None = None,
     summary = clean_json(summary)
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     return summary
+
+
+# What a study writes beside its chunks; ``--overwrite`` removes them first, so a folder
+# never holds one study's configuration beside another's results.
+RESULT_FILES = ("runs.csv", "runs.parquet", "summary.json", "report.md")
+RESULT_PLOTS = ("dist_*.png", "vs_*.png", "worst_e.png")
+
+
+def check_out(spec: StudySpec, out: Path, *, overwrite: bool) -> None:
+    """:class:`ConfigError` when ``out`` holds another study's configuration or results,
+    unless ``overwrite``. The same study (its ``study.yaml`` equal to ``spec``'s) resumes."""
+    import yaml
+
+    if overwrite:
+        return
+    held = [name for name in ("study.yaml", *RESULT_FILES) if (out / name).exists()]
+    if not held:
+        return
+    try:
+        theirs = yaml.safe_load((out / "study.yaml").read_text())
+    except (OSError, yaml.YAMLError):
+        theirs = None
+    mine = yaml.safe_load(yaml.safe_dump(spec.to_mapping(), sort_keys=False))
+    if isinstance(theirs, dict):
+        theirs.pop("out", None)
+        if theirs == mine:
+            return
+        differ = [k for k in {**mine, **theirs} if theirs.get(k) != mine.get(k)]
+        why = f"its study.yaml differs in {', '.join(differ)}"
+    else:
+        why = "no readable study.yaml"
+    raise ConfigError(f"{out} holds another study ({', '.join(held)}; {why}): pass "
+                      "--overwrite to replace it, or choose another --out")
+
+
+def clear_results(out: Path) -> None:
+    """Remove a previous study's results (its chunks stay: they are keyed by content and
+    only ever reused by the runs they hold)."""
+    for name in RESULT_FILES:
+        (out / name).unlink(missing_ok=True)
+    for pattern in RESULT_PLOTS:
+        for path in out.glob(pattern):
+            path.unlink(missing_ok=True)
 
 
 def write_spec(spec: StudySpec, path: Path) -> None:
@@ -256,6 +328,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
                         help="run the chunks on this Dask cluster instead")
     parser.add_argument("--out", default=None, metavar="DIR", help="output folder")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace another study in DIR (the same study resumes without it)")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
     parser.add_argument("--plots", action=argparse.BooleanOptionalAction, default=True,
                         help="write the PNG plots and report.md (default: on)")
@@ -318,7 +392,7 @@ def run(args: argparse.Namespace) -> int:
     argv = ["dwmr", *sys.argv[1:]]
     summary = run_study(spec, out, workers=args.workers, scheduler=args.scheduler,
                         progress=None if args.quiet else sys.stderr, plots=args.plots,
-                        argv=argv)
+                        argv=argv, overwrite=args.overwrite)
     if args.json:
         print(json.dumps(summary, indent=2))
     else:

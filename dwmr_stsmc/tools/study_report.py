@@ -75,30 +75,40 @@ def _log_scale(values: np.ndarray) -> bool:
         positive.max() / positive.min() > 30.0
 
 
-def _groups(table: dict, trajectory: str, labels) -> dict:
-    mask = np.asarray(table["trajectory"]) == trajectory
-    ctrl = np.asarray(table["controller"])
-    return {label: mask & (ctrl == label) for label in labels}
+def _as_float(values: np.ndarray) -> np.ndarray:
+    return np.asarray(values, dtype=float)
 
 
-def write_plots(spec, table: dict, worst: dict, out: Path) -> list[str]:
-    """Every plot of the study into ``out``; their file names."""
-    if not table["run"]:
+def _robot_axis(robots, v) -> tuple[np.ndarray, bool]:
+    """Per robot, its value of the varied field ``v`` as a plot's x (a non-numeric grid:
+    the place of the value among the grid's sorted values), and whether it is numeric."""
+    if not v.is_grid:
+        return robots.column(v.name), True
+    grid = np.asarray(list(v.values))
+    index = robots.grid_index(v.name)
+    if grid.dtype.kind in "fiu":
+        return grid[index], True
+    order = sorted(set(v.values))
+    return np.asarray([order.index(x) for x in v.values])[index], False
+
+
+def write_plots(spec, table, worst: dict, out: Path) -> list[str]:
+    """Every plot of the study into ``out`` (``table``: its
+    :class:`~dwmr_stsmc.tools.study_results.RunTable`); their file names."""
+    if not spec.total:
         return []
     plt = _pyplot()
     labels = [c.label for c in spec.controllers]
     trajs = list(spec.trajectories)
     colors = {label: f"C{i % 10}" for i, label in enumerate(labels)}
     files = []
-    metrics = [m for m in PLOT_METRICS if m in table]
+    metrics = [m for m in PLOT_METRICS if m in table.columns]
     for metric in metrics:
         fig, axes = plt.subplots(1, len(trajs), figsize=(2.2 + 1.1 * len(labels) * len(trajs),
                                                          3.6), squeeze=False,
                                  constrained_layout=True)
-        column = np.asarray([np.nan if v is None else v for v in table[metric]], dtype=float)
         for ax, traj in zip(axes[0], trajs):
-            groups = _groups(table, traj, labels)
-            data = [column[groups[label]] for label in labels]
+            data = [_as_float(table.values(metric, traj, label)) for label in labels]
             data = [d[np.isfinite(d)] for d in data]
             shown = [d if d.size else np.array([np.nan]) for d in data]
             ax.boxplot(shown, whis=(5, 95), showfliers=True, widths=0.6,
@@ -114,23 +124,19 @@ def write_plots(spec, table: dict, worst: dict, out: Path) -> list[str]:
         fig.suptitle(f"{PLOT_METRICS[metric]}: box 25-75 %, whiskers 5-95 %", fontsize=10)
         files.append(_save(fig, out / f"dist_{metric}.png"))
     for v in spec.vary:
-        x_all = np.asarray(table[v.column])
-        numeric = x_all.dtype.kind in "fiu"
+        xs, _ = _robot_axis(table.robots, v)
+        xs = xs.astype(float)
         for traj in trajs:
-            groups = _groups(table, traj, labels)
             cols = 3
             rows = math.ceil(len(metrics) / cols)
             fig, axes = plt.subplots(rows, cols, figsize=(11, 2.6 * rows), squeeze=False,
                                      constrained_layout=True)
             for ax, metric in zip(axes.flat, metrics):
-                y_all = np.asarray([np.nan if y is None else y for y in table[metric]],
-                                   dtype=float)
+                y_all = _as_float(table.columns[metric])
                 for label in labels:
-                    sel = groups[label]
-                    x, y = x_all[sel], y_all[sel]
-                    xs = x if numeric else np.searchsorted(sorted(set(x_all)), x)
+                    y = _as_float(table.values(metric, traj, label))
                     ax.plot(xs, y, ".", ms=2, alpha=0.25, color=colors[label])
-                    centres, p95 = _binned_p95(xs.astype(float), y, v)
+                    centres, p95 = _binned_p95(xs, y, v)
                     ax.plot(centres, p95, "-", lw=1.5, color=colors[label], label=label)
                 finite = y_all[np.isfinite(y_all)]
                 if _log_scale(finite):

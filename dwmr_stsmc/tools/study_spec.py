@@ -115,6 +115,73 @@ class Robot(NamedTuple):
     seed: int
 
 
+class Robots:
+    """The sampled robots of a study, held as what their rows of ``runs.csv`` hold: the
+    uniform draws (``runs x fields``) and the noise seeds (``runs``), shared by every cell
+    of the grids (a cell's grid values follow from its index). A :class:`Robot` is made on
+    demand, so a study of millions of robots holds a few numbers per robot.
+
+    The draws are :meth:`StudySpec.sample`'s: one ``Generator(PCG64(seed))``,
+    ``uniform(lows, highs, size=(runs, fields))`` then ``integers(0, 2**31 - 1, runs)``."""
+
+    def __init__(self, spec: "StudySpec") -> None:
+        rng = np.random.Generator(np.random.PCG64(spec.seed))
+        uniform = spec.uniform
+        lows = np.array([v.low for v in uniform])
+        highs = np.array([v.high for v in uniform])
+        self.drawn = rng.uniform(lows, highs, size=(spec.runs, len(uniform)))
+        self.seeds = rng.integers(0, 2 ** 31 - 1, size=spec.runs)
+        self.names = tuple(v.name for v in uniform)
+        self.grids = spec.grids
+        self.runs = spec.runs
+        self.cells = spec.cells
+
+    def __len__(self) -> int:
+        return self.runs * self.cells
+
+    def _digits(self, cell: int) -> list[int]:
+        """The index of each grid's value in ``cell`` (the first grid slowest, as
+        ``itertools.product``)."""
+        digits = []
+        for v in reversed(self.grids):
+            cell, k = divmod(cell, len(v.values))
+            digits.append(k)
+        return digits[::-1]
+
+    def point(self, cell: int) -> dict:
+        """The grid values of ``cell``, by qualified name."""
+        return {v.name: v.values[k] for v, k in zip(self.grids, self._digits(cell))}
+
+    def cell_with(self, grid: int, value: int) -> int:
+        """The first cell in which grid ``grid`` takes its ``value``-th value."""
+        stride = math.prod(len(v.values) for v in self.grids[grid + 1:])
+        return value * stride
+
+    def uniform_values(self, j: int) -> dict:
+        """Sampled robot ``j``'s uniform fields, by qualified name."""
+        return {n: float(x) for n, x in zip(self.names, self.drawn[j])}
+
+    def robot(self, i: int) -> Robot:
+        cell, j = divmod(i, self.runs)
+        return Robot(i, {**self.uniform_values(j), **self.point(cell)}, int(self.seeds[j]))
+
+    def column(self, name: str) -> np.ndarray:
+        """Every robot's value of the varied field ``name`` (qualified), in robot order."""
+        if name in self.names:
+            return np.tile(self.drawn[:, self.names.index(name)], self.cells)
+        g = next(i for i, v in enumerate(self.grids) if v.name == name)
+        per_cell = np.empty(self.cells, dtype=object)
+        per_cell[:] = [self.grids[g].values[self._digits(c)[g]] for c in range(self.cells)]
+        return np.repeat(per_cell, self.runs)
+
+    def grid_index(self, name: str) -> np.ndarray:
+        """Per robot, the index of its value in the grid of ``name``."""
+        g = next(i for i, v in enumerate(self.grids) if v.name == name)
+        stride = math.prod(len(v.values) for v in self.grids[g + 1:])
+        cells = (np.arange(self.cells) // stride) % len(self.grids[g].values)
+        return np.repeat(cells, self.runs)
+
+
 @dataclass(frozen=True)
 class StudySpec:
     """A study's configuration; what its figures depend on (not where or how fast it runs)."""
@@ -197,24 +264,15 @@ class StudySpec:
     def total(self) -> int:
         return self.robots * len(self.trajectories) * len(self.controllers)
 
+    def robots_sampled(self) -> "Robots":
+        """The sampled robots, held compactly (:class:`Robots`)."""
+        return Robots(self)
+
     def sample(self) -> list[Robot]:
         """Every robot (common to all controllers and trajectories): cell by cell of the
         grids (the first grid field slowest), the same ``runs`` sampled robots in each."""
-        rng = np.random.Generator(np.random.PCG64(self.seed))
-        uniform = self.uniform
-        lows = np.array([v.low for v in uniform])
-        highs = np.array([v.high for v in uniform])
-        drawn = rng.uniform(lows, highs, size=(self.runs, len(uniform)))
-        seeds = rng.integers(0, 2 ** 31 - 1, size=self.runs)
-        grids = self.grids
-        names = [v.name for v in uniform]
-        out = []
-        for cell, point in enumerate(itertools.product(*(v.values for v in grids))):
-            fixed = {v.name: value for v, value in zip(grids, point)}
-            for i in range(self.runs):
-                values = {**{n: float(x) for n, x in zip(names, drawn[i])}, **fixed}
-                out.append(Robot(cell * self.runs + i, values, int(seeds[i])))
-        return out
+        robots = self.robots_sampled()
+        return [robots.robot(i) for i in range(len(robots))]
 
     def experiment(self, trajectory: str, variant: Variant, robot: Robot) -> Experiment:
         settings = {**dict(self.settings), **robot.values, **variant.settings_dict}
@@ -223,22 +281,83 @@ class StudySpec:
         return Experiment.of(trajectory, variant.kind, self.profile, self.duration,
                              settings=settings)
 
-    def rows(self) -> list[tuple[str, Variant, Robot, Experiment]]:
-        """``(trajectory, variant, robot, experiment)`` of every run, in the order of
-        ``runs.csv``: by trajectory, controller, robot. Every experiment is built (and so
-        checked) here, before anything runs; a bad combination names its run."""
-        robots = self.sample()
+    def row(self, index: int) -> tuple[str, Variant, int]:
+        """Row ``index`` of ``runs.csv`` as ``(trajectory, variant, robot index)``: rows go
+        by trajectory, controller, robot."""
+        group, robot = divmod(index, self.robots)
+        t, c = divmod(group, len(self.controllers))
+        return self.trajectories[t], self.controllers[c], robot
+
+    def experiments(self, robots: "Robots", start: int, stop: int) -> tuple[Experiment, ...]:
+        """The experiments of rows ``start`` to ``stop`` (one chunk), built now: a study
+        builds its runs chunk by chunk, never all at once. The fields shared by a cell's
+        robots are set once per cell; a run that cannot be built names its run."""
         out, checked = [], set()
+        base_of: tuple = (None, None)
+        for index in range(start, stop):
+            trajectory, variant, i = self.row(index)
+            cell, j = divmod(i, self.runs)
+            try:
+                if base_of[0] != (trajectory, variant.label, cell):
+                    base_of = ((trajectory, variant.label, cell),
+                               self._cell_experiment(trajectory, variant, robots.point(cell)))
+                base, seeded = base_of[1]
+                own = robots.uniform_values(j)
+                if not seeded:
+                    own[SEED_FIELD] = int(robots.seeds[j])
+                exp = base.with_settings(own) if own else base
+                _check_runnable(exp, checked)
+            except DwmrError as err:
+                raise type(err)(f"{trajectory} {variant.label} run {i}: {err}") from None
+            out.append(exp)
+        return tuple(out)
+
+    def _cell_experiment(self, trajectory: str, variant: Variant, point: dict):
+        """The experiment of a cell before its robots' own values, and whether the noise
+        seed is fixed (``--set``, a grid or the variant) rather than the robot's."""
+        settings = {**dict(self.settings), **point, **variant.settings_dict}
+        uniform = {v.name for v in self.uniform}
+        return (Experiment.of(trajectory, variant.kind, self.profile, self.duration,
+                              settings=settings),
+                SEED_FIELD in settings or SEED_FIELD in uniform)
+
+    def check_runs(self, robots: "Robots") -> None:
+        """What every run shares, checked before anything runs (one line naming the run):
+        each trajectory and controller with the first robot of each grid value, and with
+        each uniform field at both ends of its range. A run that fails for another
+        combination of values fails when its chunk is built."""
+        cells = {0}
+        for g, v in enumerate(self.grids):
+            cells.update(robots.cell_with(g, k) for k in range(len(v.values)))
+        corners = [{v.name: getattr(v, end) for v in self.uniform} for end in ("low", "high")]
+        checked: set = set()
         for trajectory in self.trajectories:
             for variant in self.controllers:
-                for robot in robots:
+                for cell in sorted(cells):
+                    i = cell * self.runs
                     try:
-                        exp = self.experiment(trajectory, variant, robot)
-                        _check_runnable(exp, checked)
+                        base, seeded = self._cell_experiment(trajectory, variant,
+                                                             robots.point(cell))
+                        for own in ([robots.uniform_values(0)] + (corners if self.uniform
+                                                                  else [])):
+                            if not seeded:
+                                own = {**own, SEED_FIELD: int(robots.seeds[0])}
+                            _check_runnable(base.with_settings(own), checked)
                     except DwmrError as err:
-                        raise type(err)(f"{trajectory} {variant.label} run {robot.run}: "
+                        raise type(err)(f"{trajectory} {variant.label} run {i}: "
                                         f"{err}") from None
-                    out.append((trajectory, variant, robot, exp))
+
+    def rows(self) -> list[tuple[str, Variant, Robot, Experiment]]:
+        """``(trajectory, variant, robot, experiment)`` of every run, in the order of
+        ``runs.csv``: by trajectory, controller, robot; every experiment built here (for a
+        small study; :meth:`experiments` builds a large one chunk by chunk)."""
+        robots = self.robots_sampled()
+        self.check_runs(robots)
+        exps = self.experiments(robots, 0, self.total)
+        out = []
+        for index, exp in enumerate(exps):
+            trajectory, variant, i = self.row(index)
+            out.append((trajectory, variant, robots.robot(i), exp))
         return out
 
     # --- YAML ---------------------------------------------------------------------------
@@ -285,5 +404,5 @@ def chunk_for(total: int, max_chunk: int) -> int:
     return max(1, min(max_chunk, math.ceil(total / 2)))
 
 
-__all__ = ["ENGINES", "FEEDFORWARD", "Robot", "StudySpec", "Variant", "Vary", "chunk_for",
+__all__ = ["ENGINES", "FEEDFORWARD", "Robot", "Robots", "StudySpec", "Variant", "Vary", "chunk_for",
            "column_name"]

@@ -40,8 +40,11 @@ import csv
 import hashlib
 import json
 import math
+import signal
 import sys
+import threading
 import time
+from contextlib import contextmanager
 from dataclasses import asdict, replace
 from pathlib import Path
 
@@ -143,9 +146,10 @@ def tune(*, trajectory: str, kind: str, trials: int, runs_per_trial: int, out: P
          vary=(), settings=(), profile: str = "nominal", duration: float = 60.0,
          seed: int = 0, weight: float = DEFAULT_WEIGHT, parallel: int = 8,
          workers: int | None = None, scheduler: str | None = None, compare_runs: int = 1000,
-         enqueue=(), progress=None) -> dict:
+         enqueue=(), progress=None, overwrite: bool = False) -> dict:
     """Run (or continue) the search into ``out``; the summary (also ``out/tune.json``).
-    ``enqueue``: gains to try first, after the paper's."""
+    ``enqueue``: gains to try first, after the paper's. ``out`` holding another search is
+    refused unless ``overwrite`` (:func:`check_out`)."""
     optuna = _optuna()
     from optuna.storages import JournalStorage
     from optuna.storages.journal import JournalFileBackend
@@ -176,10 +180,13 @@ def tune(*, trajectory: str, kind: str, trials: int, runs_per_trial: int, out: P
               "profile": profile, "duration": duration, "seed": seed, "weight": weight,
               "space": space, "envelope": asdict(ENVELOPE)}
     out = Path(out)
+    name = study_name(config)
+    check_out(out, name, config, overwrite=overwrite)
     backend = open_backend(workers=workers, scheduler=scheduler)
     out.mkdir(parents=True, exist_ok=True)
+    if overwrite:
+        clear_previous(out)
     storage = JournalStorage(JournalFileBackend(str(out / "journal.log")))
-    name = study_name(config)
     existing = len(optuna.load_study(study_name=name, storage=storage).trials) \
         if name in {s.study_name for s in optuna.get_all_study_summaries(storage)} else 0
     sampler = optuna.samplers.TPESampler(seed=seed + existing)
@@ -199,44 +206,60 @@ def tune(*, trajectory: str, kind: str, trials: int, runs_per_trial: int, out: P
                    for t in study.get_trials(deepcopy=False))
 
     backend_name = backend.name      # while the backend is open (a cluster's client)
-    with backend:
+    with backend, _Interrupts() as interrupts:
         while finished() < trials:
-            batch = []
-            while len(batch) < min(parallel, trials - finished()):
-                trial = study.ask()
-                params = {n: trial.suggest_float(n, lo, hi, log=True)
-                          for n, (lo, hi) in space.items()}
-                variant = Variant(kind, kind, tuple((f"controller.{n}", v)
-                                                    for n, v in params.items()))
-                spec = replace(base, controllers=(variant,))
-                exps = [row[3] for row in spec.rows()]
-                try:
-                    prune_unless_26(exps[0], samples)
-                except optuna.TrialPruned as pruned:
-                    trial.set_user_attr("pruned", str(pruned))
-                    study.tell(trial, state=TrialState.PRUNED)
+            asked: list = []        # asked and not yet told: failed if the round breaks off
+            try:
+                interrupts.check()
+                batch = []
+                while len(batch) < min(parallel, trials - finished()):
+                    trial = study.ask()
+                    asked.append(trial)
+                    params = {n: trial.suggest_float(n, lo, hi, log=True)
+                              for n, (lo, hi) in space.items()}
+                    variant = Variant(kind, kind, tuple((f"controller.{n}", v)
+                                                        for n, v in params.items()))
+                    spec = replace(base, controllers=(variant,))
+                    exps = [row[3] for row in spec.rows()]
+                    try:
+                        prune_unless_26(exps[0], samples)
+                    except optuna.TrialPruned as pruned:
+                        trial.set_user_attr("pruned", str(pruned))
+                        study.tell(trial, state=TrialState.PRUNED)
+                        asked.remove(trial)
+                        continue
+                    batch.append((trial, exps))
+                if not batch:
                     continue
-                batch.append((trial, exps))
-            if not batch:
-                continue
-            runs = [exp for _, exps in batch for exp in exps]
-            size = chunk_size(len(runs), backend.workers, max_chunk=MAX_CHUNK)
-            chunks = [runs[i:i + size] for i in range(0, len(runs), size)]
-            parts: list = [None] * len(chunks)
+                runs = [exp for _, exps in batch for exp in exps]
+                size = chunk_size(len(runs), backend.workers, max_chunk=MAX_CHUNK)
+                chunks = [runs[i:i + size] for i in range(0, len(runs), size)]
+                parts: list = [None] * len(chunks)
 
-            def keep(i, metrics):
-                parts[i] = metrics
+                def keep(i, metrics):
+                    parts[i] = metrics
 
-            backend.run(engine_task, chunks, keep,
-                        keys=[chunk_key(c, "batch") for c in chunks], engine="batch")
-            metrics = [m for part in parts for m in part]
-            for j, (trial, _) in enumerate(batch):
-                mine = metrics[j * runs_per_trial:(j + 1) * runs_per_trial]
-                value, p95, chatter = objective(mine, weight)
-                trial.set_user_attr("e_rms_p95", p95)
-                trial.set_user_attr("chatter_median", chatter)
-                trial.set_user_attr("diverged", int(sum(bool(m["diverged"]) for m in mine)))
-                study.tell(trial, value)
+                with interrupts.at_once():
+                    backend.run(engine_task, chunks, keep,
+                                keys=[chunk_key(c, "batch") for c in chunks], engine="batch")
+                metrics = [m for part in parts for m in part]
+                for j, (trial, _) in enumerate(batch):
+                    mine = metrics[j * runs_per_trial:(j + 1) * runs_per_trial]
+                    value, p95, chatter = objective(mine, weight)
+                    trial.set_user_attr("e_rms_p95", p95)
+                    trial.set_user_attr("chatter_median", chatter)
+                    trial.set_user_attr("diverged", int(sum(bool(m["diverged"]) for m in mine)))
+                    study.tell(trial, value)
+                    asked.remove(trial)
+                interrupts.check()
+            except BaseException as err:
+                _fail(study, asked)
+                if isinstance(err, KeyboardInterrupt):
+                    raise TuneInterrupted(
+                        f"interrupted: the {len(asked)} trial(s) in flight are marked FAIL "
+                        f"in {out / 'journal.log'} ({finished()} of {trials} finished); "
+                        "the same command continues the study") from None
+                raise
             if progress is not None:
                 done = finished()
                 best = study.best_value if any(t.state == TrialState.COMPLETE
@@ -270,8 +293,9 @@ def tune(*, trajectory: str, kind: str, trials: int, runs_per_trial: int, out: P
         compare = replace(base, runs=compare_runs, seed=seed + COMPARE_SEED_OFFSET,
                           controllers=(Variant("paper", kind),
                                        Variant("tuned", kind, tuple(tuned.items()))))
+        # compare/ is this search's own: check_out has guarded the folder.
         result = run_study(compare, out / "compare", workers=workers, scheduler=scheduler,
-                           progress=progress)
+                           progress=progress, overwrite=True)
         summary["compare"] = {label: {k: result["controllers"][label][k]
                                       for k in ("e_rms", "theta_rms", "tv_v", "tv_w",
                                                 "diverged")}
@@ -281,6 +305,111 @@ def tune(*, trajectory: str, kind: str, trials: int, runs_per_trial: int, out: P
     summary = clean_json(summary)
     (out / "tune.json").write_text(json.dumps(summary, indent=2))
     return summary
+
+
+# What a search writes into its folder; ``--overwrite`` removes them first.
+TUNE_FILES = ("journal.log", "gains.yaml", "trials.csv", "tune.json", "compare")
+
+
+def check_out(out: Path, name: str, config: dict, *, overwrite: bool) -> None:
+    """:class:`ConfigError` when ``out`` holds another search (a journal without the study
+    ``name``, or a search's files without a journal), unless ``overwrite``. The same search
+    (its journal holds ``name``) continues."""
+    if overwrite:
+        return
+    held = [n + ("/" if n == "compare" else "") for n in TUNE_FILES if (out / n).exists()]
+    if not held:
+        return
+    theirs = journal_configs(out / "journal.log")
+    if name in theirs:
+        return
+    mine = json.loads(json.dumps(clean_json(config)))
+    if theirs:
+        other = next(iter(theirs.values()))
+        differ = [k for k in {**mine, **other} if other.get(k) != mine.get(k)]
+        why = f"its study differs in {', '.join(differ)}"
+    else:
+        why = "no journal of its study"
+    raise ConfigError(f"{out} holds another tune ({', '.join(held)}; {why}): pass --overwrite "
+                      "to replace it, or choose another --out")
+
+
+def journal_configs(path: Path) -> dict[str, dict]:
+    """``{study name: its config}`` of the studies in the journal at ``path`` ({} if none)."""
+    if not path.is_file():
+        return {}
+    optuna = _optuna()
+    from optuna.storages import JournalStorage
+    from optuna.storages.journal import JournalFileBackend
+
+    storage = JournalStorage(JournalFileBackend(str(path)))
+    return {s.study_name: s.user_attrs.get("config") or {}
+            for s in optuna.get_all_study_summaries(storage)}
+
+
+def clear_previous(out: Path) -> None:
+    """Remove what a previous search left in ``out``."""
+    import shutil
+
+    for name in TUNE_FILES:
+        path = out / name
+        if path.is_dir():
+            shutil.rmtree(path)
+        else:
+            path.unlink(missing_ok=True)
+
+
+class TuneInterrupted(KeyboardInterrupt):
+    """A search interrupted: the trials in flight are failed, so none is left RUNNING, and
+    a rerun asks for as many new ones. Its text says so (``dwmr`` prints it, exit 130)."""
+
+
+def _fail(study, asked: list) -> None:
+    """Tell every trial of ``asked`` FAIL: a trial left RUNNING in the journal stays so."""
+    from optuna.trial import TrialState
+
+    for trial in asked:
+        study.tell(trial, state=TrialState.FAIL)
+
+
+class _Interrupts:
+    """Ctrl-C during the search: at once while the runs are out (:meth:`at_once`), else at
+    the next :meth:`check`, between two of Optuna's journal operations. Interrupted in the
+    middle of one, its file lock is left half renamed and the journal cannot be written
+    again (not even to fail the trials in flight). In threads other than the main one,
+    Python's own handling stays."""
+
+    def __init__(self) -> None:
+        self.pending = self.now = False
+        self.previous = None
+
+    def __enter__(self) -> "_Interrupts":
+        if threading.current_thread() is threading.main_thread():
+            self.previous = signal.signal(signal.SIGINT, self._handler)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.previous is not None:
+            signal.signal(signal.SIGINT, self.previous)
+
+    def _handler(self, signum, frame) -> None:
+        if self.now:
+            raise KeyboardInterrupt
+        self.pending = True
+
+    def check(self) -> None:
+        if self.pending:
+            self.pending = False
+            raise KeyboardInterrupt
+
+    @contextmanager
+    def at_once(self):
+        self.check()
+        self.now = True
+        try:
+            yield
+        finally:
+            self.now = False
 
 
 def _controller_fixed(fixed: dict) -> dict:
@@ -355,6 +484,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
                         help="run the trials on this Dask cluster")
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace another search in DIR (the same one continues without it)")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
     parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
 
@@ -367,7 +498,7 @@ def run(args: argparse.Namespace) -> int:
                    settings=tuple(settings.items()), profile=args.profile,
                    duration=args.duration, seed=args.seed, weight=args.weight,
                    parallel=args.parallel, workers=args.workers, scheduler=args.scheduler,
-                   compare_runs=args.compare_runs,
+                   compare_runs=args.compare_runs, overwrite=args.overwrite,
                    progress=None if args.quiet else sys.stderr)
     if args.json:
         print(json.dumps(summary, indent=2))
