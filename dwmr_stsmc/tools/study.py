@@ -14,9 +14,12 @@ Each chunk's metrics are stored in ``DIR/chunks/<key>.json`` the moment the chun
 done; the key is a hash of the chunk's runs (every field of each), the engine and the
 core's code (:func:`~dwmr_stsmc.tools.batch_pool.code_tag`), so an interrupted study
 rerun with the same configuration computes only the chunks that are missing, and a
-changed one never reuses a stale result. At the end: ``runs.csv`` (and ``runs.parquet``
-with pyarrow), ``summary.json``, the plots and ``report.md``
-(:mod:`dwmr_stsmc.tools.study_report`).
+changed one never reuses a stale result. The runs are built chunk by chunk as the backend
+takes them, and what is kept of a run is its row's numbers, so a study's size is bounded
+by its rows (:mod:`dwmr_stsmc.tools.study_size` refuses one that would not fit). At the
+end: ``runs.csv`` (and ``runs.parquet`` with pyarrow), ``summary.json``, the plots and
+``report.md`` (:mod:`dwmr_stsmc.tools.study_report`). A folder holding another study is
+refused unless ``--overwrite``.
 """
 
 from __future__ import annotations
