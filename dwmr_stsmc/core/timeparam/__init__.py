@@ -9,9 +9,9 @@ library and numpy.
 The path's shape (cleaning, simplification, corner blends, sections) is
 :mod:`dwmr_stsmc.core.timeparam.path_shape`; the speed along it and the turns in place (the limits,
 phases of constant acceleration) :mod:`dwmr_stsmc.core.timeparam.speed_profile`. This module joins
-them from the robot's start into a :class:`TimedTrajectory` and reads untimed CSV files; the
-public names (:class:`Limits`, :data:`TIMEPARAM_PARAMETERS`, :data:`DUPLICATE_DISTANCE`) are
-importable from here.
+them from the robot's start into a :class:`TimedTrajectory` (at most :data:`MAX_DURATION`
+long) and reads untimed CSV files; the public names (:class:`Limits`,
+:data:`TIMEPARAM_PARAMETERS`, :data:`DUPLICATE_DISTANCE`) are importable from here.
 
 **The start.** ``v0`` is the robot's speed along ``start_heading``. At rest the robot first
 turns to the path. Moving within :data:`ALIGN_TOLERANCE` of the first leg's direction, the
@@ -41,6 +41,9 @@ from dwmr_stsmc.core.timeparam.speed_profile import (TIMEPARAM_PARAMETERS, Limit
 
 ALIGN_TOLERANCE = 0.5        # rad: a moving robot heading this close to the path joins it
 REST_SPEED = 1e-3            # m/s: below this the robot is taken to be at rest
+# s: the reference is published with integer-nanosecond stamps, and below 2**23 s (97 days)
+# a float of seconds is finer than a nanosecond (2**-30 s apart), so the two agree.
+MAX_DURATION = float(2 ** 23)
 
 
 # --- the result ----------------------------------------------------------------------------
@@ -65,6 +68,9 @@ class TimedTrajectory:
         self.duration = plan[-1].t0 + plan[-1].duration if plan else 0.0
         if not self.duration > 0.0:
             raise TrajectoryError("the path asks for no motion")
+        if not self.duration <= MAX_DURATION:
+            raise TrajectoryError(f"the path takes {self.duration:.3g} s, more than "
+                                  f"{MAX_DURATION:.0f} s (97 days)")
         self.notes = list(notes)
         self.first_pose = first_pose
         self.last_pose = last_pose
@@ -301,5 +307,6 @@ def load_path(path: str | Path, limits: Limits | None = None, *, start: float = 
         raise TrajectoryError(f"{path}: {err}") from None
 
 
-__all__ = ["ALIGN_TOLERANCE", "DUPLICATE_DISTANCE", "Limits", "TIMEPARAM_PARAMETERS",
-           "TimedTrajectory", "load_path", "read_path_csv", "time_parameterise"]
+__all__ = ["ALIGN_TOLERANCE", "DUPLICATE_DISTANCE", "Limits", "MAX_DURATION",
+           "TIMEPARAM_PARAMETERS", "TimedTrajectory", "load_path", "read_path_csv",
+           "time_parameterise"]
