@@ -21,7 +21,6 @@ line or a study file, checking every name and value.
 
 from __future__ import annotations
 
-import itertools
 import math
 from dataclasses import dataclass, field
 from typing import NamedTuple

@@ -40,11 +40,8 @@ import csv
 import hashlib
 import json
 import math
-import signal
 import sys
-import threading
 import time
-from contextlib import contextmanager
 from dataclasses import asdict, replace
 from pathlib import Path
 
@@ -60,6 +57,7 @@ from .options import add_settings_argument, settings_from_args
 from .study import chunk_key, clean_json, run_study
 from .study_parse import parse_vary
 from .study_spec import StudySpec, Variant
+from .tune_journal import Interrupts, TuneInterrupted, check_out, clear_previous, fail
 
 # Search ranges, log-uniform (the gains are scale parameters): generous around the paper's.
 SEARCH_SPACES: dict[str, dict[str, tuple[float, float]]] = {
@@ -206,7 +204,7 @@ def tune(*, trajectory: str, kind: str, trials: int, runs_per_trial: int, out: P
                    for t in study.get_trials(deepcopy=False))
 
     backend_name = backend.name      # while the backend is open (a cluster's client)
-    with backend, _Interrupts() as interrupts:
+    with backend, Interrupts() as interrupts:
         while finished() < trials:
             asked: list = []        # asked and not yet told: failed if the round breaks off
             try:
@@ -253,7 +251,7 @@ def tune(*, trajectory: str, kind: str, trials: int, runs_per_trial: int, out: P
                     asked.remove(trial)
                 interrupts.check()
             except BaseException as err:
-                _fail(study, asked)
+                fail(study, asked)
                 if isinstance(err, KeyboardInterrupt):
                     raise TuneInterrupted(
                         f"interrupted: the {len(asked)} trial(s) in flight are marked FAIL "
@@ -305,111 +303,6 @@ def tune(*, trajectory: str, kind: str, trials: int, runs_per_trial: int, out: P
     summary = clean_json(summary)
     (out / "tune.json").write_text(json.dumps(summary, indent=2))
     return summary
-
-
-# What a search writes into its folder; ``--overwrite`` removes them first.
-TUNE_FILES = ("journal.log", "gains.yaml", "trials.csv", "tune.json", "compare")
-
-
-def check_out(out: Path, name: str, config: dict, *, overwrite: bool) -> None:
-    """:class:`ConfigError` when ``out`` holds another search (a journal without the study
-    ``name``, or a search's files without a journal), unless ``overwrite``. The same search
-    (its journal holds ``name``) continues."""
-    if overwrite:
-        return
-    held = [n + ("/" if n == "compare" else "") for n in TUNE_FILES if (out / n).exists()]
-    if not held:
-        return
-    theirs = journal_configs(out / "journal.log")
-    if name in theirs:
-        return
-    mine = json.loads(json.dumps(clean_json(config)))
-    if theirs:
-        other = next(iter(theirs.values()))
-        differ = [k for k in {**mine, **other} if other.get(k) != mine.get(k)]
-        why = f"its study differs in {', '.join(differ)}"
-    else:
-        why = "no journal of its study"
-    raise ConfigError(f"{out} holds another tune ({', '.join(held)}; {why}): pass --overwrite "
-                      "to replace it, or choose another --out")
-
-
-def journal_configs(path: Path) -> dict[str, dict]:
-    """``{study name: its config}`` of the studies in the journal at ``path`` ({} if none)."""
-    if not path.is_file():
-        return {}
-    optuna = _optuna()
-    from optuna.storages import JournalStorage
-    from optuna.storages.journal import JournalFileBackend
-
-    storage = JournalStorage(JournalFileBackend(str(path)))
-    return {s.study_name: s.user_attrs.get("config") or {}
-            for s in optuna.get_all_study_summaries(storage)}
-
-
-def clear_previous(out: Path) -> None:
-    """Remove what a previous search left in ``out``."""
-    import shutil
-
-    for name in TUNE_FILES:
-        path = out / name
-        if path.is_dir():
-            shutil.rmtree(path)
-        else:
-            path.unlink(missing_ok=True)
-
-
-class TuneInterrupted(KeyboardInterrupt):
-    """A search interrupted: the trials in flight are failed, so none is left RUNNING, and
-    a rerun asks for as many new ones. Its text says so (``dwmr`` prints it, exit 130)."""
-
-
-def _fail(study, asked: list) -> None:
-    """Tell every trial of ``asked`` FAIL: a trial left RUNNING in the journal stays so."""
-    from optuna.trial import TrialState
-
-    for trial in asked:
-        study.tell(trial, state=TrialState.FAIL)
-
-
-class _Interrupts:
-    """Ctrl-C during the search: at once while the runs are out (:meth:`at_once`), else at
-    the next :meth:`check`, between two of Optuna's journal operations. Interrupted in the
-    middle of one, its file lock is left half renamed and the journal cannot be written
-    again (not even to fail the trials in flight). In threads other than the main one,
-    Python's own handling stays."""
-
-    def __init__(self) -> None:
-        self.pending = self.now = False
-        self.previous = None
-
-    def __enter__(self) -> "_Interrupts":
-        if threading.current_thread() is threading.main_thread():
-            self.previous = signal.signal(signal.SIGINT, self._handler)
-        return self
-
-    def __exit__(self, *exc) -> None:
-        if self.previous is not None:
-            signal.signal(signal.SIGINT, self.previous)
-
-    def _handler(self, signum, frame) -> None:
-        if self.now:
-            raise KeyboardInterrupt
-        self.pending = True
-
-    def check(self) -> None:
-        if self.pending:
-            self.pending = False
-            raise KeyboardInterrupt
-
-    @contextmanager
-    def at_once(self):
-        self.check()
-        self.now = True
-        try:
-            yield
-        finally:
-            self.now = False
 
 
 def _controller_fixed(fixed: dict) -> dict:
