@@ -152,7 +152,7 @@ def test_plots_are_written_as_png(written, tmp_path, capsys):
 
 
 def test_matplotlib_is_not_imported_by_evaluation():
-    code = ("import sys; import dwmr_stsmc.analysis.evaluate, dwmr_stsmc.cli.main; "
+    code = ("import sys; import dwmr_stsmc.analysis.evaluate, dwmr_stsmc.cli.eval; "
             "print('matplotlib' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"

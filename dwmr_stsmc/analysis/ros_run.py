@@ -27,7 +27,6 @@ anything starts, in one line; ``overwrite`` replaces it.
 from __future__ import annotations
 
 import contextlib
-import json
 import math
 import re
 import shutil
@@ -38,6 +37,8 @@ from pathlib import Path
 from dwmr_stsmc.core.closed_loop import control_steps
 from dwmr_stsmc.core.errors import ConfigError, DwmrError
 from dwmr_stsmc.core.run_config import RunConfig
+
+from dwmr_stsmc.analysis import strict_json
 
 START_TIME = 2.0          # s of sim time at which the trajectory and the robot start
 PATH_MARGIN = 1.0         # s of reference published beyond the run
@@ -211,7 +212,7 @@ def run_experiment(spec: RunSpec, out_dir: str | Path, *, domain_id: int | None 
     result = evaluate_recording(bag, spec, start_ns, end_ns,
                                 plots=out.parent / "plots" if plots else None)
     result.update(meta, bag=str(bag))
-    (out / "figures.json").write_text(json.dumps(result, indent=2, default=float))
+    (out / "figures.json").write_text(strict_json.dumps(result, indent=2))
     return result
 
 

@@ -1,4 +1,5 @@
-"""``dwmr tune``: search a controller's gains with Optuna against a Monte Carlo set of robots.
+"""A search of a controller's gains with Optuna against a Monte Carlo set of robots
+(``dwmr tune``, :mod:`dwmr_stsmc.cli.tune`).
 
     dwmr tune --trajectory C2 --controller stsmc --trials 200 --runs-per-trial 32 \\
         [--vary NAME=LO:HI ...] [--set NAME=VALUE ...] [--scheduler tcp://HOST:PORT] --out DIR
@@ -35,13 +36,11 @@
 
 from __future__ import annotations
 
-import argparse
 import csv
 import hashlib
 import json
 import math
 import signal
-import sys
 import threading
 import time
 from contextlib import contextmanager
@@ -53,12 +52,10 @@ import numpy as np
 from dwmr_stsmc.core.controllers import controller_kind, gains_for
 from dwmr_stsmc.core.errors import ConfigError
 from dwmr_stsmc.core.gains import Envelope, check_gains, estimate_bounds
-from dwmr_stsmc.core.plant import PROFILES
 
+from dwmr_stsmc.analysis import strict_json
 from dwmr_stsmc.analysis.batch_pool import MAX_CHUNK, chunk_size, engine_task, open_backend
-from dwmr_stsmc.cli.options import add_settings_argument, settings_from_args
-from dwmr_stsmc.analysis.study import chunk_key, clean_json, run_study
-from dwmr_stsmc.analysis.study.parse import parse_vary
+from dwmr_stsmc.analysis.study import chunk_key, run_study
 from dwmr_stsmc.analysis.study.spec import StudySpec, Variant
 
 # Search ranges, log-uniform (the gains are scale parameters): generous around the paper's.
@@ -192,7 +189,7 @@ def tune(*, trajectory: str, kind: str, trials: int, runs_per_trial: int, out: P
     sampler = optuna.samplers.TPESampler(seed=seed + existing)
     study = optuna.create_study(study_name=name, storage=storage, sampler=sampler,
                                 direction="minimize", load_if_exists=True)
-    study.set_user_attr("config", clean_json(config))
+    study.set_user_attr("config", strict_json.plain(config))
     if existing == 0:
         paper = {n: getattr(paper_exp.gains, n) for n in space}
         study.enqueue_trial(paper, user_attrs={"origin": "paper"})
@@ -288,7 +285,7 @@ def tune(*, trajectory: str, kind: str, trials: int, runs_per_trial: int, out: P
                         **best.user_attrs},
                "paper": _paper_trial(trials_all), "weight": weight,
                "envelope": asdict(ENVELOPE), "wall_s": wall, "backend": backend_name,
-               "gains": str(gains_path), "config": clean_json(config)}
+               "gains": str(gains_path), "config": strict_json.plain(config)}
     if compare_runs:
         compare = replace(base, runs=compare_runs, seed=seed + COMPARE_SEED_OFFSET,
                           controllers=(Variant("paper", kind),
@@ -302,8 +299,8 @@ def tune(*, trajectory: str, kind: str, trials: int, runs_per_trial: int, out: P
                               for label in ("paper", "tuned")}
         summary["compare"]["seed"] = compare.seed
         summary["compare"]["runs"] = compare_runs
-    summary = clean_json(summary)
-    (out / "tune.json").write_text(json.dumps(summary, indent=2))
+    summary = strict_json.plain(summary)
+    (out / "tune.json").write_text(strict_json.dumps(summary, indent=2))
     return summary
 
 
@@ -323,7 +320,7 @@ def check_out(out: Path, name: str, config: dict, *, overwrite: bool) -> None:
     theirs = journal_configs(out / "journal.log")
     if name in theirs:
         return
-    mine = json.loads(json.dumps(clean_json(config)))
+    mine = json.loads(strict_json.dumps(config))
     if theirs:
         other = next(iter(theirs.values()))
         differ = [k for k in {**mine, **other} if other.get(k) != mine.get(k)]
@@ -455,71 +452,3 @@ def write_gains(kind: str, gains: dict, path: Path, *, note: str = "") -> Path:
         "# dwmr study --params-file gains.yaml ... (also dwmr table, dwmr experiment)\n")
     path.write_text(header + yaml.safe_dump(doc, sort_keys=False))
     return path
-
-
-# --- the command ---------------------------------------------------------------------
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--trajectory", default="C2", help="C1, C2, figure8, ... (C2)")
-    parser.add_argument("--controller", default="stsmc",
-                        help="stsmc, fosmc_bl or kanayama (stsmc)")
-    parser.add_argument("--trials", type=int, default=200,
-                        help="finished trials in the study, pruned ones included (200)")
-    parser.add_argument("--runs-per-trial", type=int, default=32,
-                        help="validation robots, the same for every trial (32)")
-    parser.add_argument("--vary", action="append", default=[], metavar="NAME=LO:HI|a,b,c",
-                        help="sample the validation robots (as dwmr study)")
-    add_settings_argument(parser)
-    parser.add_argument("--profile", default="nominal", choices=tuple(PROFILES))
-    parser.add_argument("--duration", type=float, default=60.0, help="s per run (60)")
-    parser.add_argument("--seed", type=int, default=0,
-                        help="seed of the validation robots and of the sampler (0)")
-    parser.add_argument("--weight", type=float, default=DEFAULT_WEIGHT,
-                        help="m of objective per m/s^2 of median chattering (1e-3)")
-    parser.add_argument("--parallel", type=int, default=8,
-                        help="trials asked and run at a time (8)")
-    parser.add_argument("--compare-runs", type=int, default=1000,
-                        help="fresh robots for the tuned-vs-paper study (1000; 0: none)")
-    parser.add_argument("--workers", type=int, default=None, help="local processes")
-    parser.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
-                        help="run the trials on this Dask cluster")
-    parser.add_argument("--out", required=True, metavar="DIR", help="output folder")
-    parser.add_argument("--overwrite", action="store_true",
-                        help="replace another search in DIR (the same one continues without it)")
-    parser.add_argument("--json", action="store_true", help="print the summary as JSON")
-    parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
-
-
-def run(args: argparse.Namespace) -> int:
-    settings = settings_from_args(args)
-    vary = tuple(parse_vary(text) for text in args.vary)
-    summary = tune(trajectory=args.trajectory, kind=args.controller, trials=args.trials,
-                   runs_per_trial=args.runs_per_trial, out=Path(args.out), vary=vary,
-                   settings=tuple(settings.items()), profile=args.profile,
-                   duration=args.duration, seed=args.seed, weight=args.weight,
-                   parallel=args.parallel, workers=args.workers, scheduler=args.scheduler,
-                   compare_runs=args.compare_runs, overwrite=args.overwrite,
-                   progress=None if args.quiet else sys.stderr)
-    if args.json:
-        print(json.dumps(summary, indent=2))
-        return 0
-    best = summary["best"]
-    print(f"{summary['complete']} trials run, {summary['pruned']} pruned by (26), "
-          f"{summary['wall_s']:.1f} s on {summary['backend']}")
-    print(f"best: trial {best['number']}, objective {best['value']:.4g} m (p95 e_rms "
-          f"{best['e_rms_p95']:.4g} m, median chattering {best['chatter_median']:.4g})")
-    print("  " + ", ".join(f"{k} = {v:.4g}" for k, v in best["params"].items()))
-    paper = summary.get("paper")
-    if paper and paper.get("value") is not None:
-        print(f"paper's gains (trial {paper['number']}): objective {paper['value']:.4g} m "
-              f"(p95 e_rms {paper['e_rms_p95']:.4g} m)")
-    if "compare" in summary:
-        c = summary["compare"]
-        print(f"on {c['runs']} fresh robots (seed {c['seed']}), median / p95 / max e_rms:")
-        for label in ("paper", "tuned"):
-            e = c[label]["e_rms"]
-            print(f"  {label:6s} {e['median']:.3g} / {e['p95']:.3g} / {e['max']:.3g} m, "
-                  f"median tv_w {c[label]['tv_w']['median']:.3g}, diverged "
-                  f"{c[label]['diverged']}")
-    print(f"{args.out}/gains.yaml written")
-    return 0

@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import itertools
-import json
 import math
 import os
 import sys
@@ -30,6 +29,7 @@ from dwmr_stsmc.core.run_config import RunConfig
 from dwmr_stsmc.core.plant import PROFILES
 
 from dwmr_stsmc.cli.options import add_settings_argument, settings_from_args
+from dwmr_stsmc.analysis.strict_json import dumps
 from dwmr_stsmc.analysis.ros_run import RunSpec, check_out, run_experiment
 
 DEFAULT_TRAJECTORIES = paper.TRAJECTORIES
@@ -240,7 +240,7 @@ def run(args: argparse.Namespace) -> int:
     with Zygote() as zygote:
         rows = _run_all(specs, args, log, jobs, zygote)
     if args.json:
-        print(json.dumps(rows[0] if len(rows) == 1 else rows, indent=2, default=float))
+        print(dumps(rows[0] if len(rows) == 1 else rows, indent=2))
         return 0
     print(_table(rows))
     table1 = _table1(rows) if args.profile == "nominal" else None

@@ -8,9 +8,9 @@ and limits, the Powerbot's physical parameters, the uncertainties and the run's 
 from __future__ import annotations
 
 import argparse
-import json
 
 from dwmr_stsmc.core.run_config import FIELDS
+from dwmr_stsmc.analysis.strict_json import dumps
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -27,9 +27,9 @@ def _ambiguous() -> set[str]:
 def run(args: argparse.Namespace) -> int:
     chosen = [f for f in FIELDS.values() if args.section in (None, f.section)]
     if args.json:
-        print(json.dumps({f.qualified: {"default": f.spec.default, "range": f.spec.range_text,
-                                        "description": f.spec.description} for f in chosen},
-                         indent=2))
+        print(dumps({f.qualified: {"default": f.spec.default, "range": f.spec.range_text,
+                                   "description": f.spec.description} for f in chosen},
+                    indent=2))
         return 0
     ambiguous = _ambiguous()
     width = max(len(f.qualified) for f in chosen)

@@ -7,7 +7,6 @@ channel, C, Psi_m, Psi_M, whether (a, b) satisfy (26), and the smallest admissib
 from __future__ import annotations
 
 import argparse
-import json
 import math
 
 import numpy as np
@@ -16,6 +15,7 @@ from dwmr_stsmc.core.controllers import PARAMETERS, validate_params
 from dwmr_stsmc.core.errors import ConfigError
 from dwmr_stsmc.core.gains import Envelope, check_gains, estimate_bounds
 from dwmr_stsmc.core.trajectories import SHAPES, make_trajectory
+from dwmr_stsmc.analysis.strict_json import dumps
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -57,9 +57,9 @@ def run(args: argparse.Namespace) -> int:
                              times=np.arange(args.t_from, args.t_to, 0.05))
     result = check_gains(args.a_v, args.b_v, args.a_w, args.b_w, vb, wb)
     if args.json:
-        print(json.dumps({ch: {"ok": c.ok, "a_min": c.a_min, "b_min": c.b_min,
-                               "C": c.bounds.c, "psi_m": c.bounds.psi_m,
-                               "psi_M": c.bounds.psi_max} for ch, c in result.items()}))
+        print(dumps({ch: {"ok": c.ok, "a_min": c.a_min, "b_min": c.b_min,
+                          "C": c.bounds.c, "psi_m": c.bounds.psi_m,
+                          "psi_M": c.bounds.psi_max} for ch, c in result.items()}))
     else:
         for ch, c in result.items():
             a, b = (args.a_v, args.b_v) if ch == "v" else (args.a_w, args.b_w)

@@ -28,17 +28,17 @@ SUBCOMMANDS = (
      "time-parameterise an untimed path (a CSV of x,y) within limits"),
     ("experiment", "dwmr_stsmc.cli.experiment",
      "run the paper's experiments through ROS, record, evaluate"),
-    ("eval", "dwmr_stsmc.analysis.evaluate", "RMS table and plots from recorded bags"),
-    ("replay", "dwmr_stsmc.analysis.replay",
+    ("eval", "dwmr_stsmc.cli.eval", "RMS table and plots from recorded bags"),
+    ("replay", "dwmr_stsmc.cli.replay",
      "feed a bag's odometry and reference through a controller, offline or (--node) "
      "through the controller node in lockstep"),
     ("play", "dwmr_stsmc.cli.play",
      "publish a bag's messages over DDS with their timing (ros2 bag play)"),
     ("repair", "dwmr_stsmc.cli.repair", "make a bag whole again after its recorder was killed"),
     ("bench", "dwmr_stsmc.cli.bench", "benchmarks that print figures (core, ros, eval, study)"),
-    ("study", "dwmr_stsmc.analysis.study",
+    ("study", "dwmr_stsmc.cli.study",
      "Monte Carlo study of the controllers on sampled robots"),
-    ("tune", "dwmr_stsmc.analysis.tune",
+    ("tune", "dwmr_stsmc.cli.tune",
      "search a controller's gains with Optuna against sampled robots"),
 )
 

@@ -1,11 +1,13 @@
-"""Options the ``dwmr`` commands share: ``--set NAME=VALUE`` on the run configuration, and
+"""Options the ``dwmr`` commands share: ``--set NAME=VALUE`` on the run configuration,
 ``--params-file FILE``, a controller node's parameter file (``dwmr tune``'s ``gains.yaml``,
-``config/controller.yaml``) read as the same settings."""
+``config/controller.yaml``) read as the same settings, and the option types (argparse
+``type=``) several commands use."""
 
 from __future__ import annotations
 
 import argparse
 import difflib
+import math
 
 from dwmr_stsmc.core.controllers import PARAMETERS
 from dwmr_stsmc.core.errors import ConfigError
@@ -16,6 +18,26 @@ from dwmr_stsmc.core.params import coerce
 # (topics, watchdogs, frames, the kind) do not change an offline run and are skipped.
 NODE_RUN_FIELDS = {"period": "run.control_period", "predict_odometry": "run.predict"}
 NODE_SECTION = "/controller"
+
+
+def name_value(text: str) -> tuple[str, float]:
+    """``NAME=NUMBER`` as ``(NAME, NUMBER)`` (``--param``, ``--trajectory-param``)."""
+    key, _, value = text.partition("=")
+    try:
+        return key.strip(), float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected NAME=NUMBER, got {text!r}") from None
+
+
+def pose(text: str) -> tuple[float, float, float]:
+    """``X,Y,THETA``, three finite numbers (``dwmr eval --origin``)."""
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        values = ()
+    if len(values) != 3 or not all(math.isfinite(v) for v in values):
+        raise argparse.ArgumentTypeError(f"expected X,Y,THETA, got {text!r}")
+    return values
 
 
 def add_settings_argument(parser: argparse.ArgumentParser) -> None:

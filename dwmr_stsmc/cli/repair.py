@@ -24,7 +24,6 @@ repaired, holding the lock meanwhile, and the stale lock file removed.
 
 from __future__ import annotations
 
-import json
 import os
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -33,6 +32,7 @@ import yaml
 
 from dwmr_stsmc.bag import (MCAP_MAGIC, RECORDING_LOCK, BagError, FileStats, TopicMeta,
                            bag_files, lock_holder, open_for_writing, scan_mcap, write_metadata)
+from dwmr_stsmc.analysis.strict_json import dumps
 
 
 @dataclass
@@ -221,7 +221,7 @@ def run(args) -> int:
     report = repair_bag(args.bag, backup=args.backup)
     lost = hopeless(report)
     if args.json:
-        print(json.dumps({"bag": str(args.bag), "files": [asdict(r) for r in report]}, indent=2))
+        print(dumps({"bag": str(args.bag), "files": [asdict(r) for r in report]}, indent=2))
     else:
         for r in report:
             if r.rewritten:

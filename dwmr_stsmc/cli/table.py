@@ -8,7 +8,6 @@ STSMC in the textbook form (the printed law (25) without this package's options)
 from __future__ import annotations
 
 import argparse
-import json
 import math
 
 from dwmr_stsmc.core import paper
@@ -18,6 +17,7 @@ from dwmr_stsmc.core.run_config import RunConfig
 from dwmr_stsmc.core.plant import PROFILES
 
 from dwmr_stsmc.cli.options import add_settings_argument, settings_from_args
+from dwmr_stsmc.analysis.strict_json import dumps
 
 VARIABLES = (("e_rms", "e (m)"), ("theta_rms", "theta_e (rad)"))
 
@@ -117,7 +117,7 @@ def run(args: argparse.Namespace) -> int:
                               "integral_init": PARAMETERS["integral_init"].default,
                               "ramp_in": True, "duration_s": args.duration,
                               "settings": settings}
-        print(json.dumps(payload, indent=2))
+        print(dumps(payload, indent=2))
         return 0
     changed = "".join(f", {k}={v}" for k, v in settings.items())
     for name in profiles:

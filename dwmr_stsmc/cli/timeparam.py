@@ -15,7 +15,6 @@ each on stderr. ``--plot FILE.png`` draws the path and the profile.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 from pathlib import Path
@@ -27,6 +26,7 @@ from dwmr_stsmc.core.params import coerce
 from dwmr_stsmc.core.timed_path import MAX_POSES, sample_times
 from dwmr_stsmc.core.timeparam import TIMEPARAM_PARAMETERS, Limits, load_path
 from dwmr_stsmc.core.trajectories import sample_many
+from dwmr_stsmc.analysis.strict_json import dumps
 
 MAX_SAMPLE_PERIOD = 0.02   # s: the samples are at most this far apart
 COLUMNS = ("t", "x", "y", "theta", "v", "w")
@@ -82,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
         plot_timed_path(rows, Path(args.plot), title=f"{Path(args.path).name}: "
                         f"{traj.duration:.2f} s, {traj.length:.2f} m, {traj.cusps} cusp(s)")
     if args.json:
-        print(json.dumps({"duration": traj.duration, "samples": rows.tolist()}))
+        print(dumps({"duration": traj.duration, "samples": rows.tolist()}))
         return 0
     # repr: the shortest text that reads back as the same float (samples can be microseconds
     # apart at times of hundreds of seconds, so fewer digits break the limits between them).

@@ -24,7 +24,6 @@ the speed. The drifts are searched at a thousandth at most.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 from pathlib import Path
@@ -34,6 +33,8 @@ import numpy as np
 from dwmr_stsmc.core import paper
 from dwmr_stsmc.core.errors import DwmrError
 from dwmr_stsmc.core.run_config import RunConfig, field_named
+
+from dwmr_stsmc.analysis import strict_json
 
 
 # The fields searched and their ranges: a Powerbot in a lab, from nominal to beyond
@@ -158,7 +159,7 @@ def search(out: Path, *, trials: int = 2048, parallel: int = 64, seed: int = 0,
               "ratios": {"/".join(c): checked[c] for c in CELLS},
               "within_15pct": within(checked), "score": score(checked),
               "candidates": len(rows), "trial": best["number"], "search_seed": seed}
-    (out / "paper_lab.json").write_text(json.dumps(result, indent=2))
+    (out / "paper_lab.json").write_text(strict_json.dumps(result, indent=2))
     return result
 
 
@@ -189,7 +190,7 @@ def main(argv=None) -> int:
     except DwmrError as err:
         print(f"paper_lab: error: {err}", file=sys.stderr)
         return 1
-    print(json.dumps(result, indent=2))
+    print(strict_json.dumps(result, indent=2))
     return 0
 
 

@@ -10,10 +10,11 @@ so ``dwmr bench --help`` lists them all and a benchmark's dependencies load only
 from __future__ import annotations
 
 import argparse
-import json
 import math
 
 from dwmr_stsmc.core.errors import DwmrError
+
+from dwmr_stsmc.analysis.strict_json import dumps
 
 # (benchmark, module, one-line help)
 SUBCOMMANDS = (
@@ -55,7 +56,7 @@ def _format(value) -> str:
 def report(result: dict, as_json: bool) -> int:
     """A benchmark's figures on stdout: one ``name  value`` line each, or JSON."""
     if as_json:
-        print(json.dumps(result, indent=2, default=float))
+        print(dumps(result, indent=2))
     else:
         width = max(len(k) for k in result) if result else 0
         for key, value in result.items():

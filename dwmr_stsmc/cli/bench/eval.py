@@ -25,7 +25,6 @@ import os
 import re
 import shutil
 import signal
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -34,7 +33,7 @@ import numpy as np
 
 from dwmr_stsmc.bag import open_bag
 from dwmr_stsmc.testing.synthetic_bags import synthesize_run
-from dwmr_stsmc.core.errors import DwmrError
+from dwmr_stsmc.analysis.strict_json import dumps
 from dwmr_stsmc.cli.bench import add_json_option, report
 
 
@@ -65,7 +64,7 @@ def _cached_bag(cache: Path, hours: float) -> tuple[Path, dict, float]:
     os.replace(tmp, bag)
     keep = {k: v for k, v in info.items() if not isinstance(v, np.ndarray)}
     keep["path"] = str(bag)
-    info_file.write_text(json.dumps(keep))
+    info_file.write_text(dumps(keep))
     return bag, keep, took
 
 
@@ -149,27 +148,3 @@ def run_bench(args) -> dict:
 
 def run(args) -> int:
     return report(run_bench(args), args.json)
-
-
-def main(argv: list[str] | None = None) -> int:
-    import argparse
-
-    parser = argparse.ArgumentParser(prog="dwmr bench eval", description=__doc__.splitlines()[0])
-    add_arguments(parser)
-    parser.add_argument("--json", action="store_true")
-    args = parser.parse_args(argv)
-    try:
-        res = run_bench(args)
-    except DwmrError as err:
-        print(f"dwmr bench eval: error: {err}", file=sys.stderr)
-        return 1
-    if args.json:
-        print(json.dumps(res, indent=2))
-    else:
-        for key, value in res.items():
-            print(f"{key:28s} {value}")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())
