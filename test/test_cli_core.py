@@ -1,10 +1,13 @@
 """`dwmr table` and `dwmr bench core` as a user runs them: the installed console script."""
 
 import json
+import subprocess
+import sys
 
 import pytest
 
 from dwmr_stsmc.core import paper
+from dwmr_stsmc.cli.main import SUBCOMMANDS
 from support.paths import run_dwmr
 
 
@@ -60,3 +63,23 @@ def test_gains_reports_26_and_exit_code():
     ramp = run_dwmr("gains", "--trajectory", "C2")
     assert ramp.returncode == 3
     assert "does NOT satisfy (26)" in ramp.stdout
+
+
+def test_help_imports_no_command_module():
+    """``dwmr --help`` lists every command without importing one: the registry names the
+    modules, and only the command that runs is imported (numpy, rclpy and the rest with it)."""
+    proc = subprocess.run([sys.executable, "-X", "importtime", "-m", "dwmr_stsmc.cli.main",
+                           "--help"], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    for name, _, _ in SUBCOMMANDS:
+        assert name in proc.stdout
+    imported = {line.rpartition("|")[2].strip() for line in proc.stderr.splitlines()
+                if line.startswith("import time:")}
+    ours = sorted(m for m in imported if m.startswith("dwmr_stsmc"))
+    print(f"dwmr --help imports {len(imported)} modules, of the package: {ours}")
+    commands = {module for _, module, _ in SUBCOMMANDS}
+    assert not [m for m in ours if m in commands or m.startswith(("dwmr_stsmc.analysis",
+                                                                   "dwmr_stsmc.cli.bench"))]
+    assert ours and set(ours) <= {"dwmr_stsmc", "dwmr_stsmc.cli", "dwmr_stsmc.core",
+                                  "dwmr_stsmc.core.errors"}
+    assert "numpy" not in imported
