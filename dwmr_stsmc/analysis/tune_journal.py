@@ -13,7 +13,7 @@ from pathlib import Path
 
 from dwmr_stsmc.core.errors import ConfigError
 
-from dwmr_stsmc.analysis.study import clean_json
+from dwmr_stsmc.analysis import strict_json
 
 # What a search writes into its folder; ``--overwrite`` removes them first.
 TUNE_FILES = ("journal.log", "gains.yaml", "trials.csv", "tune.json", "compare")
@@ -31,7 +31,7 @@ def check_out(out: Path, name: str, config: dict, *, overwrite: bool) -> None:
     theirs = journal_configs(out / "journal.log")
     if name in theirs:
         return
-    mine = json.loads(json.dumps(clean_json(config)))
+    mine = json.loads(strict_json.dumps(config))
     if theirs:
         other = next(iter(theirs.values()))
         differ = [k for k in {**mine, **other} if other.get(k) != mine.get(k)]
