@@ -1,11 +1,12 @@
 """`dwmr table` and `dwmr bench core` as a user runs them: the installed console script."""
 
 import json
+import re
 
 import pytest
 
 from dwmr_stsmc.core import paper
-from support.paths import run_dwmr
+from support.paths import ROOT, run_dwmr
 
 
 @pytest.fixture(scope="module")
@@ -32,11 +33,24 @@ def test_table_json_reproduces_the_papers_claims(table_json):
             assert bl >= 10 * st
 
 
-def test_table_text_prints_paper_and_ratio_columns():
-    out = run_dwmr("table", "--profile", "nominal", "--duration", "20")
+def _readme_table() -> str:
+    """The two tables README.md shows as measured with ``dwmr table``."""
+    text = (ROOT / "README.md").read_text()
+    block = re.search(r"Measured with `dwmr table`:\n\n```\n(.*?)```", text, re.S)
+    assert block, "README.md has no block of `dwmr table` output"
+    return block.group(1).strip()
+
+
+def test_table_prints_the_figures_the_readme_shows():
+    """Table 1's printed digits, both profiles, pinned: the paper's columns, the simulated
+    ones, the ratios, BL/ST and the textbook column, as README.md shows them. A change to
+    the core that moves any printed digit fails here (``scripts/table1-bits`` tells the
+    last bit)."""
+    out = run_dwmr("table")
     assert out.returncode == 0, out.stderr
-    assert "paper BL" in out.stdout and "ratio" in out.stdout and "textbook" in out.stdout
-    assert "0.6785" in out.stdout
+    printed = out.stdout.split("\n\nSTSMC options")[0].strip()
+    print(printed)
+    assert printed == _readme_table()
 
 
 def test_bench_core_prints_the_keys():

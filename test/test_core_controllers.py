@@ -40,6 +40,28 @@ def test_stsmc_first_step_and_integral_hand_computed():
     assert out2.int_v == pytest.approx(0.0015 + 0.003)
 
 
+def test_stsmc_two_steps_of_each_channel_hand_computed_with_distinct_gains():
+    """Every gain distinct and the surfaces of opposite signs, so that a gain, a surface or
+    a sign taken from the other channel changes a figure (at the paper's gains b_v = b_w)."""
+    ctrl = make_controller("stsmc", **PRINTED, k1=2.0, k2=3.0, k3=4.0,
+                           a_v=0.6, b_v=0.2, a_w=0.9, b_w=0.05)
+    err = TrackingError(0.09, -0.3, 0.4)
+    sigma_v = 2.0 * 0.09                               # k1 x_e = 0.18
+    sigma_w = 3.0 * -0.3 + 4.0 * math.sin(0.2)         # k2 y_e + k3 sin(theta_e/2) = -0.105
+    assert sigma_v > 0.0 > sigma_w
+    out = ctrl.step(err, ref(0.5, 0.3), 0.015)
+    assert (out.sigma_v, out.sigma_w) == pytest.approx((sigma_v, sigma_w), rel=1e-12)
+    assert out.v == pytest.approx(0.6 * math.sqrt(sigma_v), rel=1e-12)     # v_2 still 0
+    assert out.w == pytest.approx(-0.9 * math.sqrt(-sigma_w), rel=1e-12)   # w_2 still 0
+    assert out.int_v == pytest.approx(0.2 * 0.015, rel=1e-12)               # + b_v dt
+    assert out.int_w == pytest.approx(-0.05 * 0.015, rel=1e-12)             # - b_w dt
+    out2 = ctrl.step(err, ref(0.5, 0.3), 0.020)
+    assert out2.v == pytest.approx(0.6 * math.sqrt(sigma_v) + 0.003, rel=1e-12)
+    assert out2.w == pytest.approx(-0.9 * math.sqrt(-sigma_w) - 0.00075, rel=1e-12)
+    assert out2.int_v == pytest.approx(0.003 + 0.2 * 0.020, rel=1e-12)
+    assert out2.int_w == pytest.approx(-0.00075 - 0.05 * 0.020, rel=1e-12)
+
+
 def test_stsmc_feedforward_adds_reference_velocity():
     ctrl = make_controller("stsmc", feedforward="reference")
     out = ctrl.step(TrackingError(0.0, 0.0, 0.2), ref(0.5, 0.3), 0.015)
