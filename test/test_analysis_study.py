@@ -10,6 +10,7 @@ import sys
 import time
 
 import numpy as np
+import pandas as pd     # a test requirement (setup.py), so never a skip
 import pytest
 
 from dwmr_stsmc.core.errors import ConfigError
@@ -167,7 +168,6 @@ def test_a_fixed_seed_gives_the_same_robots_and_another_seed_others():
 # --- common random numbers and the outputs -----------------------------------------
 
 def test_every_controller_sees_the_same_sampled_robots(small):
-    pd = pytest.importorskip("pandas")
     runs = pd.read_csv(small / "runs.csv")
     by = {c: g.set_index("run")[["trajectory", "seed", "payload", "odom_period"]]
           for c, g in runs.groupby("controller")}
@@ -177,7 +177,6 @@ def test_every_controller_sees_the_same_sampled_robots(small):
 
 
 def test_runs_csv_has_the_documented_columns_for_pandas(small):
-    pd = pytest.importorskip("pandas")
     runs = pd.read_csv(small / "runs.csv")
     assert list(runs.columns[:6]) == ["run", "controller", "trajectory", "seed", "payload",
                                       "odom_period"]
@@ -189,8 +188,7 @@ def test_runs_csv_has_the_documented_columns_for_pandas(small):
 
 
 def test_runs_parquet_holds_the_same_rows(small):
-    pd = pytest.importorskip("pandas")
-    pytest.importorskip("pyarrow")
+    pytest.importorskip("pyarrow")     # optional: runs.parquet is written only with it
     csv, parquet = pd.read_csv(small / "runs.csv"), pd.read_parquet(small / "runs.parquet")
     assert list(parquet.columns) == list(csv.columns)
     assert np.array_equal(parquet["e_rms"].to_numpy(), csv["e_rms"].to_numpy())
@@ -227,7 +225,6 @@ def test_the_plots_and_the_report_exist(small):
 
 
 def test_the_worst_run_is_the_one_with_the_largest_e_rms(small):
-    pd = pytest.importorskip("pandas")
     runs = pd.read_csv(small / "runs.csv")
     summary = json.loads((small / "summary.json").read_text())
     for label, group in runs.groupby("controller"):

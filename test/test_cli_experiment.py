@@ -13,7 +13,9 @@ from dwmr_stsmc.core.run_config import RunConfig, parse_settings
 from dwmr_stsmc.analysis.ros_run import RunSpec, run_experiment
 
 DURATION = 20.0  # s of sim time per run: short for CI, long enough for the steady state
-TOLERANCE = 0.02  # issue 3: within 2 % of the offline core
+# Relative difference from the offline core: the same loop in lockstep, so only the bag's
+# rounding stays (headings as quaternions: some 3e-7 on C1's e_max; a tick off is 1e-3).
+TOLERANCE = 1e-6
 CLOCK_STEP = CONTROL_PERIOD  # s: the lockstep's /clock step
 
 pytestmark = pytest.mark.usefixtures("isolated_process")

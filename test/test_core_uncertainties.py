@@ -141,8 +141,9 @@ def test_out_of_range_new_uncertainty_is_refused_naming_field_and_range(name, va
 
 
 def test_the_simulator_declares_every_uncertainty_with_the_cores_range():
-    params = pytest.importorskip("dwmr_stsmc.ros.params")
-    _, uncertain = params.simulator_tables("nominal")
+    from dwmr_stsmc.ros.params import simulator_tables   # no ROS: the tables alone
+
+    _, uncertain = simulator_tables("nominal")
     for name, (low, high) in UNCERTAINTY_RANGES.items():
         spec = uncertain[name]
         assert (spec.low, spec.high, spec.default) == (low, high, 0.0)

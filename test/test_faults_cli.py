@@ -165,6 +165,20 @@ ERRORS = [
     ("bench-core-steps-zero", ["bench", "core", "--steps", "0"], "--steps must be"),
     ("bench-eval-hours-nan", ["bench", "eval", "--hours", "nan"], "--hours must be"),
     ("bench-ros-duration-negative", ["bench", "ros", "--duration", "-1"], "--duration must be"),
+    # (a small study, so that a check that is gone fails fast instead of running one)
+    ("bench-study-runs-zero", ["bench", "study", "--runs", "0", "--no-dask"],
+     "--runs must be finite and > 0, got 0"),
+    ("bench-study-duration-nan", ["bench", "study", "--runs", "2", "--duration", "nan",
+                                  "--no-dask"], "--duration must be finite and > 0, got nan"),
+    ("bench-study-scalar-sample-negative", ["bench", "study", "--runs", "2", "--duration", "1",
+                                            "--scalar-sample", "-1", "--no-dask"],
+     "--scalar-sample must be finite and > 0"),
+    ("bench-study-repeat-zero", ["bench", "study", "--runs", "2", "--duration", "1",
+                                 "--repeat", "0", "--no-dask"], "--repeat must be finite and > 0"),
+    ("bench-study-workers-zero", ["bench", "study", "--runs", "2", "--duration", "1",
+                                  "--workers", "0", "--no-dask"], "--workers must be finite and > 0"),
+    ("bench-study-chunk-negative", ["bench", "study", "--runs", "2", "--duration", "1",
+                                    "--chunk", "-3", "--no-dask"], "--chunk must be finite and > 0"),
 ] + [(f"gains-{name}", ["gains", "--trajectory", f"{{x}}/{name}.csv"], fragment)
      for name, (_, fragment) in CSV.items()] + [
     (f"eval-{name}", ["eval", "{x}/good", "--trajectory", f"{{x}}/{name}.csv"], CSV[name][1])
@@ -205,6 +219,23 @@ def test_malformed_input_is_a_one_line_error(results, case, argv, fragment):
     assert proc.returncode != 0
     assert len(lines) == 1 and lines[0].startswith(f"dwmr {command}: error: "), proc.stderr
     assert fragment in lines[0]
+
+
+@pytest.mark.parametrize("argv, fragment", [
+    (["fields", "--section", "gains"], "argument --section: invalid choice: 'gains'"),
+    (["fields", "--section"], "argument --section: expected one argument"),
+    (["fields", "--json", "controller"], "unrecognized arguments: controller"),
+], ids=["section-unknown", "section-missing", "extra-argument"])
+def test_fields_refuses_bad_options_with_the_usage_and_lists_nothing(tmp_path, argv, fragment):
+    """``dwmr fields`` has options only, which argparse checks: its usage, one error line,
+    exit 2, and no field listed."""
+    proc = run_dwmr(*argv, cwd=tmp_path)
+    lines = proc.stderr.strip().splitlines()
+    print(f"dwmr {' '.join(argv)} -> exit {proc.returncode}: {lines[-1] if lines else ''}")
+    assert proc.returncode == 2 and proc.stdout == "" and "Traceback" not in proc.stderr
+    assert lines[0].startswith("usage: dwmr") and fragment in lines[-1]
+    assert lines[-1].startswith("dwmr: error: " if "unrecognized" in fragment
+                                else "dwmr fields: error: ")
 
 
 def test_a_bad_tolerance_is_refused_before_the_replay_runs(results):

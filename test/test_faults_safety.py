@@ -93,6 +93,7 @@ def test_far_away_stop_stays_latched_as_the_reference_comes_back(ros_run):
           f"and stayed within dist_stop for {(inside[-1] - inside[0]) * 1e-9:.2f} s; "
           f"{cmds.shape[0]} commands since, max |v| {np.abs(cmds[:, 1]).max():.3g}; "
           f"diagnostics {diag['status']} latched={diag['latched']}")
+    assert cmds.shape[0] > 0.5 * 1.0 / PERIOD      # it kept ticking: zeros, not silence
     assert not np.any(cmds[:, 1:]), "drove off by itself"
     assert diag["status"] == "TOO_FAR" and diag["latched"] == "True"
     assert diag["_level"] == 2
@@ -158,6 +159,7 @@ def test_restarted_controller_does_not_restart_the_trajectory_under_a_robot_far_
         print(f"restart: {line.group(0)}; reference came within {closest:.3f} m of the robot; "
               f"{cmds.shape[0]} commands, all zero: {not np.any(cmds[:, 1:])}")
         assert closest < DIST_STOP
+        assert cmds.shape[0] > 0.5 * 7.0 / PERIOD  # it kept ticking: zeros, not silence
         assert not np.any(cmds[:, 1:])
 
 
@@ -410,9 +412,10 @@ def test_odometry_in_the_map_frame_alone_is_refused(ros_run):
     publish_reference(ros_run.probe)
     ros_run.probe.spin_for(2.0)
     diag = watch.last_diagnostics()
+    cmds = watch.commands()
     print(f"odometry in 'map' only: {robot.sent} sent, {diag['odom_received']:.0f} received "
           f"(after discovery), {diag['odom_rejected_frame']:.0f} refused; status "
-          f"{diag['status']}")
+          f"{diag['status']}; {cmds.shape[0]} commands, all zero: {not np.any(cmds[:, 1:])}")
     assert diag["status"] == "NO_ODOMETRY"
     assert diag["odom_rejected_frame"] == diag["odom_received"] > 50
-    assert not np.any(watch.commands()[:, 1:])
+    assert cmds.shape[0] > 0 and not np.any(cmds[:, 1:])

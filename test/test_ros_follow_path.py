@@ -22,7 +22,7 @@ from std_msgs.msg import Float64MultiArray
 from dwmr_stsmc.ros.wire import adapters
 from dwmr_stsmc.ros.nodes.follow_logic import FOLLOW_PARAMETERS
 from support.defaults import ACCEL_V, PERIOD
-from support.nav2 import plan_msg, require_nav2_msgs
+from support.nav2 import plan_msg, provide_nav2_msgs, require_nav2_msgs, skip_without_nav2_msgs
 from support.nodes import RosRun, ros_runs, wait_log
 from support.paths import TEST_PATH
 from support.robots import FakeRobot, yaw_of
@@ -38,13 +38,11 @@ SPEED_UP = 2.0        # sim seconds a wall second: what the probe's inboxes keep
 
 class Rig:
     """The simulator (lockstep, /clock), the controller and the reference node (trajectory
-    none) on sim time; the probe's inboxes and a FollowPath client."""
+    none) on sim time; the probe's inboxes and, with nav2_msgs, a FollowPath client (without
+    it, ``nav2_missing`` says why: the plan topic needs none)."""
 
     def __init__(self, tmp_path, **reference_params) -> None:
-        from nav2_msgs.action import FollowPath
-        from rclpy.action import ActionClient
-
-        self.FollowPath = FollowPath
+        self.nav2_missing = provide_nav2_msgs()     # before the nodes start: their imports
         self.run = RosRun(tmp_path)
         probe = self.probe = self.run.probe
         self.cmds = probe.subscribe("cmd_vel", Twist, 100000)
@@ -64,11 +62,18 @@ class Rig:
             "use_sim_time": True, "trajectory": "none", **LIMITS,
             "goal_xy_tolerance": GOAL_XY, "goal_theta_tolerance": GOAL_THETA,
             "plan_lead": 0.1 * SPEED_UP, **reference_params})
-        self.client = ActionClient(probe.node, FollowPath, "follow_path")
+        self.client = None
+        if self.nav2_missing is None:
+            from nav2_msgs.action import FollowPath
+            from rclpy.action import ActionClient
+
+            self.FollowPath = FollowPath
+            self.client = ActionClient(probe.node, FollowPath, "follow_path")
         self.ref.wait_for_log(r"first odometry received", 30.0)   # discovery can be slow
         # The clock running (lockstep with the controller), every endpoint discovered.
-        assert probe.spin_until(lambda: self.client.server_is_ready() and len(self.truth) > 100
-                                and len(self.diags) > 0, 30.0), self.run.logs()
+        assert probe.spin_until(lambda: (self.client is None or self.client.server_is_ready())
+                                and len(self.truth) > 100 and len(self.diags) > 0,
+                                30.0), self.run.logs()
 
     # --- the robot --------------------------------------------------------------------
     def pose(self) -> tuple[float, float, float]:
@@ -154,16 +159,26 @@ class Rig:
 
     def close(self) -> None:
         print(self.run.logs())
-        self.client.destroy()
+        if self.client is not None:
+            self.client.destroy()
         self.run.close()
 
 
 @pytest.fixture(scope="module")
 def rig(tmp_path_factory):
-    require_nav2_msgs()
+    """The module's rig, whether or not nav2_msgs is there (the plan topic needs none)."""
     rig = Rig(tmp_path_factory.mktemp("follow_path"))
     yield rig
     rig.close()
+
+
+@pytest.fixture
+def action(rig):
+    """For a test of the FollowPath action on the rig: skipped without nav2_msgs."""
+    skip_without_nav2_msgs(rig.nav2_missing)
+
+
+needs_action = pytest.mark.usefixtures("action")
 
 
 def _check_reference_limits(refs: np.ndarray, label: str) -> None:
@@ -221,6 +236,7 @@ def test_plan_topic_path_with_corners_and_a_cusp_is_followed_to_rest(rig):
     assert abs(rig.truth.last.twist.twist.linear.x) < 1e-3
 
 
+@needs_action
 def test_follow_path_succeeds_with_none_and_the_robot_at_rest_within_tolerance(rig):
     from action_msgs.msg import GoalStatus
 
@@ -247,6 +263,7 @@ def test_follow_path_succeeds_with_none_and_the_robot_at_rest_within_tolerance(r
     _check_reference_limits(rig.references(since), "FollowPath")
 
 
+@needs_action
 @pytest.mark.parametrize("kind, expect", [
     ("empty", "the plan is empty"),
     ("one-pose", "the plan has one pose"),
@@ -302,6 +319,7 @@ def _wait_moving(rig, speed=0.4, timeout=30.0):
                                 timeout, check=rig.run.nodes.check_alive), rig.run.logs()
 
 
+@needs_action
 def test_cancel_stops_the_robot_with_a_zero_command(rig):
     from action_msgs.msg import GoalStatus
 
@@ -330,6 +348,8 @@ def test_a_new_path_mid_run_takes_over_without_a_jump(rig, via):
     robot's speed; the command within the rate limits, the tracking error small throughout."""
     from action_msgs.msg import GoalStatus
 
+    if via == "follow_path":
+        skip_without_nav2_msgs(rig.nav2_missing)
     rig.settle()
     first = rig.send(_straight(rig)) if via == "follow_path" else None
     if first is None:

@@ -2,8 +2,9 @@
 scripts/build-test-interfaces), and a plan as nav2's planner gives it (:func:`plan_msg`).
 
 :func:`require_nav2_msgs` makes ``from nav2_msgs.action import FollowPath`` work in this
-process and in the node processes it starts, and returns the prefix. A real nav2_msgs (ROS
-from apt) is used as it is. Otherwise the built prefix is found by ``DWMR_TEST_INTERFACES``
+process and in the node processes it starts, or skips the test; :func:`provide_nav2_msgs`
+does the same for a fixture whose tests do not all need it, and says why it could not. A
+real nav2_msgs (ROS from apt) is used as it is. Otherwise the built prefix is found by ``DWMR_TEST_INTERFACES``
 or at ``build/test_interfaces/install``; the test is skipped only when it is absent and not
 in CI: with ``CI=true`` (``.ci/run`` builds it before the tests) a missing build fails.
 
@@ -53,21 +54,16 @@ def _preload(lib_dir: Path) -> None:
         pending = failed
 
 
-def require_nav2_msgs() -> Path | None:
-    """Make nav2_msgs importable here and in child processes (see the module docstring);
-    the prefix used (None for an installed nav2_msgs)."""
+def provide_nav2_msgs() -> str | None:
+    """Make nav2_msgs importable here and in child processes if it can be (see the module
+    docstring): ``None`` when it is, or why it is not (for a test that can do without)."""
     prefix = Path(os.environ.get(PREFIX_ENV, DEFAULT_PREFIX))
-    built = (prefix / ".dwmr-built").is_file()
-    if not built:
+    if not (prefix / ".dwmr-built").is_file():
         try:
             importlib.import_module("nav2_msgs.action")
             return None
         except ImportError:
-            pass
-        message = f"nav2_msgs is not importable and the test build {prefix} is absent: {BUILD_HINT}"
-        if os.environ.get("CI", "").lower() == "true":
-            pytest.fail(message)
-        pytest.skip(message)
+            return f"nav2_msgs is not importable and the test build {prefix} is absent: {BUILD_HINT}"
     site = next((prefix / "lib").glob("python3*/site-packages"))
     _preload(prefix / "lib")
     if str(site) not in sys.path:
@@ -77,7 +73,21 @@ def require_nav2_msgs() -> Path | None:
     _prepend("AMENT_PREFIX_PATH", str(prefix))
     importlib.invalidate_caches()
     importlib.import_module("nav2_msgs.action")
-    return prefix
+    return None
+
+
+def skip_without_nav2_msgs(missing: str | None) -> None:
+    """Skip a test that needs nav2_msgs when ``missing`` says why it is absent (in CI, fail)."""
+    if missing is None:
+        return
+    if os.environ.get("CI", "").lower() == "true":
+        pytest.fail(missing)
+    pytest.skip(missing)
+
+
+def require_nav2_msgs() -> None:
+    """nav2_msgs importable here and in child processes, or the test skipped (in CI, failed)."""
+    skip_without_nav2_msgs(provide_nav2_msgs())
 
 
 def plan_msg(points, *, frame="odom", final_yaw=None):
