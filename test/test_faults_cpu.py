@@ -14,8 +14,6 @@ of those runs are in docs/reliability.md).
 
 import os
 import signal
-import subprocess
-import sys
 import time
 
 import numpy as np
@@ -26,6 +24,7 @@ from rclpy.serialization import deserialize_message
 from std_msgs.msg import Float64MultiArray
 
 from dwmr_stsmc.ros.wire import adapters
+from dwmr_stsmc.testing.cpu_hog import start_hog, stop_hog
 from support.defaults import ODOM_TIMEOUT, PERIOD, V_MAX, W_MAX
 from support.nodes import RosRun, start_pose, wait_log
 from support.watch import state_fields
@@ -36,30 +35,7 @@ HOG_S = RUN_S + 3.0
 STALLS = max(1, int(RUN_S // 6))
 STALL_S = 0.4
 WORKERS = 2
-# Half a period: measured 2.4 ms with the hog alone on this machine, up to 5.2 ms with other
-# test suites running beside it (idle: 0.57 ms, DESIGN.md).
-PERIOD_DEV_P99_BOUND_S = PERIOD / 2
 STOP_SLACK_S = 2 * PERIOD        # the stopping tick may be late under load (max 14 ms in 20 s)
-
-def start_hog(workers: int, seconds: float) -> subprocess.Popen:
-    """``workers`` busy loops at the default priority, ending by themselves after ``seconds``."""
-    code = ("import os, sys, time\n"
-            "workers, seconds = int(sys.argv[1]), float(sys.argv[2])\n"
-            "end = time.monotonic() + seconds\n"
-            "kids = []\n"
-            "for _ in range(workers - 1):\n"
-            "    pid = os.fork()\n"
-            "    if pid == 0:\n"
-            "        kids = None\n"
-            "        break\n"
-            "    kids.append(pid)\n"
-            "while time.monotonic() < end:\n"
-            "    pass\n"
-            "for pid in kids or ():\n"
-            "    os.waitpid(pid, 0)\n")
-    return subprocess.Popen([sys.executable, "-c", code, str(workers), str(seconds)],
-                            start_new_session=True)
-
 
 @pytest.fixture(scope="module")
 def loaded_run(tmp_path_factory):
@@ -112,14 +88,16 @@ def loaded_run(tmp_path_factory):
         yield {"states": rows, "stalls": stalls, "diag": diag, "statuses": statuses,
                "hog_cores": (cpu1 - cpu0) / wall, "busy": busy}
     finally:
-        if hog is not None and hog.poll() is None:
-            os.killpg(hog.pid, signal.SIGKILL)    # our own child's group only
-            hog.wait()
+        if hog is not None:
+            stop_hog(hog)
         print(run.logs())
         run.close()
 
 
-def test_loop_period_deviation_under_full_cpu_load(loaded_run):
+def test_the_loop_keeps_its_ticks_under_full_cpu_load(loaded_run):
+    """Every tick comes, by the controller's own stamps, with both cores taken. How close
+    to its period each comes depends on what else the machine runs: a figure printed here
+    and held by ``dwmr bench ros --hog 2`` (p99 <= half a period), not a bound of the suite."""
     t = np.array([s["t_ns"] * 1e-9 for s in loaded_run["states"]])
     dev = np.abs(np.diff(t) - PERIOD)
     p50, p99 = np.percentile(dev, (50, 99))
@@ -132,7 +110,6 @@ def test_loop_period_deviation_under_full_cpu_load(loaded_run):
           f"p99 {d.get('tick_to_publish_p99_ms', float('nan')):.2f} ms")
     assert loaded_run["busy"] >= 0.95, "the machine was not kept busy"
     assert t.size >= 0.95 * RUN_S / PERIOD
-    assert p99 <= PERIOD_DEV_P99_BOUND_S
 
 
 def test_no_tick_under_load_moves_the_robot_on_stale_odometry(loaded_run):
@@ -191,8 +168,7 @@ def test_lockstep_under_full_cpu_load_equals_the_offline_core(tmp_path):
         ros = run_experiment(spec, tmp_path)
         assert hog.poll() is None, "the hog ended before the run"
     finally:
-        os.killpg(hog.pid, signal.SIGKILL)
-        hog.wait()
+        stop_hog(hog)
     core = spec.offline().run().metrics
     worst = max(abs(ros[k] - core[k]) / core[k] for k in ("e_rms", "theta_rms", "e_max"))
     print(f"lockstep under the hog: rtf {ros['rtf']:.1f}, e_rms ROS {ros['e_rms']:.9g} core "

@@ -28,6 +28,10 @@ Phase 2: the speed of lockstep (``dwmr experiment``'s loop), against what DDS al
 Targets: p99 period deviation <= 0.5 ms and p99 tick-to-publish <= 0.5 ms
 under the default scheduler (``--realtime-priority 0``), p99 transport <= 2 ms; lockstep
 >= 20x and >= 0.6 of the anchor; recorded >= 15x and >= 0.45 of the anchor.
+
+``--hog N`` runs phase 1 with N busy loops at the default priority beside the nodes
+(:mod:`dwmr_stsmc.testing.cpu_hog`; N = the cores: both taken): its target is then p99
+period deviation <= 7.5 ms (half a period), the figure ``test_faults_cpu.py`` prints.
 """
 
 from __future__ import annotations
@@ -40,6 +44,7 @@ from dwmr_stsmc.core.errors import DwmrError
 from dwmr_stsmc.cli.bench import add_json_option, report
 
 TARGETS = {"period_dev_p99_ms": 0.5, "tick_to_publish_p99_ms": 0.5, "transport_p99_ms": 2.0}
+HOG_TARGETS = {"period_dev_p99_ms": 7.5}     # phase 1 beside a hog (--hog)
 # Lockstep speed: at least (absolute, fraction of pingpong_rtf)
 TARGET_RTF = {"lockstep_rtf": (20.0, 0.6), "lockstep_rtf_recorded": (15.0, 0.45)}
 PINGPONG_S = 5.0
@@ -64,6 +69,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--repeat", type=int, default=3,
                         help="runs of each lockstep figure and of the anchor (median; 3)")
     parser.add_argument("--out", default=None, help="folder for the node logs (default: temp)")
+    parser.add_argument("--hog", type=int, default=0, metavar="N",
+                        help="busy loops beside the nodes during phase 1 (0: none)")
 
 
 def _wall_phase(duration: float, out: str, priority: int = 0) -> dict:
@@ -162,14 +169,24 @@ def run_bench(args: argparse.Namespace) -> dict:
     from dwmr_stsmc.core.run_config import RunConfig
     from dwmr_stsmc.analysis.ros_run import RunSpec, run_experiment
 
+    from dwmr_stsmc.testing.cpu_hog import start_hog, stop_hog
+
     check_options(positive={"duration": args.duration,
                             "lockstep_duration": args.lockstep_duration,
-                            "repeat": args.repeat})
+                            "repeat": args.repeat}, non_negative={"hog": args.hog})
 
     isolate_this_process()
     out = args.out or tempfile.mkdtemp(prefix="dwmr_bench_ros_")
-    result = _wall_phase(args.duration, f"{out}/wall", args.realtime_priority)
+    # (bounded by itself too: the start-up, the run and its last statistics)
+    hog = start_hog(args.hog, args.duration + 2 * READY_TIMEOUT) if args.hog else None
+    try:
+        result = _wall_phase(args.duration, f"{out}/wall", args.realtime_priority)
+    finally:
+        if hog is not None:
+            stop_hog(hog)
     result["realtime_priority"] = args.realtime_priority
+    result["hog_workers"] = args.hog
+    wall_targets = HOG_TARGETS if args.hog else TARGETS
     spec = RunSpec(RunConfig.of("C1", "stsmc", duration=args.lockstep_duration))
     runs: dict[str, list] = {"pingpong_rtf": [], "lockstep_rtf": [], "lockstep_rtf_recorded": []}
     timeouts = 0
@@ -187,10 +204,10 @@ def run_bench(args: argparse.Namespace) -> dict:
     result["lockstep_sim_s"] = args.lockstep_duration
     result["lockstep_timeouts"] = timeouts
     result["logs"] = out
-    result["targets"] = {**TARGETS, **{k: {"at_least": a, "vs_pingpong_at_least": f}
-                                       for k, (a, f) in TARGET_RTF.items()}}
+    result["targets"] = {**wall_targets, **{k: {"at_least": a, "vs_pingpong_at_least": f}
+                                            for k, (a, f) in TARGET_RTF.items()}}
     result["within_targets"] = (
-        all(result[k] <= v for k, v in TARGETS.items())
+        all(result[k] <= v for k, v in wall_targets.items())
         and all(result[k] >= a and result[f"{k}_vs_pingpong"] >= f
                 for k, (a, f) in TARGET_RTF.items()))
     if args.duration < 60.0:
