@@ -17,11 +17,6 @@ from support.watch import finite_and_limited, median_max
 REPEATS = 8          # odometry stops measured
 BURST_S = 0.8        # bad odometry only, longer than the timeout and than LATE_S
 LATE_S = 0.5         # "very late": stamped this long before it is sent
-# The zero command is published at the first tick after the timeout: at most one period
-# later at the controller; the probe sees it after DDS transport (~0.5 ms) and after its
-# own wake-up, on a 2-core machine shared with other test processes.
-TICK_SLACK_S = 0.003
-TRANSPORT_SLACK_S = 0.005
 
 
 @pytest.fixture(scope="module")
@@ -44,7 +39,7 @@ def _silence(now_ns, good):
 
 def test_zero_command_within_one_tick_of_the_odometry_timeout(rig):
     run, watch, robot = rig
-    delays, ages, received = [], [], []
+    delays, ages, received, before_stop = [], [], [], []
     for _ in range(REPEATS):
         _track(run, watch, robot)
         robot.fault = _silence
@@ -61,6 +56,10 @@ def test_zero_command_within_one_tick_of_the_odometry_timeout(rig):
         # carries its own lag under load (CI: 263 ms received for a tick at 208 ms).
         delays.append((tick_ns - last_good_ns) * 1e-9)
         ages.append(age)
+        # The tick before it, by stamp: still within the timeout, or a tick that should
+        # have stopped did not (how late the ticks come is the machine's, not the test's).
+        prev_ns = max(s["t_ns"] for s in watch.state_rows() if s["t_ns"] < tick_ns)
+        before_stop.append((prev_ns - last_good_ns) * 1e-9)
     med, worst = median_max(delays)
     age_med, age_worst = median_max(ages)
     print(f"odometry stop -> first zero command over {REPEATS} runs (timeout {ODOM_TIMEOUT} s, "
@@ -68,10 +67,11 @@ def test_zero_command_within_one_tick_of_the_odometry_timeout(rig):
           f"{worst * 1e3:.1f} ms (received here after median "
           f"{median_max(received)[0] * 1e3:.1f} ms, max {median_max(received)[1] * 1e3:.1f} ms); "
           f"odometry age at the stopping tick median {age_med * 1e3:.1f} ms, max "
-          f"{age_worst * 1e3:.1f} ms")
+          f"{age_worst * 1e3:.1f} ms; the tick before it at most "
+          f"{max(before_stop) * 1e3:.1f} ms after the last odometry")
     assert min(delays) > ODOM_TIMEOUT, "stopped before the timeout"
-    assert age_worst <= ODOM_TIMEOUT + PERIOD + TICK_SLACK_S
-    assert worst <= ODOM_TIMEOUT + PERIOD + TRANSPORT_SLACK_S
+    assert max(before_stop) <= ODOM_TIMEOUT, "a tick past the timeout did not stop"
+    assert ages == pytest.approx(delays, abs=1e-6)     # it stopped on the last good sample
 
 
 # --- bad odometry: each a function (now_ns, good message) -> the message sent instead ------
@@ -155,8 +155,13 @@ def bursts(rig):
         resumed = run.spin_until(lambda: watch.first_moving_after(burst_end_ns) is not None, 3.0)
         run.probe.spin_for(0.2)
         good_ns = min(t for t, kind in robot.published if kind == "good" and t > burst_end_ns)
-        resume_s = ((watch.first_moving_after(burst_end_ns) - good_ns) * 1e-9
-                    if resumed else math.inf)
+        # The controller's own ticks after the first good message was sent: how many it
+        # took to drive again, whenever this process happened to receive them.
+        ticks = [r for r in watch.state_rows() if r["t_ns"] > good_ns]
+        moving = next((k for k, r in enumerate(ticks) if r["v_cmd"] != 0.0), None)
+        resume_ticks = moving + 1 if resumed and moving is not None else math.inf
+        resume_s = (ticks[moving]["t_ns"] - good_ns) * 1e-9 if resume_ticks < math.inf \
+            else math.inf
         after = watch.last_diagnostics()
         out[name] = {"rejected": after["odom_rejected"] - before["odom_rejected"],
                      "by_reason": {k[len("odom_rejected_"):]: after[k] - before[k]
@@ -164,6 +169,7 @@ def bursts(rig):
                                    and after[k] != before[k]},
                      "sent": sent, "cmds": watch.commands(start_ns),
                      "statuses": watch.statuses(start_ns), "resume_s": resume_s,
+                     "resume_ticks": resume_ticks,
                      "zero_during": watch.first_zero_after(start_ns) is not None
                      and watch.first_zero_after(start_ns) < burst_end_ns,
                      "last_status": watch.last_diagnostics()["status"]}
@@ -193,6 +199,9 @@ def test_bad_odometry_alone_stops_the_robot_as_no_odometry_would(bursts, fault):
 
 @pytest.mark.parametrize("fault", list(FAULTS), ids=list(FAULTS))
 def test_tracking_resumes_when_good_odometry_returns(bursts, fault):
+    """Driving again at the first tick after the first good message arrives: at most the
+    second tick stamped after it was sent (the first may come before it arrives)."""
     b = bursts[fault]
-    print(f"{fault}: driving again {b['resume_s'] * 1e3:.1f} ms after the first good message")
-    assert b["resume_s"] <= PERIOD + TRANSPORT_SLACK_S and b["last_status"] == "TRACKING"
+    print(f"{fault}: driving again at tick {b['resume_ticks']} after the first good message, "
+          f"stamped {b['resume_s'] * 1e3:.1f} ms after it was sent")
+    assert b["resume_ticks"] <= 2 and b["last_status"] == "TRACKING"

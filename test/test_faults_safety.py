@@ -19,7 +19,7 @@ from dwmr_stsmc.core.trajectories import make_trajectory
 from dwmr_stsmc.ros.wire import adapters
 from dwmr_stsmc.ros.nodes.controller import CLOCK_CHECK_S
 from support.defaults import ACCEL_V, ACCEL_W, CLOCK_TIMEOUT, DIST_STOP, ODOM_TIMEOUT, PERIOD
-from support.nodes import ros_runs, start_pose, wait_log
+from support.nodes import LOGGED_AT, logged_ns, ros_runs, start_pose, wait_log
 from support.robots import FakeRobot, publish_reference, start_tracking, yaw_of
 from support.watch import Watch
 
@@ -382,12 +382,16 @@ def test_second_source_in_the_same_frame_latches_a_stop(tracking):
     run, ctrl, watch, robot = tracking
     t0 = time.time_ns()
     second = second_source(run.probe, robot, frame_id="odom")
-    line = wait_log(run, ctrl, r"odometry_jump: odometry jumped [^\n]*", 5.0)
-    first_sent = t0
-    assert run.spin_until(lambda: watch.first_zero_after(first_sent) is not None, 2.0)
+    line = wait_log(run, ctrl, LOGGED_AT + r"odometry_jump: odometry jumped [^\n]*", 5.0)
+    # Judged on the controller's own times: when it logged the jump (on the jumped sample's
+    # arrival) and its ticks' stamps, not this process's view of them, and not from before
+    # the second publisher was discovered.
+    jumped_ns = logged_ns(line)
+    assert run.spin_until(lambda: watch.first_zero_tick_after(jumped_ns) is not None, 2.0)
     run.probe.spin_for(1.5)                          # the heartbeat counts the publishers
-    # The controller's own zero tick, not when this process read it (it lags under load).
-    stop_at = watch.first_zero_tick_after(first_sent)
+    next_tick = min(r["t_ns"] for r in watch.state_rows() if r["t_ns"] > jumped_ns)
+    stop_at = watch.first_zero_tick_after(jumped_ns)
+    first_sent = second.published[0][0]
     second.stop()
     gone = time.time_ns()
     run.probe.spin_for(1.0)
@@ -397,11 +401,13 @@ def test_second_source_in_the_same_frame_latches_a_stop(tracking):
     response = _reset(run)
     released = time.time_ns()
     assert run.spin_until(lambda: watch.first_moving_after(released) is not None, 3.0)
-    print(f"second source in the same frame: {line.group(0)}; zero command "
-          f"{(stop_at - first_sent) * 1e-9 * 1e3:.0f} ms after it started; publishers on odom "
+    print(f"second source in the same frame: {line.group(0)}; logged "
+          f"{(jumped_ns - first_sent) * 1e-6:.0f} ms after its first message was sent; zero "
+          f"command at the controller's next tick: {stop_at == next_tick}, "
+          f"{(stop_at - jumped_ns) * 1e-6:.1f} ms after the jump was logged; publishers on odom "
           f"{publishers:.0f}; still stopped after it left: {still}; status {diag['status']}; "
           f"~/reset: '{response.message}'")
-    assert (stop_at - first_sent) * 1e-9 <= 1.0 / 50.0 + PERIOD + TRANSPORT_SLACK_S
+    assert stop_at == next_tick                   # latched at the first tick after the jump
     assert publishers == 2 and still and diag["status"] == "ODOMETRY_JUMP"
 
 
@@ -410,7 +416,9 @@ def test_odometry_in_the_map_frame_alone_is_refused(ros_run):
     watch = Watch(ros_run.probe)
     robot = FakeRobot(ros_run.probe, pose=_pose_at("C1", 0.0), frame_id="map")
     publish_reference(ros_run.probe)
-    ros_run.probe.spin_for(2.0)
+    # Until the controller reports 50 received (discovery takes seconds on a busy machine).
+    assert ros_run.spin_until(lambda: watch.last_diagnostics().get("odom_received", 0) > 50,
+                              20.0), ros_run.logs()
     diag = watch.last_diagnostics()
     cmds = watch.commands()
     print(f"odometry in 'map' only: {robot.sent} sent, {diag['odom_received']:.0f} received "

@@ -17,7 +17,9 @@ from std_msgs.msg import Float64MultiArray
 
 from dwmr_stsmc.ros.wire import adapters
 from support.defaults import PERIOD
+from support.nodes import LOGGED_AT, logged_ns, wait_log
 from support.robots import FakeRobot
+from support.watch import state_fields
 
 ROBOT_DELAY = 0.5     # s: the reference starts this long after the fake robot
 
@@ -148,11 +150,20 @@ def test_changing_the_controller_kind_resets_its_state(ros_run):
     assert adapters.controller_state_from_msg(states.last)["int_v"] != 0.0
     (result,) = ros_run.probe.set_parameters("controller", {"controller": "fosmc_bl"})
     assert result.successful
-    ctrl.wait_for_log(r"applied controller fosmc_bl \(state reset\)", 10.0)
-    n = len(states)
+    # The node's own time of the change (its log line) against its ticks' stamps: which
+    # states came after it does not depend on when this process took them.
+    applied_ns = logged_ns(wait_log(ros_run, ctrl, LOGGED_AT + r"applied controller fosmc_bl "
+                                                r"\(state reset\)", 10.0))
     ros_run.probe.spin_for(0.3)
-    after = [adapters.controller_state_from_msg(m) for m in states.messages[n + 2:]]
-    assert after and all(s["int_v"] == 0.0 and s["int_w"] == 0.0 for s in after)
+    rows = [state_fields(m) for m in states.messages]
+    before = [r for r in rows if r["t_ns"] < applied_ns]
+    after = [r for r in rows if r["t_ns"] > applied_ns]
+    charged = [r for r in before if r["int_v"] != 0.0]
+    print(f"{len(before)} states before the change ({len(charged)} with int_v != 0), "
+          f"{len(after)} after it, int_v, int_w after: "
+          f"{sorted({(r['int_v'], r['int_w']) for r in after})}")
+    assert charged          # (a tick due just before the change may run after it: at zero)
+    assert len(after) >= 10 and all(r["int_v"] == 0.0 and r["int_w"] == 0.0 for r in after)
 
 
 def test_bad_parameter_type_at_start_is_a_one_line_error(ros_run):

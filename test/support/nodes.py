@@ -108,6 +108,18 @@ def wait_log(run: RosRun, node: NodeProcess, pattern: str, timeout: float = 5.0,
     return found[0]
 
 
+# The time rcutils stamps a node's log line with (``[INFO] [1797715552.077924472] [name]:``):
+# put before a pattern, :func:`logged_ns` reads it from the match.
+LOGGED_AT = r"\[(?P<logged_s>\d+)\.(?P<logged_frac>\d+)\] \[[^\]]+\]: "
+
+
+def logged_ns(match: re.Match) -> int:
+    """The node's own time (ns) of the log line matched by a pattern that starts with
+    :data:`LOGGED_AT`: when it logged, not when this process read it."""
+    frac = match.group("logged_frac").ljust(9, "0")[:9]
+    return int(match.group("logged_s")) * 1_000_000_000 + int(frac)
+
+
 def start_pose(trajectory: str = "C1") -> dict:
     """Simulator parameters that put the robot on a trajectory's start pose."""
     s = make_trajectory(trajectory).sample(0.0)
