@@ -213,6 +213,7 @@ class SimClock:
         self.robot = FakeRobot(probe, start_ns=self.t_ns + 500_000_000, rate=None)
         self.running = True
         self.steps = 0
+        self.sent_ns = None      # wall time of the last /clock published
         self.timer = probe.node.create_timer(0.005, self._step)
 
     def jump(self, seconds: float) -> None:
@@ -225,6 +226,7 @@ class SimClock:
         msg = ClockMsg()
         msg.clock.sec, msg.clock.nanosec = divmod(self.t_ns, 1_000_000_000)
         self.clock_pub.publish(msg)
+        self.sent_ns = time.time_ns()
         self.steps += 1
         if self.steps % 4 == 0:
             self.robot.publish(self.t_ns)
@@ -266,14 +268,16 @@ def test_stopped_clock_publishes_a_zero_and_says_so(sim_rig):
     stopped = time.time_ns()
     assert run.spin_until(lambda: watch.first_zero_after(stopped) is not None,
                           CLOCK_TIMEOUT + 2.0)
-    delay = (watch.first_zero_after(stopped) - stopped) * 1e-9
     run.probe.spin_for(1.2)
     diag = watch.last_diagnostics()
-    line = wait_log(run, ctrl, r"clock_lost: /clock stopped[^\n]*", 2.0)
+    line = wait_log(run, ctrl, LOGGED_AT + r"clock_lost: /clock stopped[^\n]*", 2.0)
+    # From the last /clock sent to the node's own time of the stop (its log line, with the
+    # zero command), not to when this process received the zero.
+    delay = (logged_ns(line) - clock.sent_ns) * 1e-9
     clock.running = True
     resumed = time.time_ns()
     assert run.spin_until(lambda: watch.first_moving_after(resumed) is not None, 5.0)
-    print(f"/clock stopped: zero command {delay * 1e3:.0f} ms after the last /clock "
+    print(f"/clock stopped: zero command (logged) {delay * 1e3:.0f} ms after the last /clock "
           f"(clock_timeout {CLOCK_TIMEOUT} s); diagnostics {diag['status']}: "
           f"'{diag['_message']}'; log: {line.group(0)}; driving again "
           f"{(watch.first_moving_after(resumed) - resumed) * 1e-9 * 1e3:.0f} ms after it resumed")
