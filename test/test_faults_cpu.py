@@ -35,7 +35,6 @@ HOG_S = RUN_S + 3.0
 STALLS = max(1, int(RUN_S // 6))
 STALL_S = 0.4
 WORKERS = 2
-STOP_SLACK_S = 2 * PERIOD        # the stopping tick may be late under load (max 14 ms in 20 s)
 
 @pytest.fixture(scope="module")
 def loaded_run(tmp_path_factory):
@@ -126,29 +125,37 @@ def test_no_tick_under_load_moves_the_robot_on_stale_odometry(loaded_run):
 
 
 def test_every_stalled_driver_is_stopped_in_time_under_load(loaded_run):
-    """The odometry each tick used was stamped t - odom_age: the last one before a stall,
-    and the first tick after it with a zero command, give the stop's delay."""
-    delays = []
+    """The odometry each tick used was stamped t - odom_age: the first zero command after a
+    stall began, and the newest odometry any tick before it used (the stall reaches the
+    driver a little after it is sent), give the stop's delay."""
+    delays, before_stop = [], []
     states = loaded_run["states"]
     t = np.array([s["t_ns"] for s in states], dtype=float)
     used = np.array([s["t_ns"] - s["odom_age"] * 1e9 for s in states])
     zero = np.array([s["v_cmd"] == 0.0 and s["w_cmd"] == 0.0 for s in states])
     stopped_already = []
     for stall_ns in loaded_run["stalls"]:
-        before = (t < stall_ns) & np.isfinite(used)
-        last_odom = used[before].max()
         if zero[t < stall_ns][-1]:        # not driving when the driver stalled: say why
             stopped_already.append(next(st for ts, st in reversed(loaded_run["statuses"])
                                         if ts < stall_ns))
             continue
-        first_zero = t[(t > last_odom) & zero]
-        delays.append((first_zero[0] - last_odom) * 1e-9 if first_zero.size else np.inf)
+        first_zero = t[(t > stall_ns) & zero]
+        if not first_zero.size:
+            delays.append(np.inf)
+            continue
+        last_odom = used[(t < first_zero[0]) & np.isfinite(used)].max()
+        delays.append((first_zero[0] - last_odom) * 1e-9)
+        # The tick before the stop, still within the timeout: the stop came at the first tick
+        # past it, however late the starved ticks came.
+        before_stop.append((t[t < first_zero[0]].max() - last_odom) * 1e-9)
     print(f"{len(loaded_run['stalls'])} driver stalls of {STALL_S} s under load: zero command "
           f"{', '.join(f'{d * 1e3:.1f}' for d in delays)} ms after the last odometry "
-          f"(timeout {ODOM_TIMEOUT} s, bound {(ODOM_TIMEOUT + PERIOD + STOP_SLACK_S) * 1e3:.0f} "
-          f"ms); already stopped at {len(stopped_already)} ({', '.join(stopped_already)})")
-    missed = [d for d in delays if not d <= ODOM_TIMEOUT + PERIOD + STOP_SLACK_S]
-    assert delays and not missed
+          f"(timeout {ODOM_TIMEOUT} s), the tick before it "
+          f"{', '.join(f'{d * 1e3:.1f}' for d in before_stop)} ms; already stopped at "
+          f"{len(stopped_already)} ({', '.join(stopped_already)})")
+    assert delays and len(before_stop) == len(delays), "a stall never stopped"
+    assert all(d > ODOM_TIMEOUT for d in delays), "stopped before the timeout"
+    assert all(d <= ODOM_TIMEOUT for d in before_stop), "a tick past the timeout did not stop"
 
 
 LOCKSTEP_S = 10.0       # s of sim time: the lockstep run under the hog
