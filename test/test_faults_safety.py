@@ -19,7 +19,7 @@ from dwmr_stsmc.core.trajectories import make_trajectory
 from dwmr_stsmc.ros.wire import adapters
 from dwmr_stsmc.ros.nodes.controller import CLOCK_CHECK_S
 from support.defaults import ACCEL_V, ACCEL_W, CLOCK_TIMEOUT, DIST_STOP, ODOM_TIMEOUT, PERIOD
-from support.nodes import ros_runs, start_pose, wait_log
+from support.nodes import LOGGED_AT, logged_ns, ros_runs, start_pose, wait_log
 from support.robots import FakeRobot, publish_reference, start_tracking, yaw_of
 from support.watch import Watch
 
@@ -93,6 +93,7 @@ def test_far_away_stop_stays_latched_as_the_reference_comes_back(ros_run):
           f"and stayed within dist_stop for {(inside[-1] - inside[0]) * 1e-9:.2f} s; "
           f"{cmds.shape[0]} commands since, max |v| {np.abs(cmds[:, 1]).max():.3g}; "
           f"diagnostics {diag['status']} latched={diag['latched']}")
+    assert cmds.shape[0] > 0.5 * 1.0 / PERIOD      # it kept ticking: zeros, not silence
     assert not np.any(cmds[:, 1:]), "drove off by itself"
     assert diag["status"] == "TOO_FAR" and diag["latched"] == "True"
     assert diag["_level"] == 2
@@ -158,6 +159,7 @@ def test_restarted_controller_does_not_restart_the_trajectory_under_a_robot_far_
         print(f"restart: {line.group(0)}; reference came within {closest:.3f} m of the robot; "
               f"{cmds.shape[0]} commands, all zero: {not np.any(cmds[:, 1:])}")
         assert closest < DIST_STOP
+        assert cmds.shape[0] > 0.5 * 7.0 / PERIOD  # it kept ticking: zeros, not silence
         assert not np.any(cmds[:, 1:])
 
 
@@ -211,6 +213,7 @@ class SimClock:
         self.robot = FakeRobot(probe, start_ns=self.t_ns + 500_000_000, rate=None)
         self.running = True
         self.steps = 0
+        self.sent_ns = None      # wall time of the last /clock published
         self.timer = probe.node.create_timer(0.005, self._step)
 
     def jump(self, seconds: float) -> None:
@@ -223,6 +226,7 @@ class SimClock:
         msg = ClockMsg()
         msg.clock.sec, msg.clock.nanosec = divmod(self.t_ns, 1_000_000_000)
         self.clock_pub.publish(msg)
+        self.sent_ns = time.time_ns()
         self.steps += 1
         if self.steps % 4 == 0:
             self.robot.publish(self.t_ns)
@@ -264,14 +268,16 @@ def test_stopped_clock_publishes_a_zero_and_says_so(sim_rig):
     stopped = time.time_ns()
     assert run.spin_until(lambda: watch.first_zero_after(stopped) is not None,
                           CLOCK_TIMEOUT + 2.0)
-    delay = (watch.first_zero_after(stopped) - stopped) * 1e-9
     run.probe.spin_for(1.2)
     diag = watch.last_diagnostics()
-    line = wait_log(run, ctrl, r"clock_lost: /clock stopped[^\n]*", 2.0)
+    line = wait_log(run, ctrl, LOGGED_AT + r"clock_lost: /clock stopped[^\n]*", 2.0)
+    # From the last /clock sent to the node's own time of the stop (its log line, with the
+    # zero command), not to when this process received the zero.
+    delay = (logged_ns(line) - clock.sent_ns) * 1e-9
     clock.running = True
     resumed = time.time_ns()
     assert run.spin_until(lambda: watch.first_moving_after(resumed) is not None, 5.0)
-    print(f"/clock stopped: zero command {delay * 1e3:.0f} ms after the last /clock "
+    print(f"/clock stopped: zero command (logged) {delay * 1e3:.0f} ms after the last /clock "
           f"(clock_timeout {CLOCK_TIMEOUT} s); diagnostics {diag['status']}: "
           f"'{diag['_message']}'; log: {line.group(0)}; driving again "
           f"{(watch.first_moving_after(resumed) - resumed) * 1e-9 * 1e3:.0f} ms after it resumed")
@@ -380,12 +386,16 @@ def test_second_source_in_the_same_frame_latches_a_stop(tracking):
     run, ctrl, watch, robot = tracking
     t0 = time.time_ns()
     second = second_source(run.probe, robot, frame_id="odom")
-    line = wait_log(run, ctrl, r"odometry_jump: odometry jumped [^\n]*", 5.0)
-    first_sent = t0
-    assert run.spin_until(lambda: watch.first_zero_after(first_sent) is not None, 2.0)
+    line = wait_log(run, ctrl, LOGGED_AT + r"odometry_jump: odometry jumped [^\n]*", 5.0)
+    # Judged on the controller's own times: when it logged the jump (on the jumped sample's
+    # arrival) and its ticks' stamps, not this process's view of them, and not from before
+    # the second publisher was discovered.
+    jumped_ns = logged_ns(line)
+    assert run.spin_until(lambda: watch.first_zero_tick_after(jumped_ns) is not None, 2.0)
     run.probe.spin_for(1.5)                          # the heartbeat counts the publishers
-    # The controller's own zero tick, not when this process read it (it lags under load).
-    stop_at = watch.first_zero_tick_after(first_sent)
+    next_tick = min(r["t_ns"] for r in watch.state_rows() if r["t_ns"] > jumped_ns)
+    stop_at = watch.first_zero_tick_after(jumped_ns)
+    first_sent = second.published[0][0]
     second.stop()
     gone = time.time_ns()
     run.probe.spin_for(1.0)
@@ -395,11 +405,13 @@ def test_second_source_in_the_same_frame_latches_a_stop(tracking):
     response = _reset(run)
     released = time.time_ns()
     assert run.spin_until(lambda: watch.first_moving_after(released) is not None, 3.0)
-    print(f"second source in the same frame: {line.group(0)}; zero command "
-          f"{(stop_at - first_sent) * 1e-9 * 1e3:.0f} ms after it started; publishers on odom "
+    print(f"second source in the same frame: {line.group(0)}; logged "
+          f"{(jumped_ns - first_sent) * 1e-6:.0f} ms after its first message was sent; zero "
+          f"command at the controller's next tick: {stop_at == next_tick}, "
+          f"{(stop_at - jumped_ns) * 1e-6:.1f} ms after the jump was logged; publishers on odom "
           f"{publishers:.0f}; still stopped after it left: {still}; status {diag['status']}; "
           f"~/reset: '{response.message}'")
-    assert (stop_at - first_sent) * 1e-9 <= 1.0 / 50.0 + PERIOD + TRANSPORT_SLACK_S
+    assert stop_at == next_tick                   # latched at the first tick after the jump
     assert publishers == 2 and still and diag["status"] == "ODOMETRY_JUMP"
 
 
@@ -408,11 +420,14 @@ def test_odometry_in_the_map_frame_alone_is_refused(ros_run):
     watch = Watch(ros_run.probe)
     robot = FakeRobot(ros_run.probe, pose=_pose_at("C1", 0.0), frame_id="map")
     publish_reference(ros_run.probe)
-    ros_run.probe.spin_for(2.0)
+    # Until the controller reports 50 received (discovery takes seconds on a busy machine).
+    assert ros_run.spin_until(lambda: watch.last_diagnostics().get("odom_received", 0) > 50,
+                              20.0), ros_run.logs()
     diag = watch.last_diagnostics()
+    cmds = watch.commands()
     print(f"odometry in 'map' only: {robot.sent} sent, {diag['odom_received']:.0f} received "
           f"(after discovery), {diag['odom_rejected_frame']:.0f} refused; status "
-          f"{diag['status']}")
+          f"{diag['status']}; {cmds.shape[0]} commands, all zero: {not np.any(cmds[:, 1:])}")
     assert diag["status"] == "NO_ODOMETRY"
     assert diag["odom_rejected_frame"] == diag["odom_received"] > 50
-    assert not np.any(watch.commands()[:, 1:])
+    assert cmds.shape[0] > 0 and not np.any(cmds[:, 1:])
