@@ -1,17 +1,17 @@
 """A ``dwmr experiment`` whose controller stalls for longer than the simulator's lockstep
-wait (0.5 s of wall time) says so.
+wait (0.5 s of wall time) fails, naming the instant; ``--allow-timeouts`` keeps the run.
 
 The simulator then advances without the tick's command (``lockstep_timeouts``), and the run
-is no longer the lockstep the offline core computes: four runs at once on two cores
-(``--jobs 4``) did this, and their figures differed from the core's by up to 3 % with
-nothing but a recorder warning on the screen. The controller process is stopped here with
-SIGSTOP for 0.8 s in the middle of a run (a real run, as a subprocess: four node processes
-over DDS), and the command must print one warning line that names the cause, and still
-finish its run (exit 0).
+is no longer the lockstep the offline core computes (figures up to 3 % off the core's). The
+controller process is stopped here with SIGSTOP for 0.8 s in the middle of a run (a real
+run, as a subprocess: four node processes over DDS). The command must end with one error
+line that names the first instant not answered and exit 1; with ``--allow-timeouts`` print
+one warning line instead and finish the run (exit 0).
 """
 
 import json
 import os
+import re
 import signal
 import subprocess
 import time
@@ -39,9 +39,10 @@ def _wait_for(predicate, timeout: float) -> bool:
     return True
 
 
-def test_a_stalled_controller_is_reported_as_a_broken_lockstep(tmp_path):
-    proc = subprocess.Popen([DWMR, *RUN, "--out", str(tmp_path)], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+def _stalled_run(tmp_path, *options) -> tuple[int, str, str]:
+    """The run with its controller stopped for STALL_S: (exit code, stdout, stderr)."""
+    proc = subprocess.Popen([DWMR, *RUN, *options, "--out", str(tmp_path)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     sim_log = tmp_path / "C1_stsmc" / "logs" / "simulator.log"
     try:
         assert _wait_for(lambda: sim_log.is_file() and "running" in sim_log.read_text(), 120.0), \
@@ -56,10 +57,30 @@ def test_a_stalled_controller_is_reported_as_a_broken_lockstep(tmp_path):
         if proc.poll() is None:
             proc.kill()
             proc.communicate()
+    return proc.returncode, out, err
+
+
+def test_a_stalled_controller_fails_the_run_naming_the_instant(tmp_path):
+    code, out, err = _stalled_run(tmp_path)
+    print(err.splitlines()[-1] if err else "")
+    assert code == 1, err[-2000:]
+    assert out == ""
+    last = err.splitlines()[-1]
+    assert last.startswith("dwmr experiment: error: C1_stsmc: lockstep timeout: the simulator "
+                           "advanced"), last
+    assert re.search(r"first at t = \d+\.\d{3} s of sim time", last), last
+    assert "--allow-timeouts" in last
+    assert (tmp_path / "C1_stsmc" / "figures.json").is_file()    # the run is kept to look at
+    assert "Traceback" not in err
+
+
+def test_allow_timeouts_keeps_the_run_with_one_warning(tmp_path):
+    code, out, err = _stalled_run(tmp_path, "--allow-timeouts")
     warnings = [line for line in err.splitlines() if "warning: the simulator advanced" in line]
     print("\n".join(warnings))
-    assert proc.returncode == 0, err[-2000:]
+    assert code == 0, err[-2000:]
     row = json.loads(out)
     assert row["lockstep_timeouts"] >= 1
-    assert len(warnings) == 1 and "without the controller's command" in warnings[0]
+    assert row["lockstep_timeout_first_s"] > 2.0          # an instant of the run (START_TIME)
+    assert len(warnings) == 1 and "without the controller's command, first at t = " in warnings[0]
     assert "Traceback" not in err

@@ -190,13 +190,15 @@ def run_experiment(spec: RunSpec, out_dir: str | Path, *, domain_id: int | None 
     # node then reads no odometry (one process less woken at every sample).
     ref_params = {**params["reference"], "use_sim_time": True, "start_time": START_TIME,
                   "horizon": exp.duration + PATH_MARGIN, "follow_plans": False}
+    # lockstep: /clock and odom reliable, so that no instant is lost (qos.CLOCK).
     ctrl_params = {**params["controller"], "use_sim_time": True, "diagnostics_period": 1.0,
-                   "dist_stop": float(spec.dist_stop), "use_stamped": spec.lockstep}
+                   "dist_stop": float(spec.dist_stop), "use_stamped": spec.lockstep,
+                   "lockstep": spec.lockstep}
     own_domain = domain_id is None
     with contextlib.nullcontext() if slot is None else slot:
         domain = claim_domain_id() if own_domain else domain_id
         try:
-            wall, codes, timeouts, sim_rtf = _run_nodes(
+            wall, codes, (timeouts, first_timeout), sim_rtf = _run_nodes(
                 spec, out, domain, (sim_params, ref_params, ctrl_params), zygote=zygote,
                 collect=collect, timeout=timeout, log=log, cancel=cancel, start_ns=start_ns)
         finally:
@@ -205,7 +207,8 @@ def run_experiment(spec: RunSpec, out_dir: str | Path, *, domain_id: int | None 
     meta = dict(trajectory=exp.trajectory.name, controller=exp.controller, profile=exp.profile,
                 predict=exp.predict, settings=exp.settings(), lockstep=spec.lockstep, wall_s=wall,
                 rtf=spec.steps * exp.control_period / wall if wall > 0 else math.nan,
-                sim_rtf=sim_rtf, lockstep_timeouts=timeouts, exit_codes=codes, out=str(out))
+                sim_rtf=sim_rtf, lockstep_timeouts=timeouts,
+                lockstep_timeout_first_s=first_timeout, exit_codes=codes, out=str(out))
     if not collect:
         return meta
     result = evaluate_recording(bag, spec, start_ns, end_ns,
@@ -218,8 +221,8 @@ def run_experiment(spec: RunSpec, out_dir: str | Path, *, domain_id: int | None 
 def _run_nodes(spec, out: Path, domain: int, params, *, zygote, collect, timeout, log, cancel,
                start_ns):
     """The nodes of a run (``params``: the simulator's, the reference's, the controller's),
-    from their start to their stop: (wall s of the run, exit codes, lockstep timeouts, the
-    simulator's real-time factor)."""
+    from their start to their stop: (wall s of the run, exit codes, (lockstep timeouts, the
+    sim time in s of the first instant not answered), the simulator's real-time factor)."""
     from dwmr_stsmc.ros.probe import Probe
     from dwmr_stsmc.ros.process.procs import NodeGroup, NodeProcessError
 
@@ -296,7 +299,9 @@ def _run_nodes(spec, out: Path, domain: int, params, *, zygote, collect, timeout
                              == "true", 1.0)
             codes = nodes.stop()
             probe.spin_until(lambda: False, 0.1)
-            timeouts = collector.status("simulator", "lockstep_timeouts")
+            first = collector.status("simulator", "lockstep_timeout_first_s")
+            timeouts = (collector.status("simulator", "lockstep_timeouts"),
+                        first if isinstance(first, float) and math.isfinite(first) else None)
             sim_rtf = collector.status("simulator", "real_time_factor")
         except NodeProcessError as err:
             raise ExperimentError(str(err)) from err

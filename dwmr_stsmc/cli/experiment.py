@@ -30,7 +30,8 @@ from dwmr_stsmc.core.run_config import RunConfig
 from dwmr_stsmc.core.plant import PROFILES
 
 from dwmr_stsmc.cli.options import add_settings_argument, settings_from_args
-from dwmr_stsmc.analysis.ros_run import RunSpec, check_out, run_experiment
+from dwmr_stsmc.analysis.ros_run import (START_TIME, ExperimentError, RunSpec, check_out,
+                                         run_experiment)
 
 DEFAULT_TRAJECTORIES = paper.TRAJECTORIES
 DEFAULT_CONTROLLERS = paper.CONTROLLERS
@@ -69,6 +70,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--timeout", type=float, default=None, help="wall s per run")
     parser.add_argument("--plots", action=argparse.BooleanOptionalAction, default=True,
                         help="write e(t), theta_e(t), path and command plots to OUT/plots")
+    parser.add_argument("--allow-timeouts", action="store_true",
+                        help="a lockstep run in which the simulator advanced without the "
+                             "controller's command is a warning, not an error (its figures "
+                             "are then not the offline core's)")
     parser.add_argument("--jobs", type=int, default=None, metavar="N",
                         help="runs at once, each in a ROS domain of its own (default: the "
                              "machine's cores, at most the number of runs; lockstep figures "
@@ -188,10 +193,19 @@ def _run_one(i: int, count: int, spec: RunSpec, args, log, cancel, zygote,
         f"{row['theta_rms']:.4g} rad, {row['wall_s']:.1f} s wall (rtf {row['rtf']:.1f}), "
         f"bag {row['bag']}")
     if spec.lockstep and row.get("lockstep_timeouts"):
-        log(f"[{i}/{count}] {spec.name}: warning: the simulator advanced "
-            f"{row['lockstep_timeouts']:g} time(s) without the controller's command (a machine "
-            f"too busy for --jobs {args.jobs or 'default'}?): this run is not the lockstep the "
-            "offline core computes, and its figures may differ from the core's")
+        first = row.get("lockstep_timeout_first_s")
+        at = ("" if first is None else
+              f", first at t = {first:.3f} s of sim time ({first - START_TIME:.3f} s into the run)")
+        what = (f"the simulator advanced {row['lockstep_timeouts']:g} time(s) without the "
+                f"controller's command{at}: this run is not the lockstep the offline core "
+                "computes")
+        if not args.allow_timeouts:
+            # Every instant reaches the controller (reliable /clock and odometry): a timeout
+            # is a controller that did not answer within the simulator's wait.
+            raise ExperimentError(f"{spec.name}: lockstep timeout: {what} (bag and figures "
+                                  f"in {Path(row['out'])}; --allow-timeouts keeps such a run)")
+        log(f"[{i}/{count}] {spec.name}: warning: {what}, and its figures may differ from the "
+            "core's")
     if row.get("recorder_dropped"):
         log(f"[{i}/{count}] {spec.name}: warning: the recorder missed "
             f"{row['recorder_dropped']} messages (a machine too busy for --jobs "

@@ -65,6 +65,9 @@ CONTROLLER_NODE_PARAMETERS: dict[str, Param] = {
                              0.0, 10.0),
     "clock_timeout": Param(0.5, "with use_sim_time: zero command when /clock has not advanced "
                                 "for this long of wall time, s", 0.01, 60.0),
+    "lockstep": Param(False, "with use_sim_time, on this package's simulator in lockstep: "
+                             "/clock and odom taken reliably, so that no instant is lost "
+                             "(read-only; a robot's driver: false, odom best effort)"),
     "goal_xy_tolerance": Param(0.05, "after the reference ends: the goal (its last pose) is "
                                      "reached within this distance, m (0: no goal check, "
                                      "brake to zero at the end)", 0.0, 10.0),
@@ -308,6 +311,7 @@ class ControllerConfig:
     odom_jump_xy: float
     odom_jump_theta: float
     clock_timeout: float
+    lockstep: bool
     goal_xy_tolerance: float
     goal_theta_tolerance: float
     goal_settle_time: float

@@ -17,6 +17,10 @@ pose (the goal) until it is within ``goal_xy_tolerance`` / ``goal_theta_toleranc
 ``goal_settle_time`` has passed), then commands zero and reports ``GOAL_REACHED`` on
 ``/diagnostics`` (``goal_reached``, ``goal_distance_m``). With ``use_sim_time`` a wall-clock watchdog publishes a zero
 command when ``/clock`` never comes or stops (``clock_timeout``), since no tick runs then.
+With ``lockstep`` (and ``use_sim_time``, on this package's simulator in lockstep) the node
+takes ``/clock`` and ``odom`` through reliable subscriptions of its own
+(:data:`dwmr_stsmc.ros.wire.qos.CLOCK`, ``LOCKSTEP_ODOMETRY``) in place of rclpy's
+best-effort ``/clock``: every instant the simulator sends is answered.
 SIGINT, SIGTERM and destruction publish a zero command first.
 """
 
@@ -32,6 +36,8 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
 from rclpy.node import Node
+from rclpy.time import Time
+from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
@@ -65,7 +71,7 @@ class ControllerNode(Node):
 
     def __init__(self, **kwargs) -> None:
         super().__init__("controller", **kwargs)
-        values = declare(self, CONTROLLER_NODE_PARAMETERS)
+        values = declare(self, CONTROLLER_NODE_PARAMETERS, read_only=("lockstep",))
         values.update(declare(self, PARAMETERS))
         check_parameters(self)
         self.config = controller_config(values)
@@ -98,9 +104,15 @@ class ControllerNode(Node):
                                              child_frame_id="reference")
         self._state_cdr = wire.StateCdr()
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self._sim_time = bool(self.get_parameter("use_sim_time").value)
+        if self.config.lockstep:
+            if not self._sim_time:
+                raise ConfigError("lockstep needs use_sim_time: true")
+            self._take_clock_reliably()
         # Raw: read in place (wire.odometry_from_cdr), three samples a tick at 5 ms.
-        self._odom_sub = self.create_subscription(Odometry, "odom", self._on_odom, qos.ODOMETRY,
-                                                  raw=True)
+        self._odom_sub = self.create_subscription(
+            Odometry, "odom", self._on_odom,
+            qos.LOCKSTEP_ODOMETRY if self.config.lockstep else qos.ODOMETRY, raw=True)
         # Raw: the CDR is read in place (adapters.path_from_cdr); a long Path turned into
         # Python objects would hold the executor, and every tick, for tenths of a second.
         # Read in a thread of its own and applied here in the order they came: read in
@@ -117,7 +129,6 @@ class ControllerNode(Node):
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._last_diag_wall = 0
         self.create_timer(HEARTBEAT_S, self._heartbeat, clock=self._steady)
-        self._sim_time = bool(self.get_parameter("use_sim_time").value)
         self._clock_watch = None
         if self._sim_time:
             self._clock_watch = ClockWatch(self.config.clock_timeout,
@@ -131,6 +142,27 @@ class ControllerNode(Node):
             f"odom_timeout {self.config.odom_timeout} s, predict_odometry "
             f"{self.config.predict_odometry}, cmd_vel as "
             f"{'TwistStamped' if self.config.use_stamped else 'Twist'}")
+
+    def _take_clock_reliably(self) -> None:
+        """Lockstep: the node's time from a reliable ``/clock`` subscription of its own.
+        rclpy's time source subscribes best effort, depth 1, and a sample DDS drops there is
+        an instant this node never answers (the simulator then waits ``lockstep_timeout``
+        and advances without its command); its subscription goes, so that no older copy of
+        an instant can set the time back."""
+        for sub in list(self.subscriptions):
+            if sub.topic_name == "/clock":
+                self.destroy_subscription(sub)
+        # Raw: the time is read in place (wire.clock_from_cdr).
+        self.create_subscription(ClockMsg, "/clock", self._on_clock, qos.CLOCK, raw=True)
+
+    def _on_clock(self, data: bytes) -> None:
+        try:
+            t_ns = wire.clock_from_cdr(data)
+        except adapters.BadMessage as err:
+            self.get_logger().warning(f"/clock ignored: {err}", throttle_duration_sec=1.0)
+            return
+        self.get_clock().set_ros_time_override(Time(nanoseconds=t_ns,
+                                                    clock_type=ClockType.ROS_TIME))
 
     def _set_priority(self, priority: int) -> None:
         set_realtime_priority(self.get_logger(), priority)

@@ -85,6 +85,7 @@ class SimLoop:
         self.nonfinite_commands = 0
         self.late_commands = 0
         self.lockstep_timeouts = 0
+        self.first_timeout_ns = None             # lockstep: the first instant not answered
         self.watchdog_active = False
         self.stop_reached = False
 
@@ -281,6 +282,8 @@ class SimLoop:
                 self.plant.command(t_plant, *self._cmd)
         else:
             self.lockstep_timeouts += 1
+            if self.first_timeout_ns is None:
+                self.first_timeout_ns = self.sim_ns
             events.append(Event("warn", text=f"no command for t = {self.sim_ns * 1e-9:.3f} s "
                                              f"within {t.lockstep_timeout_ns * 1e-9} s: "
                                              "advancing without"))

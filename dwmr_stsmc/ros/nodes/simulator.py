@@ -102,7 +102,7 @@ class SimulatorNode(Node):
             event_callbacks=qos.subscriber_log(self, "ground_truth"))
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self._clock_pub = (self.create_publisher(
-            ClockMsg, "/clock", 10, event_callbacks=qos.subscriber_log(self, "/clock"))
+            ClockMsg, "/clock", qos.CLOCK, event_callbacks=qos.subscriber_log(self, "/clock"))
             if cfg["publish_clock"] else None)
         self._tf_pub = None
         if cfg["publish_tf"]:
@@ -240,6 +240,8 @@ class SimulatorNode(Node):
                   "nonfinite_commands": sim.nonfinite_commands,
                   "late_commands": sim.late_commands,
                   "lockstep_timeouts": sim.lockstep_timeouts,
+                  "lockstep_timeout_first_s": math.nan if sim.first_timeout_ns is None
+                                              else sim.first_timeout_ns * 1e-9,
                   "watchdog_active": sim.watchdog_active,
                   "real_time_factor": sim.real_time_factor(self._wall()),
                   "paused": self.cfg["paused"], "stopped": sim.stop_reached,

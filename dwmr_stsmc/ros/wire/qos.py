@@ -3,7 +3,13 @@
 ``REFERENCE`` is the latched reference: reliable and transient-local, depth 1, so a late
 subscriber (a restarted controller, the recorder) gets the current Path. ``ODOMETRY`` is how
 the controller listens to a driver: best effort, which matches reliable and best-effort
-publishers alike. ``DATA`` is every per-tick topic the nodes publish (odometry, ground
+publishers alike, and a late sample is worth less than the next one. In lockstep on this
+package's simulator the controller takes its odometry as ``LOCKSTEP_ODOMETRY`` and its
+``/clock`` as ``CLOCK`` (the simulator's ``/clock`` publisher's QoS) instead, both
+reliable as the simulator publishes them: a best-effort sample that DDS drops (the shared-memory port of a process starved
+of CPU overflows, and best-effort samples are then discarded, not repaired) is an instant
+the controller never answers, where a reliable one is sent again. rclpy's own ``/clock``
+subscription is best effort, depth 1, with no way to change it. ``DATA`` is every per-tick topic the nodes publish (odometry, ground
 truth, commands, reference samples, ``controller_state``, ``/tf``): reliable and 5000 deep,
 so that a recorder starved of CPU for a few seconds (in lockstep, thousands of messages)
 catches up instead of losing messages; a subscriber with a shallow queue (a robot's
@@ -26,6 +32,13 @@ from dwmr_stsmc.bag import qos_dict
 REFERENCE = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
 ODOMETRY = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
+# Lockstep: the samples of an instant (3 at 5 ms odometry and a 15 ms period) and the
+# simulator's repeats while paused are all taken at the next tick; deep enough that none is
+# pushed out of the queue while the controller is starved.
+LOCKSTEP_ODOMETRY = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+# The simulator's /clock, and the lockstep controller's subscription to it: every instant
+# is taken, in order.
+CLOCK = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 DATA = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE)
 PLAN = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                   durability=DurabilityPolicy.VOLATILE)
