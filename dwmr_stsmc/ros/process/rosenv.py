@@ -55,7 +55,7 @@ def release_domain_id(domain: int) -> None:
 
 
 # Faster DDS discovery for the processes this package starts (see the file's comment).
-DISCOVERY_PROFILE = Path(__file__).resolve().parent / "ros" / "fastdds_discovery.xml"
+DISCOVERY_PROFILE = Path(__file__).resolve().parent / "fastdds_discovery.xml"
 PROFILE_VARIABLES = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE")
 
 
