@@ -14,13 +14,14 @@ records a bag. The driver always opens /dev/ttyS0 (docs/robot.md): ``port`` is t
 only to refuse another port instead of ignoring it.
 """
 
-from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.conditions import IfCondition
 from launch.substitutions import LaunchConfiguration, PathJoinSubstitution
 from launch_ros.actions import Node
 from launch_ros.parameter_descriptions import ParameterValue
 from launch_ros.substitutions import FindPackageShare
+
+from launch import LaunchDescription
 
 # ros2aria opens this port whatever it is given: RAIIBot(this, "/dev/ttyS0") in its
 # ros2aria.cpp, appended as -robotPort after ARIA's default arguments, which it never

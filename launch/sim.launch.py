@@ -7,12 +7,13 @@ result independent of the machine's load; ``record:=true`` adds the recorder. Pa
 come from config/*.yaml; the arguments override a few of them.
 """
 
-from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument
 from launch.conditions import IfCondition
 from launch.substitutions import LaunchConfiguration, PathJoinSubstitution
 from launch_ros.actions import Node
 from launch_ros.substitutions import FindPackageShare
+
+from launch import LaunchDescription
 
 
 def generate_launch_description():

@@ -15,10 +15,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dwmr_stsmc.bag import BagError
-from dwmr_stsmc.testing.synthetic_bags import T0_NS, synthesize_run
-from dwmr_stsmc.cli.main import main as dwmr
 from dwmr_stsmc.analysis.evaluate import evaluate_bag, load_run
+from dwmr_stsmc.bag import BagError
+from dwmr_stsmc.cli.main import main as dwmr
+from dwmr_stsmc.testing.synthetic_bags import T0_NS, synthesize_run
 from support.paths import run_dwmr
 
 ERROR = (0.04, -0.03, 0.05)     # x_e, y_e (m), theta_e (rad): e = 0.05 m

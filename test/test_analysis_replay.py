@@ -9,10 +9,10 @@ import json
 
 import pytest
 
-from dwmr_stsmc.bag import BagError
-from dwmr_stsmc.testing.synthetic_bags import T0_NS, synthesize_closed_loop, synthesize_run
-from dwmr_stsmc.cli.main import main as dwmr
 from dwmr_stsmc.analysis.replay import replay_bag
+from dwmr_stsmc.bag import BagError
+from dwmr_stsmc.cli.main import main as dwmr
+from dwmr_stsmc.testing.synthetic_bags import T0_NS, synthesize_closed_loop, synthesize_run
 
 KINDS = ["stsmc", "fosmc_bl", "kanayama"]
 

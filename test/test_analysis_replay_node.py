@@ -11,13 +11,18 @@ import time
 import numpy as np
 import pytest
 
-from dwmr_stsmc.testing.synthetic_bags import synthesize_closed_loop
+from dwmr_stsmc.analysis.replay.node import split_params
+from dwmr_stsmc.analysis.replay.node_clock import (
+    odometry_due,
+    shift_inputs,
+    tick_shift,
+    timer_fires,
+)
+from dwmr_stsmc.analysis.ros_run import RunSpec, run_experiment
+from dwmr_stsmc.cli.main import main as dwmr
 from dwmr_stsmc.core.errors import ConfigError
 from dwmr_stsmc.core.run_config import RunConfig
-from dwmr_stsmc.cli.main import main as dwmr
-from dwmr_stsmc.analysis.replay.node_clock import odometry_due, shift_inputs, tick_shift, timer_fires
-from dwmr_stsmc.analysis.replay.node import split_params
-from dwmr_stsmc.analysis.ros_run import RunSpec, run_experiment
+from dwmr_stsmc.testing.synthetic_bags import synthesize_closed_loop
 from support.defaults import PERIOD
 from support.nodes import ros_runs, start_pose
 
@@ -255,8 +260,8 @@ def test_clock_jumps_the_recorded_node_saw_are_read_from_its_diagnostics(tmp_pat
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
 
-    from dwmr_stsmc.bag import open_bag
     from dwmr_stsmc.analysis.replay.node_clock import recorded_clock_jumps
+    from dwmr_stsmc.bag import open_bag
 
     store = get_typestore(Stores.ROS2_JAZZY)
     T = store.types

@@ -1,4 +1,5 @@
 from pathlib import Path
+
 """``dwmr study``: parsing and its one-line errors, sampling and common random numbers, the
 outputs (runs.csv/parquet, summary.json, plots, report.md), resume after an interrupt, the
 scalar engine's rows, ``--params-file``."""
@@ -12,14 +13,14 @@ import time
 import numpy as np
 import pytest
 
-from dwmr_stsmc.core.errors import ConfigError
-from dwmr_stsmc.cli import main as cli
-from dwmr_stsmc.cli.bench.study import HARSH_CLASS, harsh_class_experiments
 import dwmr_stsmc.core
 from dwmr_stsmc.analysis.study import StudyInterrupted, run_study
-from dwmr_stsmc.analysis.study.results import SUMMARY_METRICS
 from dwmr_stsmc.analysis.study.parse import parse_variant, parse_vary, spec_from_mapping
+from dwmr_stsmc.analysis.study.results import SUMMARY_METRICS
 from dwmr_stsmc.analysis.study.spec import StudySpec
+from dwmr_stsmc.cli import main as cli
+from dwmr_stsmc.cli.bench.study import HARSH_CLASS, harsh_class_experiments
+from dwmr_stsmc.core.errors import ConfigError
 from support.paths import DWMR
 
 # A small study: 2 controllers, 6 robots in each of 2 grid cells, 4 s runs.

@@ -7,13 +7,13 @@ import json
 import pytest
 import yaml
 
+from dwmr_stsmc.analysis.study.parse import parse_vary
+from dwmr_stsmc.analysis.tune import ENVELOPE, tune
+from dwmr_stsmc.cli import main as cli
 from dwmr_stsmc.core.controllers import PARAMETERS, gains_for
 from dwmr_stsmc.core.gains import check_gains, estimate_bounds
 from dwmr_stsmc.core.trajectories import make_trajectory
 from dwmr_stsmc.ros.params import CONTROLLER_NODE_PARAMETERS, controller_config
-from dwmr_stsmc.cli import main as cli
-from dwmr_stsmc.analysis.tune import ENVELOPE, tune
-from dwmr_stsmc.analysis.study.parse import parse_vary
 
 # b_w far below C_w on C2's envelope: (26) fails on the w channel.
 VIOLATING = {"k1": 1.0, "k2": 5.0, "k3": 2.0, "a_v": 0.7, "b_v": 0.1, "a_w": 0.5, "b_w": 0.011}
@@ -110,8 +110,8 @@ def test_bad_tune_input_is_one_line(tmp_path, capsys, args, message):
 def test_gains_violating_26_raise_trial_pruned():
     import optuna
 
-    from dwmr_stsmc.core.run_config import RunConfig
     from dwmr_stsmc.analysis.tune import _Samples, prune_unless_26
+    from dwmr_stsmc.core.run_config import RunConfig
 
     samples = _Samples(make_trajectory("C2", ramp_in=False), [0.0, 10.0])
     bad = RunConfig.of("C2", "stsmc",

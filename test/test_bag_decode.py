@@ -8,8 +8,15 @@ import numpy as np
 import pytest
 from rosbags.typesys import Stores, get_typestore
 
-from dwmr_stsmc.bag import (Bag, CdrError, CdrRecords, RawTopic, decode_path, decode_poses,
-                            path_columns)
+from dwmr_stsmc.bag import (
+    Bag,
+    CdrError,
+    CdrRecords,
+    RawTopic,
+    decode_path,
+    decode_poses,
+    path_columns,
+)
 from dwmr_stsmc.bag.decode import _fast_poses, _fast_twists, _slow_poses, _slow_twists
 from dwmr_stsmc.testing.synthetic_bags import message_builders
 

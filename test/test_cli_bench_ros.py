@@ -1,8 +1,8 @@
 """The anchor of ``dwmr bench ros`` (two bare rclpy processes answering each other) runs and
 measures: the figure the nodes' lockstep speed is held against (issue 10)."""
 
-from dwmr_stsmc.ros.process.rosenv import isolate_this_process
 from dwmr_stsmc.cli.bench.ros import pingpong_rtf
+from dwmr_stsmc.ros.process.rosenv import isolate_this_process
 
 
 def test_pingpong_anchor_measures_round_trips(tmp_path):

@@ -6,8 +6,8 @@ import sys
 
 import pytest
 
-from dwmr_stsmc.core import paper
 from dwmr_stsmc.cli.main import SUBCOMMANDS
+from dwmr_stsmc.core import paper
 from support.paths import run_dwmr
 
 

@@ -7,10 +7,10 @@ from pathlib import Path
 
 import pytest
 
-from dwmr_stsmc.core.closed_loop import CONTROL_PERIOD
-from dwmr_stsmc.cli import main as cli
-from dwmr_stsmc.core.run_config import RunConfig, parse_settings
 from dwmr_stsmc.analysis.ros_run import RunSpec, run_experiment
+from dwmr_stsmc.cli import main as cli
+from dwmr_stsmc.core.closed_loop import CONTROL_PERIOD
+from dwmr_stsmc.core.run_config import RunConfig, parse_settings
 
 DURATION = 20.0  # s of sim time per run: short for CI, long enough for the steady state
 TOLERANCE = 0.02  # issue 3: within 2 % of the offline core

@@ -9,10 +9,9 @@ from pathlib import Path
 
 import numpy as np
 
-from dwmr_stsmc.core.timeparam import Limits, load_path
 from dwmr_stsmc.analysis.evaluate import load_run
+from dwmr_stsmc.core.timeparam import Limits, load_path
 from support.paths import TEST_PATH, run_dwmr
-
 
 
 def test_experiment_follows_an_untimed_csv_to_rest(tmp_path):

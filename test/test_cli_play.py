@@ -20,16 +20,22 @@ import numpy as np
 import pytest
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
+from dwmr_stsmc.analysis.ros_run import RunSpec, run_experiment
 from dwmr_stsmc.bag import open_bag
-from dwmr_stsmc.bag.playback import (PLAY_DEPTH, PlayQos, load_playlist, parse_remap,
-                                     play_qos, timeline)
-from dwmr_stsmc.testing.synthetic_bags import synthesize_run
+from dwmr_stsmc.bag.playback import (
+    PLAY_DEPTH,
+    PlayQos,
+    load_playlist,
+    parse_remap,
+    play_qos,
+    timeline,
+)
+from dwmr_stsmc.cli.main import main as dwmr
 from dwmr_stsmc.core.errors import ConfigError
 from dwmr_stsmc.core.run_config import RunConfig
-from dwmr_stsmc.ros.wire.qos import REFERENCE as LATCHED
 from dwmr_stsmc.ros.process.rosenv import isolated_env
-from dwmr_stsmc.cli.main import main as dwmr
-from dwmr_stsmc.analysis.ros_run import RunSpec, run_experiment
+from dwmr_stsmc.ros.wire.qos import REFERENCE as LATCHED
+from dwmr_stsmc.testing.synthetic_bags import synthesize_run
 from support.paths import DWMR
 
 pytestmark = [pytest.mark.filterwarnings("ignore::DeprecationWarning"),

@@ -8,9 +8,9 @@ import pytest
 import yaml
 
 from dwmr_stsmc.bag import BagError, open_bag
-from dwmr_stsmc.testing.synthetic_bags import synthesize_run
 from dwmr_stsmc.cli.main import main as dwmr
 from dwmr_stsmc.cli.repair import repair_bag
+from dwmr_stsmc.testing.synthetic_bags import synthesize_run
 from support.bags import anyreader_values, write_odometry
 
 

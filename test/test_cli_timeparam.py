@@ -8,10 +8,10 @@ import tracemalloc
 import numpy as np
 import pytest
 
+from dwmr_stsmc.cli.timeparam import timed_samples
 from dwmr_stsmc.core.errors import ConfigError
 from dwmr_stsmc.core.timed_path import MAX_POSES
 from dwmr_stsmc.core.timeparam import Limits, time_parameterise
-from dwmr_stsmc.cli.timeparam import timed_samples
 from support.paths import TEST_PATH, run_dwmr
 
 LIMITS = ("--v-max", "0.8", "--a-max", "0.5", "--w-max", "1.0", "--a-lat-max", "0.5")

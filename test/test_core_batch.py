@@ -12,16 +12,26 @@ import random
 import numpy as np
 import pytest
 
-from dwmr_stsmc.core.batch import (gauss_sequence, odometry_states, run_batch, run_chunk,
-                                   split_chunks)
+from dwmr_stsmc.analysis.batch_pool import run_pool
+from dwmr_stsmc.core.batch import (
+    gauss_sequence,
+    odometry_states,
+    run_batch,
+    run_chunk,
+    split_chunks,
+)
 from dwmr_stsmc.core.errors import ConfigError
-from dwmr_stsmc.core.geometry import (Pose, apply_math, unicycle_step, unicycle_steps, wrap_angle,
-                                      wrap_angles)
+from dwmr_stsmc.core.geometry import (
+    Pose,
+    apply_math,
+    unicycle_step,
+    unicycle_steps,
+    wrap_angle,
+    wrap_angles,
+)
 from dwmr_stsmc.core.plant import Powerbot, Uncertainty
 from dwmr_stsmc.core.trajectories import make_trajectory, sample_many
-from dwmr_stsmc.analysis.batch_pool import run_pool
 from support.experiments import run_config
-
 
 # Harsh-class values and every new uncertainty, non-zero (plant.PROFILES["harsh"] and more).
 HARSH = (("payload", 80.0), ("disturbance_force", 25.0), ("disturbance_moment", -4.0),

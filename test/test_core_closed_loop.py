@@ -7,11 +7,15 @@ import pytest
 
 from dwmr_stsmc.core import paper
 from dwmr_stsmc.core.closed_loop import run_closed_loop
-from dwmr_stsmc.core.run_config import RunConfig
-from dwmr_stsmc.core.controllers import (equivalent_control, make_controller, sliding_mode_rate,
-                                         sliding_surfaces)
+from dwmr_stsmc.core.controllers import (
+    equivalent_control,
+    make_controller,
+    sliding_mode_rate,
+    sliding_surfaces,
+)
 from dwmr_stsmc.core.errors import ConfigError
 from dwmr_stsmc.core.geometry import TrackingError, error_dynamics, tracking_error, unicycle_step
+from dwmr_stsmc.core.run_config import RunConfig
 from dwmr_stsmc.core.trajectories import make_trajectory
 
 CELLS = [(traj, key) for traj in paper.TRAJECTORIES for key in ("e_rms", "theta_rms")]

@@ -6,9 +6,17 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dwmr_stsmc.core.controllers import (CONTROLLER_KINDS, PARAMETERS, POWERBOT_V_MAX,
-                                         POWERBOT_W_MAX, check_k2_direction, k2_for_direction,
-                                         make_controller, sliding_surfaces, validate_params)
+from dwmr_stsmc.core.controllers import (
+    CONTROLLER_KINDS,
+    PARAMETERS,
+    POWERBOT_V_MAX,
+    POWERBOT_W_MAX,
+    check_k2_direction,
+    k2_for_direction,
+    make_controller,
+    sliding_surfaces,
+    validate_params,
+)
 from dwmr_stsmc.core.errors import ConfigError, NonFiniteInputError
 from dwmr_stsmc.core.geometry import TrackingError
 from dwmr_stsmc.core.trajectories import RefSample

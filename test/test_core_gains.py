@@ -5,10 +5,16 @@ import math
 import numpy as np
 import pytest
 
-from dwmr_stsmc.core.errors import ConfigError
 from dwmr_stsmc.core.controllers import g_w
-from dwmr_stsmc.core.gains import (ChannelBounds, Envelope, a_bound, check_channel, check_gains,
-                                   estimate_bounds)
+from dwmr_stsmc.core.errors import ConfigError
+from dwmr_stsmc.core.gains import (
+    ChannelBounds,
+    Envelope,
+    a_bound,
+    check_channel,
+    check_gains,
+    estimate_bounds,
+)
 from dwmr_stsmc.core.trajectories import make_trajectory
 
 

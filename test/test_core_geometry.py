@@ -6,9 +6,18 @@ import numpy as np
 import pytest
 
 from dwmr_stsmc.core.errors import NonFiniteInputError
-from dwmr_stsmc.core.geometry import (Pose, TrackingError, error_dynamics, quaternion_to_yaw,
-                                      tracking_error, tracking_errors, unicycle_step, wrap_angle,
-                                      wrap_angles, yaw_to_quaternion)
+from dwmr_stsmc.core.geometry import (
+    Pose,
+    TrackingError,
+    error_dynamics,
+    quaternion_to_yaw,
+    tracking_error,
+    tracking_errors,
+    unicycle_step,
+    wrap_angle,
+    wrap_angles,
+    yaw_to_quaternion,
+)
 
 # (robot pose, reference pose, expected (x_e, y_e, theta_e)) worked out by hand from (10).
 CASES = [

@@ -5,8 +5,15 @@ import math
 import numpy as np
 import pytest
 
-from dwmr_stsmc.core.metrics import (DIST_STOP_M, SETTLE_E_M, command_metrics, divergence,
-                                     increment_power, settling_time, summarize)
+from dwmr_stsmc.core.metrics import (
+    DIST_STOP_M,
+    SETTLE_E_M,
+    command_metrics,
+    divergence,
+    increment_power,
+    settling_time,
+    summarize,
+)
 
 T = np.arange(11) * 0.5   # 0 .. 5 s
 

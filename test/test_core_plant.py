@@ -6,8 +6,14 @@ import numpy as np
 import pytest
 
 from dwmr_stsmc.core.errors import ConfigError
-from dwmr_stsmc.core.plant import (Powerbot, PowerbotParams, Uncertainty, nominal_inverse_dynamics,
-                                   forward_dynamics, profile)
+from dwmr_stsmc.core.plant import (
+    Powerbot,
+    PowerbotParams,
+    Uncertainty,
+    forward_dynamics,
+    nominal_inverse_dynamics,
+    profile,
+)
 
 
 def step_response(bot: Powerbot, v: float, w: float, seconds: float, resend: float = 0.1):

@@ -9,8 +9,8 @@ import math
 import numpy as np
 import pytest
 
-from dwmr_stsmc.core.trajectories import load_waypoints, make_trajectory
 from dwmr_stsmc.core.timed_path import PathError, TimedPath, sample_times, sample_trajectory
+from dwmr_stsmc.core.trajectories import load_waypoints, make_trajectory
 
 TOLERANCE = 1e-6  # issue 3: the controller reproduces the core's reference to 1e-6
 START_NS = 7_000_000_000

@@ -7,15 +7,22 @@ import math
 import numpy as np
 import pytest
 
-from dwmr_stsmc.core.controllers import make_controller
 from dwmr_stsmc.core.closed_loop import run_closed_loop
+from dwmr_stsmc.core.controllers import make_controller
 from dwmr_stsmc.core.errors import ConfigError, TrajectoryError
 from dwmr_stsmc.core.geometry import wrap_angle
-from dwmr_stsmc.core.plant import Powerbot, PowerbotParams, PROFILES
-from dwmr_stsmc.core.timeparam import (DUPLICATE_DISTANCE, MAX_DURATION, Limits, load_path,
-                                       read_path_csv, time_parameterise)
+from dwmr_stsmc.core.plant import PROFILES, Powerbot, PowerbotParams
+from dwmr_stsmc.core.timeparam import (
+    DUPLICATE_DISTANCE,
+    MAX_DURATION,
+    Limits,
+    load_path,
+    read_path_csv,
+    time_parameterise,
+)
 from dwmr_stsmc.core.trajectories import load_waypoints, make_trajectory, sample_many
 from support.paths import TEST_PATH
+
 LIMITS = Limits(v_max=0.8, a_max=0.5, w_max=1.0, a_lat_max=0.5)
 REL = 1e-9        # round-off allowed on a limit
 

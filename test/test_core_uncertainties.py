@@ -9,10 +9,8 @@ import pytest
 from dwmr_stsmc.core.closed_loop import CONTROL_PERIOD
 from dwmr_stsmc.core.errors import ConfigError
 from dwmr_stsmc.core.geometry import Pose
-from dwmr_stsmc.core.plant import (UNCERTAINTY_RANGES, Powerbot, PowerbotParams, Uncertainty,
-                                   profile)
+from dwmr_stsmc.core.plant import UNCERTAINTY_RANGES, Powerbot, PowerbotParams, Uncertainty, profile
 from support.experiments import run_config
-
 
 T = PowerbotParams.loop_period  # s, the velocity loop (5 ms)
 TORQUE_MAX = PowerbotParams.torque_max

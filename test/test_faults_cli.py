@@ -15,8 +15,8 @@ from pathlib import Path
 import pytest
 from rclpy.serialization import serialize_message
 
-from dwmr_stsmc.testing.synthetic_bags import synthesize_closed_loop, synthesize_run
 from dwmr_stsmc.ros.wire import adapters
+from dwmr_stsmc.testing.synthetic_bags import synthesize_closed_loop, synthesize_run
 from support.bags import write_odometry
 from support.paths import run_dwmr
 

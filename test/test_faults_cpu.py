@@ -182,8 +182,8 @@ def test_lockstep_under_full_cpu_load_equals_the_offline_core(tmp_path):
     """Issue 10: lockstep does not depend on how busy the machine is -- with both cores
     taken by the hog, a recorded run gives the offline core's figures (no timeout, every
     instant), as it does on an idle machine."""
-    from dwmr_stsmc.core.run_config import RunConfig
     from dwmr_stsmc.analysis.ros_run import RunSpec, run_experiment
+    from dwmr_stsmc.core.run_config import RunConfig
 
     spec = RunSpec(RunConfig.of("C1", "stsmc", duration=LOCKSTEP_S))
     hog = start_hog(WORKERS, 120.0)

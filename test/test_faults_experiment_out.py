@@ -17,8 +17,8 @@ from pathlib import Path
 
 import pytest
 
-from dwmr_stsmc.core.run_config import RunConfig
 from dwmr_stsmc.analysis.ros_run import RunSpec, check_out
+from dwmr_stsmc.core.run_config import RunConfig
 from support.paths import timed_dwmr
 
 RUN = ["--trajectory", "C1", "--controller", "stsmc", "--duration", "2", "--no-plots",

@@ -15,6 +15,7 @@ import os
 import signal
 import subprocess
 import time
+
 import psutil
 
 from support.paths import DWMR

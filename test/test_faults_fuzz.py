@@ -21,13 +21,13 @@ from rclpy.serialization import deserialize_message, serialize_message
 from dwmr_stsmc.core.controllers import CONTROLLER_KINDS, PARAMETERS, make_controller
 from dwmr_stsmc.core.errors import NonFiniteInputError
 from dwmr_stsmc.core.geometry import TrackingError, yaw_to_quaternion
+from dwmr_stsmc.core.timed_path import TimedPath
 from dwmr_stsmc.core.trajectories import RefSample
+from dwmr_stsmc.ros.nodes.control_loop import ControlLoop
+from dwmr_stsmc.ros.params import controller_config
 from dwmr_stsmc.ros.wire import adapters
 from dwmr_stsmc.ros.wire import tick as wire
 from dwmr_stsmc.ros.wire.adapters import BadMessage
-from dwmr_stsmc.ros.nodes.control_loop import ControlLoop
-from dwmr_stsmc.ros.params import controller_config
-from dwmr_stsmc.core.timed_path import TimedPath
 
 FUZZ = settings(max_examples=300, deadline=None, derandomize=True,
                 suppress_health_check=[HealthCheck.too_slow])

@@ -16,8 +16,8 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from std_srvs.srv import Trigger
 
 from dwmr_stsmc.core.trajectories import make_trajectory
-from dwmr_stsmc.ros.wire import adapters
 from dwmr_stsmc.ros.nodes.controller import CLOCK_CHECK_S
+from dwmr_stsmc.ros.wire import adapters
 from support.defaults import ACCEL_V, ACCEL_W, CLOCK_TIMEOUT, DIST_STOP, ODOM_TIMEOUT, PERIOD
 from support.nodes import ros_runs, start_pose, wait_log
 from support.robots import FakeRobot, publish_reference, start_tracking, yaw_of

@@ -16,9 +16,13 @@ import time
 
 import pytest
 
-from dwmr_stsmc.analysis.study.size import available_memory, disk_estimate, free_disk, \
-    memory_estimate
 from dwmr_stsmc.analysis.study.parse import parse_variant
+from dwmr_stsmc.analysis.study.size import (
+    available_memory,
+    disk_estimate,
+    free_disk,
+    memory_estimate,
+)
 from dwmr_stsmc.analysis.study.spec import MAX_ROBOTS, StudySpec
 from support.paths import DWMR, run_dwmr, timed_dwmr
 

@@ -10,6 +10,7 @@ from nav_msgs.msg import Odometry
 from rclpy.serialization import serialize_message
 
 from dwmr_stsmc.ros.wire import adapters
+
 angles = st.floats(-math.pi, math.pi, allow_nan=False)
 coords = st.floats(-1e4, 1e4, allow_nan=False)
 

@@ -7,12 +7,12 @@ import pytest
 
 from dwmr_stsmc.core.closed_loop import CONTROL_PERIOD
 from dwmr_stsmc.core.run_config import RunConfig
+from dwmr_stsmc.core.timed_path import TimedPath, sample_times, sample_trajectory
 from dwmr_stsmc.core.trajectories import make_trajectory
-from dwmr_stsmc.ros.wire.adapters import OdomSample
 from dwmr_stsmc.ros.nodes.control_loop import ControlLoop
 from dwmr_stsmc.ros.nodes.control_status import ClockWatch, Status
 from dwmr_stsmc.ros.params import controller_config
-from dwmr_stsmc.core.timed_path import TimedPath, sample_times, sample_trajectory
+from dwmr_stsmc.ros.wire.adapters import OdomSample
 
 T_NS = round(CONTROL_PERIOD * 1e9)
 FRAMES = ("odom", "base_link")   # the controller's default frame_id, base_frame_id

@@ -19,8 +19,8 @@ from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry, Path
 from std_msgs.msg import Float64MultiArray
 
-from dwmr_stsmc.ros.wire import adapters
 from dwmr_stsmc.ros.nodes.follow_logic import FOLLOW_PARAMETERS
+from dwmr_stsmc.ros.wire import adapters
 from support.defaults import ACCEL_V, PERIOD
 from support.nav2 import plan_msg, require_nav2_msgs
 from support.nodes import RosRun, ros_runs, wait_log

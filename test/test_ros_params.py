@@ -3,20 +3,30 @@
 import dataclasses
 
 import pytest
-
-from dwmr_stsmc.ros.nodes.follow_logic import FOLLOW_PARAMETERS
 import yaml
 from rcl_interfaces.msg import ParameterDescriptor
 
 from dwmr_stsmc.core.controllers import PARAMETERS
 from dwmr_stsmc.core.errors import ConfigError
 from dwmr_stsmc.core.plant import PROFILES, PowerbotParams
-from dwmr_stsmc.ros.param_files import (load_params_file, params_file_sections, params_files,
-                                        section_applies, unknown_parameters,
-                                        unmatched_params_file)
-from dwmr_stsmc.ros.params import (CONTROLLER_NODE_PARAMETERS, RECORDER_NODE_PARAMETERS,
-                                   REFERENCE_NODE_PARAMETERS, SIMULATOR_NODE_PARAMETERS,
-                                   controller_config, descriptor, simulator_tables)
+from dwmr_stsmc.ros.nodes.follow_logic import FOLLOW_PARAMETERS
+from dwmr_stsmc.ros.param_files import (
+    load_params_file,
+    params_file_sections,
+    params_files,
+    section_applies,
+    unknown_parameters,
+    unmatched_params_file,
+)
+from dwmr_stsmc.ros.params import (
+    CONTROLLER_NODE_PARAMETERS,
+    RECORDER_NODE_PARAMETERS,
+    REFERENCE_NODE_PARAMETERS,
+    SIMULATOR_NODE_PARAMETERS,
+    controller_config,
+    descriptor,
+    simulator_tables,
+)
 from support.paths import ROOT
 
 

@@ -22,9 +22,7 @@ from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry, Path
 from std_msgs.msg import Bool, Float64MultiArray
 
-from dwmr_stsmc.ros.wire import adapters
-
-from dwmr_stsmc.ros.wire import qos
+from dwmr_stsmc.ros.wire import adapters, qos
 from support.launch_file import robot_launch
 from support.nav2 import require_nav2_msgs
 from support.nodes import RosRun, wait_log

@@ -11,10 +11,10 @@ import psutil
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 
-from dwmr_stsmc.ros.wire import adapters
 from dwmr_stsmc.ros.probe import Probe
 from dwmr_stsmc.ros.process.procs import NodeGroup, NodeProcessError, Zygote
 from dwmr_stsmc.ros.process.rosenv import claim_domain_id, release_domain_id
+from dwmr_stsmc.ros.wire import adapters
 
 
 @pytest.fixture

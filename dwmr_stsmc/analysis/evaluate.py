@@ -24,15 +24,26 @@ from pathlib import Path
 
 import numpy as np
 
+from dwmr_stsmc.bag import (
+    PATH_TYPE,
+    POSE_TYPES,
+    STATE_TYPE,
+    TWIST_TYPES,
+    Bag,
+    BagError,
+    CmdSeries,
+    PoseSeries,
+    decode_controller_state,
+    decode_path,
+    decode_poses,
+    decode_twists,
+    open_bag,
+)
+from dwmr_stsmc.bag.reader import describe_topics
 from dwmr_stsmc.core.errors import DwmrError
 from dwmr_stsmc.core.geometry import tracking_errors
 from dwmr_stsmc.core.metrics import STEADY_WINDOW_S, command_metrics, summarize
 from dwmr_stsmc.core.trajectories import make_trajectory, sample_many
-
-from dwmr_stsmc.bag import (PATH_TYPE, POSE_TYPES, STATE_TYPE, TWIST_TYPES, Bag, BagError,
-                           CmdSeries, PoseSeries, decode_controller_state, decode_path,
-                           decode_poses, decode_twists, open_bag)
-from dwmr_stsmc.bag.reader import describe_topics
 
 # Topics tried after the one asked for, when that one is missing (RosAria, ROS 1).
 ODOM_ALIASES = ("/RosAria/pose",)

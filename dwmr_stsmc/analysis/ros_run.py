@@ -34,11 +34,10 @@ import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+from dwmr_stsmc.analysis import strict_json
 from dwmr_stsmc.core.closed_loop import control_steps
 from dwmr_stsmc.core.errors import ConfigError, DwmrError
 from dwmr_stsmc.core.run_config import RunConfig
-
-from dwmr_stsmc.analysis import strict_json
 
 START_TIME = 2.0          # s of sim time at which the trajectory and the robot start
 PATH_MARGIN = 1.0         # s of reference published beyond the run

@@ -46,15 +46,20 @@ from pathlib import Path
 
 import numpy as np
 
-from dwmr_stsmc.core.controllers import controller_kind, gains_for
-from dwmr_stsmc.core.errors import ConfigError
-from dwmr_stsmc.core.gains import Envelope, check_gains, estimate_bounds
-
 from dwmr_stsmc.analysis import strict_json
 from dwmr_stsmc.analysis.batch_pool import MAX_CHUNK, chunk_size, engine_task, open_backend
 from dwmr_stsmc.analysis.study import chunk_key, run_study
 from dwmr_stsmc.analysis.study.spec import StudySpec, Variant
-from dwmr_stsmc.analysis.tune_journal import Interrupts, TuneInterrupted, check_out, clear_previous, fail
+from dwmr_stsmc.analysis.tune_journal import (
+    Interrupts,
+    TuneInterrupted,
+    check_out,
+    clear_previous,
+    fail,
+)
+from dwmr_stsmc.core.controllers import controller_kind, gains_for
+from dwmr_stsmc.core.errors import ConfigError
+from dwmr_stsmc.core.gains import Envelope, check_gains, estimate_bounds
 
 # Search ranges, log-uniform (the gains are scale parameters): generous around the paper's.
 SEARCH_SPACES: dict[str, dict[str, tuple[float, float]]] = {

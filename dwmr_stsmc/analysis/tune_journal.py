@@ -11,9 +11,8 @@ import threading
 from contextlib import contextmanager
 from pathlib import Path
 
-from dwmr_stsmc.core.errors import ConfigError
-
 from dwmr_stsmc.analysis import strict_json
+from dwmr_stsmc.core.errors import ConfigError
 
 # What a search writes into its folder; ``--overwrite`` removes them first.
 TUNE_FILES = ("journal.log", "gains.yaml", "trials.csv", "tune.json", "compare")

@@ -25,14 +25,38 @@ The names below are re-exported here; :mod:`.playback` and :mod:`.synthetic` are
 
 from dwmr_stsmc.bag.cdr import CdrRecords
 from dwmr_stsmc.bag.clock_map import SimClockMap
-from dwmr_stsmc.bag.decode import (PATH_TYPE, POSE_TYPES, TWIST_TYPES, CmdSeries, PathColumns, PoseSeries,
-                     StateColumns, decode_controller_state, decode_path, decode_poses,
-                     decode_twists, path_columns)
+from dwmr_stsmc.bag.decode import (
+    PATH_TYPE,
+    POSE_TYPES,
+    TWIST_TYPES,
+    CmdSeries,
+    PathColumns,
+    PoseSeries,
+    StateColumns,
+    decode_controller_state,
+    decode_path,
+    decode_poses,
+    decode_twists,
+    path_columns,
+)
 from dwmr_stsmc.bag.definitions import MessageDefinition, message_definition
 from dwmr_stsmc.bag.errors import BagError, CdrError, one_line
-from dwmr_stsmc.bag.lock import (RECORDING_LOCK, bag_in_use, lock_holder, open_for_writing, recording_lock,
-                   release_recording_lock)
-from dwmr_stsmc.bag.metadata import FileStats, TopicMeta, bag_files, bag_metadata, qos_dict, write_metadata
+from dwmr_stsmc.bag.lock import (
+    RECORDING_LOCK,
+    bag_in_use,
+    lock_holder,
+    open_for_writing,
+    recording_lock,
+    release_recording_lock,
+)
+from dwmr_stsmc.bag.metadata import (
+    FileStats,
+    TopicMeta,
+    bag_files,
+    bag_metadata,
+    qos_dict,
+    write_metadata,
+)
 from dwmr_stsmc.bag.reader import MCAP_MAGIC, Bag, RawTopic, open_bag, scan_mcap
 from dwmr_stsmc.bag.state import STATE_FIELDS, STATE_LABEL, STATE_TYPE, state_row, state_time_ns
 from dwmr_stsmc.bag.writer import McapBagWriter

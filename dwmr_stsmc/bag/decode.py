@@ -16,13 +16,12 @@ from typing import NamedTuple
 
 import numpy as np
 
-from dwmr_stsmc.core.geometry import quaternion_to_yaw
-from dwmr_stsmc.core.timed_path import stamps_are_relative
-
 from dwmr_stsmc.bag.cdr import CdrRecords
 from dwmr_stsmc.bag.errors import BagError, CdrError
 from dwmr_stsmc.bag.reader import Bag, RawTopic
 from dwmr_stsmc.bag.state import STATE_TYPE, state_time_ns, time_fields
+from dwmr_stsmc.core.geometry import quaternion_to_yaw
+from dwmr_stsmc.core.timed_path import stamps_are_relative
 
 POSE_TYPES = ("nav_msgs/msg/Odometry", "geometry_msgs/msg/PoseStamped",
               "geometry_msgs/msg/PoseWithCovarianceStamped")

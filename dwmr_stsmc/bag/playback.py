@@ -40,10 +40,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from dwmr_stsmc.core.errors import ConfigError
-
 from dwmr_stsmc.bag.errors import BagError
 from dwmr_stsmc.bag.reader import Bag, describe_topics, open_bag
+from dwmr_stsmc.core.errors import ConfigError
 
 PLAY_DEPTH = 1000          # history of a volatile topic's publisher
 DEFAULT_CLOCK_HZ = 100.0   # /clock every 10 ms of bag time (``--clock`` without a value)
@@ -170,8 +169,7 @@ def ros1_converter(bag: Bag, msgtype: str, store, cache: dict):
     """``(ros2_type, convert)`` for a ROS 1 type of ``bag``: ``convert(bytes) -> CDR bytes``
     of the ROS 2 (Jazzy) type in ``store``; ``(None, reason)`` where rosbags knows no ROS 2
     type for it."""
-    from rosbags.convert.converter import (STATIC_MSGTYPE_RENAMES, is_same_wireformat,
-                                           migrate_bytes)
+    from rosbags.convert.converter import STATIC_MSGTYPE_RENAMES, is_same_wireformat, migrate_bytes
 
     target = STATIC_MSGTYPE_RENAMES.get(msgtype, msgtype)
     if target not in store.fielddefs:

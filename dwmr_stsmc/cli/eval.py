@@ -8,12 +8,11 @@ import math
 import sys
 from pathlib import Path
 
-from dwmr_stsmc.core.errors import DwmrError
-from dwmr_stsmc.core.metrics import STEADY_WINDOW_S
-
 from dwmr_stsmc.analysis.evaluate import load_run, metrics_of
 from dwmr_stsmc.analysis.strict_json import dumps
 from dwmr_stsmc.cli.options import name_value, pose
+from dwmr_stsmc.core.errors import DwmrError
+from dwmr_stsmc.core.metrics import STEADY_WINDOW_S
 
 ROWS = (("e_rms", "e RMS (m)"), ("theta_rms", "theta_e RMS (rad)"),
         ("e_ss", "e steady (m)"), ("theta_ss", "theta_e steady (rad)"),

@@ -22,15 +22,14 @@ import threading
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
+from dwmr_stsmc.analysis.ros_run import RunSpec, check_out, run_experiment
+from dwmr_stsmc.analysis.strict_json import dumps
+from dwmr_stsmc.cli.options import add_settings_argument, settings_from_args
 from dwmr_stsmc.core import paper
 from dwmr_stsmc.core.controllers import CONTROLLER_KINDS, check_k2_direction, controller_kind
 from dwmr_stsmc.core.errors import ConfigError
-from dwmr_stsmc.core.run_config import RunConfig
 from dwmr_stsmc.core.plant import PROFILES
-
-from dwmr_stsmc.cli.options import add_settings_argument, settings_from_args
-from dwmr_stsmc.analysis.strict_json import dumps
-from dwmr_stsmc.analysis.ros_run import RunSpec, check_out, run_experiment
+from dwmr_stsmc.core.run_config import RunConfig
 
 DEFAULT_TRAJECTORIES = paper.TRAJECTORIES
 DEFAULT_CONTROLLERS = paper.CONTROLLERS

@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import argparse
 
-from dwmr_stsmc.core.run_config import FIELDS
 from dwmr_stsmc.analysis.strict_json import dumps
+from dwmr_stsmc.core.run_config import FIELDS
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

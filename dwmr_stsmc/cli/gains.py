@@ -11,11 +11,11 @@ import math
 
 import numpy as np
 
+from dwmr_stsmc.analysis.strict_json import dumps
 from dwmr_stsmc.core.controllers import PARAMETERS, validate_params
 from dwmr_stsmc.core.errors import ConfigError
 from dwmr_stsmc.core.gains import Envelope, check_gains, estimate_bounds
 from dwmr_stsmc.core.trajectories import SHAPES, make_trajectory
-from dwmr_stsmc.analysis.strict_json import dumps
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

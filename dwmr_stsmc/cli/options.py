@@ -11,8 +11,8 @@ import math
 
 from dwmr_stsmc.core.controllers import PARAMETERS
 from dwmr_stsmc.core.errors import ConfigError
-from dwmr_stsmc.core.run_config import FIELDS, parse_settings
 from dwmr_stsmc.core.params import coerce
+from dwmr_stsmc.core.run_config import FIELDS, parse_settings
 
 # Controller-node parameters that are fields of a run; the node's other parameters
 # (topics, watchdogs, frames, the kind) do not change an offline run and are skipped.

@@ -30,9 +30,19 @@ from pathlib import Path
 
 import yaml
 
-from dwmr_stsmc.bag import (MCAP_MAGIC, RECORDING_LOCK, BagError, FileStats, TopicMeta,
-                           bag_files, lock_holder, open_for_writing, scan_mcap, write_metadata)
 from dwmr_stsmc.analysis.strict_json import dumps
+from dwmr_stsmc.bag import (
+    MCAP_MAGIC,
+    RECORDING_LOCK,
+    BagError,
+    FileStats,
+    TopicMeta,
+    bag_files,
+    lock_holder,
+    open_for_writing,
+    scan_mcap,
+    write_metadata,
+)
 
 
 @dataclass

@@ -8,13 +8,12 @@ from __future__ import annotations
 import math
 import sys
 
-from dwmr_stsmc.core.controllers import CONTROLLER_KINDS
-from dwmr_stsmc.core.errors import DwmrError
-
-from dwmr_stsmc.bag import open_bag
 from dwmr_stsmc.analysis.replay import replay_bag, replay_through_node
 from dwmr_stsmc.analysis.strict_json import dumps
+from dwmr_stsmc.bag import open_bag
 from dwmr_stsmc.cli.options import name_value
+from dwmr_stsmc.core.controllers import CONTROLLER_KINDS
+from dwmr_stsmc.core.errors import DwmrError
 
 
 def add_arguments(parser) -> None:

@@ -9,15 +9,14 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
-from dwmr_stsmc.core.errors import ConfigError
-from dwmr_stsmc.core.plant import PROFILES
-
 from dwmr_stsmc.analysis.batch_pool import MAX_CHUNK
 from dwmr_stsmc.analysis.strict_json import dumps
 from dwmr_stsmc.analysis.study import run_study
 from dwmr_stsmc.analysis.study.parse import parse_variant, parse_vary, spec_from_mapping
 from dwmr_stsmc.analysis.study.spec import ENGINES, StudySpec
 from dwmr_stsmc.cli.options import add_settings_argument, read_yaml, settings_from_args
+from dwmr_stsmc.core.errors import ConfigError
+from dwmr_stsmc.core.plant import PROFILES
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -10,14 +10,13 @@ from __future__ import annotations
 import argparse
 import math
 
+from dwmr_stsmc.analysis.strict_json import dumps
+from dwmr_stsmc.cli.options import add_settings_argument, settings_from_args
 from dwmr_stsmc.core import paper
 from dwmr_stsmc.core.controllers import PARAMETERS, TEXTBOOK_OPTIONS
 from dwmr_stsmc.core.errors import ConfigError
-from dwmr_stsmc.core.run_config import RunConfig
 from dwmr_stsmc.core.plant import PROFILES
-
-from dwmr_stsmc.cli.options import add_settings_argument, settings_from_args
-from dwmr_stsmc.analysis.strict_json import dumps
+from dwmr_stsmc.core.run_config import RunConfig
 
 VARIABLES = (("e_rms", "e (m)"), ("theta_rms", "theta_e (rad)"))
 

@@ -21,12 +21,12 @@ from pathlib import Path
 
 import numpy as np
 
+from dwmr_stsmc.analysis.strict_json import dumps
 from dwmr_stsmc.core.errors import ConfigError
 from dwmr_stsmc.core.params import coerce
 from dwmr_stsmc.core.timed_path import MAX_POSES, sample_times
 from dwmr_stsmc.core.timeparam import TIMEPARAM_PARAMETERS, Limits, load_path
 from dwmr_stsmc.core.trajectories import sample_many
-from dwmr_stsmc.analysis.strict_json import dumps
 
 MAX_SAMPLE_PERIOD = 0.02   # s: the samples are at most this far apart
 COLUMNS = ("t", "x", "y", "theta", "v", "w")

@@ -8,12 +8,11 @@ import argparse
 import sys
 from pathlib import Path
 
-from dwmr_stsmc.core.plant import PROFILES
-
 from dwmr_stsmc.analysis.strict_json import dumps
 from dwmr_stsmc.analysis.study.parse import parse_vary
 from dwmr_stsmc.analysis.tune import DEFAULT_WEIGHT, tune
 from dwmr_stsmc.cli.options import add_settings_argument, settings_from_args
+from dwmr_stsmc.core.plant import PROFILES
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

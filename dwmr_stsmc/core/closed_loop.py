@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dwmr_stsmc.core.controllers import ControlOutput, Controller, check_k2_direction
+from dwmr_stsmc.core.controllers import Controller, ControlOutput, check_k2_direction
 from dwmr_stsmc.core.errors import ConfigError
 from dwmr_stsmc.core.geometry import Pose, TrackingError, tracking_error, unicycle_step
 from dwmr_stsmc.core.metrics import summarize

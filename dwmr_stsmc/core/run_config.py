@@ -28,8 +28,15 @@ from dwmr_stsmc.core.closed_loop import CONTROL_PERIOD, ClosedLoopResult, run_cl
 from dwmr_stsmc.core.controllers import PARAMETERS, Gains, StsmcGains, controller_for, gains_for
 from dwmr_stsmc.core.errors import ConfigError
 from dwmr_stsmc.core.params import Param, coerce, parse
-from dwmr_stsmc.core.plant import (POWERBOT_PARAMETERS, PROFILES, UNCERTAINTY_PARAMETERS, Powerbot,
-                    PowerbotParams, Uncertainty, profile)
+from dwmr_stsmc.core.plant import (
+    POWERBOT_PARAMETERS,
+    PROFILES,
+    UNCERTAINTY_PARAMETERS,
+    Powerbot,
+    PowerbotParams,
+    Uncertainty,
+    profile,
+)
 from dwmr_stsmc.core.trajectories import DEFAULT_ACCEL_LIMIT, SHAPES, make_trajectory
 
 # Options of the analytic shapes (make_trajectory's), with what they allow. 0 for v and w

@@ -28,7 +28,6 @@ import numpy as np
 from dwmr_stsmc.core.errors import TrajectoryError
 from dwmr_stsmc.core.geometry import Pose, RefSample, apply_math, wrap_angle, wrap_angles  # noqa: F401
 
-
 # A curve: tau -> (p, p', p'', p''') with each a pair (x, y).
 Curve = Callable[[float], tuple[tuple[float, float], ...]]
 
@@ -383,7 +382,11 @@ def make_trajectory(name: str, *, v: float | None = None, w: float | None = None
         return Trajectory("figure8", FigureEight(size, period), start=start, ramp=ramp,
                           duration=duration, x0=x0, y0=y0, theta0=theta0)
     if lowered == "csv" or lowered.endswith(".csv"):
-        from dwmr_stsmc.core.timeparam import Limits, load_path, read_path_csv   # (above this module)
+        from dwmr_stsmc.core.timeparam import (  # (above this module)
+            Limits,
+            load_path,
+            read_path_csv,
+        )
 
         if read_path_csv(file or key) is not None:   # untimed x,y: time-parameterised
             limits = Limits(v_max=abs(v) if v else Limits.v_max, a_max=accel_limit)

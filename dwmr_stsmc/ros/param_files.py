@@ -18,7 +18,6 @@ import sys
 import yaml
 
 from dwmr_stsmc.core.errors import ConfigError
-
 from dwmr_stsmc.ros.params import STRICT_PARAMETERS, declare
 
 _command_line: list[str] | None = None   # what run_node gave rclpy.init() (sys.argv if None)

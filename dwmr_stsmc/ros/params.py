@@ -27,13 +27,16 @@ from dataclasses import asdict, dataclass, fields, replace
 import yaml
 
 from dwmr_stsmc.core.closed_loop import CONTROL_PERIOD
-from dwmr_stsmc.core.controllers import (CONTROLLER_KINDS, PARAMETERS, check_k2_direction,
-                                         validate_params)
-from dwmr_stsmc.core.run_config import TRAJECTORY_PARAMETERS, RunConfig, TrajectorySpec
-from dwmr_stsmc.core.params import Param, coerce
+from dwmr_stsmc.core.controllers import (
+    CONTROLLER_KINDS,
+    PARAMETERS,
+    check_k2_direction,
+    validate_params,
+)
 from dwmr_stsmc.core.errors import ConfigError
-from dwmr_stsmc.core.plant import (POWERBOT_PARAMETERS, PROFILES, UNCERTAINTY_PARAMETERS,
-                                   Uncertainty)
+from dwmr_stsmc.core.params import Param, coerce
+from dwmr_stsmc.core.plant import POWERBOT_PARAMETERS, PROFILES, UNCERTAINTY_PARAMETERS, Uncertainty
+from dwmr_stsmc.core.run_config import TRAJECTORY_PARAMETERS, RunConfig, TrajectorySpec
 
 # --- controller node ------------------------------------------------------------------
 

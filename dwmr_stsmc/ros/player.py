@@ -44,7 +44,6 @@ from rclpy.signals import SignalHandlerOptions
 
 from dwmr_stsmc.bag.playback import Playlist, PlayQos, clock_period_ns, timeline
 from dwmr_stsmc.core.errors import DwmrError
-
 from dwmr_stsmc.ros.nodes.recorder import import_message_type
 
 ACK_EVERY = 100            # rate 0: wait for the acknowledgements after this many messages

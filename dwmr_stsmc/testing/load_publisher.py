@@ -68,7 +68,8 @@ def main(argv: list[str] | None = None) -> int:
     """
     import rclpy
     from geometry_msgs.msg import PoseStamped, Twist
-    from nav_msgs.msg import Odometry, Path as PathMsg
+    from nav_msgs.msg import Odometry
+    from nav_msgs.msg import Path as PathMsg
 
     from dwmr_stsmc.ros.wire.qos import REFERENCE
 

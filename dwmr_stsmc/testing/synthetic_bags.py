@@ -14,10 +14,15 @@ from pathlib import Path
 
 import numpy as np
 
+from dwmr_stsmc.bag.state import (
+    LEGACY_TIME_FIELD,
+    STAMP_FIELDS,
+    STATE_FIELDS,
+    STATE_TYPE,
+    state_row,
+)
 from dwmr_stsmc.core.geometry import yaw_to_quaternion
 from dwmr_stsmc.core.trajectories import make_trajectory, sample_many
-
-from dwmr_stsmc.bag.state import LEGACY_TIME_FIELD, STAMP_FIELDS, STATE_FIELDS, STATE_TYPE, state_row
 
 T0_NS = 1_700_000_000_000_000_000   # bag time of the first sample of synthetic runs
 

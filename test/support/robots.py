@@ -28,8 +28,8 @@ from rclpy.serialization import serialize_message
 from dwmr_stsmc.core.geometry import quaternion_to_yaw
 from dwmr_stsmc.core.timed_path import sample_times, sample_trajectory
 from dwmr_stsmc.core.trajectories import make_trajectory
-from dwmr_stsmc.ros.wire import adapters
-from dwmr_stsmc.ros.wire import qos
+from dwmr_stsmc.ros.wire import adapters, qos
+
 from .watch import Watch
 
 

@@ -13,8 +13,8 @@ from __future__ import annotations
 import shutil
 import time
 
-from dwmr_stsmc.testing.load_publisher import recording_under_load
 from dwmr_stsmc.ros.process.procs import signal_then_kill
+from dwmr_stsmc.testing.load_publisher import recording_under_load
 
 from .nodes import own_env
 

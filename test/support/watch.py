@@ -17,6 +17,7 @@ from std_msgs.msg import Float64MultiArray
 
 from dwmr_stsmc.bag.state import state_time_ns
 from dwmr_stsmc.ros.wire import adapters
+
 from .defaults import V_MAX, W_MAX
 
 

@@ -33,17 +33,32 @@ from __future__ import annotations
 
 import numpy as np
 
+from dwmr_stsmc.analysis.evaluate import (
+    CMD_ALIASES,
+    MATCH_NS,
+    ODOM_ALIASES,
+    REFERENCE_ALIASES,
+    describe_topics,
+    find_topic,
+    snap_times,
+)
+from dwmr_stsmc.bag import (
+    PATH_TYPE,
+    POSE_TYPES,
+    STATE_TYPE,
+    TWIST_TYPES,
+    BagError,
+    decode_controller_state,
+    decode_path,
+    decode_poses,
+    decode_twists,
+    open_bag,
+)
 from dwmr_stsmc.core.closed_loop import control_step
 from dwmr_stsmc.core.controllers import make_controller
 from dwmr_stsmc.core.errors import DwmrError
 from dwmr_stsmc.core.plant import Odometry
 from dwmr_stsmc.core.trajectories import RefSample, make_trajectory, sample_many
-
-from dwmr_stsmc.bag import (PATH_TYPE, POSE_TYPES, STATE_TYPE, TWIST_TYPES, BagError,
-                           decode_controller_state, decode_path, decode_poses, decode_twists,
-                           open_bag)
-from dwmr_stsmc.analysis.evaluate import (CMD_ALIASES, MATCH_NS, ODOM_ALIASES, REFERENCE_ALIASES,
-                                          describe_topics, find_topic, snap_times)
 
 
 def _diff_rates(t, x, y, theta):

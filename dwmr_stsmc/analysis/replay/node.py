@@ -56,15 +56,27 @@ from pathlib import Path
 
 import numpy as np
 
+from dwmr_stsmc.analysis.replay.node_clock import (
+    odometry_due,
+    recorded_clock_jumps,
+    reference_ticks,
+    relative_path,
+    shift_inputs,
+    tick_shift,
+    timer_fires,
+)
+from dwmr_stsmc.bag import (
+    PATH_TYPE,
+    POSE_TYPES,
+    STATE_TYPE,
+    BagError,
+    decode_controller_state,
+    decode_poses,
+    open_bag,
+)
 from dwmr_stsmc.core.closed_loop import CONTROL_PERIOD
 from dwmr_stsmc.core.controllers import PARAMETERS, controller_kind
 from dwmr_stsmc.core.errors import ConfigError, DwmrError
-
-from dwmr_stsmc.bag import (PATH_TYPE, POSE_TYPES, STATE_TYPE, BagError,
-                           decode_controller_state, decode_poses, open_bag)
-
-from dwmr_stsmc.analysis.replay.node_clock import (odometry_due, recorded_clock_jumps, reference_ticks, relative_path,
-                         shift_inputs, tick_shift, timer_fires)
 
 ANSWER_TIMEOUT_S = 10.0      # wall time the node has to answer one tick
 CLOCK_AGAIN_S = 0.05         # /clock again after this long without an answer (best effort)
@@ -125,9 +137,8 @@ def split_params(params: dict) -> tuple[dict, dict]:
 def _lockstep_inputs(path, *, odom_topic: str, reference_topic: str, state_topic: str,
                      offline_ticks: np.ndarray) -> dict:
     """The recorded bytes and times the lockstep needs (see the module docstring)."""
-    from dwmr_stsmc.bag.playback import ros1_converter, jazzy_store
-
     from dwmr_stsmc.analysis.evaluate import ODOM_ALIASES, describe_topics, find_topic
+    from dwmr_stsmc.bag.playback import jazzy_store, ros1_converter
 
     with open_bag(path) as bag:
         warnings = list(bag.warnings)
@@ -239,7 +250,8 @@ def replay_node(path, offline: dict, *, controller: str = "stsmc", params: dict 
 def _lockstep(folder: Path, params: dict, inputs: dict, fires, pre_ns: int,
               answer_timeout: float, log, clock_timeout: float):
     from geometry_msgs.msg import TwistStamped
-    from nav_msgs.msg import Odometry, Path as PathMsg
+    from nav_msgs.msg import Odometry
+    from nav_msgs.msg import Path as PathMsg
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from rosgraph_msgs.msg import Clock
     from std_msgs.msg import Float64MultiArray

@@ -34,15 +34,18 @@ import time
 from pathlib import Path
 from typing import Callable, Sequence, TextIO
 
-from dwmr_stsmc.core.errors import ConfigError
-
 from dwmr_stsmc.analysis import strict_json
 from dwmr_stsmc.analysis.batch_pool import MAX_CHUNK, code_tag, engine_task, open_backend
-from dwmr_stsmc.analysis.study.results import (RunTable, metric_kinds, summarize_study,
-                                               worst_histories, write_runs)
+from dwmr_stsmc.analysis.study.results import (
+    RunTable,
+    metric_kinds,
+    summarize_study,
+    worst_histories,
+    write_runs,
+)
 from dwmr_stsmc.analysis.study.size import check_size
 from dwmr_stsmc.analysis.study.spec import StudySpec, chunk_for
-
+from dwmr_stsmc.core.errors import ConfigError
 
 # --- chunks and their store ----------------------------------------------------------
 

@@ -30,12 +30,10 @@ from pathlib import Path
 
 import numpy as np
 
+from dwmr_stsmc.analysis import strict_json
 from dwmr_stsmc.core import paper
 from dwmr_stsmc.core.errors import DwmrError
 from dwmr_stsmc.core.run_config import RunConfig, field_named
-
-from dwmr_stsmc.analysis import strict_json
-
 
 # The fields searched and their ranges: a Powerbot in a lab, from nominal to beyond
 # "harsh". Commands reach the motors in the next SIP cycle (the robot's 100 ms cycle), so the

@@ -14,12 +14,11 @@ from __future__ import annotations
 import difflib
 from typing import Mapping
 
+from dwmr_stsmc.analysis.study.spec import FEEDFORWARD, StudySpec, Variant, Vary
 from dwmr_stsmc.core.controllers import controller_kind
 from dwmr_stsmc.core.errors import ConfigError
-from dwmr_stsmc.core.run_config import Field, field_named
 from dwmr_stsmc.core.params import coerce, parse
-
-from dwmr_stsmc.analysis.study.spec import FEEDFORWARD, StudySpec, Variant, Vary
+from dwmr_stsmc.core.run_config import Field, field_named
 
 
 def _value(f: Field, value, context: str):

@@ -10,9 +10,8 @@ from typing import Sequence
 
 import numpy as np
 
-from dwmr_stsmc.core.errors import DwmrError
-
 from dwmr_stsmc.analysis.study.spec import SEED_FIELD, Robots, StudySpec, Vary
+from dwmr_stsmc.core.errors import DwmrError
 
 # The metrics summarised per controller (core/metrics.py keys; median, p95, max).
 SUMMARY_METRICS = ("e_rms", "theta_rms", "e_ss", "theta_ss", "e_max", "theta_max",

@@ -13,10 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
-from dwmr_stsmc.core.errors import ConfigError
-
 from dwmr_stsmc.analysis.study.results import metric_dtype, metric_kinds
 from dwmr_stsmc.analysis.study.spec import StudySpec
+from dwmr_stsmc.core.errors import ConfigError
 
 # Bytes a value takes at most as text: a float's repr ("-1.2345678901234567e-308"), an
 # integer's (a 64-bit one), a bool's ("False"); with its separator.

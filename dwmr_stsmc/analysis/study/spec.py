@@ -30,8 +30,8 @@ import numpy as np
 from dwmr_stsmc.core import paper
 from dwmr_stsmc.core.controllers import check_k2_direction
 from dwmr_stsmc.core.errors import ConfigError, DwmrError
-from dwmr_stsmc.core.run_config import RunConfig, Field, field_named
 from dwmr_stsmc.core.plant import PROFILES
+from dwmr_stsmc.core.run_config import Field, RunConfig, field_named
 
 ENGINES = ("batch", "scalar")
 

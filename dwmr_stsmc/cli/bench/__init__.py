@@ -12,9 +12,8 @@ from __future__ import annotations
 import argparse
 import math
 
-from dwmr_stsmc.core.errors import DwmrError
-
 from dwmr_stsmc.analysis.strict_json import dumps
+from dwmr_stsmc.core.errors import DwmrError
 
 # (benchmark, module, one-line help)
 SUBCOMMANDS = (

@@ -11,12 +11,12 @@ import time
 
 import numpy as np
 
+from dwmr_stsmc.cli.bench import add_json_option, report
 from dwmr_stsmc.core.closed_loop import CONTROL_PERIOD
-from dwmr_stsmc.core.run_config import RunConfig
 from dwmr_stsmc.core.controllers import CONTROLLER_KINDS, make_controller
 from dwmr_stsmc.core.geometry import Pose, tracking_error
+from dwmr_stsmc.core.run_config import RunConfig
 from dwmr_stsmc.core.trajectories import make_trajectory
-from dwmr_stsmc.cli.bench import add_json_option, report
 
 TARGETS = {"controller_step_us": 20.0, "closed_loop_60s_s": 0.25}
 

@@ -31,10 +31,10 @@ from pathlib import Path
 
 import numpy as np
 
-from dwmr_stsmc.bag import open_bag
-from dwmr_stsmc.testing.synthetic_bags import synthesize_run
 from dwmr_stsmc.analysis.strict_json import dumps
+from dwmr_stsmc.bag import open_bag
 from dwmr_stsmc.cli.bench import add_json_option, report
+from dwmr_stsmc.testing.synthetic_bags import synthesize_run
 
 
 def add_arguments(parser) -> None:
@@ -84,9 +84,9 @@ def bench_recorder(seconds: float, rate: float, workdir: Path) -> dict:
     """Record ``rate`` msg/s for ``seconds``; CPU of the recorder process and drops."""
     import psutil
 
-    from dwmr_stsmc.testing.load_publisher import recording_under_load
     from dwmr_stsmc.ros.process.procs import signal_then_kill
     from dwmr_stsmc.ros.process.rosenv import isolated_env, release_domain_id
+    from dwmr_stsmc.testing.load_publisher import recording_under_load
 
     env = isolated_env()
     out = workdir / f"recorder_bench_{os.getpid()}_{time.time_ns()}"
@@ -124,8 +124,8 @@ def bench_recorder(seconds: float, rate: float, workdir: Path) -> dict:
 
 def run_bench(args) -> dict:
     """All figures of ``dwmr bench eval`` (see the module doc)."""
-    from dwmr_stsmc.cli.bench import check_options
     from dwmr_stsmc.analysis.evaluate import evaluate_bag
+    from dwmr_stsmc.cli.bench import check_options
 
     check_options(positive={"hours": args.hours, "rate": args.rate},
                   non_negative={"recorder_seconds": args.recorder_seconds})

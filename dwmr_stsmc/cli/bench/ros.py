@@ -36,8 +36,8 @@ import argparse
 import tempfile
 import time
 
-from dwmr_stsmc.core.errors import DwmrError
 from dwmr_stsmc.cli.bench import add_json_option, report
+from dwmr_stsmc.core.errors import DwmrError
 
 TARGETS = {"period_dev_p99_ms": 0.5, "tick_to_publish_p99_ms": 0.5, "transport_p99_ms": 2.0}
 # Lockstep speed: at least (absolute, fraction of pingpong_rtf)
@@ -70,10 +70,10 @@ def _wall_phase(duration: float, out: str, priority: int = 0) -> dict:
     from diagnostic_msgs.msg import DiagnosticArray
 
     from dwmr_stsmc.core.trajectories import make_trajectory
-    from dwmr_stsmc.ros.wire.adapters import diagnostics_values
     from dwmr_stsmc.ros.probe import Probe
     from dwmr_stsmc.ros.process.procs import NodeGroup
     from dwmr_stsmc.ros.process.rosenv import claim_domain_id, release_domain_id
+    from dwmr_stsmc.ros.wire.adapters import diagnostics_values
 
     start = make_trajectory("C1").sample(0.0)
     domain = claim_domain_id()
@@ -157,10 +157,10 @@ def _median(values) -> float:
 
 
 def run_bench(args: argparse.Namespace) -> dict:
-    from dwmr_stsmc.ros.process.rosenv import isolate_this_process
+    from dwmr_stsmc.analysis.ros_run import RunSpec, run_experiment
     from dwmr_stsmc.cli.bench import check_options
     from dwmr_stsmc.core.run_config import RunConfig
-    from dwmr_stsmc.analysis.ros_run import RunSpec, run_experiment
+    from dwmr_stsmc.ros.process.rosenv import isolate_this_process
 
     check_options(positive={"duration": args.duration,
                             "lockstep_duration": args.lockstep_duration,

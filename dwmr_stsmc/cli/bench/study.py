@@ -22,8 +22,8 @@ import time
 
 import numpy as np
 
-from dwmr_stsmc.core.run_config import RunConfig
 from dwmr_stsmc.cli.bench import add_json_option, report
+from dwmr_stsmc.core.run_config import RunConfig
 
 TARGETS = {"batch_1000x60s_s": 5.0, "speedup_vs_scalar": 25.0, "dask_vs_pool": 1.5}
 

@@ -38,11 +38,11 @@ from typing import TYPE_CHECKING, NamedTuple, Sequence
 
 import numpy as np
 
+from dwmr_stsmc.core.batch.inputs import SLACK, gauss_sequence, odometry_noise, odometry_states
+from dwmr_stsmc.core.batch.state import BatchState
 from dwmr_stsmc.core.closed_loop import control_steps
 from dwmr_stsmc.core.controllers import PARAMETERS, check_k2_direction
 from dwmr_stsmc.core.errors import ConfigError, DwmrError
-from dwmr_stsmc.core.batch.inputs import SLACK, gauss_sequence, odometry_noise, odometry_states
-from dwmr_stsmc.core.batch.state import BatchState
 from dwmr_stsmc.core.metrics import summarize
 from dwmr_stsmc.core.trajectories import sample_many
 

@@ -35,9 +35,22 @@ import numpy as np
 from dwmr_stsmc.core.errors import ConfigError, TrajectoryError
 from dwmr_stsmc.core.geometry import Pose, RefSample, wrap_angle
 from dwmr_stsmc.core.params import coerce
-from dwmr_stsmc.core.timeparam.path_shape import DUPLICATE_DISTANCE, _clean, _directions, _Piece, _Section, _sections
-from dwmr_stsmc.core.timeparam.speed_profile import (TIMEPARAM_PARAMETERS, Limits, _Move, _speed_phases, _Turn,
-                            _turn_phases)
+from dwmr_stsmc.core.timeparam.path_shape import (
+    DUPLICATE_DISTANCE,
+    _clean,
+    _directions,
+    _Piece,
+    _Section,
+    _sections,
+)
+from dwmr_stsmc.core.timeparam.speed_profile import (
+    TIMEPARAM_PARAMETERS,
+    Limits,
+    _Move,
+    _speed_phases,
+    _Turn,
+    _turn_phases,
+)
 
 ALIGN_TOLERANCE = 0.5        # rad: a moving robot heading this close to the path joins it
 REST_SPEED = 1e-3            # m/s: below this the robot is taken to be at rest

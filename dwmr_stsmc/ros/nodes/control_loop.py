@@ -49,12 +49,19 @@ from dwmr_stsmc.core.controllers import gains_for, make_controller
 from dwmr_stsmc.core.errors import ConfigError, NonFiniteInputError, TrajectoryError
 from dwmr_stsmc.core.geometry import Pose, saturate, tracking_error, wrap_angle
 from dwmr_stsmc.core.plant import Odometry
-from dwmr_stsmc.core.trajectories import RefSample
-
 from dwmr_stsmc.core.timed_path import TimedPath
-
-from dwmr_stsmc.ros.nodes.control_status import (BRAKING, CLOCK_JUMP_NS, CONTROLLING, REJECT_REASONS, Latch,
-                             OdomSample, Status, Tick, frame_without_slash)
+from dwmr_stsmc.core.trajectories import RefSample
+from dwmr_stsmc.ros.nodes.control_status import (
+    BRAKING,
+    CLOCK_JUMP_NS,
+    CONTROLLING,
+    REJECT_REASONS,
+    Latch,
+    OdomSample,
+    Status,
+    Tick,
+    frame_without_slash,
+)
 from dwmr_stsmc.ros.params import ControllerConfig
 
 

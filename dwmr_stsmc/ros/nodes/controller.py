@@ -37,20 +37,21 @@ from std_srvs.srv import Trigger
 
 from dwmr_stsmc.core.controllers import PARAMETERS
 from dwmr_stsmc.core.errors import ConfigError
-
-from dwmr_stsmc.ros.wire import adapters
-
-from dwmr_stsmc.ros.wire import qos
-
-from dwmr_stsmc.ros.wire import tick as wire
 from dwmr_stsmc.ros.nodes.control_loop import ControlLoop
-from dwmr_stsmc.ros.nodes.control_status import REJECT_REASONS, ClockWatch, Status, frame_without_slash
-from dwmr_stsmc.ros.process.executor import drain
+from dwmr_stsmc.ros.nodes.control_status import (
+    REJECT_REASONS,
+    ClockWatch,
+    Status,
+    frame_without_slash,
+)
 from dwmr_stsmc.ros.nodes.loop_timing import LoopTiming
 from dwmr_stsmc.ros.nodes.ordered_reader import OrderedReader
 from dwmr_stsmc.ros.param_files import check_parameters
 from dwmr_stsmc.ros.params import CONTROLLER_NODE_PARAMETERS, controller_config, declare
+from dwmr_stsmc.ros.process.executor import drain
 from dwmr_stsmc.ros.process.runtime import run_node, set_realtime_priority
+from dwmr_stsmc.ros.wire import adapters, qos
+from dwmr_stsmc.ros.wire import tick as wire
 
 STATS_EVERY_NS = 1_000_000_000
 HEARTBEAT_S = 1.0         # /diagnostics at least this often in wall time, even if time stands

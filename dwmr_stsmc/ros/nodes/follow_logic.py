@@ -31,9 +31,13 @@ import numpy as np
 from dwmr_stsmc.core.errors import DwmrError, TrajectoryError
 from dwmr_stsmc.core.geometry import Pose, unicycle_step, wrap_angle
 from dwmr_stsmc.core.params import Param
-from dwmr_stsmc.core.timeparam import DUPLICATE_DISTANCE, TIMEPARAM_PARAMETERS, Limits, \
-    time_parameterise
 from dwmr_stsmc.core.timed_path import PathError, sample_times
+from dwmr_stsmc.core.timeparam import (
+    DUPLICATE_DISTANCE,
+    TIMEPARAM_PARAMETERS,
+    Limits,
+    time_parameterise,
+)
 from dwmr_stsmc.core.trajectories import sample_many
 
 # nav2_msgs/action/FollowPath result codes (ROS 2 Jazzy), so that this module needs no nav2_msgs.

@@ -62,15 +62,14 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
-from dwmr_stsmc.core.errors import ConfigError, DwmrError
 from dwmr_stsmc.bag import McapBagWriter, SimClockMap, message_definition
-
-from dwmr_stsmc.ros.wire import tick as wire
-from dwmr_stsmc.ros.wire.adapters import BadMessage
-from dwmr_stsmc.ros.wire.qos import offered_qos, subscription_qos
+from dwmr_stsmc.core.errors import ConfigError, DwmrError
 from dwmr_stsmc.ros.param_files import check_parameters
 from dwmr_stsmc.ros.params import RECORDER_NODE_PARAMETERS, coerce, declare
 from dwmr_stsmc.ros.process.runtime import run_node
+from dwmr_stsmc.ros.wire import tick as wire
+from dwmr_stsmc.ros.wire.adapters import BadMessage
+from dwmr_stsmc.ros.wire.qos import offered_qos, subscription_qos
 
 # Pause after a callback that took fewer than BATCH_MIN messages: each wake-up of the
 # recorder competes for a core with the nodes it records (in lockstep 5 ms cost a fifth of

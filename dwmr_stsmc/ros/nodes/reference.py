@@ -52,18 +52,24 @@ from rclpy.task import Future
 from dwmr_stsmc.core.errors import ConfigError, DwmrError
 from dwmr_stsmc.core.ramp_out import RampOut
 from dwmr_stsmc.core.timed_path import sample_times, sample_trajectory
-
-from dwmr_stsmc.ros.wire import adapters
-
-from dwmr_stsmc.ros.wire import qos
-
-from dwmr_stsmc.ros.wire import tick as wire
-from dwmr_stsmc.ros.nodes.follow_logic import (CODE_NAMES, FOLLOW_PARAMETERS, INVALID_PATH, NONE, UNKNOWN,
-                           GoalMonitor, Outcome, PlanError, RobotState, reference_poses,
-                           timed_plan)
+from dwmr_stsmc.ros.nodes.follow_logic import (
+    CODE_NAMES,
+    FOLLOW_PARAMETERS,
+    INVALID_PATH,
+    NONE,
+    UNKNOWN,
+    GoalMonitor,
+    Outcome,
+    PlanError,
+    RobotState,
+    reference_poses,
+    timed_plan,
+)
 from dwmr_stsmc.ros.param_files import check_parameters
 from dwmr_stsmc.ros.params import REFERENCE_NODE_PARAMETERS, coerce, declare, trajectory_spec
 from dwmr_stsmc.ros.process.runtime import run_node
+from dwmr_stsmc.ros.wire import adapters, qos
+from dwmr_stsmc.ros.wire import tick as wire
 
 NO_TRAJECTORY = "none"
 IDLE_PAUSE_S = 0.05   # s between looks at parameters and clock with follow_plans false

@@ -42,17 +42,18 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from dwmr_stsmc.core.errors import ConfigError
 from dwmr_stsmc.core.geometry import Pose, yaw_to_quaternion
 from dwmr_stsmc.core.plant import Powerbot, PowerbotParams, Uncertainty
-
-from dwmr_stsmc.ros.wire import adapters
-
-from dwmr_stsmc.ros.wire import qos
-
-from dwmr_stsmc.ros.wire import tick as wire
-from dwmr_stsmc.ros.param_files import check_parameters
-from dwmr_stsmc.ros.params import (SIMULATOR_DYNAMIC, SIMULATOR_NODE_PARAMETERS, coerce,
-                     declare, simulator_tables)
-from dwmr_stsmc.ros.process.runtime import run_node, set_realtime_priority
 from dwmr_stsmc.ros.nodes.sim_loop import SimLoop, SimTiming
+from dwmr_stsmc.ros.param_files import check_parameters
+from dwmr_stsmc.ros.params import (
+    SIMULATOR_DYNAMIC,
+    SIMULATOR_NODE_PARAMETERS,
+    coerce,
+    declare,
+    simulator_tables,
+)
+from dwmr_stsmc.ros.process.runtime import run_node, set_realtime_priority
+from dwmr_stsmc.ros.wire import adapters, qos
+from dwmr_stsmc.ros.wire import tick as wire
 
 try:  # on a robot with ROS from apt; not on PyPI
     from tf2_msgs.msg import TFMessage

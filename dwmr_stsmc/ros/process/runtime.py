@@ -182,8 +182,12 @@ def run_node(factory, args: list[str] | None = None) -> int:
     from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
     from rclpy.signals import SignalHandlerOptions
 
-    from dwmr_stsmc.ros.param_files import (check_parameters, load_params_file, params_files,
-                              remember_command_line)
+    from dwmr_stsmc.ros.param_files import (
+        check_parameters,
+        load_params_file,
+        params_files,
+        remember_command_line,
+    )
 
     argv = list(sys.argv if args is None else args)
     remember_command_line(argv)

@@ -32,6 +32,7 @@ import sys
 from dwmr_stsmc.ros.process.procs import NODE_MODULES
 from dwmr_stsmc.ros.process.runtime import PARENT_PID_VARIABLE, node_label, set_process_name
 
+
 def _send(message: dict) -> None:
     data = (json.dumps(message) + "\n").encode()
     while data:

@@ -32,7 +32,6 @@ from dwmr_stsmc.bag.state import STATE_FIELDS, STATE_LABEL
 from dwmr_stsmc.core.errors import DwmrError
 from dwmr_stsmc.core.geometry import quaternion_to_yaw, yaw_to_quaternion
 from dwmr_stsmc.core.timed_path import PathError, TimedPath
-
 from dwmr_stsmc.ros.nodes.control_status import OdomSample
 
 QUATERNION_TOLERANCE = 1e-3  # |q| may differ from 1 by this much (float32 round trips)

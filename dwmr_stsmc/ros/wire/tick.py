@@ -20,10 +20,17 @@ from nav_msgs.msg import Odometry as OdometryMsg
 
 from dwmr_stsmc.bag.state import STATE_FIELDS
 from dwmr_stsmc.core.geometry import yaw_to_quaternion
-
-from dwmr_stsmc.ros.wire.adapters import (BadMessage, _odom_sample, controller_state_msg, odometry_from_msg,
-                       odometry_msg, path_msg, twist_from_msg, twist_msg)
 from dwmr_stsmc.ros.nodes.control_status import OdomSample
+from dwmr_stsmc.ros.wire.adapters import (
+    BadMessage,
+    _odom_sample,
+    controller_state_msg,
+    odometry_from_msg,
+    odometry_msg,
+    path_msg,
+    twist_from_msg,
+    twist_msg,
+)
 from dwmr_stsmc.ros.wire.patched import PatchedMessage
 
 # --- reading ---------------------------------------------------------------------------
