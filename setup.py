@@ -34,7 +34,8 @@ setup(
     zip_safe=True,
     maintainer="dwmr_stsmc developers",
     maintainer_email="dev@dwmr.invalid",
-    description="STSMC trajectory tracking for the Powerbot, with simulator, recorder and evaluation.",
+    description=("STSMC trajectory tracking for the Powerbot, with simulator, recorder and "
+                 "evaluation."),
     license="Apache-2.0",
     entry_points={
         "console_scripts": [

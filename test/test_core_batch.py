@@ -302,5 +302,6 @@ def test_bench_study_reports_the_issue_figures(capsys):
     assert figures["speedup_vs_scalar"] == pytest.approx(
         4 * figures["scalar_2s_s"] / figures["batch_4x2s_s"])
     assert figures["dask_local_s"] > 0 and len(figures["dask_local_all_s"]) == 1
-    assert figures["dask_vs_pool"] == pytest.approx(figures["dask_local_s"] / figures["batch_4x2s_s"])
+    assert figures["dask_vs_pool"] == pytest.approx(
+        figures["dask_local_s"] / figures["batch_4x2s_s"])
     assert figures["within_targets"] is False   # the targets are for 1,000 x 60 s only

@@ -111,7 +111,8 @@ def test_wrong_k2_sign_without_rule_is_refused():
 @pytest.mark.parametrize("params,match", [
     ({"k1": 0.0}, "k1"), ({"k3": -1.0}, "k3"), ({"a_v": -0.7}, "a_v"), ({"b_w": 0.0}, "b_w"),
     ({"eps_v": math.nan}, "eps_v"), ({"k2": 0.0}, "k2"), ({"feedforward": "maybe"}, "feedforward"),
-    ({"k2_sign_rule": 1}, "k2_sign_rule"), ({"gain": 1.0}, "unknown"), ({"v_max": "fast"}, "v_max")],
+    ({"k2_sign_rule": 1}, "k2_sign_rule"), ({"gain": 1.0}, "unknown"),
+    ({"v_max": "fast"}, "v_max")],
     ids=["k1-zero", "k3-negative", "a_v-negative", "b_w-zero", "eps-nan", "k2-zero",
          "bad-choice", "bool-as-int", "unknown", "string"])
 def test_bad_parameters_are_refused_with_reason(params, match):

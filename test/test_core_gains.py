@@ -58,7 +58,8 @@ def test_paper_gains_satisfy_26_in_steady_state_on_both_circles():
         vb, wb = estimate_bounds(traj, k1=1.0, k2=5.0, k3=2.0, envelope=env,
                                  times=np.arange(0.0, 20.0, 0.1))
         result = check_gains(0.7, 0.1, 0.5, 0.1, vb, wb)
-        print(name, vb, wb, {k: (c.ok, round(c.a_min, 3), round(c.b_min, 4)) for k, c in result.items()})
+        print(name, vb, wb,
+              {k: (c.ok, round(c.a_min, 3), round(c.b_min, 4)) for k, c in result.items()})
         assert result["v"].ok and result["w"].ok
         ramp = estimate_bounds(make_trajectory(name), k1=1.0, k2=5.0, k3=2.0, envelope=env,
                                times=np.arange(0.0, 5.0, 0.05))

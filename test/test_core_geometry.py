@@ -25,7 +25,8 @@ CASES = [
     (Pose(0, 0, 0), Pose(0, 1, 0), (0, 1, 0)),
     (Pose(0, 0, math.pi / 2), Pose(0, 1, math.pi / 2), (1, 0, 0)),   # ahead of a robot facing +y
     (Pose(0, 0, math.pi / 2), Pose(1, 0, math.pi / 2), (0, -1, 0)),  # to its right
-    (Pose(1, 1, math.pi), Pose(0, 1, 0), (1, 0, -math.pi)),         # behind in world, ahead in robot
+    (Pose(1, 1, math.pi), Pose(0, 1, 0), (1, 0, -math.pi)),         # behind in world,
+                                                                    # ahead in robot
     (Pose(2, -1, math.pi / 4), Pose(3, 0, math.pi / 2),
      (math.sqrt(2), 0, math.pi / 4)),
 ]

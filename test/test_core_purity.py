@@ -13,7 +13,8 @@ BAG_MODULES = sorted(f"dwmr_stsmc.bag.{m.name}"
                      for m in pkgutil.iter_modules(dwmr_stsmc.bag.__path__))
 PURE_MODULES = ["dwmr_stsmc.core.closed_loop", "dwmr_stsmc.core.gains", "dwmr_stsmc.core.paper",
                 "dwmr_stsmc.core.timed_path", "dwmr_stsmc.cli.table",
-                "dwmr_stsmc.cli.bench.core", "dwmr_stsmc.ros.process.rosenv", "dwmr_stsmc.ros.nodes.control_loop",
+                "dwmr_stsmc.cli.bench.core", "dwmr_stsmc.ros.process.rosenv",
+                "dwmr_stsmc.ros.nodes.control_loop",
                 "dwmr_stsmc.ros.nodes.sim_loop", "dwmr_stsmc.ros.params", "dwmr_stsmc.bag",
                 "dwmr_stsmc.core.batch", "dwmr_stsmc.analysis.batch_pool",
                 "dwmr_stsmc.cli.bench.study", "dwmr_stsmc.core.timeparam",

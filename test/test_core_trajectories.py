@@ -69,7 +69,8 @@ def test_csv_waypoints_follow_the_file(tmp_path):
     path.write_text("\n".join(rows))
     traj = load_waypoints(path)
     s = traj.sample(7.25)
-    assert (s.x, s.y, s.theta, s.v, s.w) == pytest.approx((7.25 * 0.25, 0.0, 0.0, 0.25, 0.0), abs=1e-9)
+    assert (s.x, s.y, s.theta, s.v, s.w) == pytest.approx((7.25 * 0.25, 0.0, 0.0, 0.25, 0.0),
+                                                          abs=1e-9)
     assert traj.duration == pytest.approx(20.0)
 
 

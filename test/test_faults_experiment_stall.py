@@ -26,7 +26,8 @@ STALL_S = 0.8      # > the simulator's 0.5 s wait for a command
 
 
 def _children(parent: int, name: str) -> list[int]:
-    """Node processes of ``parent`` named ``name`` (forked from its zygote, ros/process/procs.py)."""
+    """Node processes of ``parent`` named ``name`` (forked from its zygote,
+    ros/process/procs.py)."""
     return [p.pid for p in psutil.Process(parent).children(recursive=True)
             if p.name() == name]
 

@@ -59,7 +59,8 @@ def test_relative_reference_starts_with_the_odometry_not_on_reception(ros_run):
     e_max = max(r["e"] for r in rows)
     statuses = watch.statuses(sim_started)
     started = watch.last_diagnostics()["reference_start"]
-    print(f"reference published 5 s before the robot: started at {started} s; e max over the first 3 s of tracking {e_max * 1e3:.2f} mm; statuses {sorted(statuses)}")
+    print(f"reference published 5 s before the robot: started at {started} s; e max over the "
+          f"first 3 s of tracking {e_max * 1e3:.2f} mm; statuses {sorted(statuses)}")
     assert "TOO_FAR" not in statuses
     assert e_max < 0.02
 

@@ -1,4 +1,5 @@
-"""The controller node's decisions, tick by tick, without ROS (dwmr_stsmc.ros.nodes.control_loop)."""
+"""The controller node's decisions, tick by tick, without ROS
+(dwmr_stsmc.ros.nodes.control_loop)."""
 
 import math
 

@@ -1,6 +1,6 @@
-"""The nodes' executor (dwmr_stsmc.ros.process.executor.LeanExecutor): every kind of entity the nodes
-use is served, in one process over DDS on loopback, and an entity added or destroyed
-later is picked up."""
+"""The nodes' executor (dwmr_stsmc.ros.process.executor.LeanExecutor): every kind of entity
+the nodes use is served, in one process over DDS on loopback, and an entity added or
+destroyed later is picked up."""
 
 import time
 

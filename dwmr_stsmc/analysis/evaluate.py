@@ -180,7 +180,8 @@ def load_run(path: str | Path, *, odom_topic: str = "odom",
                                   (*POSE_TYPES, PATH_TYPE))
             if ref_name is None:
                 raise BagError(f"{path}: no reference topic {reference_topic!r} (nor 'reference'); "
-                               f"give --trajectory NAME --start T; the bag has: {describe_topics(bag)}")
+                               f"give --trajectory NAME --start T; "
+                               f"the bag has: {describe_topics(bag)}")
         cmd_name = state_name = None
         if cmd_topic and cmd_source != "cmd_vel":
             state_name = find_topic(bag, state_topic, (), (STATE_TYPE,))

@@ -318,7 +318,8 @@ def _unpause_request(probe):
 
     service = "/simulator/set_parameters"
     probe.client(service, SetParameters)
-    request = SetParameters.Request(parameters=[Parameter("paused", value=False).to_parameter_msg()])
+    request = SetParameters.Request(
+        parameters=[Parameter("paused", value=False).to_parameter_msg()])
     return lambda: probe.call(service, SetParameters, request, timeout=READY_TIMEOUT)
 
 

@@ -21,7 +21,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--controller", choices=CONTROLLER_KINDS, default=None,
                         help="controller to replay (default: the recorded run's, from the "
                              "figures.json `dwmr experiment` writes beside its bag)")
-    parser.add_argument("--param", type=name_value, action="append", default=[], metavar="NAME=VALUE",
+    parser.add_argument("--param", type=name_value, action="append", default=[],
+                        metavar="NAME=VALUE",
                         help="controller parameter, e.g. a_v=0.8 (repeatable)")
     parser.add_argument("--odom-topic", default="odom")
     parser.add_argument("--reference-topic", default="reference_sample")

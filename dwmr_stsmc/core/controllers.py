@@ -7,9 +7,10 @@ them by name through :func:`make_controller`. Gains, limits and options are desc
 built from the typed record of its kind (:class:`StsmcGains`, :class:`FosmcBlGains`,
 :class:`KanayamaGains`: only the parameters that kind uses, modes as ``Literal``).
 
-Discretisation (choices the paper leaves open; docs/design.md): the controller is sampled with zero-order hold; integral terms
-are stepped with the real elapsed time ``dt``; ``sign(0) = 0``; outputs are saturated to
-the platform limits and the integral terms are frozen while that would wind them up.
+Discretisation (choices the paper leaves open; docs/design.md): the controller is sampled
+with zero-order hold; integral terms are stepped with the real elapsed time ``dt``;
+``sign(0) = 0``; outputs are saturated to the platform limits and the integral terms are
+frozen while that would wind them up.
 """
 
 from __future__ import annotations

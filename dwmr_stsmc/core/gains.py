@@ -95,7 +95,8 @@ def f_w(k2, k3, y_e, theta_e, v_r, w_r, dv_r, dw_r, v_c, w_c, h_dot_y=0.0, h_dot
 
 
 def estimate_bounds(trajectory, *, k1: float, k2: float, k3: float,
-                    envelope: Envelope = Envelope(), times=None) -> tuple[ChannelBounds, ChannelBounds]:
+                    envelope: Envelope = Envelope(),
+                    times=None) -> tuple[ChannelBounds, ChannelBounds]:
     """Bounds (24) over the trajectory's samples and the corners of ``envelope``.
 
     Returns ``(v_bounds, w_bounds)``. ``times`` defaults to 0..60 s every 0.1 s.

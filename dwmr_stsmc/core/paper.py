@@ -14,9 +14,9 @@ CONTROLLERS = ("fosmc_bl", "stsmc")  # Section 4.2, Table 1 column order
 # The uncertainty setting (core.plant.Uncertainty's fields) under which the simulated STSMC
 # and FOSMC-BL both land within 15 % of TABLE1 in all eight cells (within 11 %, 60 s runs;
 # test/test_analysis_paper_lab.py): profile "paper_lab". Found by study: `python -m
-# dwmr_stsmc.analysis.study.paper_lab --out DIR --trials 3072` (search seed 0, noise seed 1), a seeded
-# evolution strategy over 18 fields, took it as the 564th of 576 candidates. Its noise seed
-# matters: 22 of 40 seeds hold every cell within 15 % (README, Robustness).
+# dwmr_stsmc.analysis.study.paper_lab --out DIR --trials 3072` (search seed 0, noise seed 1),
+# a seeded evolution strategy over 18 fields, took it as the 564th of 576 candidates. Its
+# noise seed matters: 22 of 40 seeds hold every cell within 15 % (README, Robustness).
 PAPER_LAB = dict(
     payload=31.1, odom_period=0.0577, command_latency=0.0568, actuator_lag=0.0322,
     disturbance_force=19.4, disturbance_freq=0.498, odom_noise_xy=0.000844,

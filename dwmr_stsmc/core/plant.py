@@ -68,7 +68,8 @@ class PowerbotParams:
         for f in fields(self):
             value = getattr(self, f.name)
             if not math.isfinite(value) or (value <= 0.0 and f.name != "com_offset"):
-                raise ConfigError(f"Powerbot parameter {f.name} must be finite and > 0, got {value!r}")
+                raise ConfigError(f"Powerbot parameter {f.name} must be finite and > 0, "
+                                  f"got {value!r}")
 
 
 # Inclusive ranges of the Uncertainty fields that model effects (2) lacks (the others have
@@ -164,7 +165,8 @@ PROFILES: dict[str, Uncertainty] = {
     "harsh": Uncertainty(payload=100.0, disturbance_force=30.0, disturbance_moment=5.0,
                          disturbance_freq=0.2, actuator_lag=0.02, command_latency=0.03,
                          odom_period=0.1, odom_noise_xy=0.002, odom_noise_theta=0.002, seed=1),
-    # Found by study (`python -m dwmr_stsmc.analysis.study.paper_lab`; README, Robustness): core.paper
+    # Found by study (`python -m dwmr_stsmc.analysis.study.paper_lab`; README,
+    # Robustness): core.paper
     "paper_lab": Uncertainty(**PAPER_LAB),
 }
 
@@ -280,7 +282,8 @@ class Powerbot:
         self.true_inertia = p.inertia + u.payload * (0.90 ** 2 + 0.66 ** 2) / 12.0
         self.true_com = p.com_offset * p.mass / self.true_mass
         self.saturated_loops = 0
-        self.lag_gain = 1.0 if u.actuator_lag <= 0.0 else 1.0 - math.exp(-p.loop_period / u.actuator_lag)
+        self.lag_gain = (1.0 if u.actuator_lag <= 0.0
+                         else 1.0 - math.exp(-p.loop_period / u.actuator_lag))
         if u.start_offset_x or u.start_offset_y or u.start_offset_theta:
             self.pose = Pose(self.pose.x + u.start_offset_x, self.pose.y + u.start_offset_y,
                              wrap_angle(self.pose.theta + u.start_offset_theta))
@@ -335,7 +338,8 @@ class Powerbot:
         self.tau[0] += g * (tau_r - self.tau[0])
         self.tau[1] += g * (tau_l - self.tau[1])
         # Disturbance psi (3): opposes motion along x, and a moment about z.
-        scale = 1.0 if u.disturbance_freq <= 0.0 else math.sin(2.0 * math.pi * u.disturbance_freq * t)
+        scale = (1.0 if u.disturbance_freq <= 0.0
+                 else math.sin(2.0 * math.pi * u.disturbance_freq * t))
         force_d = u.disturbance_force * scale * (1.0 if self.v >= 0.0 else -1.0)
         moment_d = u.disturbance_moment * scale
         if self._friction:

@@ -358,7 +358,8 @@ def make_trajectory(name: str, *, v: float | None = None, w: float | None = None
     key = name.strip()
     lowered = key.lower()
     if lowered in ("c1", "c2", "circle", "backward_circle"):
-        dv, dw = {"c1": (0.5, math.pi / 10), "c2": (1.0, math.pi / 5)}.get(lowered, (0.5, math.pi / 10))
+        dv, dw = {"c1": (0.5, math.pi / 10),
+                  "c2": (1.0, math.pi / 5)}.get(lowered, (0.5, math.pi / 10))
         v = dv if v is None else v
         w = dw if w is None else w
         if not (math.isfinite(v) and math.isfinite(w)) or v <= 0.0 or w == 0.0:
@@ -376,7 +377,8 @@ def make_trajectory(name: str, *, v: float | None = None, w: float | None = None
                           direction=1 if v > 0 else -1, x0=x0, y0=y0, theta0=theta0)
     if lowered in ("figure8", "figure_eight", "eight"):
         if not (size > 0.0 and period > 0.0):
-            raise TrajectoryError(f"figure8 needs size > 0 and period > 0, got {size!r}, {period!r}")
+            raise TrajectoryError(f"figure8 needs size > 0 and period > 0, "
+                                  f"got {size!r}, {period!r}")
         peak = math.hypot(size, size) * 2.0 * math.pi / period
         ramp = _ramp_time(peak, accel_limit) if ramp_in else 0.0
         return Trajectory("figure8", FigureEight(size, period), start=start, ramp=ramp,

@@ -10,9 +10,10 @@ before the node's own check runs.
 
 Parameters given to a node that it does not declare (a misspelt name in a params file or a
 ``-p``), and params files none of whose sections applies to the node (a misspelt node name),
-are reported by :func:`dwmr_stsmc.ros.param_files.check_parameters` once per name, with the closest declared name;
-with ``strict_parameters`` the node refuses to start instead. An integer given for a double
-(``k1: 2``) is taken as that double; a bool or a string for a number is refused.
+are reported by :func:`.param_files.check_parameters` once per name, with the closest
+declared name; with ``strict_parameters`` the node refuses to start instead. An integer
+given for a double (``k1: 2``) is taken as that double; a bool or a string for a number is
+refused.
 
 Nothing of ROS is imported at module level (``rcl_interfaces`` inside :func:`descriptor`,
 rclpy's ``Parameter`` inside :func:`declare`), so the pure counterparts of the nodes

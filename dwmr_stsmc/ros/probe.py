@@ -2,9 +2,9 @@
 
 Collects messages (deserialized or raw CDR with their reception time), publishes, spins
 until a condition holds, and sets or gets the parameters of other nodes through their
-parameter services. Pair it with :class:`dwmr_stsmc.ros.process.procs.NodeGroup` on the same
-domain id. Call :func:`dwmr_stsmc.ros.process.rosenv.isolate_this_process` (or rely on :class:`Probe`,
-which sets localhost discovery) before creating one.
+parameter services. Pair it with :class:`.process.procs.NodeGroup` on the same domain id.
+Call :func:`.process.rosenv.isolate_this_process` (or rely on :class:`Probe`, which sets
+localhost discovery) before creating one.
 """
 
 from __future__ import annotations

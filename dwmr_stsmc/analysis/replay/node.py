@@ -31,11 +31,11 @@ runs with 0); give the recorded one for a run whose far-away stop latched.
 
 The node's 15 ms timer fires when the clock reaches its next due instant (rcl's timer on ROS
 time: due on the multiples of its period under ``use_sim_time``;
-:func:`dwmr_stsmc.analysis.replay.node_clock.timer_fires`). A sim-time recording's ticks lie there
-already; a wall-time recording's (the robot's) lie a little after its own timer's instants,
-and its whole time is shifted by less than a period so that they fall just after the node's
-(``time_shift_ns``, :func:`~dwmr_stsmc.analysis.replay.node_clock.tick_shift`; the node computes with
-differences of times only). A tick the node's timer still cannot run (closer than a period
+:func:`.node_clock.timer_fires`). A sim-time recording's ticks lie there already; a
+wall-time recording's (the robot's) lie a little after its own timer's instants, and its
+whole time is shifted by less than a period so that they fall just after the node's
+(``time_shift_ns``, :func:`.node_clock.tick_shift`; the node computes with differences of
+times only). A tick the node's timer still cannot run (closer than a period
 to the previous one) is counted (``not_run``), not waited for. What would make the
 comparison meaningless is reported, not hidden: the node's clock watchdog firing
 (``clock_watchdog``: the player held the clock still for more than ``clock_timeout`` of wall

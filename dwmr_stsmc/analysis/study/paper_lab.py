@@ -1,6 +1,7 @@
 """The search that found the ``paper_lab`` profile (:data:`dwmr_stsmc.core.plant.PROFILES`).
 
-    python -m dwmr_stsmc.analysis.study.paper_lab --out DIR [--trials 2048] [--parallel 64] [--seed 0]
+    python -m dwmr_stsmc.analysis.study.paper_lab --out DIR
+        [--trials 2048] [--parallel 64] [--seed 0]
 
 Wanted: one uncertainty setting under which the simulated STSMC and FOSMC-BL (the paper's
 gains, the package's options) both land within 15 % of the paper's real-robot Table 1, in

@@ -17,8 +17,10 @@ from dwmr_stsmc.core.errors import DwmrError
 
 # (benchmark, module, one-line help)
 SUBCOMMANDS = (
-    ("core", "dwmr_stsmc.cli.bench.core", "one controller step and the offline closed loop, no ROS"),
-    ("ros", "dwmr_stsmc.cli.bench.ros", "controller loop timing, cmd_vel transport, lockstep speed"),
+    ("core", "dwmr_stsmc.cli.bench.core",
+     "one controller step and the offline closed loop, no ROS"),
+    ("ros", "dwmr_stsmc.cli.bench.ros",
+     "controller loop timing, cmd_vel transport, lockstep speed"),
     ("eval", "dwmr_stsmc.cli.bench.eval", "evaluating a one-hour recording; the recorder's load"),
     ("study", "dwmr_stsmc.cli.bench.study",
      "the batch engine on 1,000 Monte Carlo runs against the scalar core"),

@@ -251,7 +251,8 @@ def _saturate(value, limit):
 
 
 def _window(prev, limit, neg_limit, accel, dt):
-    """controllers._window, element-wise: ``[-limit, limit]`` intersected with ``prev +- accel dt``."""
+    """controllers._window, element-wise: ``[-limit, limit]`` intersected with
+    ``prev +- accel dt``."""
     prev = np.maximum(neg_limit, np.minimum(limit, prev))
     step = accel * dt
     return np.maximum(neg_limit, prev - step), np.minimum(limit, prev + step)

@@ -133,7 +133,8 @@ class TimedTrajectory:
         h = min(tau - ph.t0, ph.duration)
         if isinstance(ph, _Turn):
             w = ph.w_a + ph.acc * h
-            return RefSample(t, ph.x, ph.y, wrap_angle(ph.psi_a + ph.w_a * h + 0.5 * ph.acc * h * h),
+            return RefSample(t, ph.x, ph.y,
+                             wrap_angle(ph.psi_a + ph.w_a * h + 0.5 * ph.acc * h * h),
                              0.0, w, 0.0, ph.acc)
         sec = self.sections[ph.section]
         u = max(ph.u_a + ph.acc * h, 0.0)

@@ -293,7 +293,8 @@ def _sections(pts: np.ndarray, sigmas: list[int], tol: float, notes: list) -> li
     phi = np.arctan2(d[:, 1], d[:, 0])
     cuts = [0]
     for k in range(1, len(pts) - 1):
-        if sigmas[k] != sigmas[k - 1] or abs(wrap_angle(float(phi[k] - phi[k - 1]))) > MAX_BLEND_TURN:
+        if (sigmas[k] != sigmas[k - 1]
+                or abs(wrap_angle(float(phi[k] - phi[k - 1]))) > MAX_BLEND_TURN):
             cuts.append(k)
     cuts.append(len(pts) - 1)
     out, dropped = [], 0

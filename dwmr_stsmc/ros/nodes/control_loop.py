@@ -10,9 +10,10 @@ no reference, a reference not started yet or ended, no odometry or odometry olde
 ``odom_timeout``, a non-finite input, or ``k2`` with the wrong sign for the reference's
 direction (Theorem 2, when the sign rule is off). Those stops are for safety and immediate;
 at the normal end of a reference of more than one pose (``GOAL_REACHED``, ``ENDED``:
-:data:`BRAKING`) the command brakes to zero within the rate limits instead. When tracking resumes the controller starts
-afresh (``dt = 0``) and its command ramps from the robot's measured velocity within the
-rate limits. The returned command is always finite and within ``v_max``, ``w_max``.
+:data:`BRAKING`) the command brakes to zero within the rate limits instead. When tracking
+resumes the controller starts afresh (``dt = 0``) and its command ramps from the robot's
+measured velocity within the rate limits. The returned command is always finite and within
+``v_max``, ``w_max``.
 
 Two stops are **latched** (:data:`LATCHING`): the robot farther than ``dist_stop`` from the
 reference (``TOO_FAR``) and odometry that jumps (``ODOMETRY_JUMP``: two sources mixed on

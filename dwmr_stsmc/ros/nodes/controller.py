@@ -15,9 +15,9 @@ when a relative reference starts, clock jumps). Service ``~/reset`` (std_srvs/Tr
 releases a latched stop. Once the reference has ended the controller closes on its last
 pose (the goal) until it is within ``goal_xy_tolerance`` / ``goal_theta_tolerance`` (or
 ``goal_settle_time`` has passed), then commands zero and reports ``GOAL_REACHED`` on
-``/diagnostics`` (``goal_reached``, ``goal_distance_m``). With ``use_sim_time`` a wall-clock watchdog publishes a zero
-command when ``/clock`` never comes or stops (``clock_timeout``), since no tick runs then.
-SIGINT, SIGTERM and destruction publish a zero command first.
+``/diagnostics`` (``goal_reached``, ``goal_distance_m``). With ``use_sim_time`` a wall-clock
+watchdog publishes a zero command when ``/clock`` never comes or stops (``clock_timeout``),
+since no tick runs then. SIGINT, SIGTERM and destruction publish a zero command first.
 """
 
 from __future__ import annotations

@@ -16,7 +16,7 @@ controller's command is rate-limited besides.
 
 :class:`GoalMonitor` follows one goal: feedback (``distance_to_goal`` along what remains of
 the reference, the robot's ``speed``), success once the reference has ended and the robot is
-about at rest within the goal tolerance (the controller's own, :mod:`dwmr_stsmc.ros.nodes.control_loop`), and
+about at rest within the goal tolerance (the controller's own, :mod:`.control_loop`), and
 nav2's progress checker: ``FAILED_TO_MAKE_PROGRESS`` when the robot has moved less than
 ``progress_distance`` and turned less than ``progress_angle`` for ``progress_time``.
 """

@@ -43,11 +43,11 @@ value of the last ``/clock`` that arrived before it
 recorder starved of CPU in a fast lockstep run, or draining its queues at shutdown, still
 logs each message at its instant. It logs ``following /clock for the log times`` and
 ``matched /clock`` for that subscription; what arrives before its first ``/clock`` is
-logged at that first sim time (a paused simulator sends its clock again every 0.2 s). ``dropped`` counts
-gaps in the publishers' sequence numbers on topics with one publisher (messages DDS lost
-before the recorder saw them); the writer itself never drops. Counts and drops go to
-``/diagnostics`` every ``diagnostics_period`` and to the log and ``metadata.yaml``
-(``custom_data``) at the end. SIGINT and SIGTERM finish the file and its metadata.
+logged at that first sim time (a paused simulator sends its clock again every 0.2 s).
+``dropped`` counts gaps in the publishers' sequence numbers on topics with one publisher
+(messages DDS lost before the recorder saw them); the writer itself never drops. Counts and
+drops go to ``/diagnostics`` every ``diagnostics_period`` and to the log and
+``metadata.yaml`` (``custom_data``) at the end. SIGINT and SIGTERM finish the file and its metadata.
 """
 
 from __future__ import annotations

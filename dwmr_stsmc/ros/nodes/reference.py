@@ -292,7 +292,8 @@ class ReferenceNode(Node):
         return GoalMonitor(traj, self.follow, start_ns=start_ns)
 
     def _schedule(self, msg: bytes, due_ns: int) -> None:
-        """Publish ``msg`` (a Path's bytes) at ``due_ns`` on the node clock (at once if that has passed)."""
+        """Publish ``msg`` (a Path's bytes) at ``due_ns`` on the node clock (at once if that
+        has passed)."""
         self._unschedule()
         if due_ns == 0:                      # relative: as soon as possible
             self._pub.publish(msg)

@@ -16,8 +16,9 @@ control instant to the next only once the command for the current one has arrive
 ``lockstep_timeout`` of wall time has passed), so a run does not depend on how busy the
 machine is. Before each clock step it publishes the odometry of the new instant, and its
 ground truth after it. The robot is held at rest before ``start_time``; the simulation
-stops advancing at ``stop_time``; ``paused`` holds it. These decisions are :class:`dwmr_stsmc.ros.nodes.sim_loop.
-SimLoop`'s, which imports no ROS; this node converts its events to messages.
+stops advancing at ``stop_time``; ``paused`` holds it. These decisions are
+:class:`.sim_loop.SimLoop`'s, which imports no ROS; this node converts its events to
+messages.
 
 Watchdog: the plant's own (no command for ``command_timeout`` = 0.5 s -> commanded to rest,
 like the firmware). A non-finite command is ignored and counts as none (it still releases

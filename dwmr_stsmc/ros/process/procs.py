@@ -4,9 +4,9 @@ ready, signal, stop, collect the log. Imports no ROS (the nodes run in child pro
 The one process helper of the package: the tests, ``dwmr experiment`` and ``dwmr bench``
 start every node -- and the load publisher of :mod:`dwmr_stsmc.testing.load_publisher` --
 through :class:`NodeProcess`. Every process runs in the isolated environment of
-:mod:`dwmr_stsmc.ros.process.rosenv` (localhost discovery, a domain id of its own run). Output (stdout
-and stderr, the ROS log lines) goes to a file that :meth:`NodeProcess.wait_for_log` polls,
-so a chatty node can never block on a full pipe; :meth:`NodeProcess.log_lines` and
+:mod:`.rosenv` (localhost discovery, a domain id of its own run). Output (stdout and
+stderr, the ROS log lines) goes to a file that :meth:`NodeProcess.wait_for_log` polls, so a
+chatty node can never block on a full pipe; :meth:`NodeProcess.log_lines` and
 :meth:`NodeProcess.json_events` read it back. Parameters are passed in a YAML file (types
 exactly as given: write ``1.0`` for a double), remappings as ``--ros-args -r``, program
 arguments (``args``) before ``--ros-args``.

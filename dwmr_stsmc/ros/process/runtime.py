@@ -6,18 +6,19 @@ therefore installs Python handlers that only ask the spin loop to stop; the node
 ``on_shutdown(reason)`` then runs with the context still up (the controller publishes a
 zero command and waits briefly for it to be delivered), every publisher waits (2 s at
 most) until its reliable subscribers have everything (:func:`flush_publishers`: a
-recorder that lags loses nothing), and only then is everything destroyed. A node that fails to configure logs one line and exits with status 2: a
-params file that is missing or not YAML (checked here before ``rclpy.init()``, which would
-raise a 16-line traceback), ROS arguments rcl refuses, a parameter of the wrong type or out
-of its range, and with ``strict_parameters`` a parameter or params file that does not apply
-to the node (:func:`dwmr_stsmc.ros.params.check_parameters`, which every node calls once it
-has declared its parameters; run here for a node that did not). The line is logged under
+recorder that lags loses nothing), and only then is everything destroyed. A node that
+fails to configure logs one line and exits with status 2: a params file that is missing or
+not YAML (checked here before ``rclpy.init()``, which would raise a 16-line traceback), ROS
+arguments rcl refuses, a parameter of the wrong type or out of its range, and with
+``strict_parameters`` a parameter or params file that does not apply to the node
+(:func:`dwmr_stsmc.ros.param_files.check_parameters`, which every node calls once it has
+declared its parameters; run here for a node that did not). The line is logged under
 the node's name (``[controller]: cannot start: params file x.yaml: no such file``).
 
-Nodes spin on :class:`dwmr_stsmc.ros.process.executor.LeanExecutor` (``DWMR_EXECUTOR=rclpy``: rclpy's
-SingleThreadedExecutor). With ``DWMR_PROFILE=DIR`` in the environment, the spin loop runs under cProfile and its
-statistics are written to ``DIR/<node>.prof`` at exit (``python -m pstats``), to see where a
-node's time goes.
+Nodes spin on :class:`.executor.LeanExecutor` (``DWMR_EXECUTOR=rclpy``: rclpy's
+SingleThreadedExecutor). With ``DWMR_PROFILE=DIR`` in the environment, the spin loop runs
+under cProfile and its statistics are written to ``DIR/<node>.prof`` at exit (``python -m
+pstats``), to see where a node's time goes.
 
 A node may define ``after_spin_once()``, called after each turn of the spin loop (the
 recorder pauses there to let messages queue into batches), and ``on_shutdown(reason)``
