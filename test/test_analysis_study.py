@@ -1,5 +1,3 @@
-from pathlib import Path
-
 """``dwmr study``: parsing and its one-line errors, sampling and common random numbers, the
 outputs (runs.csv/parquet, summary.json, plots, report.md), resume after an interrupt, the
 scalar engine's rows, ``--params-file``."""
@@ -9,6 +7,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest

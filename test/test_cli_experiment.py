@@ -57,7 +57,7 @@ def check_log_times(bag, duration):
     lags, logs = [], []
     for path in sorted(Path(bag).glob("*.mcap")):
         with open(path, "rb") as f:
-            for _, channel, message in make_reader(f).iter_messages(topics=["/odom"]):
+            for _, _, message in make_reader(f).iter_messages(topics=["/odom"]):
                 sec, nsec = struct.unpack_from("<iI", message.data, 4)   # header.stamp
                 lags.append((sec * 10 ** 9 + nsec - message.log_time) * 1e-9)
                 logs.append(message.log_time * 1e-9)

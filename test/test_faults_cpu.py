@@ -84,7 +84,7 @@ def loaded_run(tmp_path_factory):
         t0_ns = time.time_ns()
         wall0 = time.monotonic()
         stalls = []
-        for k in range(STALLS):
+        for _ in range(STALLS):
             run.probe.spin_for(RUN_S / STALLS - STALL_S - 0.6)
             stall_ns = time.time_ns()
             sim.send(signal.SIGSTOP)

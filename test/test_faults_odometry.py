@@ -49,10 +49,12 @@ def test_zero_command_within_one_tick_of_the_odometry_timeout(rig):
         _track(run, watch, robot)
         robot.fault = _silence
         last_good_ns = max(t for t, kind in robot.published if kind == "good")
-        assert run.spin_until(lambda: watch.first_zero_after(last_good_ns) is not None, 3.0)
+        assert run.spin_until(
+            lambda last_good_ns=last_good_ns: watch.first_zero_after(last_good_ns) is not None,
+            3.0)
         received.append((watch.first_zero_after(last_good_ns) - last_good_ns) * 1e-9)
 
-        def stale():
+        def stale(last_good_ns=last_good_ns):
             return [(s["t_ns"], s["odom_age"]) for s in watch.state_rows()
                     if s["t_ns"] > last_good_ns and s["v_cmd"] == 0.0]
         assert run.spin_until(stale, 2.0)
@@ -152,7 +154,9 @@ def bursts(rig):
         robot.fault = None
         sent = sum(1 for _, kind in robot.published[n0:] if kind != "good")
         burst_end_ns = max(t for t, kind in robot.published if kind != "good")
-        resumed = run.spin_until(lambda: watch.first_moving_after(burst_end_ns) is not None, 3.0)
+        resumed = run.spin_until(
+            lambda burst_end_ns=burst_end_ns: watch.first_moving_after(burst_end_ns) is not None,
+            3.0)
         run.probe.spin_for(0.2)
         good_ns = min(t for t, kind in robot.published if kind == "good" and t > burst_end_ns)
         resume_s = ((watch.first_moving_after(burst_end_ns) - good_ns) * 1e-9

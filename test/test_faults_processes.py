@@ -43,7 +43,7 @@ def signalled(tmp_path_factory):
                 run.probe.spin_for(0.2)
                 sent_ns = time.time_ns()
                 ctrl.send(sig)
-                run.probe.spin_until(lambda: not ctrl.running, 10.0)
+                run.probe.spin_until(lambda ctrl=ctrl: not ctrl.running, 10.0)
                 code = ctrl.wait(5.0)
                 run.probe.spin_for(0.3)
                 zero_ns = watch.first_zero_after(sent_ns)

@@ -286,7 +286,7 @@ def test_a_bad_plan_on_the_topic_is_refused_and_the_robot_held(rig):
     rig.plan_pub.publish(plan_msg(rig.on_robot([[0.0, 0.0], [1.0, 0.0]]), frame="map"))
     assert rig.probe.spin_until(lambda: "plan refused" in rig.ref.log_text()[log_at:], 10.0)
     rig.probe.spin_for(0.5)
-    line = next(l for l in rig.ref.log_text()[log_at:].splitlines() if "plan refused" in l)
+    line = next(ln for ln in rig.ref.log_text()[log_at:].splitlines() if "plan refused" in ln)
     print(line)
     assert "the plan is in frame 'map', not 'odom'" in line
     cmds = rig.commands(since)

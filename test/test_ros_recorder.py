@@ -176,7 +176,7 @@ def test_under_sim_time_messages_before_the_first_clock_are_logged_at_it(tmp_pat
             clock = probe.publisher("/clock", Clock, 10)
             rec.wait_for_log(r"matched /odom \(", 60.0)
             assert probe.spin_until(lambda: odom.get_subscription_count() > 0, 30.0)
-            for i in range(3):
+            for _ in range(3):
                 odom.publish(Odometry())
                 probe.spin_for(0.05)
             probe.spin_for(0.5)

@@ -236,7 +236,7 @@ def tune(*, trajectory: str, kind: str, trials: int, runs_per_trial: int, out: P
                 chunks = [runs[i:i + size] for i in range(0, len(runs), size)]
                 parts: list = [None] * len(chunks)
 
-                def keep(i, metrics):
+                def keep(i, metrics, parts=parts):
                     parts[i] = metrics
 
                 with interrupts.at_once():

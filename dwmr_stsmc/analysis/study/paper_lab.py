@@ -128,7 +128,7 @@ def search(out: Path, *, trials: int = 2048, parallel: int = 64, seed: int = 0,
             chunks = [runs[i:i + size] for i in range(0, len(runs), size)]
             parts: list = [None] * len(chunks)
 
-            def keep(i, metrics):
+            def keep(i, metrics, parts=parts):
                 parts[i] = metrics
 
             backend.run(engine_task, chunks, keep, engine="batch")
