@@ -15,7 +15,7 @@ CELLS = [(t, k, key) for t in paper.TRAJECTORIES for k in paper.CONTROLLERS
 def table():
     exps = {(t, k): RunConfig.of(t, k, "paper_lab", 60.0)
             for t in paper.TRAJECTORIES for k in paper.CONTROLLERS}
-    return dict(zip(exps, run_batch(list(exps.values())).metrics))
+    return dict(zip(exps, run_batch(list(exps.values())).metrics, strict=True))
 
 
 @pytest.mark.parametrize("traj, kind, key", CELLS, ids=["/".join(c) for c in CELLS])

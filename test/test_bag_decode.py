@@ -76,7 +76,7 @@ LAYOUT_IDS = ["varying-frame-ids", "one-frame-id"]
 def test_numpy_pose_decoding_equals_rosbags_deserializer(kind, uniform):
     raw = raw_topic(kind, random_messages(kind, 200, seed=1, uniform=uniform))
     fast, slow = _fast_poses(raw), _slow_poses(raw, bag_for_deserializing())
-    for name, a, b in zip(("t_ns", "pose", "v", "w"), fast, slow):
+    for name, a, b in zip(("t_ns", "pose", "v", "w"), fast, slow, strict=True):
         if a is None or b is None:
             assert a is b, name
         else:
@@ -88,7 +88,7 @@ def test_numpy_pose_decoding_equals_rosbags_deserializer(kind, uniform):
 def test_numpy_twist_decoding_equals_rosbags_deserializer(kind, uniform):
     raw = raw_topic(kind, random_messages(kind, 200, seed=2, uniform=uniform))
     fast, slow = _fast_twists(raw), _slow_twists(raw, bag_for_deserializing())
-    for name, a, b in zip(("t_ns", "v", "w"), fast, slow):
+    for name, a, b in zip(("t_ns", "v", "w"), fast, slow, strict=True):
         np.testing.assert_array_equal(a, b, err_msg=name)
 
 

@@ -226,7 +226,7 @@ def test_a_ros1_rosaria_bag_plays_as_ros2_messages(ros_run, ros1_bag, tmp_path):
     for name, r in raw.items():
         got = [jazzy.deserialize_cdr(m, r.msgtype) for m in inboxes[name].messages]
         assert len(got) == len(originals[name]), name
-        for a, b in zip(got, originals[name]):
+        for a, b in zip(got, originals[name], strict=True):
             if r.msgtype == "nav_msgs/msg/Odometry":
                 assert a.header.stamp == b.header.stamp and a.header.frame_id == b.header.frame_id
                 assert a.child_frame_id == b.child_frame_id
@@ -380,7 +380,7 @@ def test_topics_remap_start_and_duration_select_what_is_played(ros_run, rosbag2_
     odom = bag["/odom"]
     t0 = int(min(r.log_ns[0] for r in bag.values()))
     window = (odom.log_ns >= t0 + 500_000_000) & (odom.log_ns <= t0 + 1_100_000_000)
-    expected = on_the_wire([d for d, keep in zip(odom.data, window) if keep])
+    expected = on_the_wire([d for d, keep in zip(odom.data, window, strict=True) if keep])
     moved = ros_run.probe.subscribe("/robot/odom", msg_class("nav_msgs/msg/Odometry"), RELIABLE,
                                     raw=True)
     original = ros_run.probe.subscribe("/odom", msg_class("nav_msgs/msg/Odometry"), RELIABLE,

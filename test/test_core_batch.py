@@ -134,7 +134,7 @@ def scalar():
 
 @pytest.fixture(scope="module")
 def batch():
-    return dict(zip(MIXED, run_batch(list(MIXED.values())).metrics))
+    return dict(zip(MIXED, run_batch(list(MIXED.values())).metrics, strict=True))
 
 
 @pytest.mark.parametrize("name", list(MIXED), ids=list(MIXED))
@@ -170,7 +170,7 @@ def test_a_run_whose_odometry_drifts_it_out_is_flagged_and_leaves_the_others_alo
     got = run_batch([drifting, calm]).metrics
     assert got[0]["diverged"] and 5.0 < got[0]["diverged_at_s"] < 30.0
     assert not got[1]["diverged"]
-    for exp, figures in zip((drifting, calm), got):
+    for exp, figures in zip((drifting, calm), got, strict=True):
         reference = exp.run().metrics
         assert all(same_bits(reference[k], figures[k]) for k in reference)
 
@@ -272,7 +272,7 @@ def test_unicycle_steps_is_unicycle_step_bit_for_bit():
     dt = rng.uniform(0.0, 0.1, 500)
     got = np.array(unicycle_steps(x, y, theta, v, w, dt)).T
     expected = np.array([unicycle_step(Pose(a, b, c), d, e, f)
-                         for a, b, c, d, e, f in zip(x, y, theta, v, w, dt)])
+                         for a, b, c, d, e, f in zip(x, y, theta, v, w, dt, strict=True)])
     assert np.array_equal(got, expected)
 
 

@@ -44,7 +44,7 @@ def test_vectorised_error_equals_scalar():
     rng = np.random.default_rng(3)
     a = rng.uniform(-5, 5, (50, 6))
     xe, ye, te = tracking_errors(*a.T)
-    for row, exe, eye, ete in zip(a, xe, ye, te):
+    for row, exe, eye, ete in zip(a, xe, ye, te, strict=True):
         expected = tracking_error(Pose(*row[:3]), Pose(*row[3:]))
         assert (exe, eye, ete) == pytest.approx(expected, abs=1e-12)
 
@@ -109,9 +109,9 @@ def test_yaw_and_quaternion_of_arrays_are_each_elements_conversion():
     yaws = np.linspace(-3.0, 3.0, 61)
     qx, qy, qz, qw = yaw_to_quaternion(yaws)
     assert qx.shape == yaws.shape and not np.any(qx) and not np.any(qy)
-    assert [(z, w) for z, w in zip(qz, qw)] == [yaw_to_quaternion(y)[2:] for y in yaws]
+    assert [(z, w) for z, w in zip(qz, qw, strict=True)] == [yaw_to_quaternion(y)[2:] for y in yaws]
     back = quaternion_to_yaw(qx, qy, qz, qw)
     assert isinstance(back, np.ndarray)
     np.testing.assert_array_max_ulp(back, [quaternion_to_yaw(0.0, 0.0, z, w)
-                                           for z, w in zip(qz, qw)], maxulp=1)
+                                           for z, w in zip(qz, qw, strict=True)], maxulp=1)
     np.testing.assert_allclose(back, yaws, atol=1e-12)

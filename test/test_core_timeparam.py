@@ -66,7 +66,7 @@ def _polyline_distance(points, xy):
     """Distance of each point of ``xy`` to the polyline ``points``."""
     p = np.asarray(points, dtype=float)
     best = np.full(len(xy), np.inf)
-    for a, b in zip(p[:-1], p[1:]):
+    for a, b in zip(p[:-1], p[1:], strict=True):
         ab = b - a
         t = np.clip(((xy - a) @ ab) / (ab @ ab), 0.0, 1.0)
         best = np.minimum(best, np.hypot(*(xy - a - np.outer(t, ab)).T))
@@ -182,7 +182,7 @@ def test_heading_is_the_tangent_forward_and_reversed_in_reverse():
     t, s = _samples(traj, 0.01)
     moving = np.abs(s[:, 4]) > 1e-3
     h = 1e-6
-    for ti, row in zip(t[moving][::7], s[moving][::7]):
+    for ti, row in zip(t[moving][::7], s[moving][::7], strict=True):
         a, b = traj.sample(ti - h), traj.sample(ti + h)
         travel = math.atan2(b.y - a.y, b.x - a.x)
         expect = travel if row[4] > 0 else travel + math.pi

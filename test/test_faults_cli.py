@@ -191,7 +191,7 @@ def results(tmp_path_factory):
     cases = ERRORS + WARNINGS
     with ThreadPoolExecutor(max_workers=2) as pool:
         procs = list(pool.map(lambda case: _run(case[1], x), cases))
-    return x, {case[0]: proc for case, proc in zip(cases, procs)}
+    return x, {case[0]: proc for case, proc in zip(cases, procs, strict=True)}
 
 
 @pytest.mark.parametrize("case, argv, fragment", ERRORS, ids=[c[0] for c in ERRORS])

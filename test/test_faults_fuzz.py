@@ -261,7 +261,8 @@ def test_controller_state_round_trips_by_name(values):
     back = adapters.controller_state_from_msg(deserialize_message(serialize_message(msg),
                                                                   type(msg)))
     assert list(back) == list(adapters.STATE_FIELDS)
-    assert all((math.isnan(a) and math.isnan(b)) or a == b for a, b in zip(back.values(), values))
+    assert all((math.isnan(a) and math.isnan(b)) or a == b
+               for a, b in zip(back.values(), values, strict=True))
 
 
 # --- every controller ---------------------------------------------------------------------

@@ -94,7 +94,8 @@ def test_controller_state_is_labelled_with_its_fields():
     values = list(range(len(adapters.STATE_FIELDS)))
     msg = adapters.controller_state_msg(values)
     assert msg.layout.dim[0].label == ",".join(adapters.STATE_FIELDS)
-    assert adapters.controller_state_from_msg(msg) == dict(zip(adapters.STATE_FIELDS, values))
+    assert adapters.controller_state_from_msg(msg) == dict(zip(adapters.STATE_FIELDS, values,
+                                                               strict=True))
 
 
 def test_diagnostics_values_read_back():

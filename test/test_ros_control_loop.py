@@ -262,7 +262,7 @@ def test_preparing_a_tick_changes_none_of_its_decisions(start):
     ticks = ([], [])
     for k in range(400):
         t = START + k * T_NS
-        for loop, seen in zip(loops, ticks):
+        for loop, seen in zip(loops, ticks, strict=True):
             if loop is loops[1]:
                 loop.prepare(t - 300_000)
             if 20 <= k < 150 or k >= 180:

@@ -17,7 +17,7 @@ def _entry_points() -> set[str]:
     tree = ast.parse((ROOT / "setup.py").read_text())
     for node in ast.walk(tree):
         if isinstance(node, ast.Dict):
-            for key, value in zip(node.keys, node.values):
+            for key, value in zip(node.keys, node.values, strict=True):
                 if isinstance(key, ast.Constant) and key.value == "console_scripts":
                     return {ast.literal_eval(e).split("=")[0].strip() for e in value.elts}
     raise AssertionError("no console_scripts in setup.py")

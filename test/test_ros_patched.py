@@ -49,9 +49,19 @@ def test_state_bytes_hold_the_state_message(values):
     got = deserialize_message(wire.StateCdr()(values), Float64MultiArray)
     want = adapters.controller_state_msg(values)
     assert got.layout == want.layout
-    assert [math.isnan(a) and math.isnan(b) or a == b for a, b in zip(got.data, want.data)] \
-        == [True] * len(values)
+    assert [math.isnan(a) and math.isnan(b) or a == b
+            for a, b in zip(got.data, want.data, strict=True)] == [True] * len(values)
 
+
+
+def test_state_bytes_refuse_a_row_of_the_wrong_length():
+    """The bytes keep the last tick's values: a short row would publish some of them again,
+    a long one would lose its last values."""
+    cdr = wire.StateCdr()
+    cdr([1.0] * len(STATE_FIELDS))
+    for n in (len(STATE_FIELDS) - 1, len(STATE_FIELDS) + 1):
+        with pytest.raises(ValueError, match="zip"):
+            cdr([2.0] * n)
 
 @settings(max_examples=120, deadline=None, derandomize=True)
 @given(poses=st.lists(st.tuples(stamps, finite, finite, st.floats(-10.0, 10.0)), max_size=40),
@@ -61,7 +71,7 @@ def test_state_bytes_hold_the_state_message(values):
 def test_path_bytes_hold_the_path_message(poses, frame, stamp):
     """Any number of poses (a template of three is repeated) in any frame (the strings set
     the padding): the bytes hold what adapters.path_msg builds."""
-    cols = [list(c) for c in zip(*poses)] or [[], [], [], []]
+    cols = [list(c) for c in zip(*poses, strict=True)] or [[], [], [], []]
     got = deserialize_message(wire.path_cdr(*cols, frame_id=frame, stamp_ns=stamp), Path)
     assert got == adapters.path_msg(*cols, frame_id=frame, stamp_ns=stamp)
 

@@ -138,7 +138,7 @@ def test_under_sim_time_log_times_are_the_simulated_clock(tmp_path, topics):
     # /clock goes out just before each odometry message, so the sim time at its arrival is
     # its stamp, whenever the recorder takes it (measured: 0 s; before, the recorder's own
     # clock at take time, up to a few ticks off); one 5 ms tick allowed.
-    lag = [(s - log) / 1e9 for s, log in zip(sim, raw.log_ns.tolist())]
+    lag = [(s - log) / 1e9 for s, log in zip(sim, raw.log_ns.tolist(), strict=True)]
     print(f"sim-time lag of log times: max {max(lag):.4f} s, min {min(lag):.4f} s")
     assert max(abs(x) for x in lag) <= 0.005
 

@@ -299,7 +299,9 @@ class DaskBackend:
 
 def _tasks(chunks: Iterable, keys: Iterable[str] | None):
     """``(key, chunk)`` pairs of ``chunks`` and ``keys`` in step (keys ``None`` if not given)."""
-    return zip(itertools.repeat(None) if keys is None else keys, chunks)
+    if keys is None:
+        return zip(itertools.repeat(None), chunks, strict=False)
+    return zip(keys, chunks, strict=True)
 
 
 # The longest a scheduler's first message (its handshake: a few dozen bytes) may be; a

@@ -115,7 +115,7 @@ def plot_comparison(runs, out_dir: str | Path, *, labels=None) -> Path:
     plt = _pyplot()
     labels = labels or [r.label for r in runs]
     fig, (ax_e, ax_t) = _panels(plt, 2, (8, 6), _TWO_PANELS)
-    for run, label in zip(runs, labels):
+    for run, label in zip(runs, labels, strict=True):
         ax_e.plot(run.t, run.e, lw=1.1, label=label)
         ax_t.plot(run.t, run.theta_e, lw=1.1, label=label)
     ax_e.set_ylabel(r"$e(x_e, y_e)$ (m)")

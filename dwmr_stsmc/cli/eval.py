@@ -50,7 +50,7 @@ def _labels(runs_paths: list[str]) -> list[str]:
     paths = [Path(p) for p in runs_paths]
     bases = [base(p) for p in paths]
     labels = [f"{p.resolve().parent.name}_{b}" if bases.count(b) > 1 else b
-              for p, b in zip(paths, bases)]
+              for p, b in zip(paths, bases, strict=True)]
     seen: dict[str, int] = {}
     out = []
     for label in labels:
@@ -116,7 +116,7 @@ def run(args) -> int:
 
         out = Path(args.plots)
         written = []
-        for r, label in zip(runs, labels):
+        for r, label in zip(runs, labels, strict=True):
             written += plot_run(r, out, label=label)
         if len(runs) > 1:
             written.append(plot_comparison(runs, out, labels=labels))

@@ -135,7 +135,7 @@ def _table1(rows: list[dict]) -> str | None:
         return cell
 
     columns = []
-    for kind, tag in zip(paper.CONTROLLERS, ("BL", "ST")):
+    for kind, tag in zip(paper.CONTROLLERS, ("BL", "ST"), strict=True):
         columns += [paper_column(kind, tag, 10, ".4g"), (f"ROS {tag}", 10, value(kind, False)),
                     (f"core {tag}", 10, value(kind, True))]
     return format_table1("Table 1: paper (real Powerbot) / ROS run from the bag / offline core",

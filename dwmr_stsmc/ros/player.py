@@ -180,7 +180,7 @@ class Player:
     # --- before playing -------------------------------------------------------------
     def topics_without_subscribers(self) -> list[str]:
         """The topics played (``/clock`` too) that nobody subscribes to yet."""
-        missing = [t.out for t, p in zip(self.playlist.topics, self._pubs)
+        missing = [t.out for t, p in zip(self.playlist.topics, self._pubs, strict=True)
                    if p.get_subscription_count() == 0]
         if self._clock_pub is not None and self._clock_pub.get_subscription_count() == 0:
             missing.append(CLOCK_TOPIC)
@@ -268,7 +268,7 @@ class Player:
         """Wait until reliable subscribers have every message; the topics still short."""
         short = []
         deadline = time.monotonic() + FLUSH_TIMEOUT_S
-        for t, pub in zip(self.playlist.topics, self._pubs):
+        for t, pub in zip(self.playlist.topics, self._pubs, strict=True):
             if not t.qos.reliable or pub.get_subscription_count() == 0:
                 continue
             left = max(deadline - time.monotonic(), 0.01)

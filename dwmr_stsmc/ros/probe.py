@@ -171,8 +171,8 @@ class Probe:
         client = self._client(node_name, timeout)
         response = self._ask(lambda: client.get_parameters(names), timeout,
                              f"get parameters of {node_name}")
-        return {name: Parameter.from_parameter_msg(
-                    _named(name, value)).value for name, value in zip(names, response.values)}
+        return {name: Parameter.from_parameter_msg(_named(name, value)).value
+                for name, value in zip(names, response.values, strict=True)}
 
     def describe_parameters(self, node_name: str, names: list[str], timeout: float = 10.0) -> dict:
         client = self._client(node_name, timeout)

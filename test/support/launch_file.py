@@ -94,7 +94,8 @@ class LaunchFile:
         if isinstance(node, (ast.List, ast.Tuple)):
             return [self._value(e) for e in node.elts]
         if isinstance(node, ast.Dict):
-            return {self._value(k): self._value(v) for k, v in zip(node.keys, node.values)}
+            return {self._value(k): self._value(v)
+                    for k, v in zip(node.keys, node.values, strict=True)}
         if isinstance(node, ast.Call) and isinstance(node.func, ast.Name):
             func, args = node.func.id, node.args
             if func == "LaunchConfiguration":

@@ -199,7 +199,8 @@ def _lockstep_inputs(path, *, odom_topic: str, reference_topic: str, state_topic
             "odom_data": [odom_data[i] for i in o_order], "ref_log": ref_log,
             "ref_data": ref_data, "ref_before": reference_ticks(ref_log, ticks, live, relative),
             "warnings": warnings, "ticks_from": ticks_from,
-            "recorded_age": None if ages is None else dict(zip(ticks.tolist(), ages.tolist()))}
+            "recorded_age": (None if ages is None
+                             else dict(zip(ticks.tolist(), ages.tolist(), strict=True)))}
 
 
 # --- the run ---------------------------------------------------------------------------

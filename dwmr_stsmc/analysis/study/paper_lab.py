@@ -90,7 +90,7 @@ def check_profile(values: dict, seed: int, *, duration: float = 60.0) -> dict:
     from dwmr_stsmc.core.batch import run_batch
 
     exps = table1_runs(values, seed, duration=duration)
-    return ratios(dict(zip(exps, run_batch(list(exps.values())).metrics)))
+    return ratios(dict(zip(exps, run_batch(list(exps.values())).metrics, strict=True)))
 
 
 def search(out: Path, *, trials: int = 2048, parallel: int = 64, seed: int = 0,
@@ -121,7 +121,7 @@ def search(out: Path, *, trials: int = 2048, parallel: int = 64, seed: int = 0,
                 points = np.clip(points, lows, highs)
             batch = []
             for point in points:
-                values = {n: _round(float(x)) for n, x in zip(names, point)}
+                values = {n: _round(float(x)) for n, x in zip(names, point, strict=True)}
                 batch.append((values, table1_runs(values, noise_seed)))
             runs = [exp for _, exps in batch for exp in exps.values()]
             size = chunk_size(len(runs), backend.workers)

@@ -102,7 +102,7 @@ def write_plots(spec, table, worst: dict, out: Path) -> list[str]:
         fig, axes = plt.subplots(1, len(trajs), figsize=(2.2 + 1.1 * len(labels) * len(trajs),
                                                          3.6), squeeze=False,
                                  constrained_layout=True)
-        for ax, traj in zip(axes[0], trajs):
+        for ax, traj in zip(axes[0], trajs, strict=True):
             data = [_as_float(table.values(metric, traj, label)) for label in labels]
             data = [d[np.isfinite(d)] for d in data]
             shown = [d if d.size else np.array([np.nan]) for d in data]
@@ -126,7 +126,8 @@ def write_plots(spec, table, worst: dict, out: Path) -> list[str]:
             rows = math.ceil(len(metrics) / cols)
             fig, axes = plt.subplots(rows, cols, figsize=(11, 2.6 * rows), squeeze=False,
                                      constrained_layout=True)
-            for ax, metric in zip(axes.flat, metrics):
+            # The grid's spare axes (a last row not full) get no metric: turned off below.
+            for ax, metric in zip(axes.flat, metrics, strict=False):
                 y_all = _as_float(table.columns[metric])
                 for label in labels:
                     y = _as_float(table.values(metric, traj, label))
@@ -148,7 +149,7 @@ def write_plots(spec, table, worst: dict, out: Path) -> list[str]:
     if worst:
         fig, axes = plt.subplots(1, len(trajs), figsize=(5 * len(trajs), 3.6), squeeze=False,
                                  constrained_layout=True)
-        for ax, traj in zip(axes[0], trajs):
+        for ax, traj in zip(axes[0], trajs, strict=True):
             for label in labels:
                 entry = worst.get(traj, {}).get(label)
                 if entry and "history" in entry:
@@ -206,9 +207,9 @@ def summary_table(summary: dict, *, markdown: bool = False) -> str:
         return "\n".join(lines)
     widths = [max(len(h), *(len(r[i]) for r in rows)) if rows else len(h)
               for i, h in enumerate(heads)]
-    lines = ["  ".join(h.ljust(w) for h, w in zip(heads, widths)),
+    lines = ["  ".join(h.ljust(w) for h, w in zip(heads, widths, strict=True)),
              "  ".join("-" * w for w in widths)]
-    lines += ["  ".join(c.ljust(w) for c, w in zip(r, widths)) for r in rows]
+    lines += ["  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)) for r in rows]
     return "\n".join(lines)
 
 
@@ -224,7 +225,7 @@ def breaking_table(summary: dict, *, markdown: bool = True) -> str:
                 text = ("not within " + f"[{values[0]}, {values[-1]}]" if where is None else
                         f"already at {where}" if where == values[0] else f"{where}")
                 curve = ", ".join(f"{x}: {'-' if p is None else f'{p:.3g}'}"
-                                  for x, p in zip(values, entry["e_rms_p95"]))
+                                  for x, p in zip(values, entry["e_rms_p95"], strict=True))
                 lines.append(f"| {column} | {traj} | {label} | {text} | {curve} |")
     if not lines:
         return ""

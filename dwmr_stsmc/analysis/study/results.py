@@ -119,9 +119,9 @@ def write_runs(table: RunTable, out: Path, *, block: int = 65536) -> list[str]:
                             seeds[a:b].tolist(), *(x[a:b].tolist() for x in varied),
                             *(table.columns[m][rows.start + a:rows.start + b].tolist()
                               for m in table.names)]
-                    writer.writerows(zip(*cols))
+                    writer.writerows(zip(*cols, strict=True))
                     if pa is not None:
-                        part = pa.table(dict(zip(names, cols)))
+                        part = pa.table(dict(zip(names, cols, strict=True)))
                         if parquet is None:
                             parquet = pq.ParquetWriter(out / "runs.parquet", part.schema)
                         parquet.write_table(part.cast(parquet.schema))
@@ -195,7 +195,7 @@ def breaking_points(grids: Sequence[Vary], table: RunTable) -> dict:
         for traj, variant, _ in table.groups():
             e = table.values("e_rms", traj, variant.label)
             p95 = [stats(e[at[x]])["p95"] for x in values]
-            breaks = next((x for x, p in zip(values, p95)
+            breaks = next((x for x, p in zip(values, p95, strict=True)
                            if p is not None and p > BREAK_E_RMS), None)
             field_out.setdefault(traj, {})[variant.label] = {"values": values,
                                                              "e_rms_p95": p95,

@@ -149,7 +149,7 @@ class Robots:
 
     def point(self, cell: int) -> dict:
         """The grid values of ``cell``, by qualified name."""
-        return {v.name: v.values[k] for v, k in zip(self.grids, self._digits(cell))}
+        return {v.name: v.values[k] for v, k in zip(self.grids, self._digits(cell), strict=True)}
 
     def cell_with(self, grid: int, value: int) -> int:
         """The first cell in which grid ``grid`` takes its ``value``-th value."""
@@ -158,7 +158,7 @@ class Robots:
 
     def uniform_values(self, j: int) -> dict:
         """Sampled robot ``j``'s uniform fields, by qualified name."""
-        return {n: float(x) for n, x in zip(self.names, self.drawn[j])}
+        return {n: float(x) for n, x in zip(self.names, self.drawn[j], strict=True)}
 
     def robot(self, i: int) -> Robot:
         cell, j = divmod(i, self.runs)

@@ -34,7 +34,7 @@ def _step_times_us(kind: str, steps: int) -> np.ndarray:
     refs = [traj.sample(CONTROL_PERIOD * k) for k in range(steps)]
     rng = np.random.default_rng(0)
     poses = [Pose(r.x + float(dx), r.y + float(dy), r.theta + float(dth))
-             for r, (dx, dy, dth) in zip(refs, rng.normal(0.0, 0.02, (steps, 3)))]
+             for r, (dx, dy, dth) in zip(refs, rng.normal(0.0, 0.02, (steps, 3)), strict=True)]
     out = np.empty(steps)
     clock = time.perf_counter_ns
     for k in range(steps):

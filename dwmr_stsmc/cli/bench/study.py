@@ -62,9 +62,10 @@ def harsh_class_experiments(runs: int, *, duration: float = 60.0, seed: int = 0,
     seeds = rng.integers(0, 2 ** 31 - 1, size=runs)
     names = [name for name, _, _ in HARSH_CLASS]
     return [RunConfig.of(trajectory, controller, "nominal", duration,
-                          settings={**{f"uncertainty.{n}": float(v) for n, v in zip(names, row)},
+                          settings={**{f"uncertainty.{n}": float(v)
+                                       for n, v in zip(names, row, strict=True)},
                                     "uncertainty.seed": int(s)})
-            for row, s in zip(values, seeds)]
+            for row, s in zip(values, seeds, strict=True)]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -68,7 +68,7 @@ def run_batch(experiments: Sequence[RunConfig], *, block_ticks: int = BLOCK_TICK
         grids.setdefault(run.grid, []).append(run)
     metrics: list = [None] * len(runs)
     for grid, members in grids.items():
-        for run, figures in zip(members, _Group(grid, members).simulate(block_ticks)):
+        for run, figures in zip(members, _Group(grid, members).simulate(block_ticks), strict=True):
             metrics[run.index] = figures
     return BatchResult(tuple(metrics))
 

@@ -90,7 +90,7 @@ class TimedTrajectory:
         moving = [s.sigma for s in sections]
         self.direction = moving[0] if moving else 1
         self.directions = frozenset(moving)
-        self.cusps = sum(1 for a, b in zip(moving[:-1], moving[1:]) if a != b)
+        self.cusps = sum(1 for a, b in zip(moving[:-1], moving[1:], strict=True) if a != b)
         self.origin = first_pose
         knots = []
         for p in plan:

@@ -42,7 +42,7 @@ MAX_COORDINATE = 1e9
 BLEND_RAMP = 0.25            # fraction of a blend over which its curvature ramps up (and down)
 MAX_BLEND_TURN = 0.5 * math.pi   # a turn sharper than this is a stop (a cusp or a pivot)
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(12)
-_GL = tuple(zip(((_GL_X + 1.0) * 0.5).tolist(), (_GL_W * 0.5).tolist()))
+_GL = tuple(zip(((_GL_X + 1.0) * 0.5).tolist(), (_GL_W * 0.5).tolist(), strict=True))
 
 
 # --- the blend's shape ----------------------------------------------------------------
@@ -298,7 +298,7 @@ def _sections(pts: np.ndarray, sigmas: list[int], tol: float, notes: list) -> li
             cuts.append(k)
     cuts.append(len(pts) - 1)
     out, dropped = [], 0
-    for a, b in zip(cuts[:-1], cuts[1:]):
+    for a, b in zip(cuts[:-1], cuts[1:], strict=True):
         run = pts[a:b + 1]
         keep = _rdp(run, tol)
         dropped += len(run) - len(keep)
@@ -309,7 +309,7 @@ def _sections(pts: np.ndarray, sigmas: list[int], tol: float, notes: list) -> li
         inner = [0] + [k for k in range(1, len(run) - 1)
                        if abs(wrap_angle(float(ph[k] - ph[k - 1]))) > MAX_BLEND_TURN] \
             + [len(run) - 1]
-        for i, j in zip(inner[:-1], inner[1:]):
+        for i, j in zip(inner[:-1], inner[1:], strict=True):
             out.append(_build_section(run[i:j + 1], sigmas[a], tol))
     if dropped:
         notes.append(f"{dropped} point{'s' if dropped > 1 else ''} within {tol:.3g} m of a "

@@ -179,7 +179,7 @@ def _speed_phases(section: _Section, limits: Limits, u_start: float,
                 if s0 < x < s1:
                     cuts.append(x)
         cuts.sort()
-        for x0, x1 in zip(cuts[:-1], cuts[1:]):
+        for x0, x1 in zip(cuts[:-1], cuts[1:], strict=True):
             if x1 - x0 <= 1e-12:
                 continue
             mid = 0.5 * (x0 + x1)

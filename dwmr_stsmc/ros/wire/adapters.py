@@ -154,7 +154,7 @@ def path_msg(stamps_ns, x, y, yaw, *, frame_id: str = "odom", stamp_ns: int = 0)
     _, _, qz, qw = yaw_to_quaternion(np.asarray(yaw, dtype=float).reshape(-1))
     poses = []
     for t, px, py, oz, ow in zip(np.asarray(stamps_ns).tolist(), np.asarray(x).tolist(),
-                                 np.asarray(y).tolist(), qz.tolist(), qw.tolist()):
+                                 np.asarray(y).tolist(), qz.tolist(), qw.tolist(), strict=True):
         pose = PoseStamped()
         pose.header.frame_id = frame_id
         pose.header.stamp = ns_to_time(t)
@@ -264,7 +264,7 @@ def controller_state_from_msg(msg: Float64MultiArray) -> dict:
     names = msg.layout.dim[0].label.split(",")
     if len(names) != len(msg.data):
         raise BadMessage(f"controller_state has {len(msg.data)} values for {len(names)} labels")
-    return dict(zip(names, msg.data))
+    return dict(zip(names, msg.data, strict=True))
 
 
 LEVELS = {"OK": DiagnosticStatus.OK, "WARN": DiagnosticStatus.WARN,

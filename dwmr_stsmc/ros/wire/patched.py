@@ -114,7 +114,7 @@ class PatchedMessage:
     def cdr(self, **values) -> bytes:
         """The message's CDR bytes with ``values`` (by field name) written in."""
         buf = self._buf
-        for name, packer, offset in zip(self._names, self._structs, self._offsets):
+        for name, packer, offset in zip(self._names, self._structs, self._offsets, strict=True):
             if name in values:
                 packer.pack_into(buf, offset, values[name])
         return bytes(buf)

@@ -157,7 +157,8 @@ class StateCdr:
                                       for i, name in enumerate(self._names)})
 
     def __call__(self, values) -> bytes:
-        return self._patch.cdr(**{name: float(v) for name, v in zip(self._names, values)})
+        return self._patch.cdr(**{name: float(v)
+                                  for name, v in zip(self._names, values, strict=True)})
 
 
 _CLOCK = struct.Struct("<iI")             # clock sec, nanosec (after the 4-byte header)
