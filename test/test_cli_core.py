@@ -7,8 +7,8 @@ import sys
 
 import pytest
 
-from dwmr_stsmc.core import paper
 from dwmr_stsmc.cli.main import SUBCOMMANDS
+from dwmr_stsmc.core import paper
 from support.paths import ROOT, run_dwmr
 
 

@@ -7,10 +7,10 @@ from pathlib import Path
 
 import pytest
 
-from dwmr_stsmc.core.closed_loop import CONTROL_PERIOD
-from dwmr_stsmc.cli import main as cli
-from dwmr_stsmc.core.run_config import RunConfig, parse_settings
 from dwmr_stsmc.analysis.ros_run import RunSpec, run_experiment
+from dwmr_stsmc.cli import main as cli
+from dwmr_stsmc.core.closed_loop import CONTROL_PERIOD
+from dwmr_stsmc.core.run_config import RunConfig, parse_settings
 
 DURATION = 20.0  # s of sim time per run: short for CI, long enough for the steady state
 # Relative difference from the offline core: the same loop in lockstep, so only the bag's
@@ -59,7 +59,7 @@ def check_log_times(bag, duration):
     lags, logs = [], []
     for path in sorted(Path(bag).glob("*.mcap")):
         with open(path, "rb") as f:
-            for _, channel, message in make_reader(f).iter_messages(topics=["/odom"]):
+            for _, _, message in make_reader(f).iter_messages(topics=["/odom"]):
                 sec, nsec = struct.unpack_from("<iI", message.data, 4)   # header.stamp
                 lags.append((sec * 10 ** 9 + nsec - message.log_time) * 1e-9)
                 logs.append(message.log_time * 1e-9)

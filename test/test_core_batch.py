@@ -12,16 +12,26 @@ import random
 import numpy as np
 import pytest
 
-from dwmr_stsmc.core.batch import (gauss_sequence, odometry_states, run_batch, run_chunk,
-                                   split_chunks)
+from dwmr_stsmc.analysis.batch_pool import run_pool
+from dwmr_stsmc.core.batch import (
+    gauss_sequence,
+    odometry_states,
+    run_batch,
+    run_chunk,
+    split_chunks,
+)
 from dwmr_stsmc.core.errors import ConfigError
-from dwmr_stsmc.core.geometry import (Pose, apply_math, unicycle_step, unicycle_steps, wrap_angle,
-                                      wrap_angles)
+from dwmr_stsmc.core.geometry import (
+    Pose,
+    apply_math,
+    unicycle_step,
+    unicycle_steps,
+    wrap_angle,
+    wrap_angles,
+)
 from dwmr_stsmc.core.plant import Powerbot, Uncertainty
 from dwmr_stsmc.core.trajectories import make_trajectory, sample_many
-from dwmr_stsmc.analysis.batch_pool import run_pool
 from support.experiments import run_config
-
 
 # Harsh-class values and every new uncertainty, non-zero (plant.PROFILES["harsh"] and more).
 HARSH = (("payload", 80.0), ("disturbance_force", 25.0), ("disturbance_moment", -4.0),
@@ -124,7 +134,7 @@ def scalar():
 
 @pytest.fixture(scope="module")
 def batch():
-    return dict(zip(MIXED, run_batch(list(MIXED.values())).metrics))
+    return dict(zip(MIXED, run_batch(list(MIXED.values())).metrics, strict=True))
 
 
 @pytest.mark.parametrize("name", list(MIXED), ids=list(MIXED))
@@ -160,7 +170,7 @@ def test_a_run_whose_odometry_drifts_it_out_is_flagged_and_leaves_the_others_alo
     got = run_batch([drifting, calm]).metrics
     assert got[0]["diverged"] and 5.0 < got[0]["diverged_at_s"] < 30.0
     assert not got[1]["diverged"]
-    for exp, figures in zip((drifting, calm), got):
+    for exp, figures in zip((drifting, calm), got, strict=True):
         reference = exp.run().metrics
         assert all(same_bits(reference[k], figures[k]) for k in reference)
 
@@ -262,7 +272,7 @@ def test_unicycle_steps_is_unicycle_step_bit_for_bit():
     dt = rng.uniform(0.0, 0.1, 500)
     got = np.array(unicycle_steps(x, y, theta, v, w, dt)).T
     expected = np.array([unicycle_step(Pose(a, b, c), d, e, f)
-                         for a, b, c, d, e, f in zip(x, y, theta, v, w, dt)])
+                         for a, b, c, d, e, f in zip(x, y, theta, v, w, dt, strict=True)])
     assert np.array_equal(got, expected)
 
 
@@ -292,5 +302,6 @@ def test_bench_study_reports_the_issue_figures(capsys):
     assert figures["speedup_vs_scalar"] == pytest.approx(
         4 * figures["scalar_2s_s"] / figures["batch_4x2s_s"])
     assert figures["dask_local_s"] > 0 and len(figures["dask_local_all_s"]) == 1
-    assert figures["dask_vs_pool"] == pytest.approx(figures["dask_local_s"] / figures["batch_4x2s_s"])
+    assert figures["dask_vs_pool"] == pytest.approx(
+        figures["dask_local_s"] / figures["batch_4x2s_s"])
     assert figures["within_targets"] is False   # the targets are for 1,000 x 60 s only

@@ -6,9 +6,17 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dwmr_stsmc.core.controllers import (CONTROLLER_KINDS, PARAMETERS, POWERBOT_V_MAX,
-                                         POWERBOT_W_MAX, check_k2_direction, k2_for_direction,
-                                         make_controller, sliding_surfaces, validate_params)
+from dwmr_stsmc.core.controllers import (
+    CONTROLLER_KINDS,
+    PARAMETERS,
+    POWERBOT_V_MAX,
+    POWERBOT_W_MAX,
+    check_k2_direction,
+    k2_for_direction,
+    make_controller,
+    sliding_surfaces,
+    validate_params,
+)
 from dwmr_stsmc.core.errors import ConfigError, NonFiniteInputError
 from dwmr_stsmc.core.geometry import TrackingError
 from dwmr_stsmc.core.trajectories import RefSample
@@ -125,7 +133,8 @@ def test_wrong_k2_sign_without_rule_is_refused():
 @pytest.mark.parametrize("params,match", [
     ({"k1": 0.0}, "k1"), ({"k3": -1.0}, "k3"), ({"a_v": -0.7}, "a_v"), ({"b_w": 0.0}, "b_w"),
     ({"eps_v": math.nan}, "eps_v"), ({"k2": 0.0}, "k2"), ({"feedforward": "maybe"}, "feedforward"),
-    ({"k2_sign_rule": 1}, "k2_sign_rule"), ({"gain": 1.0}, "unknown"), ({"v_max": "fast"}, "v_max")],
+    ({"k2_sign_rule": 1}, "k2_sign_rule"), ({"gain": 1.0}, "unknown"),
+    ({"v_max": "fast"}, "v_max")],
     ids=["k1-zero", "k3-negative", "a_v-negative", "b_w-zero", "eps-nan", "k2-zero",
          "bad-choice", "bool-as-int", "unknown", "string"])
 def test_bad_parameters_are_refused_with_reason(params, match):

@@ -9,10 +9,8 @@ import pytest
 from dwmr_stsmc.core.closed_loop import CONTROL_PERIOD
 from dwmr_stsmc.core.errors import ConfigError
 from dwmr_stsmc.core.geometry import Pose
-from dwmr_stsmc.core.plant import (UNCERTAINTY_RANGES, Powerbot, PowerbotParams, Uncertainty,
-                                   profile)
+from dwmr_stsmc.core.plant import UNCERTAINTY_RANGES, Powerbot, PowerbotParams, Uncertainty, profile
 from support.experiments import run_config
-
 
 T = PowerbotParams.loop_period  # s, the velocity loop (5 ms)
 TORQUE_MAX = PowerbotParams.torque_max
@@ -141,7 +139,7 @@ def test_out_of_range_new_uncertainty_is_refused_naming_field_and_range(name, va
 
 
 def test_the_simulator_declares_every_uncertainty_with_the_cores_range():
-    from dwmr_stsmc.ros.params import simulator_tables   # no ROS: the tables alone
+    from dwmr_stsmc.ros.params import simulator_tables  # no ROS: the tables alone
 
     _, uncertain = simulator_tables("nominal")
     for name, (low, high) in UNCERTAINTY_RANGES.items():

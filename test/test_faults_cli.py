@@ -15,8 +15,8 @@ from pathlib import Path
 import pytest
 from rclpy.serialization import serialize_message
 
-from dwmr_stsmc.testing.synthetic_bags import synthesize_closed_loop, synthesize_run
 from dwmr_stsmc.ros.wire import adapters
+from dwmr_stsmc.testing.synthetic_bags import synthesize_closed_loop, synthesize_run
 from support.bags import write_odometry
 from support.paths import run_dwmr
 
@@ -176,9 +176,11 @@ ERRORS = [
     ("bench-study-repeat-zero", ["bench", "study", "--runs", "2", "--duration", "1",
                                  "--repeat", "0", "--no-dask"], "--repeat must be finite and > 0"),
     ("bench-study-workers-zero", ["bench", "study", "--runs", "2", "--duration", "1",
-                                  "--workers", "0", "--no-dask"], "--workers must be finite and > 0"),
+                                  "--workers", "0", "--no-dask"],
+     "--workers must be finite and > 0"),
     ("bench-study-chunk-negative", ["bench", "study", "--runs", "2", "--duration", "1",
-                                    "--chunk", "-3", "--no-dask"], "--chunk must be finite and > 0"),
+                                    "--chunk", "-3", "--no-dask"],
+     "--chunk must be finite and > 0"),
 ] + [(f"gains-{name}", ["gains", "--trajectory", f"{{x}}/{name}.csv"], fragment)
      for name, (_, fragment) in CSV.items()] + [
     (f"eval-{name}", ["eval", "{x}/good", "--trajectory", f"{{x}}/{name}.csv"], CSV[name][1])
@@ -205,7 +207,7 @@ def results(tmp_path_factory):
     cases = ERRORS + WARNINGS
     with ThreadPoolExecutor(max_workers=2) as pool:
         procs = list(pool.map(lambda case: _run(case[1], x), cases))
-    return x, {case[0]: proc for case, proc in zip(cases, procs)}
+    return x, {case[0]: proc for case, proc in zip(cases, procs, strict=True)}
 
 
 @pytest.mark.parametrize("case, argv, fragment", ERRORS, ids=[c[0] for c in ERRORS])

@@ -16,8 +16,8 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from std_srvs.srv import Trigger
 
 from dwmr_stsmc.core.trajectories import make_trajectory
-from dwmr_stsmc.ros.wire import adapters
 from dwmr_stsmc.ros.nodes.controller import CLOCK_CHECK_S
+from dwmr_stsmc.ros.wire import adapters
 from support.defaults import ACCEL_V, ACCEL_W, CLOCK_TIMEOUT, DIST_STOP, ODOM_TIMEOUT, PERIOD
 from support.nodes import LOGGED_AT, logged_ns, ros_runs, start_pose, wait_log
 from support.robots import FakeRobot, publish_reference, start_tracking, yaw_of
@@ -59,7 +59,8 @@ def test_relative_reference_starts_with_the_odometry_not_on_reception(ros_run):
     e_max = max(r["e"] for r in rows)
     statuses = watch.statuses(sim_started)
     started = watch.last_diagnostics()["reference_start"]
-    print(f"reference published 5 s before the robot: started at {started} s; e max over the first 3 s of tracking {e_max * 1e3:.2f} mm; statuses {sorted(statuses)}")
+    print(f"reference published 5 s before the robot: started at {started} s; e max over the "
+          f"first 3 s of tracking {e_max * 1e3:.2f} mm; statuses {sorted(statuses)}")
     assert "TOO_FAR" not in statuses
     assert e_max < 0.02
 

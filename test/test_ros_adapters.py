@@ -10,6 +10,7 @@ from nav_msgs.msg import Odometry
 from rclpy.serialization import serialize_message
 
 from dwmr_stsmc.ros.wire import adapters
+
 angles = st.floats(-math.pi, math.pi, allow_nan=False)
 coords = st.floats(-1e4, 1e4, allow_nan=False)
 
@@ -93,7 +94,8 @@ def test_controller_state_is_labelled_with_its_fields():
     values = list(range(len(adapters.STATE_FIELDS)))
     msg = adapters.controller_state_msg(values)
     assert msg.layout.dim[0].label == ",".join(adapters.STATE_FIELDS)
-    assert adapters.controller_state_from_msg(msg) == dict(zip(adapters.STATE_FIELDS, values))
+    assert adapters.controller_state_from_msg(msg) == dict(zip(adapters.STATE_FIELDS, values,
+                                                               strict=True))
 
 
 def test_diagnostics_values_read_back():

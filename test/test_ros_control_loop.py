@@ -1,4 +1,5 @@
-"""The controller node's decisions, tick by tick, without ROS (dwmr_stsmc.ros.nodes.control_loop)."""
+"""The controller node's decisions, tick by tick, without ROS
+(dwmr_stsmc.ros.nodes.control_loop)."""
 
 import math
 
@@ -7,12 +8,12 @@ import pytest
 
 from dwmr_stsmc.core.closed_loop import CONTROL_PERIOD
 from dwmr_stsmc.core.run_config import RunConfig
+from dwmr_stsmc.core.timed_path import TimedPath, sample_times, sample_trajectory
 from dwmr_stsmc.core.trajectories import make_trajectory
-from dwmr_stsmc.ros.wire.adapters import OdomSample
 from dwmr_stsmc.ros.nodes.control_loop import ControlLoop
 from dwmr_stsmc.ros.nodes.control_status import ClockWatch, Status
 from dwmr_stsmc.ros.params import controller_config
-from dwmr_stsmc.core.timed_path import TimedPath, sample_times, sample_trajectory
+from dwmr_stsmc.ros.wire.adapters import OdomSample
 
 T_NS = round(CONTROL_PERIOD * 1e9)
 FRAMES = ("odom", "base_link")   # the controller's default frame_id, base_frame_id
@@ -261,7 +262,7 @@ def test_preparing_a_tick_changes_none_of_its_decisions(start):
     ticks = ([], [])
     for k in range(400):
         t = START + k * T_NS
-        for loop, seen in zip(loops, ticks):
+        for loop, seen in zip(loops, ticks, strict=True):
             if loop is loops[1]:
                 loop.prepare(t - 300_000)
             if 20 <= k < 150 or k >= 180:

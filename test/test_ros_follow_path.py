@@ -19,8 +19,8 @@ from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry, Path
 from std_msgs.msg import Float64MultiArray
 
-from dwmr_stsmc.ros.wire import adapters
 from dwmr_stsmc.ros.nodes.follow_logic import FOLLOW_PARAMETERS
+from dwmr_stsmc.ros.wire import adapters
 from support.defaults import ACCEL_V, PERIOD
 from support.nav2 import plan_msg, provide_nav2_msgs, require_nav2_msgs, skip_without_nav2_msgs
 from support.nodes import RosRun, ros_runs, wait_log
@@ -303,7 +303,7 @@ def test_a_bad_plan_on_the_topic_is_refused_and_the_robot_held(rig):
     rig.plan_pub.publish(plan_msg(rig.on_robot([[0.0, 0.0], [1.0, 0.0]]), frame="map"))
     assert rig.probe.spin_until(lambda: "plan refused" in rig.ref.log_text()[log_at:], 10.0)
     rig.probe.spin_for(0.5)
-    line = next(l for l in rig.ref.log_text()[log_at:].splitlines() if "plan refused" in l)
+    line = next(ln for ln in rig.ref.log_text()[log_at:].splitlines() if "plan refused" in ln)
     print(line)
     assert "the plan is in frame 'map', not 'odom'" in line
     cmds = rig.commands(since)

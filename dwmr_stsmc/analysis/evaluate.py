@@ -24,15 +24,26 @@ from pathlib import Path
 
 import numpy as np
 
+from dwmr_stsmc.bag import (
+    PATH_TYPE,
+    POSE_TYPES,
+    STATE_TYPE,
+    TWIST_TYPES,
+    Bag,
+    BagError,
+    CmdSeries,
+    PoseSeries,
+    decode_controller_state,
+    decode_path,
+    decode_poses,
+    decode_twists,
+    open_bag,
+)
+from dwmr_stsmc.bag.reader import describe_topics
 from dwmr_stsmc.core.errors import DwmrError
 from dwmr_stsmc.core.geometry import tracking_errors
 from dwmr_stsmc.core.metrics import STEADY_WINDOW_S, command_metrics, summarize
 from dwmr_stsmc.core.trajectories import make_trajectory, sample_many
-
-from dwmr_stsmc.bag import (PATH_TYPE, POSE_TYPES, STATE_TYPE, TWIST_TYPES, Bag, BagError,
-                           CmdSeries, PoseSeries, decode_controller_state, decode_path,
-                           decode_poses, decode_twists, open_bag)
-from dwmr_stsmc.bag.reader import describe_topics
 
 # Topics tried after the one asked for, when that one is missing (RosAria, ROS 1).
 ODOM_ALIASES = ("/RosAria/pose",)
@@ -169,7 +180,8 @@ def load_run(path: str | Path, *, odom_topic: str = "odom",
                                   (*POSE_TYPES, PATH_TYPE))
             if ref_name is None:
                 raise BagError(f"{path}: no reference topic {reference_topic!r} (nor 'reference'); "
-                               f"give --trajectory NAME --start T; the bag has: {describe_topics(bag)}")
+                               f"give --trajectory NAME --start T; "
+                               f"the bag has: {describe_topics(bag)}")
         cmd_name = state_name = None
         if cmd_topic and cmd_source != "cmd_vel":
             state_name = find_topic(bag, state_topic, (), (STATE_TYPE,))

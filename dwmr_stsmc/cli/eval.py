@@ -8,12 +8,11 @@ import math
 import sys
 from pathlib import Path
 
-from dwmr_stsmc.core.errors import DwmrError
-from dwmr_stsmc.core.metrics import STEADY_WINDOW_S
-
 from dwmr_stsmc.analysis.evaluate import load_run, metrics_of
 from dwmr_stsmc.analysis.strict_json import dumps
 from dwmr_stsmc.cli.options import name_value, pose
+from dwmr_stsmc.core.errors import DwmrError
+from dwmr_stsmc.core.metrics import STEADY_WINDOW_S
 
 ROWS = (("e_rms", "e RMS (m)"), ("theta_rms", "theta_e RMS (rad)"),
         ("e_ss", "e steady (m)"), ("theta_ss", "theta_e steady (rad)"),
@@ -51,7 +50,7 @@ def _labels(runs_paths: list[str]) -> list[str]:
     paths = [Path(p) for p in runs_paths]
     bases = [base(p) for p in paths]
     labels = [f"{p.resolve().parent.name}_{b}" if bases.count(b) > 1 else b
-              for p, b in zip(paths, bases)]
+              for p, b in zip(paths, bases, strict=True)]
     seen: dict[str, int] = {}
     out = []
     for label in labels:
@@ -117,7 +116,7 @@ def run(args) -> int:
 
         out = Path(args.plots)
         written = []
-        for r, label in zip(runs, labels):
+        for r, label in zip(runs, labels, strict=True):
             written += plot_run(r, out, label=label)
         if len(runs) > 1:
             written.append(plot_comparison(runs, out, labels=labels))

@@ -22,16 +22,20 @@ import threading
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
+from dwmr_stsmc.analysis.ros_run import (
+    START_TIME,
+    ExperimentError,
+    RunSpec,
+    check_out,
+    run_experiment,
+)
+from dwmr_stsmc.analysis.strict_json import dumps
+from dwmr_stsmc.cli.options import add_settings_argument, settings_from_args
 from dwmr_stsmc.core import paper
 from dwmr_stsmc.core.controllers import CONTROLLER_KINDS, check_k2_direction, controller_kind
 from dwmr_stsmc.core.errors import ConfigError
-from dwmr_stsmc.core.run_config import RunConfig
 from dwmr_stsmc.core.plant import PROFILES
-
-from dwmr_stsmc.cli.options import add_settings_argument, settings_from_args
-from dwmr_stsmc.analysis.ros_run import (START_TIME, ExperimentError, RunSpec, check_out,
-                                         run_experiment)
-from dwmr_stsmc.analysis.strict_json import dumps
+from dwmr_stsmc.core.run_config import RunConfig
 
 DEFAULT_TRAJECTORIES = paper.TRAJECTORIES
 DEFAULT_CONTROLLERS = paper.CONTROLLERS
@@ -141,7 +145,7 @@ def _table1(rows: list[dict]) -> str | None:
         return cell
 
     columns = []
-    for kind, tag in zip(paper.CONTROLLERS, ("BL", "ST")):
+    for kind, tag in zip(paper.CONTROLLERS, ("BL", "ST"), strict=True):
         columns += [paper_column(kind, tag, 10, ".4g"), (f"ROS {tag}", 10, value(kind, False)),
                     (f"core {tag}", 10, value(kind, True))]
     return format_table1("Table 1: paper (real Powerbot) / ROS run from the bag / offline core",

@@ -8,13 +8,12 @@ from __future__ import annotations
 import math
 import sys
 
-from dwmr_stsmc.core.controllers import CONTROLLER_KINDS
-from dwmr_stsmc.core.errors import DwmrError
-
-from dwmr_stsmc.bag import open_bag
 from dwmr_stsmc.analysis.replay import replay_bag, replay_through_node
 from dwmr_stsmc.analysis.strict_json import dumps
+from dwmr_stsmc.bag import open_bag
 from dwmr_stsmc.cli.options import name_value
+from dwmr_stsmc.core.controllers import CONTROLLER_KINDS
+from dwmr_stsmc.core.errors import DwmrError
 
 
 def add_arguments(parser) -> None:
@@ -22,7 +21,8 @@ def add_arguments(parser) -> None:
     parser.add_argument("--controller", choices=CONTROLLER_KINDS, default=None,
                         help="controller to replay (default: the recorded run's, from the "
                              "figures.json `dwmr experiment` writes beside its bag)")
-    parser.add_argument("--param", type=name_value, action="append", default=[], metavar="NAME=VALUE",
+    parser.add_argument("--param", type=name_value, action="append", default=[],
+                        metavar="NAME=VALUE",
                         help="controller parameter, e.g. a_v=0.8 (repeatable)")
     parser.add_argument("--odom-topic", default="odom")
     parser.add_argument("--reference-topic", default="reference_sample")

@@ -10,9 +10,10 @@ before the node's own check runs.
 
 Parameters given to a node that it does not declare (a misspelt name in a params file or a
 ``-p``), and params files none of whose sections applies to the node (a misspelt node name),
-are reported by :func:`dwmr_stsmc.ros.param_files.check_parameters` once per name, with the closest declared name;
-with ``strict_parameters`` the node refuses to start instead. An integer given for a double
-(``k1: 2``) is taken as that double; a bool or a string for a number is refused.
+are reported by :func:`.param_files.check_parameters` once per name, with the closest
+declared name; with ``strict_parameters`` the node refuses to start instead. An integer
+given for a double (``k1: 2``) is taken as that double; a bool or a string for a number is
+refused.
 
 Nothing of ROS is imported at module level (``rcl_interfaces`` inside :func:`descriptor`,
 rclpy's ``Parameter`` inside :func:`declare`), so the pure counterparts of the nodes
@@ -27,13 +28,16 @@ from dataclasses import asdict, dataclass, fields, replace
 import yaml
 
 from dwmr_stsmc.core.closed_loop import CONTROL_PERIOD
-from dwmr_stsmc.core.controllers import (CONTROLLER_KINDS, PARAMETERS, check_k2_direction,
-                                         validate_params)
-from dwmr_stsmc.core.run_config import TRAJECTORY_PARAMETERS, RunConfig, TrajectorySpec
-from dwmr_stsmc.core.params import Param, coerce
+from dwmr_stsmc.core.controllers import (
+    CONTROLLER_KINDS,
+    PARAMETERS,
+    check_k2_direction,
+    validate_params,
+)
 from dwmr_stsmc.core.errors import ConfigError
-from dwmr_stsmc.core.plant import (POWERBOT_PARAMETERS, PROFILES, UNCERTAINTY_PARAMETERS,
-                                   Uncertainty)
+from dwmr_stsmc.core.params import Param, coerce
+from dwmr_stsmc.core.plant import POWERBOT_PARAMETERS, PROFILES, UNCERTAINTY_PARAMETERS, Uncertainty
+from dwmr_stsmc.core.run_config import TRAJECTORY_PARAMETERS, RunConfig, TrajectorySpec
 
 # --- controller node ------------------------------------------------------------------
 

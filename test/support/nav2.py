@@ -4,8 +4,8 @@ scripts/build-test-interfaces), and a plan as nav2's planner gives it (:func:`pl
 :func:`require_nav2_msgs` makes ``from nav2_msgs.action import FollowPath`` work in this
 process and in the node processes it starts, or skips the test; :func:`provide_nav2_msgs`
 does the same for a fixture whose tests do not all need it, and says why it could not. A
-real nav2_msgs (ROS from apt) is used as it is. Otherwise the built prefix is found by ``DWMR_TEST_INTERFACES``
-or at ``build/test_interfaces/install``; the test is skipped only when it is absent and not
+real nav2_msgs (ROS from apt) is used as it is. Otherwise the built prefix is found by
+``DWMR_TEST_INTERFACES`` or at ``build/test_interfaces/install``; the test is skipped only when it is absent and not
 in CI: with ``CI=true`` (``.ci/run`` builds it before the tests) a missing build fails.
 
 The generated Python extensions link the package's C libraries by name, which the dynamic
@@ -63,7 +63,8 @@ def provide_nav2_msgs() -> str | None:
             importlib.import_module("nav2_msgs.action")
             return None
         except ImportError:
-            return f"nav2_msgs is not importable and the test build {prefix} is absent: {BUILD_HINT}"
+            return (f"nav2_msgs is not importable and the test build {prefix} is absent: "
+                    f"{BUILD_HINT}")
     site = next((prefix / "lib").glob("python3*/site-packages"))
     _preload(prefix / "lib")
     if str(site) not in sys.path:

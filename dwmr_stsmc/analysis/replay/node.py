@@ -31,11 +31,11 @@ runs with 0); give the recorded one for a run whose far-away stop latched.
 
 The node's 15 ms timer fires when the clock reaches its next due instant (rcl's timer on ROS
 time: due on the multiples of its period under ``use_sim_time``;
-:func:`dwmr_stsmc.analysis.replay.node_clock.timer_fires`). A sim-time recording's ticks lie there
-already; a wall-time recording's (the robot's) lie a little after its own timer's instants,
-and its whole time is shifted by less than a period so that they fall just after the node's
-(``time_shift_ns``, :func:`~dwmr_stsmc.analysis.replay.node_clock.tick_shift`; the node computes with
-differences of times only). A tick the node's timer still cannot run (closer than a period
+:func:`.node_clock.timer_fires`). A sim-time recording's ticks lie there already; a
+wall-time recording's (the robot's) lie a little after its own timer's instants, and its
+whole time is shifted by less than a period so that they fall just after the node's
+(``time_shift_ns``, :func:`.node_clock.tick_shift`; the node computes with differences of
+times only). A tick the node's timer still cannot run (closer than a period
 to the previous one) is counted (``not_run``), not waited for. What would make the
 comparison meaningless is reported, not hidden: the node's clock watchdog firing
 (``clock_watchdog``: the player held the clock still for more than ``clock_timeout`` of wall
@@ -56,15 +56,27 @@ from pathlib import Path
 
 import numpy as np
 
+from dwmr_stsmc.analysis.replay.node_clock import (
+    odometry_due,
+    recorded_clock_jumps,
+    reference_ticks,
+    relative_path,
+    shift_inputs,
+    tick_shift,
+    timer_fires,
+)
+from dwmr_stsmc.bag import (
+    PATH_TYPE,
+    POSE_TYPES,
+    STATE_TYPE,
+    BagError,
+    decode_controller_state,
+    decode_poses,
+    open_bag,
+)
 from dwmr_stsmc.core.closed_loop import CONTROL_PERIOD
 from dwmr_stsmc.core.controllers import PARAMETERS, controller_kind
 from dwmr_stsmc.core.errors import ConfigError, DwmrError
-
-from dwmr_stsmc.bag import (PATH_TYPE, POSE_TYPES, STATE_TYPE, BagError,
-                           decode_controller_state, decode_poses, open_bag)
-
-from dwmr_stsmc.analysis.replay.node_clock import (odometry_due, recorded_clock_jumps, reference_ticks, relative_path,
-                         shift_inputs, tick_shift, timer_fires)
 
 ANSWER_TIMEOUT_S = 10.0      # wall time the node has to answer one tick
 CLOCK_AGAIN_S = 0.05         # /clock again after this long without an answer (best effort)
@@ -125,9 +137,8 @@ def split_params(params: dict) -> tuple[dict, dict]:
 def _lockstep_inputs(path, *, odom_topic: str, reference_topic: str, state_topic: str,
                      offline_ticks: np.ndarray) -> dict:
     """The recorded bytes and times the lockstep needs (see the module docstring)."""
-    from dwmr_stsmc.bag.playback import ros1_converter, jazzy_store
-
     from dwmr_stsmc.analysis.evaluate import ODOM_ALIASES, describe_topics, find_topic
+    from dwmr_stsmc.bag.playback import jazzy_store, ros1_converter
 
     with open_bag(path) as bag:
         warnings = list(bag.warnings)
@@ -188,7 +199,8 @@ def _lockstep_inputs(path, *, odom_topic: str, reference_topic: str, state_topic
             "odom_data": [odom_data[i] for i in o_order], "ref_log": ref_log,
             "ref_data": ref_data, "ref_before": reference_ticks(ref_log, ticks, live, relative),
             "warnings": warnings, "ticks_from": ticks_from,
-            "recorded_age": None if ages is None else dict(zip(ticks.tolist(), ages.tolist()))}
+            "recorded_age": (None if ages is None
+                             else dict(zip(ticks.tolist(), ages.tolist(), strict=True)))}
 
 
 # --- the run ---------------------------------------------------------------------------
@@ -239,7 +251,8 @@ def replay_node(path, offline: dict, *, controller: str = "stsmc", params: dict 
 def _lockstep(folder: Path, params: dict, inputs: dict, fires, pre_ns: int,
               answer_timeout: float, log, clock_timeout: float):
     from geometry_msgs.msg import TwistStamped
-    from nav_msgs.msg import Odometry, Path as PathMsg
+    from nav_msgs.msg import Odometry
+    from nav_msgs.msg import Path as PathMsg
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from rosgraph_msgs.msg import Clock
     from std_msgs.msg import Float64MultiArray

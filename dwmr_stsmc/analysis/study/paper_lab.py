@@ -1,6 +1,7 @@
 """The search that found the ``paper_lab`` profile (:data:`dwmr_stsmc.core.plant.PROFILES`).
 
-    python -m dwmr_stsmc.analysis.study.paper_lab --out DIR [--trials 2048] [--parallel 64] [--seed 0]
+    python -m dwmr_stsmc.analysis.study.paper_lab --out DIR
+        [--trials 2048] [--parallel 64] [--seed 0]
 
 Wanted: one uncertainty setting under which the simulated STSMC and FOSMC-BL (the paper's
 gains, the package's options) both land within 15 % of the paper's real-robot Table 1, in
@@ -30,12 +31,10 @@ from pathlib import Path
 
 import numpy as np
 
+from dwmr_stsmc.analysis import strict_json
 from dwmr_stsmc.core import paper
 from dwmr_stsmc.core.errors import DwmrError
 from dwmr_stsmc.core.run_config import RunConfig, field_named
-
-from dwmr_stsmc.analysis import strict_json
-
 
 # The fields searched and their ranges: a Powerbot in a lab, from nominal to beyond
 # "harsh". Commands reach the motors in the next SIP cycle (the robot's 100 ms cycle), so the
@@ -91,7 +90,7 @@ def check_profile(values: dict, seed: int, *, duration: float = 60.0) -> dict:
     from dwmr_stsmc.core.batch import run_batch
 
     exps = table1_runs(values, seed, duration=duration)
-    return ratios(dict(zip(exps, run_batch(list(exps.values())).metrics)))
+    return ratios(dict(zip(exps, run_batch(list(exps.values())).metrics, strict=True)))
 
 
 def search(out: Path, *, trials: int = 2048, parallel: int = 64, seed: int = 0,
@@ -122,14 +121,14 @@ def search(out: Path, *, trials: int = 2048, parallel: int = 64, seed: int = 0,
                 points = np.clip(points, lows, highs)
             batch = []
             for point in points:
-                values = {n: _round(float(x)) for n, x in zip(names, point)}
+                values = {n: _round(float(x)) for n, x in zip(names, point, strict=True)}
                 batch.append((values, table1_runs(values, noise_seed)))
             runs = [exp for _, exps in batch for exp in exps.values()]
             size = chunk_size(len(runs), backend.workers)
             chunks = [runs[i:i + size] for i in range(0, len(runs), size)]
             parts: list = [None] * len(chunks)
 
-            def keep(i, metrics):
+            def keep(i, metrics, parts=parts):
                 parts[i] = metrics
 
             backend.run(engine_task, chunks, keep, engine="batch")

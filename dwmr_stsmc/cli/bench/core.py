@@ -11,12 +11,12 @@ import time
 
 import numpy as np
 
+from dwmr_stsmc.cli.bench import add_json_option, report
 from dwmr_stsmc.core.closed_loop import CONTROL_PERIOD
-from dwmr_stsmc.core.run_config import RunConfig
 from dwmr_stsmc.core.controllers import CONTROLLER_KINDS, make_controller
 from dwmr_stsmc.core.geometry import Pose, tracking_error
+from dwmr_stsmc.core.run_config import RunConfig
 from dwmr_stsmc.core.trajectories import make_trajectory
-from dwmr_stsmc.cli.bench import add_json_option, report
 
 TARGETS = {"controller_step_us": 20.0, "closed_loop_60s_s": 0.25}
 
@@ -34,7 +34,7 @@ def _step_times_us(kind: str, steps: int) -> np.ndarray:
     refs = [traj.sample(CONTROL_PERIOD * k) for k in range(steps)]
     rng = np.random.default_rng(0)
     poses = [Pose(r.x + float(dx), r.y + float(dy), r.theta + float(dth))
-             for r, (dx, dy, dth) in zip(refs, rng.normal(0.0, 0.02, (steps, 3)))]
+             for r, (dx, dy, dth) in zip(refs, rng.normal(0.0, 0.02, (steps, 3)), strict=True)]
     out = np.empty(steps)
     clock = time.perf_counter_ns
     for k in range(steps):

@@ -22,8 +22,8 @@ import time
 
 import numpy as np
 
-from dwmr_stsmc.core.run_config import RunConfig
 from dwmr_stsmc.cli.bench import add_json_option, report
+from dwmr_stsmc.core.run_config import RunConfig
 
 TARGETS = {"batch_1000x60s_s": 5.0, "speedup_vs_scalar": 25.0, "dask_vs_pool": 1.5}
 
@@ -62,9 +62,10 @@ def harsh_class_experiments(runs: int, *, duration: float = 60.0, seed: int = 0,
     seeds = rng.integers(0, 2 ** 31 - 1, size=runs)
     names = [name for name, _, _ in HARSH_CLASS]
     return [RunConfig.of(trajectory, controller, "nominal", duration,
-                          settings={**{f"uncertainty.{n}": float(v) for n, v in zip(names, row)},
+                          settings={**{f"uncertainty.{n}": float(v)
+                                       for n, v in zip(names, row, strict=True)},
                                     "uncertainty.seed": int(s)})
-            for row, s in zip(values, seeds)]
+            for row, s in zip(values, seeds, strict=True)]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

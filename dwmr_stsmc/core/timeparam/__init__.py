@@ -35,9 +35,22 @@ import numpy as np
 from dwmr_stsmc.core.errors import ConfigError, TrajectoryError
 from dwmr_stsmc.core.geometry import Pose, RefSample, wrap_angle
 from dwmr_stsmc.core.params import coerce
-from dwmr_stsmc.core.timeparam.path_shape import DUPLICATE_DISTANCE, _clean, _directions, _Piece, _Section, _sections
-from dwmr_stsmc.core.timeparam.speed_profile import (TIMEPARAM_PARAMETERS, Limits, _Move, _speed_phases, _Turn,
-                            _turn_phases)
+from dwmr_stsmc.core.timeparam.path_shape import (
+    DUPLICATE_DISTANCE,
+    _clean,
+    _directions,
+    _Piece,
+    _Section,
+    _sections,
+)
+from dwmr_stsmc.core.timeparam.speed_profile import (
+    TIMEPARAM_PARAMETERS,
+    Limits,
+    _Move,
+    _speed_phases,
+    _Turn,
+    _turn_phases,
+)
 
 ALIGN_TOLERANCE = 0.5        # rad: a moving robot heading this close to the path joins it
 REST_SPEED = 1e-3            # m/s: below this the robot is taken to be at rest
@@ -77,7 +90,7 @@ class TimedTrajectory:
         moving = [s.sigma for s in sections]
         self.direction = moving[0] if moving else 1
         self.directions = frozenset(moving)
-        self.cusps = sum(1 for a, b in zip(moving[:-1], moving[1:]) if a != b)
+        self.cusps = sum(1 for a, b in zip(moving[:-1], moving[1:], strict=True) if a != b)
         self.origin = first_pose
         knots = []
         for p in plan:
@@ -120,7 +133,8 @@ class TimedTrajectory:
         h = min(tau - ph.t0, ph.duration)
         if isinstance(ph, _Turn):
             w = ph.w_a + ph.acc * h
-            return RefSample(t, ph.x, ph.y, wrap_angle(ph.psi_a + ph.w_a * h + 0.5 * ph.acc * h * h),
+            return RefSample(t, ph.x, ph.y,
+                             wrap_angle(ph.psi_a + ph.w_a * h + 0.5 * ph.acc * h * h),
                              0.0, w, 0.0, ph.acc)
         sec = self.sections[ph.section]
         u = max(ph.u_a + ph.acc * h, 0.0)

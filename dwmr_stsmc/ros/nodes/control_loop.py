@@ -10,9 +10,10 @@ no reference, a reference not started yet or ended, no odometry or odometry olde
 ``odom_timeout``, a non-finite input, or ``k2`` with the wrong sign for the reference's
 direction (Theorem 2, when the sign rule is off). Those stops are for safety and immediate;
 at the normal end of a reference of more than one pose (``GOAL_REACHED``, ``ENDED``:
-:data:`BRAKING`) the command brakes to zero within the rate limits instead. When tracking resumes the controller starts
-afresh (``dt = 0``) and its command ramps from the robot's measured velocity within the
-rate limits. The returned command is always finite and within ``v_max``, ``w_max``.
+:data:`BRAKING`) the command brakes to zero within the rate limits instead. When tracking
+resumes the controller starts afresh (``dt = 0``) and its command ramps from the robot's
+measured velocity within the rate limits. The returned command is always finite and within
+``v_max``, ``w_max``.
 
 Two stops are **latched** (:data:`LATCHING`): the robot farther than ``dist_stop`` from the
 reference (``TOO_FAR``) and odometry that jumps (``ODOMETRY_JUMP``: two sources mixed on
@@ -49,12 +50,19 @@ from dwmr_stsmc.core.controllers import gains_for, make_controller
 from dwmr_stsmc.core.errors import ConfigError, NonFiniteInputError, TrajectoryError
 from dwmr_stsmc.core.geometry import Pose, saturate, tracking_error, wrap_angle
 from dwmr_stsmc.core.plant import Odometry
-from dwmr_stsmc.core.trajectories import RefSample
-
 from dwmr_stsmc.core.timed_path import TimedPath
-
-from dwmr_stsmc.ros.nodes.control_status import (BRAKING, CLOCK_JUMP_NS, CONTROLLING, REJECT_REASONS, Latch,
-                             OdomSample, Status, Tick, frame_without_slash)
+from dwmr_stsmc.core.trajectories import RefSample
+from dwmr_stsmc.ros.nodes.control_status import (
+    BRAKING,
+    CLOCK_JUMP_NS,
+    CONTROLLING,
+    REJECT_REASONS,
+    Latch,
+    OdomSample,
+    Status,
+    Tick,
+    frame_without_slash,
+)
 from dwmr_stsmc.ros.params import ControllerConfig
 
 

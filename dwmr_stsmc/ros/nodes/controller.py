@@ -15,8 +15,9 @@ when a relative reference starts, clock jumps). Service ``~/reset`` (std_srvs/Tr
 releases a latched stop. Once the reference has ended the controller closes on its last
 pose (the goal) until it is within ``goal_xy_tolerance`` / ``goal_theta_tolerance`` (or
 ``goal_settle_time`` has passed), then commands zero and reports ``GOAL_REACHED`` on
-``/diagnostics`` (``goal_reached``, ``goal_distance_m``). With ``use_sim_time`` a wall-clock watchdog publishes a zero
-command when ``/clock`` never comes or stops (``clock_timeout``), since no tick runs then.
+``/diagnostics`` (``goal_reached``, ``goal_distance_m``). With ``use_sim_time`` a wall-clock
+watchdog publishes a zero command when ``/clock`` never comes or stops (``clock_timeout``),
+since no tick runs then.
 With ``lockstep`` (and ``use_sim_time``, on this package's simulator in lockstep) the node
 takes ``/clock`` and ``odom`` through reliable subscriptions of its own
 (:data:`dwmr_stsmc.ros.wire.qos.CLOCK`, ``LOCKSTEP_ODOMETRY``) in place of rclpy's
@@ -43,20 +44,21 @@ from std_srvs.srv import Trigger
 
 from dwmr_stsmc.core.controllers import PARAMETERS
 from dwmr_stsmc.core.errors import ConfigError
-
-from dwmr_stsmc.ros.wire import adapters
-
-from dwmr_stsmc.ros.wire import qos
-
-from dwmr_stsmc.ros.wire import tick as wire
 from dwmr_stsmc.ros.nodes.control_loop import ControlLoop
-from dwmr_stsmc.ros.nodes.control_status import REJECT_REASONS, ClockWatch, Status, frame_without_slash
-from dwmr_stsmc.ros.process.executor import drain
+from dwmr_stsmc.ros.nodes.control_status import (
+    REJECT_REASONS,
+    ClockWatch,
+    Status,
+    frame_without_slash,
+)
 from dwmr_stsmc.ros.nodes.loop_timing import LoopTiming
 from dwmr_stsmc.ros.nodes.ordered_reader import OrderedReader
 from dwmr_stsmc.ros.param_files import check_parameters
 from dwmr_stsmc.ros.params import CONTROLLER_NODE_PARAMETERS, controller_config, declare
+from dwmr_stsmc.ros.process.executor import drain
 from dwmr_stsmc.ros.process.runtime import run_node, set_realtime_priority
+from dwmr_stsmc.ros.wire import adapters, qos
+from dwmr_stsmc.ros.wire import tick as wire
 
 STATS_EVERY_NS = 1_000_000_000
 HEARTBEAT_S = 1.0         # /diagnostics at least this often in wall time, even if time stands

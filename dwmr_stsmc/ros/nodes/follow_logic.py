@@ -16,7 +16,7 @@ controller's command is rate-limited besides.
 
 :class:`GoalMonitor` follows one goal: feedback (``distance_to_goal`` along what remains of
 the reference, the robot's ``speed``), success once the reference has ended and the robot is
-about at rest within the goal tolerance (the controller's own, :mod:`dwmr_stsmc.ros.nodes.control_loop`), and
+about at rest within the goal tolerance (the controller's own, :mod:`.control_loop`), and
 nav2's progress checker: ``FAILED_TO_MAKE_PROGRESS`` when the robot has moved less than
 ``progress_distance`` and turned less than ``progress_angle`` for ``progress_time``.
 """
@@ -31,9 +31,13 @@ import numpy as np
 from dwmr_stsmc.core.errors import DwmrError, TrajectoryError
 from dwmr_stsmc.core.geometry import Pose, unicycle_step, wrap_angle
 from dwmr_stsmc.core.params import Param
-from dwmr_stsmc.core.timeparam import DUPLICATE_DISTANCE, TIMEPARAM_PARAMETERS, Limits, \
-    time_parameterise
 from dwmr_stsmc.core.timed_path import PathError, sample_times
+from dwmr_stsmc.core.timeparam import (
+    DUPLICATE_DISTANCE,
+    TIMEPARAM_PARAMETERS,
+    Limits,
+    time_parameterise,
+)
 from dwmr_stsmc.core.trajectories import sample_many
 
 # nav2_msgs/action/FollowPath result codes (ROS 2 Jazzy), so that this module needs no nav2_msgs.

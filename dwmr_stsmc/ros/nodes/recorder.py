@@ -43,11 +43,11 @@ value of the last ``/clock`` that arrived before it
 recorder starved of CPU in a fast lockstep run, or draining its queues at shutdown, still
 logs each message at its instant. It logs ``following /clock for the log times`` and
 ``matched /clock`` for that subscription; what arrives before its first ``/clock`` is
-logged at that first sim time (a paused simulator sends its clock again every 0.2 s). ``dropped`` counts
-gaps in the publishers' sequence numbers on topics with one publisher (messages DDS lost
-before the recorder saw them); the writer itself never drops. Counts and drops go to
-``/diagnostics`` every ``diagnostics_period`` and to the log and ``metadata.yaml``
-(``custom_data``) at the end. SIGINT and SIGTERM finish the file and its metadata.
+logged at that first sim time (a paused simulator sends its clock again every 0.2 s).
+``dropped`` counts gaps in the publishers' sequence numbers on topics with one publisher
+(messages DDS lost before the recorder saw them); the writer itself never drops. Counts and
+drops go to ``/diagnostics`` every ``diagnostics_period`` and to the log and
+``metadata.yaml`` (``custom_data``) at the end. SIGINT and SIGTERM finish the file and its metadata.
 """
 
 from __future__ import annotations
@@ -62,15 +62,14 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 
-from dwmr_stsmc.core.errors import ConfigError, DwmrError
 from dwmr_stsmc.bag import McapBagWriter, SimClockMap, message_definition
-
-from dwmr_stsmc.ros.wire import tick as wire
-from dwmr_stsmc.ros.wire.adapters import BadMessage
-from dwmr_stsmc.ros.wire.qos import offered_qos, subscription_qos
+from dwmr_stsmc.core.errors import ConfigError, DwmrError
 from dwmr_stsmc.ros.param_files import check_parameters
 from dwmr_stsmc.ros.params import RECORDER_NODE_PARAMETERS, coerce, declare
 from dwmr_stsmc.ros.process.runtime import run_node
+from dwmr_stsmc.ros.wire import tick as wire
+from dwmr_stsmc.ros.wire.adapters import BadMessage
+from dwmr_stsmc.ros.wire.qos import offered_qos, subscription_qos
 
 # Pause after a callback that took fewer than BATCH_MIN messages: each wake-up of the
 # recorder competes for a core with the nodes it records (in lockstep 5 ms cost a fifth of

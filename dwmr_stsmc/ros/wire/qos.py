@@ -6,10 +6,11 @@ the controller listens to a driver: best effort, which matches reliable and best
 publishers alike, and a late sample is worth less than the next one. In lockstep on this
 package's simulator the controller takes its odometry as ``LOCKSTEP_ODOMETRY`` and its
 ``/clock`` as ``CLOCK`` (the simulator's ``/clock`` publisher's QoS) instead, both
-reliable as the simulator publishes them: a best-effort sample that DDS drops (the shared-memory port of a process starved
-of CPU overflows, and best-effort samples are then discarded, not repaired) is an instant
-the controller never answers, where a reliable one is sent again. rclpy's own ``/clock``
-subscription is best effort, depth 1, with no way to change it. ``DATA`` is every per-tick topic the nodes publish (odometry, ground
+reliable as the simulator publishes them: a best-effort sample that DDS drops (the
+shared-memory port of a process starved of CPU overflows, and best-effort samples are then
+discarded, not repaired) is an instant the controller never answers, where a reliable one is
+sent again. rclpy's own ``/clock`` subscription is best effort, depth 1, with no way to
+change it. ``DATA`` is every per-tick topic the nodes publish (odometry, ground
 truth, commands, reference samples, ``controller_state``, ``/tf``): reliable and 5000 deep,
 so that a recorder starved of CPU for a few seconds (in lockstep, thousands of messages)
 catches up instead of losing messages; a subscriber with a shallow queue (a robot's

@@ -20,10 +20,17 @@ from nav_msgs.msg import Odometry as OdometryMsg
 
 from dwmr_stsmc.bag.state import STATE_FIELDS
 from dwmr_stsmc.core.geometry import yaw_to_quaternion
-
-from dwmr_stsmc.ros.wire.adapters import (BadMessage, _odom_sample, controller_state_msg, odometry_from_msg,
-                       odometry_msg, path_msg, twist_from_msg, twist_msg)
 from dwmr_stsmc.ros.nodes.control_status import OdomSample
+from dwmr_stsmc.ros.wire.adapters import (
+    BadMessage,
+    _odom_sample,
+    controller_state_msg,
+    odometry_from_msg,
+    odometry_msg,
+    path_msg,
+    twist_from_msg,
+    twist_msg,
+)
 from dwmr_stsmc.ros.wire.patched import PatchedMessage
 
 # --- reading ---------------------------------------------------------------------------
@@ -150,7 +157,8 @@ class StateCdr:
                                       for i, name in enumerate(self._names)})
 
     def __call__(self, values) -> bytes:
-        return self._patch.cdr(**{name: float(v) for name, v in zip(self._names, values)})
+        return self._patch.cdr(**{name: float(v)
+                                  for name, v in zip(self._names, values, strict=True)})
 
 
 _CLOCK = struct.Struct("<iI")             # clock sec, nanosec (after the 4-byte header)
