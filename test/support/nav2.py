@@ -5,8 +5,9 @@ scripts/build-test-interfaces), and a plan as nav2's planner gives it (:func:`pl
 process and in the node processes it starts, or skips the test; :func:`provide_nav2_msgs`
 does the same for a fixture whose tests do not all need it, and says why it could not. A
 real nav2_msgs (ROS from apt) is used as it is. Otherwise the built prefix is found by
-``DWMR_TEST_INTERFACES`` or at ``build/test_interfaces/install``; the test is skipped only when it is absent and not
-in CI: with ``CI=true`` (``.ci/run`` builds it before the tests) a missing build fails.
+``DWMR_TEST_INTERFACES`` or at ``build/test_interfaces/install``; the test is skipped only
+when it is absent and not in CI: with ``CI=true`` (``.ci/run`` builds it before the tests) a
+missing build fails.
 
 The generated Python extensions link the package's C libraries by name, which the dynamic
 loader looks up in ``LD_LIBRARY_PATH`` as it was when the process started: this process
