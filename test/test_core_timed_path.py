@@ -150,25 +150,26 @@ def test_sampling_options_must_be_positive(option):
 
 
 def test_a_path_of_too_many_poses_is_refused_before_they_are_made():
-    """A plan 5e4 m long (1e5 s at 0.5 m/s: 5e6 poses at 20 ms, 40 MB of stamps) and one
-    1e13 m long (2e13 s: its nanoseconds beyond int64) are refused with the count, and no
+    """A plan 5e4 m long (1e5 s at 0.5 m/s: 5e6 poses at 20 ms, 40 MB of stamps) and C1 over
+    a horizon of 2e13 s (its nanoseconds beyond int64) are refused with the count, and no
     array of that size is made on the way: the peak allocation stays below what
-    MAX_POSES stamps take."""
+    MAX_POSES stamps take. (A path 1e13 m long no longer gets this far: the
+    time-parameterisation refuses its coordinates.)"""
     import tracemalloc
 
     from dwmr_stsmc.core.timed_path import MAX_POSES
     from dwmr_stsmc.core.timeparam import time_parameterise
 
-    for far in (5e4, 1e13):
-        traj = time_parameterise(np.array([[0.0, 0.0], [far, 0.0]]))
+    line = time_parameterise(np.array([[0.0, 0.0], [5e4, 0.0]]))
+    for traj, horizon in ((line, line.duration), (make_trajectory("C1"), 2e13)):
         tracemalloc.start()
         try:
             with pytest.raises(PathError, match=f"^\\d+ poses .*exceed {MAX_POSES}") as err:
-                sample_times(traj, horizon=traj.duration)
+                sample_times(traj, horizon=horizon)
             peak = tracemalloc.get_traced_memory()[1]
         finally:
             tracemalloc.stop()
-        print(f"{far:g} m ({traj.duration:g} s): {err.value}; peak allocation {peak} B")
+        print(f"{traj.name} over {horizon:g} s: {err.value}; peak allocation {peak} B")
         assert peak < MAX_POSES * 8
 
 
