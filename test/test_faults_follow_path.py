@@ -15,6 +15,7 @@ with a ``MemoryError`` instead of taking the machine's memory.
 from __future__ import annotations
 
 import math
+import re
 import resource
 import time
 
@@ -164,7 +165,9 @@ def test_a_pose_far_away_mid_run_is_invalid_path_at_once_and_the_robot_stops(rig
           f"{len(moving)} moving; robot at {rig.speed():.3f} m/s 1 s after")
     assert answered and answer.result().status == GoalStatus.STATUS_ABORTED
     assert result.error_code == rig.FollowPath.Result.INVALID_PATH
-    assert "poses" in result.error_msg
+    # Refused for its size: too many poses, too long a time, or coordinates too far out
+    # (whichever check meets it first).
+    assert re.search(r"poses|more than \d+ s|from the origin", result.error_msg), result.error_msg
     assert answered_s <= ANSWER_BOUND_S
     assert preempted.result().status == GoalStatus.STATUS_ABORTED
     assert growth_kb < GROWTH_BOUND_KB

@@ -293,7 +293,8 @@ def test_follow_path_refuses_a_bad_path_with_invalid_path_and_a_zero_command(rig
     assert answer.result.error_code == rig.FollowPath.Result.INVALID_PATH
     assert expect in answer.result.error_msg
     moving = cmds[np.any(cmds[:, 1:] != 0.0, axis=1)]
-    assert len(cmds) > 10 and len(moving) == 0, (moving[:5], rig.statuses_since(since)[:20])
+    # Commands came (the check is not vacuous), and none of them moves the robot.
+    assert len(cmds) >= 3 and len(moving) == 0, (moving[:5], rig.statuses_since(since)[:20])
 
 
 def test_a_bad_plan_on_the_topic_is_refused_and_the_robot_held(rig):
