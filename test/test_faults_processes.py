@@ -127,15 +127,12 @@ def test_sigkill_of_the_controller_leaves_the_watchdog_to_stop_the_robot(closed_
           f"below 20 % after {to_20pct_s:.3f} s, "
           f"{at_one_s:.3f} m/s 1 s after; {travelled:.2f} m driven after the last command")
     # Judged on the nodes' own stamps, not on when this process received the last command
-    # (it lags, or is starved, under load): from the controller's last tick to the first
-    # ground-truth sample (the simulator's plant time) on which the robot brakes (2 % below
-    # its speed: the tracking's own ripple is smaller). Never before the timeout. After it,
-    # the simulator's own lateness in taking the last command adds (44 ms with both cores
-    # taken): within RosAria's 0.6 s.
-    braking = t[after & (np.abs(v) < 0.98 * np.abs(before))]
-    brake_s = (braking[0] - last_cmd_ns) * 1e-9
-    print(f"braking in the plant {brake_s * 1e3:.1f} ms after the controller's last tick")
-    assert WATCHDOG_S < brake_s <= WATCHDOGS_S["RosAria"], brake_s
+    # (it lags, or is starved, under load): from the controller's last tick to the
+    # simulator's own log time of its watchdog. Never before the timeout; after it, the
+    # simulator's own lateness (44 ms with both cores taken) adds: within RosAria's 0.6 s.
+    # (The plant's speed is not the judge of when: the tracking's ripple can exceed any
+    # small margin below the speed before the kill.)
+    assert WATCHDOG_S < engaged_s <= WATCHDOGS_S["RosAria"], engaged_s
     # From the watchdog on, the robot only slows down (the velocity loop of (7) drives it
     # to the zero command; its slow pole at 1.4 rad/s leaves a tail).
     assert np.all(np.diff(np.abs(v[falling])) <= 1e-9)
@@ -144,7 +141,7 @@ def test_sigkill_of_the_controller_leaves_the_watchdog_to_stop_the_robot(closed_
     # gets there within a quarter more (the turn shares the torque) and a 50 ms margin, in
     # plant time from the braking's start. (Below 20 % the loop's slow pole decides:
     # printed, not held to a bound.)
-    assert to_half_s - brake_s <= 1.25 * 0.5 * before / A_MAX + 0.05
+    assert to_half_s - engaged_s <= 1.25 * 0.5 * before / A_MAX + 0.05
 
 
 # The new simulator's odometry reaches the controller once DDS discovery is done (0.5-3 s
