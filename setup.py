@@ -39,7 +39,7 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
-            "dwmr = dwmr_stsmc.cli.main:main",
+            "dwmr = dwmr_stsmc.cli.main:console",
             "controller = dwmr_stsmc.ros.nodes.controller:main",
             "simulator = dwmr_stsmc.ros.nodes.simulator:main",
             "reference = dwmr_stsmc.ros.nodes.reference:main",

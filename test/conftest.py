@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import os
 import signal
+import sys
 
 import pytest
 
@@ -15,6 +16,27 @@ def pytest_configure(config):
     what it starts keeps to this machine, however pytest was started (``scripts/test``
     says so too; the nodes get it from :func:`dwmr_stsmc.ros.process.rosenv.isolated_env`)."""
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+
+
+_EXIT_STATUS = []
+
+
+def pytest_sessionfinish(session, exitstatus):
+    _EXIT_STATUS.append(int(exitstatus))
+
+
+@pytest.hookimpl(trylast=True)
+def pytest_unconfigure(config):
+    """A probe whose close was left behind (a deadlock inside Fast DDS, see
+    ``dwmr_stsmc.ros.probe.Probe.close``) would hold this process's exit for ever: once
+    pytest has reported, the process then ends at once with pytest's exit status."""
+    probe = sys.modules.get("dwmr_stsmc.ros.probe")
+    if probe is not None and probe.ABANDONED and _EXIT_STATUS:
+        print(f"conftest: {len(probe.ABANDONED)} probe close(s) left behind in Fast DDS: "
+              "ending without waiting on them", file=sys.stderr)
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(_EXIT_STATUS[0])
 
 
 @pytest.fixture

@@ -18,6 +18,7 @@ import time
 
 import psutil
 
+from support.nodes import wait_for
 from support.paths import DWMR
 
 RUN = ["experiment", "--trajectory", "C1", "--controller", "stsmc", "--duration", "60",
@@ -32,22 +33,13 @@ def _children(parent: int, name: str) -> list[int]:
             if p.name() == name]
 
 
-def _wait_for(predicate, timeout: float) -> bool:
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.02)
-    return True
-
-
 def _stalled_run(tmp_path, *options) -> tuple[int, str, str]:
     """The run with its controller stopped for STALL_S: (exit code, stdout, stderr)."""
     proc = subprocess.Popen([DWMR, *RUN, *options, "--out", str(tmp_path)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     sim_log = tmp_path / "C1_stsmc" / "logs" / "simulator.log"
     try:
-        assert _wait_for(lambda: sim_log.is_file() and "running" in sim_log.read_text(), 120.0), \
+        assert wait_for(lambda: sim_log.is_file() and "running" in sim_log.read_text(), 120.0), \
             "the run never started"
         (ctrl,) = _children(proc.pid, "controller")
         time.sleep(0.3)                     # well inside the run (60 s of sim time)

@@ -33,6 +33,7 @@ from pathlib import Path
 import psutil
 
 from dwmr_stsmc.ros.probe import Probe
+from support.nodes import wait_for
 from support.paths import DWMR
 
 RUN = ["experiment", "--trajectory", "C1", "--controller", "stsmc", "--duration", "60",
@@ -57,15 +58,6 @@ def _domain_of(parent: int) -> int:
     return held[-1][1]
 
 
-def _wait_for(predicate, timeout: float) -> bool:
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.02)
-    return True
-
-
 def _starve(probe: Probe, sim: int, ctrl: int, client, request) -> None:
     os.kill(sim, signal.SIGSTOP)
     os.kill(ctrl, signal.SIGSTOP)
@@ -85,7 +77,7 @@ def test_an_overflowing_port_loses_no_lockstep_instant(tmp_path):
                             stderr=subprocess.PIPE, text=True)
     sim_log = tmp_path / "C1_stsmc" / "logs" / "simulator.log"
     try:
-        assert _wait_for(lambda: sim_log.is_file() and "ready" in sim_log.read_text(), 120.0), \
+        assert wait_for(lambda: sim_log.is_file() and "ready" in sim_log.read_text(), 120.0), \
             "the simulator never started"
         sim = _child(proc.pid, "simulator")
         ctrl = _child(proc.pid, "controller")
@@ -97,7 +89,7 @@ def test_an_overflowing_port_loses_no_lockstep_instant(tmp_path):
             client = probe.client("/controller/get_parameters", GetParameters)
             assert probe.spin_until(client.service_is_ready, 60.0)
             request = GetParameters.Request(names=["k1"])
-            assert _wait_for(lambda: "running" in sim_log.read_text(), 120.0), \
+            assert wait_for(lambda: "running" in sim_log.read_text(), 120.0), \
                 "the run never started"
             for _ in range(INJECTIONS):
                 time.sleep(0.2)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 from dwmr_stsmc import __version__
@@ -94,5 +95,19 @@ def main(argv: list[str] | None = None) -> int:
         return 1
 
 
+def console() -> None:
+    """The ``dwmr`` executable: :func:`main`, then the process ends. A probe whose close was
+    left behind (a deadlock inside Fast DDS: ``dwmr_stsmc.ros.probe.Probe.close``) would
+    hold the interpreter's exit for ever; then the process ends at once, its output
+    flushed, with the command's exit code."""
+    code = main()
+    probe = sys.modules.get("dwmr_stsmc.ros.probe")
+    if probe is not None and probe.ABANDONED:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    sys.exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    console()

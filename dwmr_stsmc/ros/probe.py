@@ -10,6 +10,7 @@ localhost discovery) before creating one.
 from __future__ import annotations
 
 import os
+import threading
 import time
 from dataclasses import dataclass, field
 
@@ -24,6 +25,12 @@ from rclpy.signals import SignalHandlerOptions
 
 from dwmr_stsmc.core.errors import DwmrError
 from dwmr_stsmc.ros.process.rosenv import use_discovery_profile
+
+# s a probe's close may take before it is left behind (see Probe.close); a healthy close of a
+# probe takes milliseconds.
+CLOSE_TIMEOUT_S = 10.0
+# The names of the probes whose close did not end: their process must not wait on them.
+ABANDONED: list[str] = []
 
 
 class ProbeError(DwmrError, RuntimeError):
@@ -182,11 +189,24 @@ class Probe:
 
     # --- end ------------------------------------------------------------------------
     def close(self) -> None:
-        try:
-            self.executor.shutdown(timeout_sec=1.0)
-            self.node.destroy_node()
-        finally:
-            rclpy.try_shutdown(context=self.context)
+        """Destroy the node and its context, in a thread of its own for at most
+        :data:`CLOSE_TIMEOUT_S`: Fast DDS 2.14 can deadlock when a participant deletes its
+        writers while remote participants are leaving (its event thread and a receive thread
+        wait on each other; seen when a run's nodes had just stopped). A close that does not
+        end is left behind and counted in :data:`ABANDONED`, so that the tool's process can
+        end without waiting on it (``dwmr_stsmc.cli.main``)."""
+        def close_all() -> None:
+            try:
+                self.executor.shutdown(timeout_sec=1.0)
+                self.node.destroy_node()
+            finally:
+                rclpy.try_shutdown(context=self.context)
+
+        closer = threading.Thread(target=close_all, name="probe-close", daemon=True)
+        closer.start()
+        closer.join(CLOSE_TIMEOUT_S)
+        if closer.is_alive():
+            ABANDONED.append(self.node.get_name())
 
     def __enter__(self) -> "Probe":
         return self

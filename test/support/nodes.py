@@ -21,6 +21,7 @@ own from :func:`own_env`).
 from __future__ import annotations
 
 import re
+import time
 from contextlib import contextmanager
 
 from dwmr_stsmc.core.trajectories import make_trajectory
@@ -106,6 +107,17 @@ def wait_log(run: RosRun, node: NodeProcess, pattern: str, timeout: float = 5.0,
         raise AssertionError(f"{node.name} did not log {pattern!r} within {timeout} s:\n"
                              f"{node.log_tail()}")
     return found[0]
+
+
+def wait_for(predicate, timeout: float) -> bool:
+    """Poll ``predicate`` every 20 ms for up to ``timeout`` s, spinning nothing: for what
+    lies outside DDS (a process's state, a file). True once it holds."""
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.02)
+    return True
 
 
 # The time rcutils stamps a node's log line with (``[INFO] [1797715552.077924472] [name]:``):
