@@ -208,7 +208,9 @@ def test_a_study_whose_rows_would_not_fit_in_memory_is_refused_with_the_estimate
     line = _refused(code, err, took)
     assert "in memory" in line and "bytes a run" in line and "available" in line
     assert not (tmp_path / "s").exists()
-    assert peak <= 400.0
+    # Nothing of the study's size (tens of GB) was made: the process holds what its
+    # imports and its draws take (400-560 MB seen, the study libraries loaded).
+    assert peak <= 1024.0
 
 
 def test_a_study_whose_rows_would_not_fit_on_disk_is_refused_with_the_estimate(tmp_path):
@@ -233,7 +235,9 @@ def test_a_study_whose_rows_would_not_fit_on_disk_is_refused_with_the_estimate(t
     line = _refused(code, err, took)
     assert "would write about" in line and "free there" in line
     assert not os.path.exists(out)
-    assert peak <= 400.0
+    # Nothing of the study's size (tens of GB) was made: the process holds what its
+    # imports and its draws take (400-560 MB seen, the study libraries loaded).
+    assert peak <= 1024.0
 
 
 # --- a search interrupted ------------------------------------------------------------
