@@ -103,7 +103,7 @@ class Uncertainty:
     odom_quant_xy: float = 0.001    # m; SIP packets carry millimetres
     odom_quant_theta: float = 2.0 * math.pi / 4096  # rad; SIP heading unit
     seed: int = 0
-    # --- Issue 9: what a real robot has and the model lacks. Every one 0 by default (the
+    # --- What a real robot has and the model lacks. Every one 0 by default (the
     # plant is then bitwise the one above); ranges in UNCERTAINTY_RANGES.
     # Coulomb friction of both wheels together, N, opposing each wheel's surface speed
     # (half at each wheel, sign(0) = 0, no stiction). Rolling resistance of a Powerbot with
@@ -421,7 +421,7 @@ _UNCERTAINTY_DOC = {
     "odom_quant_xy": ("odometry position quantum, m (SIP: 0.001)", 0.0, 1.0),
     "odom_quant_theta": ("odometry heading quantum, rad (SIP: 2 pi / 4096)", 0.0, 1.0),
     "seed": ("seed of the odometry noise", 0, 2 ** 31 - 1),
-    # Issue 9; ranges from UNCERTAINTY_RANGES, which the dataclass checks too.
+    # Effects (2) lacks; ranges from UNCERTAINTY_RANGES, which the dataclass checks too.
     "friction_coulomb": ("Coulomb friction of both wheels together, N (half at each wheel, "
                          "against its surface speed)", *UNCERTAINTY_RANGES["friction_coulomb"]),
     "friction_viscous": ("viscous friction of both wheels together, N s/m on each wheel's "
