@@ -15,14 +15,15 @@ from nav_msgs.msg import Path
 
 from dwmr_stsmc.ros.wire import adapters
 from support.defaults import ACCEL_V, ACCEL_W, PERIOD
-from support.nodes import ros_runs, wait_log
+from support.nodes import LOGGED_AT, logged_ns, ros_runs, wait_log
 from support.robots import FakeRobot, start_tracking
 from support.watch import Watch, finite_and_limited
 
-TRANSPORT_SLACK_S = 0.02   # a short message, and a tick's jitter, on a shared 2-core machine
-# A 300 s reference (15,000 poses, 1.2 MB): DDS delivers it in 15-25 ms on loopback here.
-LARGE_PATH_SLACK_S = 0.05
+# A 300 s reference (15,000 poses, 1.2 MB): DDS delivers it in 15-25 ms on loopback here,
+# idle; publication to the first tick on it, on a busy machine.
+LARGE_PATH_END_TO_END_S = 2.0
 TICK_SLACK_S = 0.01        # a tick's lateness on a shared 2-core machine
+END_TO_END_S = 1.0         # publication here to the controller's zero tick, on a busy machine
 
 
 def _wait_tracking(run, watch):
@@ -38,10 +39,16 @@ def _follow_new(run, ctrl, robot, trajectory="C1", **kwargs):
     return sent_ns
 
 
-def _held_still(watch, since_ns, *, settle_s=PERIOD + 0.005):
-    """Every command received from one tick after ``since_ns`` is zero (and some arrived)."""
-    cmds = watch.commands(since_ns + int(settle_s * 1e9))
-    return cmds.shape[0] > 5 and not np.any(cmds[:, 1:])
+def _held_still(run, watch, since_ns, until_ns=None, *, ticks=6):
+    """Every tick the controller stamped after ``since_ns`` (up to ``until_ns``) commanded
+    zero, and there were at least ``ticks`` of them: waited for, by the controller's own
+    stamps, since a busy machine delivers them here late."""
+    def rows():
+        return [r for r in watch.state_rows() if r["t_ns"] > since_ns
+                and (until_ns is None or r["t_ns"] <= until_ns)]
+
+    assert run.spin_until(lambda: len(rows()) >= ticks, 10.0), run.logs()
+    return all(r["v_cmd"] == 0.0 and r["w_cmd"] == 0.0 for r in rows())
 
 
 def test_no_reference_no_motion(ros_run):
@@ -56,7 +63,7 @@ def test_no_reference_no_motion(ros_run):
     diag = watch.last_diagnostics()
     print(f"no reference: {watch.commands(t0).shape[0]} commands, all zero; status "
           f"{diag['status']}: {diag['_message']}")
-    assert _held_still(watch, t0, settle_s=0.0)
+    assert _held_still(ros_run, watch, t0)
     assert diag["status"] == "NO_REFERENCE" and diag["odom_received"] > 0
     assert "no reference yet: holding still" in ctrl.log_text()
 
@@ -101,18 +108,27 @@ def test_unusable_reference_mid_run_holds_still_and_says_why(rig, kind):
     log_at = len(ctrl.log_text())
     sent_ns = time.time_ns()
     robot.path_pub.publish(_bad_path(kind, robot))
-    line = wait_log(run, ctrl, r"reference refused, holding still: [^\n]*", 5.0, since=log_at)
+    line = wait_log(run, ctrl, LOGGED_AT + r"reference refused, holding still: [^\n]*", 5.0,
+                    since=log_at)
+    refused_ns = logged_ns(line)
+    assert run.spin_until(lambda: None not in (watch.first_zero_after(sent_ns),
+                                               watch.first_zero_tick_after(sent_ns)), 5.0)
     run.probe.spin_for(0.5)
     diag = watch.last_diagnostics()
     stop_s = (watch.first_zero_after(sent_ns) - sent_ns) * 1e-9
-    # The bound is held on the controller's own zero tick: what this process receives also
-    # carries its lag under load.
-    tick_s = (watch.first_zero_tick_after(sent_ns) - sent_ns) * 1e-9
-    print(f"{kind}: zero command at the tick {tick_s * 1e3:.1f} ms after publication, received "
-          f"{stop_s * 1e3:.1f} ms after; log: {line.group(0)}")
+    # The controller is held to its own times: its first zero tick after it logged the
+    # refusal. From the publication here, the path's transport to a node starved of CPU on a
+    # busy machine comes on top (held loosely, as what a user would notice).
+    tick_ns = watch.first_zero_tick_after(sent_ns)
+    tick_s = (tick_ns - sent_ns) * 1e-9
+    after_refusal_s = (tick_ns - refused_ns) * 1e-9
+    print(f"{kind}: zero command at the tick {after_refusal_s * 1e3:.1f} ms after the refusal, "
+          f"{tick_s * 1e3:.1f} ms after publication, received {stop_s * 1e3:.1f} ms after; "
+          f"log: {line.group(0)}")
     assert REFUSED[kind] in line.group(0)
-    assert _held_still(watch, sent_ns, settle_s=stop_s)
-    assert tick_s <= PERIOD + TRANSPORT_SLACK_S
+    assert _held_still(run, watch, tick_ns - 1)
+    assert after_refusal_s <= PERIOD + TICK_SLACK_S
+    assert tick_s <= END_TO_END_S
     assert diag["status"] == "NO_REFERENCE" and diag["reference_poses"] == 0
 
 
@@ -154,21 +170,21 @@ def test_reference_that_ends_while_moving_brakes_within_the_rate_limits(rig):
     assert before_end.shape[0] > 5 and np.all(before_end[:, 1] != 0.0)
     assert accel_v.max() <= ACCEL_V * (1 + 1e-9) and accel_w.max() <= ACCEL_W * (1 + 1e-9)
     assert zero_at - end_ns <= (brake_s + TICK_SLACK_S) * 1e9
-    assert _held_still(watch, zero_at, settle_s=0.0)
+    assert _held_still(run, watch, zero_at - 1)
     assert watch.last_diagnostics()["status"] == "GOAL_REACHED"
 
 
 def test_reference_not_started_yet_holds_still(rig):
     run, ctrl, watch, robot = rig
     sent_ns = robot.replace_reference("C1", delay=0.8, here=True)
-    run.probe.spin_for(0.5)
-    assert _held_still(watch, sent_ns, settle_s=0.05)
-    assert watch.last_diagnostics()["status"] == "NOT_STARTED"
-    _wait_tracking(run, watch)       # and it starts on time
-    started = watch.first_moving_after(sent_ns)
-    print(f"a reference due 0.8 s after publication: first motion "
+    assert run.spin_until(lambda: "NOT_STARTED" in watch.statuses(sent_ns), 5.0), run.logs()
+    assert _held_still(run, watch, sent_ns, robot.start_ns)
+    _wait_tracking(run, watch)       # and it starts on time, by the controller's stamps
+    started = next(r["t_ns"] for r in watch.state_rows() if r["t_ns"] > sent_ns
+                   and (r["v_cmd"], r["w_cmd"]) != (0.0, 0.0))
+    print(f"a reference due 0.8 s after publication: first moving tick "
           f"{(started - robot.start_ns) * 1e-6:.1f} ms after its start")
-    assert 0 <= started - robot.start_ns <= (PERIOD + 0.03) * 1e9
+    assert 0 <= started - robot.start_ns <= (PERIOD + TICK_SLACK_S) * 1e9
 
 
 def test_replaced_reference_is_taken_over_at_the_next_tick(rig):
@@ -176,21 +192,31 @@ def test_replaced_reference_is_taken_over_at_the_next_tick(rig):
     _follow_new(run, ctrl, robot)
     _wait_tracking(run, watch)
     run.probe.spin_for(0.3)
+    log_at = len(ctrl.log_text())
     sent_ns = robot.replace_reference("line", ramp_in=False, horizon=300.0, here=True)
-    run.probe.spin_for(0.6)
     new_path = adapters.path_from_msg(robot.path)
-    # Tick times as the controller stamps them (reference_sample's header), so that the
-    # figures do not depend on when this process got round to reading its messages.
-    ticks = [(adapters.time_to_ns(m.header.stamp), m) for _, m in watch.refs.items]
-    after = [(t, m) for t, m in ticks if t > sent_ns]
 
     def on_new(msg):
         ref = new_path.sample(adapters.time_to_ns(msg.header.stamp))
         p = msg.pose.pose.position
         return math.hypot(p.x - ref.x, p.y - ref.y) < 1e-9
 
+    # Tick times as the controller stamps them (reference_sample's header), so that the
+    # figures do not depend on when this process got round to reading its messages.
+    def ticks():
+        return [(adapters.time_to_ns(m.header.stamp), m) for _, m in watch.refs.items]
+
+    line = wait_log(run, ctrl, LOGGED_AT + r"reference: \d+ poses", 10.0, since=log_at)
+    assert run.spin_until(lambda: any(on_new(m) for t, m in ticks() if t > sent_ns), 10.0), \
+        run.logs()
+    run.probe.spin_for(0.6)
+    ticks = ticks()
+    after = [(t, m) for t, m in ticks if t > sent_ns]
     first = next(i for i, (_, m) in enumerate(after) if on_new(m))
-    takeover_s = (after[first][0] - sent_ns) * 1e-9
+    # From the controller's own line saying it has the path: the 1.2 MB's transport to a
+    # node on a busy machine is held loosely, as what a user would notice.
+    takeover_s = (after[first][0] - logged_ns(line)) * 1e-9
+    end_to_end_s = (after[first][0] - sent_ns) * 1e-9
     window = np.array([t for t, _ in ticks if sent_ns - 1e8 <= t <= sent_ns + 5e8])
     gap = float(np.diff(window).max()) * 1e-9
     statuses = watch.statuses(sent_ns)
@@ -201,14 +227,16 @@ def test_replaced_reference_is_taken_over_at_the_next_tick(rig):
     sent = np.array([t for t, kind in robot.published if sent_ns - 1e8 <= t <= sent_ns + 6e8])
     odom_gap = float(np.diff(sent).max()) * 1e-9
     print(f"new reference ({len(robot.path.poses)} poses, 300 s) taken over at the tick "
-          f"{takeover_s * 1e3:.1f} ms after its publication ({first} tick(s) on the old one "
+          f"{takeover_s * 1e3:.1f} ms after the controller had it, {end_to_end_s * 1e3:.1f} ms "
+          f"after its publication ({first} tick(s) on the old one "
           f"in between); longest time between two ticks meanwhile {gap * 1e3:.1f} ms; "
           f"statuses {sorted(statuses)}; longest odometry gap sent {odom_gap * 1e3:.0f} ms")
     assert all(on_new(m) for _, m in after[first:])
-    assert takeover_s <= PERIOD + LARGE_PATH_SLACK_S
+    assert takeover_s <= PERIOD + TICK_SLACK_S and end_to_end_s <= LARGE_PATH_END_TO_END_S
     assert gap <= PERIOD + TICK_SLACK_S          # the control loop is not held meanwhile
     assert "TRACKING" in statuses and statuses <= {"TRACKING", "ODOMETRY_STALE"}
-    assert watch.last_diagnostics()["status"] == "TRACKING"  # and tracking resumes
+    # and tracking resumes
+    assert run.spin_until(lambda: watch.last_diagnostics()["status"] == "TRACKING", 5.0)
     assert finite_and_limited(watch.commands(sent_ns))
 
 
@@ -219,14 +247,20 @@ def test_replaced_reference_out_of_reach_stops_and_reports(rig):
     log_at = len(ctrl.log_text())
     sent_ns = robot.replace_reference("line", ramp_in=False, follow=False, here=True,
                                       shift=3.0)    # 3 m away, dist_stop is 1 m
-    wait_log(run, ctrl, r"too_far: robot farther than dist_stop", 5.0, since=log_at)
-    run.probe.spin_for(0.4)
-    stop_s = (watch.first_zero_after(sent_ns) - sent_ns) * 1e-9
+    line = wait_log(run, ctrl, LOGGED_AT + r"too_far: robot farther than dist_stop", 5.0,
+                    since=log_at)
+    latched_ns = logged_ns(line)
+    held = _held_still(run, watch, latched_ns)
+    # The latch holds whatever the odometry does: the last report is TOO_FAR (waited for,
+    # since reports reach this process late on a busy machine).
+    assert run.spin_until(lambda: watch.last_diagnostics()["status"] == "TOO_FAR", 5.0)
     diag = watch.last_diagnostics()
-    print(f"reference 3 m away: zero command {stop_s * 1e3:.1f} ms after publication; "
-          f"status {diag['status']} (level {diag['_level']}): {diag['_message']}")
-    assert _held_still(watch, sent_ns, settle_s=stop_s)
-    assert diag["status"] == "TOO_FAR" and diag["_level"] == 2
+    first_zero = watch.first_zero_tick_after(sent_ns)
+    print(f"reference 3 m away: zero command at the tick {(first_zero - sent_ns) * 1e-6:.1f} ms "
+          f"after publication; status {diag['status']} (level {diag['_level']}): "
+          f"{diag['_message']}")
+    assert held
+    assert diag["_level"] == 2
 
 
 def test_robot_drifting_away_is_stopped_at_dist_stop(ros_run):

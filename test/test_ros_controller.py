@@ -85,14 +85,27 @@ def test_each_tick_publishes_reference_state_and_diagnostics(ros_run):
     assert list(state) == list(adapters.STATE_FIELDS)
     assert state["e"] == pytest.approx(robot.behind, abs=0.01)  # the fake robot is 2 cm behind
     assert refs.last.child_frame_id == "reference" and refs.last.twist.twist.linear.x > 0
-    values = adapters.diagnostics_values(diags.last, "controller")
-    assert values["status"] == "TRACKING" and values["_level"] == 0
+
+    def tracking():
+        # The fake robot's odometry leaves this process: when a busy machine holds it past
+        # odom_timeout, ODOMETRY_STALE is the controller's right answer, so the report
+        # looked at is one made while it was tracking.
+        found = [v for v in (adapters.diagnostics_values(m, "controller") for _, m in diags.items)
+                 if v is not None and v["status"] == "TRACKING"]
+        return found[-1] if found else None
+
+    assert probe.spin_until(lambda: tracking() is not None, 10.0)
+    values = tracking()
+    assert values["_level"] == 0
     assert values["measured_period_s"] == pytest.approx(PERIOD, abs=0.005)
-    n = len(states)
-    probe.spin_for(1.0)
-    print(f"{len(states) - n} controller_state messages in 1 s")
-    # one a period (15 ms: 66.7 a second), 55 to 75 counted
-    assert round(0.825 / PERIOD) <= len(states) - n <= round(1.125 / PERIOD)
+    # One a period (15 ms: 66.7 a second), counted by the ticks' own stamps over 1 s of the
+    # controller's time: when this process received them does not enter.
+    t0 = state_fields(states.last)["t_ns"]
+    assert probe.spin_until(lambda: state_fields(states.last)["t_ns"] > t0 + 1_100_000_000, 10.0)
+    stamps = [state_fields(m)["t_ns"] for _, m in states.items]
+    n = sum(t0 < t <= t0 + 1_000_000_000 for t in stamps)
+    print(f"{n} controller_state messages in 1 s of the controller's time")
+    assert round(0.825 / PERIOD) <= n <= round(1.125 / PERIOD)
 
 
 def test_parameters_carry_descriptions_and_ranges(ros_run):

@@ -303,12 +303,13 @@ def test_a_bad_plan_on_the_topic_is_refused_and_the_robot_held(rig):
     since = time.time_ns()
     rig.plan_pub.publish(plan_msg(rig.on_robot([[0.0, 0.0], [1.0, 0.0]]), frame="map"))
     assert rig.probe.spin_until(lambda: "plan refused" in rig.ref.log_text()[log_at:], 10.0)
-    rig.probe.spin_for(0.5)
+    # A count of commands, not a time: a loaded machine may deliver fewer in 0.5 s.
+    assert rig.probe.spin_until(lambda: len(rig.commands(since)) > 10, 10.0)
     line = next(ln for ln in rig.ref.log_text()[log_at:].splitlines() if "plan refused" in ln)
     print(line)
     assert "the plan is in frame 'map', not 'odom'" in line
     cmds = rig.commands(since)
-    assert len(cmds) > 10 and np.all(cmds[:, 1:] == 0.0)
+    assert np.all(cmds[:, 1:] == 0.0)
 
 
 def _straight(rig, length=8.0):

@@ -16,7 +16,6 @@ from dataclasses import dataclass, field
 
 import rclpy
 from rclpy.context import Context
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
@@ -24,6 +23,7 @@ from rclpy.qos import QoSProfile
 from rclpy.signals import SignalHandlerOptions
 
 from dwmr_stsmc.core.errors import DwmrError
+from dwmr_stsmc.ros.process.executor import LeanExecutor
 from dwmr_stsmc.ros.process.rosenv import use_discovery_profile
 
 # s a probe's close may take before it is left behind (see Probe.close); a healthy close of a
@@ -69,7 +69,10 @@ class Probe:
         overrides = [Parameter("use_sim_time", value=True)] if use_sim_time else []
         self.node = Node(name, context=self.context, parameter_overrides=overrides,
                          start_parameter_services=False)
-        self.executor = SingleThreadedExecutor(context=self.context)
+        # The nodes' executor: rclpy's rebuilds its wait set for every callback, and a probe
+        # taking every message of a lockstep run (hundreds a second) fell seconds behind it
+        # on a busy machine.
+        self.executor = LeanExecutor(context=self.context)
         self.executor.add_node(self.node)
         self._param_clients: dict[str, AsyncParameterClient] = {}
         self._clients: dict = {}
