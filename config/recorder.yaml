@@ -12,6 +12,6 @@ recorder:
     discovery_period: 0.5         # s between polls of the graph for the topics
     compression: "none"           # none, zstd or lz4 (per MCAP chunk)
     fsync: true                   # fsync at every flush (survives power loss too)
-    queue_depth: 2000             # subscription history depth
+    queue_depth: 20000            # subscription history depth (deeper than the publishers')
     diagnostics_period: 1.0       # s between /diagnostics reports
     use_sim_time: false           # true when a simulator publishes /clock

@@ -176,7 +176,9 @@ RECORDER_NODE_PARAMETERS: dict[str, Param] = {
                          choices=("none", "zstd", "lz4")),
     "fsync": Param(True, "fsync the file at every flush (by a thread of the writer), so a "
                          "power loss loses no more than a SIGKILL"),
-    "queue_depth": Param(2000, "history depth of each subscription", 1, 1_000_000),
+    "queue_depth": Param(20000, "history depth of each subscription (deeper than its "
+                                "publishers', so that what they resend after a stall fits)",
+                         1, 1_000_000),
     "diagnostics_period": Param(1.0, "time between /diagnostics reports, s", 1e-2, 3600.0),
 }
 

@@ -60,7 +60,8 @@ def main(argv: list[str] | None = None) -> int:
     with JSON options ``rate`` (Hz per topic), ``duration`` (s),
     ``wait_s`` (for subscribers), ``path`` (publish a transient-local reference first),
     ``clock`` (own the time: publish ``/clock`` at ``sim_t0_s + k / rate`` before each
-    odometry message, which is then stamped with that sim time).
+    odometry message, which is then stamped with that sim time), ``depth`` (of the two
+    publishers, reliable: 100; the nodes' per-tick topics are 5000 deep).
 
     Publishes ``odom`` (header stamp = wall time of publishing, ``pose.position.x = k``)
     and ``cmd_vel`` (``linear.x = k``) in step; prints JSON lines ``{"event": "start"}``
@@ -77,8 +78,9 @@ def main(argv: list[str] | None = None) -> int:
     rate, duration = float(opts.get("rate", 500.0)), float(opts.get("duration", 3.0))
     rclpy.init()
     node = rclpy.create_node("dwmr_test_publisher")
-    pubs = [node.create_publisher(Odometry, "odom", 100),
-            node.create_publisher(Twist, "cmd_vel", 100)]
+    depth = int(opts.get("depth", 100))
+    pubs = [node.create_publisher(Odometry, "odom", depth),
+            node.create_publisher(Twist, "cmd_vel", depth)]
     clock_pub = None
     if opts.get("clock", False):
         from rosgraph_msgs.msg import Clock

@@ -17,9 +17,17 @@ Parameters (all read-only after start; the table is
   the publishers' reliability and durability (so a transient-local ``reference`` published
   before the recorder started is recorded too).
 - ``compression`` (``none``, ``zstd``, ``lz4``), ``fsync`` (bool; done by a thread of the
-  writer, so the executor never waits for the disk), ``queue_depth`` (default 2000),
+  writer, so the executor never waits for the disk), ``queue_depth`` (default 20000),
   ``diagnostics_period`` (s), ``strict_parameters`` (as every node: refuse to start on a
   parameter or params file that does not apply to it, instead of warning).
+
+Stalls: a recorder stopped for a while (SIGSTOP, a frozen VM, starved of CPU) misses no
+message as long as the publishers' writers keep what it has not acknowledged (the nodes'
+per-tick topics: 5000, :data:`dwmr_stsmc.ros.wire.qos.DATA`); once it goes on they send it
+all at once, and ``queue_depth`` is deeper than they are so that it fits, with what comes
+while the recorder catches up (at 2000, a 1 s stall at 3000 odometry messages a second lost
+the oldest 1734 of them). A longer stall loses the oldest messages of a topic, counted in
+``dropped``.
 
 Bad values stop the node at start with one line and exit code 2 (as every node; it runs
 through :func:`dwmr_stsmc.ros.process.runtime.run_node`). While it records, the bag directory holds

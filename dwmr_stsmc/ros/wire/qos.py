@@ -12,11 +12,19 @@ discarded, not repaired) is an instant the controller never answers, where a rel
 sent again. rclpy's own ``/clock`` subscription is best effort, depth 1, with no way to
 change it. ``DATA`` is every per-tick topic the nodes publish (odometry, ground
 truth, commands, reference samples, ``controller_state``, ``/tf``): reliable and 5000 deep,
-so that a recorder starved of CPU for a few seconds (in lockstep, thousands of messages)
-catches up instead of losing messages; a subscriber with a shallow queue (a robot's
-driver) still sees only its newest few. ``PLAN`` is how the reference node listens to a
-planner's ``plan``: reliable and volatile, depth 1 (the newest plan is what counts), which
-matches nav2's planner server (reliable, volatile) and transient-local publishers alike.
+so that a recorder starved of CPU, or stopped altogether, catches up instead of losing
+messages: a writer keeps what a reliable subscriber has not acknowledged yet, up to its
+depth, and sends it again once the subscriber is back (5000 is 1.25 s of odometry at 4000 a
+second, a lockstep run at 20x real time); beyond that the oldest go. The writers are no
+deeper because a writer slows down with what it holds unacknowledged: with the recorder
+stopped, a publish took up to 0.12 s at depth 5000 and up to 0.5 s at 20000, the lockstep's
+wait for a command (docs/reliability.md). The recorder's subscriptions are deeper than the
+writers (its ``queue_depth``, 20000): what the writers send again at once after a stall
+must fit, with what comes meanwhile, or the subscription drops the oldest of it. A
+subscriber with a shallow queue (a robot's driver) still sees only its newest few. ``PLAN``
+is how the reference node listens to a planner's ``plan``: reliable and volatile, depth 1
+(the newest plan is what counts), which matches nav2's planner server (reliable, volatile)
+and transient-local publishers alike.
 ``ACTION_SERVICES`` are the goal, cancel and result services of the reference node's
 FollowPath server: :data:`ACTION_QUEUE` requests deep. At rclpy's default of 10, the goals of
 a burst beyond that get no answer at all: the server takes one request a wait, and DDS keeps
@@ -82,7 +90,9 @@ def offered_qos(profile) -> dict:
 
 
 def subscription_qos(profiles, depth: int) -> QoSProfile:
-    """Match the publishers (as rosbag2 does): reliable / transient-local only if all offer it."""
+    """Match the publishers (as rosbag2 does): reliable / transient-local only if all offer it.
+    ``depth`` is the caller's: the graph does not tell a publisher's depth (discovery carries
+    no history), so it cannot be matched."""
     reliable = bool(profiles) and all(p.reliability == ReliabilityPolicy.RELIABLE for p in profiles)
     latched = bool(profiles) and all(p.durability == DurabilityPolicy.TRANSIENT_LOCAL
                                      for p in profiles)
