@@ -21,7 +21,7 @@ controller:
     odom_jump_xy: 0.15         # m: a pose this far off the previous one's prediction stops
     odom_jump_theta: 0.3       # rad: likewise for the heading (0: off)
     clock_timeout: 0.5         # s of wall time: /clock missing (use_sim_time) -> zero command
-    lockstep: false            # on the package's lockstep simulator: /clock, odom reliable
+    lockstep: false            # on the package's lockstep simulator: its instants, odom reliable
     goal_xy_tolerance: 0.05    # m: after the reference ends, the goal is reached within this
     goal_theta_tolerance: 0.1  # rad   ... and this (zero command, GOAL_REACHED); 0 xy: off
     goal_settle_time: 1.0      # s: closing on the goal outside the tolerance, at most

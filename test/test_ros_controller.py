@@ -16,7 +16,7 @@ from rclpy.qos import ReliabilityPolicy
 from std_msgs.msg import Float64MultiArray
 
 from dwmr_stsmc.ros.wire import adapters
-from support.defaults import PERIOD
+from support.defaults import CLOCK_TIMEOUT, PERIOD
 from support.nodes import LOGGED_AT, logged_ns, wait_log
 from support.robots import FakeRobot
 from support.watch import state_fields
@@ -170,3 +170,107 @@ def test_bad_parameter_type_at_start_is_a_one_line_error(ros_run):
     ctrl = ros_run.start("controller", params={"k1": "high"}, wait=False)
     assert ctrl.wait(30.0) == 2
     assert "cannot start" in ctrl.log_text() and "Traceback" not in ctrl.log_text()
+
+
+# --- lockstep: the instant and its odometry ----------------------------------------------
+
+LOCKSTEP_T0_NS = 1_500_000_000   # a multiple of the period: the node's timer is due there
+ODOM_LATE_S = 0.05               # the odometry of an instant comes this long after it
+
+
+class LockstepProbe:
+    """The simulator's side of the lockstep, played by the probe: per instant ``t`` the
+    instant ``[t, t]`` on ``lockstep``, ``/clock`` t and the odometry stamped ``t`` of a
+    robot on C1 (the reference due from the first instant), in a chosen order; then it
+    waits for the tick's ``controller_state``."""
+
+    def __init__(self, ros_run) -> None:
+        from rosgraph_msgs.msg import Clock as ClockMsg
+        from std_msgs.msg import Int64MultiArray
+
+        from dwmr_stsmc.ros.wire import qos
+
+        self.run, self.probe = ros_run, ros_run.probe
+        self.ctrl = ros_run.start("controller", params={
+            "use_sim_time": True, "lockstep": True, "use_stamped": True,
+            "diagnostics_period": 0.0})
+        self.states = self.probe.subscribe("controller_state", Float64MultiArray, 10000)
+        self.diags = self.probe.subscribe("/diagnostics", DiagnosticArray, 10000)
+        self._instant_msg = Int64MultiArray
+        self.instant_pub = self.probe.publisher("lockstep", Int64MultiArray, qos.LOCKSTEP)
+        self._clock_msg = ClockMsg
+        self.clock_pub = self.probe.publisher("/clock", ClockMsg, qos.CLOCK)
+        self.robot = FakeRobot(self.probe, rate=None, start_ns=LOCKSTEP_T0_NS)
+        wait_log(ros_run, self.ctrl, r"reference: \d+ poses", 20.0)
+        # The controller's time source (its instants; /clock before this package had them)
+        # and its odometry reach it.
+        assert ros_run.spin_until(lambda: self.probe.count_subscribers("odom") >= 1 and (
+            self.probe.count_subscribers("lockstep") + self.probe.count_subscribers("/clock"))
+            >= 1, 20.0), ros_run.logs()
+        self.probe.spin_for(0.5)   # (the publishers' side of the match too)
+        self.k = 0
+
+    def rows(self) -> dict:
+        """The ticks' controller_state by time."""
+        return {row["t_ns"]: row for row in map(state_fields, self.states.messages)}
+
+    def instant(self, *, instant_first: bool, odometry: bool = True,
+                timeout: float = 5.0) -> int:
+        t = LOCKSTEP_T0_NS + self.k * round(PERIOD * 1e9)
+        self.k += 1
+        clock = self._clock_msg()
+        clock.clock = adapters.ns_to_time(t)
+        if not instant_first and odometry:
+            self.robot.publish(t)
+        self.instant_pub.publish(self._instant_msg(data=[t, t]))
+        self.clock_pub.publish(clock)
+        if instant_first and odometry:
+            self.probe.spin_for(ODOM_LATE_S)
+            self.robot.publish(t)
+        assert self.run.spin_until(lambda: t in self.rows(), timeout), \
+            f"no tick at {t * 1e-9:.3f} s\n{self.run.logs()}"
+        return t
+
+
+def test_lockstep_ticks_on_the_odometry_of_its_instant_whatever_comes_first(ros_run):
+    """DDS can deliver the lockstep instant before the odometry the simulator sent ahead of
+    it (two writers, each repairing its own losses): the tick for ``t`` still runs on the
+    odometry stamped ``t`` (odom_age 0), not on the previous instant's (15 ms)."""
+    play = LockstepProbe(ros_run)
+    normal = [play.instant(instant_first=False) for _ in range(15)]
+    reordered = [play.instant(instant_first=True) for _ in range(25)]
+    rows = play.rows()
+    ages = {t: rows[t]["odom_age"] for t in normal[1:] + reordered}
+    print(f"odom_age of {len(ages)} ticks, {len(reordered)} with the instant "
+          f"{ODOM_LATE_S * 1e3:.0f} ms before its odometry: {sorted(set(ages.values()))}")
+    assert set(ages.values()) == {0.0}
+    values = adapters.diagnostics_values(play.diags.last, "controller")
+    assert values["lockstep_instants_held"] >= len(reordered)
+    assert values["lockstep_odometry_timeouts"] == 0 and values["status"] == "TRACKING"
+
+
+def test_lockstep_instant_without_its_odometry_goes_on_after_the_wait(ros_run):
+    """An instant whose odometry never comes sets the time after LOCKSTEP_ODOM_WAIT_S of
+    wall time (warned and counted); the clock watchdog does not fire meanwhile."""
+    from dwmr_stsmc.ros.nodes.controller import LOCKSTEP_ODOM_WAIT_S
+
+    play = LockstepProbe(ros_run)
+    for _ in range(5):
+        play.instant(instant_first=False)
+    log_at = len(play.ctrl.log_text())
+    sent = time.monotonic()
+    t = play.instant(instant_first=True, odometry=False,
+                     timeout=LOCKSTEP_ODOM_WAIT_S + CLOCK_TIMEOUT + 5.0)
+    waited = time.monotonic() - sent
+    play.instant(instant_first=True)                         # and on it goes
+    line = wait_log(ros_run, play.ctrl, r"no odometry stamped [^\n]*ticking without it", 5.0,
+                    since=log_at)
+    row = play.rows()[t]
+    values = adapters.diagnostics_values(play.diags.last, "controller")
+    print(f"tick at {t * 1e-9:.3f} s after {waited:.2f} s, odom_age {row['odom_age']:g} s; "
+          f"'{line.group(0)}'")
+    assert LOCKSTEP_ODOM_WAIT_S <= waited < LOCKSTEP_ODOM_WAIT_S + 2.0
+    assert row["odom_age"] == pytest.approx(PERIOD)         # the previous instant's
+    assert values["lockstep_odometry_timeouts"] == 1
+    # no clock watchdog while the instant waited (its zero would reset the controller)
+    assert "clock_lost" not in play.ctrl.log_text()[log_at:line.start()]

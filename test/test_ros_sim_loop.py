@@ -13,11 +13,12 @@ MS = 1_000_000
 STEP = 15 * MS
 
 
-def _loop(**timing):
+def _loop(odom_period=0.005, **timing):
     base = dict(publish_clock=True, lockstep=True, real_time_factor=0.0,
                 lockstep_timeout_ns=500 * MS, clock_start_ns=1000 * MS)
     base.update(timing)
-    plant = Powerbot(PowerbotParams(), Uncertainty(odom_period=0.005), pose=Pose(0.0, 0.0, 0.0))
+    plant = Powerbot(PowerbotParams(), Uncertainty(odom_period=odom_period),
+                     pose=Pose(0.0, 0.0, 0.0))
     return SimLoop(plant, SimTiming(**base))
 
 
@@ -29,9 +30,9 @@ def _clock(events):
     return [e.t_ns for e in events if e.kind == "clock"]
 
 
-def test_start_publishes_the_first_instant_truth_then_clock():
-    loop = _loop()
-    assert _kinds(loop.start()) == ["clock", "truth"]
+def test_start_publishes_the_first_instant_clock_then_truth():
+    assert _kinds(_loop().start()) == ["instant", "clock", "truth"]
+    assert _kinds(_loop(lockstep=False).start()) == ["clock", "truth"]
 
 
 def test_lockstep_waits_for_the_command_then_advances_one_period():
@@ -43,10 +44,54 @@ def test_lockstep_waits_for_the_command_then_advances_one_period():
     events = loop.on_command(0.5, 0.0, None, 0, 11 * MS)
     assert _clock(events) == [1000 * MS + STEP]
     assert loop.commands == 1 and loop.lockstep_timeouts == 0
-    # odometry due by the new instant, its ground truth, then /clock: in that order
+    # odometry due by the new instant, the instant, /clock, then its ground truth
     kinds = _kinds(events)
-    assert kinds[-2:] == ["clock", "truth"] and set(kinds[:-2]) <= {"odom"}
+    assert kinds[-3:] == ["instant", "clock", "truth"] and set(kinds[:-3]) == {"odom"}
     assert all(e.t_ns <= 1000 * MS + STEP for e in events if e.kind == "odom")
+
+
+def _instants(events, since=-1):
+    """``(t_ns, odom_ns, newest odometry stamp published before it)`` of each instant."""
+    newest, out = since, []
+    for e in events:
+        if e.kind == "odom":
+            newest = e.t_ns
+        elif e.kind == "instant":
+            out.append((e.t_ns, e.odom_ns, newest))
+    return out
+
+
+@pytest.mark.parametrize("odom_period", [0.005, 0.1], ids=["5ms", "sip100"])
+def test_each_instant_names_the_newest_odometry_published_by_then(odom_period):
+    """The lockstep controller ticks on an instant once it has the odometry the instant
+    names: the newest sample sent before it, at or before its time (with 100 ms odometry,
+    most instants bring no sample of their own and name an older one)."""
+    loop = _loop(odom_period=odom_period, start_ns=1000 * MS)
+    events = loop.start() + loop.lockstep_poll(0)
+    for k in range(40):                                   # 0.6 s of instants
+        events += loop.on_command(0.3, 0.1, None, 0, (k + 1) * MS)
+    instants = _instants(events)
+    assert [t for t, _, _ in instants] == _clock(events)    # one per /clock, same time
+    assert all(odom == newest for _, odom, newest in instants)
+    assert all(0 <= t - odom < odom_period * 1e9 for t, odom, _ in instants)
+    new_samples = len({odom for _, odom, _ in instants})
+    print(f"odom_period {odom_period}: {len(instants)} instants name {new_samples} samples")
+    if odom_period > 0.015:
+        assert new_samples == 7 < len(instants)           # 0, 100, ..., 600 ms
+    else:
+        assert new_samples == len(instants) - 1           # the start's instant is repeated
+
+
+def test_an_instant_names_no_odometry_while_the_robot_is_held():
+    loop = _loop(start_ns=1000 * MS + 3 * STEP)
+    events = loop.start() + loop.lockstep_poll(0)
+    for k in range(5):
+        events += loop.on_command(0.0, 0.0, None, 0, (k + 1) * MS)
+    instants = _instants(events)
+    held = [(t, odom) for t, odom, _ in instants if t < 1000 * MS + 3 * STEP]
+    assert len(held) >= 3 and all(odom == -1 for _, odom in held)
+    assert [odom for t, odom, _ in instants if t >= 1000 * MS + 3 * STEP][0] == \
+        1000 * MS + 3 * STEP                              # the first sample, at the epoch
 
 
 def test_lockstep_timeout_advances_without_a_command_and_says_so():
@@ -120,6 +165,7 @@ def test_pause_republishes_the_newest_odometry_for_late_subscribers():
     wall = int(HOLD_REPUBLISH_S * 1e9) + 10 * MS
     events = loop.lockstep_poll(wall)
     assert _kinds(events)[0] == "odom" and _clock(events) == [loop.sim_ns]
+    assert _instants(events) == [(loop.sim_ns, events[0].t_ns, events[0].t_ns)]
     assert loop.lockstep_poll(wall + MS) == []      # not again before HOLD_REPUBLISH_S
 
 

@@ -190,7 +190,8 @@ def run_experiment(spec: RunSpec, out_dir: str | Path, *, domain_id: int | None 
     # node then reads no odometry (one process less woken at every sample).
     ref_params = {**params["reference"], "use_sim_time": True, "start_time": START_TIME,
                   "horizon": exp.duration + PATH_MARGIN, "follow_plans": False}
-    # lockstep: /clock and odom reliable, so that no instant is lost (qos.CLOCK).
+    # lockstep: the time from the simulator's instants, and odom, both reliable, so that
+    # no instant is lost (qos.LOCKSTEP).
     ctrl_params = {**params["controller"], "use_sim_time": True, "diagnostics_period": 1.0,
                    "dist_stop": float(spec.dist_stop), "use_stamped": spec.lockstep,
                    "lockstep": spec.lockstep}
@@ -268,10 +269,12 @@ def _run_nodes(spec, out: Path, domain: int, params, *, zygote, collect, timeout
             # controller (the reference node reads none, follow_plans false).
             wanted = [(ctrl, "/cmd_vel", 1 + collect), (sim, "/odom", 1 + collect)]
             if collect:
-                # /clock: the time sources of the three other nodes, and the recorder's
-                # own subscription, which gives each message its log time.
+                # /clock: the time sources of the other nodes (the controller's in lockstep
+                # is the simulator's instants instead), and the recorder's own
+                # subscription, which gives each message its log time.
                 wanted += [(ctrl, "/controller_state", 1), (ctrl, "/reference_sample", 1),
-                           (sim, "/ground_truth", 1), (sim, "/clock", 4)]
+                           (sim, "/ground_truth", 1),
+                           (sim, "/clock", 3 if spec.lockstep else 4)]
             if not probe.spin_until(lambda: all(_subscribers(node, topic) >= count
                                                 for node, topic, count in wanted),
                                     READY_TIMEOUT, check=alive):

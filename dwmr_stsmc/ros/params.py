@@ -70,7 +70,8 @@ CONTROLLER_NODE_PARAMETERS: dict[str, Param] = {
     "clock_timeout": Param(0.5, "with use_sim_time: zero command when /clock has not advanced "
                                 "for this long of wall time, s", 0.01, 60.0),
     "lockstep": Param(False, "with use_sim_time, on this package's simulator in lockstep: "
-                             "/clock and odom taken reliably, so that no instant is lost "
+                             "the time from its lockstep instants (each once its odometry "
+                             "has come) and odom, both reliable, so that no instant is lost "
                              "(read-only; a robot's driver: false, odom best effort)"),
     "goal_xy_tolerance": Param(0.05, "after the reference ends: the goal (its last pose) is "
                                      "reached within this distance, m (0: no goal check, "

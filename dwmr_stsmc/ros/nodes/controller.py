@@ -19,9 +19,17 @@ pose (the goal) until it is within ``goal_xy_tolerance`` / ``goal_theta_toleranc
 watchdog publishes a zero command when ``/clock`` never comes or stops (``clock_timeout``),
 since no tick runs then.
 With ``lockstep`` (and ``use_sim_time``, on this package's simulator in lockstep) the node
-takes ``/clock`` and ``odom`` through reliable subscriptions of its own
-(:data:`dwmr_stsmc.ros.wire.qos.CLOCK`, ``LOCKSTEP_ODOMETRY``) in place of rclpy's
-best-effort ``/clock``: every instant the simulator sends is answered.
+takes its time not from ``/clock`` but from the simulator's ``lockstep`` topic
+(std_msgs/Int64MultiArray ``[t_ns, newest_odom_stamp_ns]``, one per control instant), and
+``odom``, both through reliable subscriptions (:data:`dwmr_stsmc.ros.wire.qos.LOCKSTEP`,
+``LOCKSTEP_ODOMETRY``): every instant the simulator sends is answered. An instant sets the
+node's time only once the newest odometry sample received (accepted or refused) is stamped
+at least at the instant's odometry stamp: the two topics come from two DDS writers, and a
+sample DDS had to drop and send again (a starved process's full shared-memory port) can
+come after the other writer's next one; the tick would then run on the previous instant's
+odometry. An instant whose odometry has not come within :data:`LOCKSTEP_ODOM_WAIT_S` of
+wall time sets the time anyway (a warning, counted as ``lockstep_odometry_timeouts`` on
+``/diagnostics``), so nothing hangs; the clock watchdog then watches the ``lockstep`` topic.
 SIGINT, SIGTERM and destruction publish a zero command first.
 """
 
@@ -38,8 +46,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.time import Time
-from rosgraph_msgs.msg import Clock as ClockMsg
-from std_msgs.msg import Float64MultiArray
+from std_msgs.msg import Float64MultiArray, Int64MultiArray
 from std_srvs.srv import Trigger
 
 from dwmr_stsmc.core.controllers import PARAMETERS
@@ -66,6 +73,10 @@ CLOCK_CHECK_S = 0.05      # wall time between checks of the node's clock (use_si
 # The tick's wait ends this long before it is due, and the executor polls until it is
 # (executor.MAX_WAKE_EARLY_NS): 2 % of a core at 15 ms, for a tick on time.
 TICK_WAKE_EARLY_NS = 300_000
+# Lockstep: wall time an instant waits for the odometry it names before it sets the node's
+# time without it. DDS repairs a dropped sample within tens of ms (the writers' 20 ms
+# heartbeat, rosenv's Fast DDS profile); this only bounds a sample that never comes.
+LOCKSTEP_ODOM_WAIT_S = 1.0
 
 
 class ControllerNode(Node):
@@ -91,6 +102,12 @@ class ControllerNode(Node):
         self._odom_publishers = 0
         self._clock_jumps_logged = 0
         self._clock_state = "ok"
+        self._time_topic = "/clock"      # what the node's time comes from (use_sim_time)
+        self._instant = None             # lockstep: (t_ns, odom_ns, wall_ns) not yet set
+        self._last_odom_ns = -1          # lockstep: stamp of the last odometry received
+        self._instants_held = 0          # lockstep: instants that came before their odometry
+        self._odom_wait_timeouts = 0     # ... and set the time without it
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
         self._cmd_pub = self._make_cmd_publisher(self.config)
@@ -110,7 +127,7 @@ class ControllerNode(Node):
         if self.config.lockstep:
             if not self._sim_time:
                 raise ConfigError("lockstep needs use_sim_time: true")
-            self._take_clock_reliably()
+            self._take_time_from_instants()
         # Raw: read in place (wire.odometry_from_cdr), three samples a tick at 5 ms.
         self._odom_sub = self.create_subscription(
             Odometry, "odom", self._on_odom,
@@ -128,7 +145,6 @@ class ControllerNode(Node):
         self._timer.wake_early_ns = TICK_WAKE_EARLY_NS    # executor.LeanExecutor: on time
         self._timer.before_due = self._before_tick
         self.create_service(Trigger, "~/reset", self._on_reset)
-        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._last_diag_wall = 0
         self.create_timer(HEARTBEAT_S, self._heartbeat, clock=self._steady)
         self._clock_watch = None
@@ -145,26 +161,58 @@ class ControllerNode(Node):
             f"{self.config.predict_odometry}, cmd_vel as "
             f"{'TwistStamped' if self.config.use_stamped else 'Twist'}")
 
-    def _take_clock_reliably(self) -> None:
-        """Lockstep: the node's time from a reliable ``/clock`` subscription of its own.
-        rclpy's time source subscribes best effort, depth 1, and a sample DDS drops there is
-        an instant this node never answers (the simulator then waits ``lockstep_timeout``
-        and advances without its command); its subscription goes, so that no older copy of
-        an instant can set the time back."""
+    def _take_time_from_instants(self) -> None:
+        """Lockstep: the node's time from the simulator's instants (the module docstring),
+        through a reliable subscription. rclpy's time source subscribes ``/clock`` best
+        effort, depth 1, and a sample DDS drops there is an instant this node never answers
+        (the simulator then waits ``lockstep_timeout`` and advances without its command);
+        its subscription goes, so that no copy of ``/clock`` can set the time as well."""
         for sub in list(self.subscriptions):
             if sub.topic_name == "/clock":
                 self.destroy_subscription(sub)
-        # Raw: the time is read in place (wire.clock_from_cdr).
-        self.create_subscription(ClockMsg, "/clock", self._on_clock, qos.CLOCK, raw=True)
+        # Raw: read in place (wire.instant_from_cdr).
+        sub = self.create_subscription(Int64MultiArray, "lockstep", self._on_instant,
+                                       qos.LOCKSTEP, raw=True)
+        self._time_topic = sub.topic_name
 
-    def _on_clock(self, data: bytes) -> None:
+    def _on_instant(self, data: bytes) -> None:
         try:
-            t_ns = wire.clock_from_cdr(data)
+            t_ns, odom_ns = wire.instant_from_cdr(data)
         except adapters.BadMessage as err:
-            self.get_logger().warning(f"/clock ignored: {err}", throttle_duration_sec=1.0)
+            self.get_logger().warning(f"{self._time_topic} ignored: {err}",
+                                      throttle_duration_sec=1.0)
             return
+        # A newer instant replaces one still waiting: its odometry comes after that one's.
+        self._instant = (t_ns, odom_ns, self._steady.now().nanoseconds)
+        if not self._release_instant():
+            self._instants_held += 1
+
+    def _release_instant(self, *, force: bool = False) -> bool:
+        """Set the node's time to the waiting instant if its odometry has come (or
+        ``force``); whether no instant is left waiting."""
+        if self._instant is None:
+            return True
+        t_ns, odom_ns, _ = self._instant
+        if self._last_odom_ns < odom_ns and not force:
+            return False
+        self._instant = None
         self.get_clock().set_ros_time_override(Time(nanoseconds=t_ns,
                                                     clock_type=ClockType.ROS_TIME))
+        return True
+
+    def _check_instant_wait(self, wall_ns: int) -> None:
+        """An instant that waited :data:`LOCKSTEP_ODOM_WAIT_S` for its odometry goes on
+        without it."""
+        t_ns, odom_ns, since = self._instant
+        if wall_ns - since < LOCKSTEP_ODOM_WAIT_S * 1e9:
+            return
+        self._odom_wait_timeouts += 1
+        self.get_logger().warning(
+            f"{self._time_topic}: no odometry stamped {odom_ns * 1e-9:.3f} s within "
+            f"{LOCKSTEP_ODOM_WAIT_S} s of the instant {t_ns * 1e-9:.3f} s (the last one "
+            f"received: {self._last_odom_ns * 1e-9:.3f} s): ticking without it",
+            throttle_duration_sec=1.0)
+        self._release_instant(force=True)
 
     def _set_priority(self, priority: int) -> None:
         set_realtime_priority(self.get_logger(), priority)
@@ -218,6 +266,13 @@ class ControllerNode(Node):
 
     # --- inputs ---------------------------------------------------------------------
     def _on_odom(self, data: bytes, info) -> None:
+        self._take_odom(data, info)
+        if self._instant is not None:
+            self._release_instant()
+
+    def _take_odom(self, data: bytes, info) -> None:
+        """One odometry sample (the tick drains them with this: an instant waiting for one
+        is set after the tick, not in the middle of it)."""
         now = self.get_clock().now().nanoseconds
         try:
             sample = wire.odometry_from_cdr(data)
@@ -225,6 +280,7 @@ class ControllerNode(Node):
             self.loop.reject_odometry()
             self.get_logger().warning(f"odometry ignored: {err}", throttle_duration_sec=1.0)
             return
+        self._last_odom_ns = sample.t_ns   # received, whether held or refused below
         latched = self.loop.latch
         held = self.loop.on_odometry(sample, now, sequence=info.get("publication_sequence_number"))
         if not held:
@@ -338,7 +394,7 @@ class ControllerNode(Node):
             # ticks (in lockstep it would release the simulator without this tick's command).
             self._clock_watch.state(now_ns, self._steady.now().nanoseconds)
             self._clock_back(now_ns)
-        drain(self._odom_sub, self._on_odom)
+        drain(self._odom_sub, self._take_odom)
         latched = self.loop.latch
         tick = self.loop.tick(now_ns)
         self._log_clock_jumps()
@@ -375,6 +431,8 @@ class ControllerNode(Node):
             self._last_stats_ns = now_ns
             self.timing.summarize()
         self._publish_diagnostics(now_ns, tick=tick)
+        if self._instant is not None:       # one that came during the tick, now it is done
+            self._release_instant()
 
     def _heartbeat(self) -> None:
         """Diagnostics while the node clock stands still (sim time paused, no ticks), and a
@@ -397,9 +455,15 @@ class ControllerNode(Node):
         return Status.NO_CLOCK if self._clock_state == "never" else Status.CLOCK_LOST
 
     def _watch_clock(self) -> None:
-        """No /clock, or a /clock that stopped: no tick runs, so say so and stop here."""
+        """No /clock (in lockstep, no instant), or one that stopped: no tick runs, so say so
+        and stop here. An instant waiting for its odometry is a clock that runs."""
+        wall = self._steady.now().nanoseconds
+        if self._instant is not None:
+            self._check_instant_wait(wall)
+            if self._instant is not None:    # its own wait bounds it; its time comes next
+                return
         now = self.get_clock().now().nanoseconds
-        state = self._clock_watch.state(now, self._steady.now().nanoseconds)
+        state = self._clock_watch.state(now, wall)
         last = self.loop._prev_tick_ns
         if state == "lost" and (last is None or now - last >= self._timer.timer_period_ns):
             state = "ok"    # a tick is due at this time: the timer runs it, time is not stuck
@@ -409,15 +473,16 @@ class ControllerNode(Node):
             self._clock_back(now)
             return
         self._clock_state = state
-        text = (f"no /clock within {self.config.clock_timeout} s (use_sim_time)"
+        text = (f"no {self._time_topic} within {self.config.clock_timeout} s (use_sim_time)"
                 if state == "never" else
-                f"/clock stopped at {now * 1e-9:.3f} s for {self.config.clock_timeout} s")
+                f"{self._time_topic} stopped at {now * 1e-9:.3f} s for "
+                f"{self.config.clock_timeout} s")
         self.get_logger().error(f"{self._clock_status().name.lower()}: {text}: zero command")
         self._publish_zero_for(self._clock_status())
 
     def _clock_back(self, now: int) -> None:
         self._clock_state = "ok"
-        self.get_logger().info(f"/clock is back ({now * 1e-9:.3f} s)")
+        self.get_logger().info(f"{self._time_topic} is back ({now * 1e-9:.3f} s)")
         self._publish_diagnostics(now, force=True)
 
     def _publish_zero_for(self, status: Status) -> None:
@@ -451,6 +516,9 @@ class ControllerNode(Node):
                            f"{self.loop.latch.status.name}: {self.loop.latch.detail}",
                   "clock": self._clock_state if self._sim_time else "system",
                   "clock_jumps": self.loop.clock_jumps,
+                  **({"lockstep_instants_held": self._instants_held,
+                      "lockstep_odometry_timeouts": self._odom_wait_timeouts}
+                     if self.config.lockstep else {}),
                   "goal_reached": self.loop.goal_reached_ns is not None,
                   "goal_distance_m": math.nan if self.loop.goal_error is None
                                      else self.loop.goal_error[0],

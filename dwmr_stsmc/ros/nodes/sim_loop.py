@@ -2,8 +2,9 @@
 
 :class:`SimLoop` owns the Powerbot plant (:class:`dwmr_stsmc.core.plant.Powerbot`) and
 decides when it advances and what is published: each call returns the events to publish,
-in order (:class:`Event`: the odometry samples due, the ground truth of the instant, then
-``/clock``; log lines). The node only converts them to messages. Three ways of stepping:
+in order (:class:`Event`: the odometry samples due, in lockstep the instant, ``/clock``,
+then the ground truth of the instant; log lines). The node only converts them to messages.
+Three ways of stepping:
 
 * **following the node clock** (no ``publish_clock``): :meth:`follow` runs the plant up to
   the node's time (wall time, or another node's ``/clock``);
@@ -13,9 +14,15 @@ in order (:class:`Event`: the odometry samples due, the ground truth of the inst
 * **lockstep**: :meth:`lockstep_poll` moves the clock from one control instant to the next
   only once the command for the current one has arrived (:meth:`on_command`), or
   ``lockstep_timeout`` of wall time has passed, so a run does not depend on how busy the
-  machine is. Before each clock step the odometry of the new instant goes out; its ground
-  truth right after the clock step (the controller waits for the odometry and /clock, not
-  for the truth: one publication less between a command and the next tick).
+  machine is. Before each clock step the odometry of the new instant goes out, then the
+  instant itself (``instant``: its time and the stamp of the newest odometry sample
+  published by then, -1 while none has been), then ``/clock``; its ground truth last (the
+  controller waits for the instant and its odometry, not for the truth: one publication
+  less between a command and the next tick). The lockstep controller takes its time from
+  the instant, not from ``/clock``, and only once it has the odometry the instant names:
+  the odometry and ``/clock`` come from two DDS writers, and a sample DDS has to send again
+  (a starved process's full shared-memory port) can arrive after a later one of the other
+  writer; one writer's samples arrive in the order they were sent.
 
 The robot is held at rest before ``start_ns`` (the epoch; ``None``: the first step); the
 simulation stops advancing at ``stop_ns``; ``paused`` holds it, and the newest odometry is
@@ -41,14 +48,17 @@ MAX_FREE_STEPS = 100      # free run: at most this many clock steps per call
 class Event(NamedTuple):
     """One thing to publish or log: ``kind`` is ``odom`` (``t_ns``, ``sample``: an
     :class:`Odometry`), ``truth`` (``t_ns``, ``sample``: the true pose and twist as an
-    :class:`Odometry`), ``clock`` (``t_ns``), ``stopped`` (the stop time was reached),
-    ``warn`` (``text``: a line for the log, throttled: it may repeat at every step) and
-    ``alert`` (a line for the log that comes once)."""
+    :class:`Odometry`), ``clock`` (``t_ns``), ``instant`` (lockstep: ``t_ns`` and
+    ``odom_ns``, the stamp of the newest odometry published by then, -1 for none),
+    ``stopped`` (the stop time was reached), ``warn`` (``text``: a line for the log,
+    throttled: it may repeat at every step) and ``alert`` (a line for the log that comes
+    once)."""
 
     kind: str
     t_ns: int = 0
     sample: Odometry | None = None
     text: str = ""
+    odom_ns: int = -1
 
 
 @dataclass
@@ -77,6 +87,7 @@ class SimLoop:
         self.sim_ns = timing.clock_start_ns if timing.publish_clock else None
         self._pending = plant.take_odometry()    # the first sample, at the start pose
         self.held = self._pending[-1]
+        self.newest_odom_ns = -1                 # the stamp of the newest odometry published
         self._cmd = None                         # lockstep: the command for this instant
         self._waiting_since = None               # lockstep: wall time it was published
         self._anchor = None                      # (wall_ns, sim_ns) for pacing and the RTF
@@ -161,19 +172,26 @@ class SimLoop:
     def _odom_stamp(self, sample: Odometry) -> int:
         return self.epoch_ns + int(round(sample.t * 1e9))
 
+    def _odom_event(self, sample: Odometry) -> Event:
+        stamp = self._odom_stamp(sample)
+        self.newest_odom_ns = stamp
+        return Event("odom", stamp, sample)
+
     def _instant(self, t_ns: int) -> list[Event]:
-        """Odometry samples due by ``t_ns``, /clock, then the ground truth at ``t_ns``."""
+        """Odometry samples due by ``t_ns``, in lockstep the instant, /clock, then the
+        ground truth at ``t_ns``."""
         events = []
         if self.epoch_ns is not None and self._pending:
             keep = []
             for sample in self._pending:
-                stamp = self._odom_stamp(sample)
-                if stamp <= t_ns or self.sim_ns is None:
+                if self._odom_stamp(sample) <= t_ns or self.sim_ns is None:
                     self.held = sample
-                    events.append(Event("odom", stamp, sample))
+                    events.append(self._odom_event(sample))
                 else:
                     keep.append(sample)
             self._pending = keep
+        if self.timing.lockstep:
+            events.append(Event("instant", t_ns, odom_ns=self.newest_odom_ns))
         if self.timing.publish_clock:
             events.append(Event("clock", t_ns))
         p = self.plant
@@ -189,7 +207,7 @@ class SimLoop:
         self._last_hold_pub = wall_ns
         if self.epoch_ns is None or self.held is None:
             return []
-        events = [Event("odom", self._odom_stamp(self.held), self.held)]
+        events = [self._odom_event(self.held)]
         if self.sim_ns is not None:
             events += self._instant(self.sim_ns)
         return events

@@ -14,8 +14,12 @@ nodes with ``use_sim_time``): either freely, ``clock_period`` per step at
 ``real_time_factor`` (0: as fast as possible), or in ``lockstep``: the clock moves from one
 control instant to the next only once the command for the current one has arrived (or
 ``lockstep_timeout`` of wall time has passed), so a run does not depend on how busy the
-machine is. Before each clock step it publishes the odometry of the new instant, and its
-ground truth after it. The robot is held at rest before ``start_time``; the simulation
+machine is. Before each clock step it publishes the odometry of the new instant, then the
+instant on ``lockstep`` (std_msgs/Int64MultiArray ``[t_ns, newest_odom_stamp_ns]``: the
+stamp of the newest odometry sample published by then, -1 before the first; reliable,
+``qos.LOCKSTEP``), from which the lockstep controller takes its time once it has that
+odometry sample, and its ground truth after the clock step. ``/clock`` is published in
+every mode, for every other node. The robot is held at rest before ``start_time``; the simulation
 stops advancing at ``stop_time``; ``paused`` holds it. These decisions are
 :class:`.sim_loop.SimLoop`'s, which imports no ROS; this node converts its events to
 messages.
@@ -39,6 +43,7 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
+from std_msgs.msg import Int64MultiArray
 
 from dwmr_stsmc.core.errors import ConfigError
 from dwmr_stsmc.core.geometry import Pose, yaw_to_quaternion
@@ -106,6 +111,12 @@ class SimulatorNode(Node):
         self._clock_pub = (self.create_publisher(
             ClockMsg, "/clock", qos.CLOCK, event_callbacks=qos.subscriber_log(self, "/clock"))
             if cfg["publish_clock"] else None)
+        # Lockstep: one instant per control instant, its time and its odometry's stamp; the
+        # controller ticks on it only once it holds that odometry (sim_loop's docstring).
+        self._instant_pub = (self.create_publisher(
+            Int64MultiArray, "lockstep", qos.LOCKSTEP,
+            event_callbacks=qos.subscriber_log(self, "lockstep"))
+            if cfg["lockstep"] else None)
         self._tf_pub = None
         if cfg["publish_tf"]:
             if TFMessage is None:
@@ -198,7 +209,8 @@ class SimulatorNode(Node):
 
     # --- publishing -----------------------------------------------------------------
     def _publish(self, events) -> None:
-        """Publish :class:`SimLoop`'s events in their order (odometry, /clock, truth)."""
+        """Publish :class:`SimLoop`'s events in their order (odometry, the lockstep's
+        instant, /clock, truth)."""
         for event in events:
             kind = event.kind
             if kind == "odom":
@@ -206,6 +218,8 @@ class SimulatorNode(Node):
             elif kind == "truth":
                 s = event.sample
                 self._truth_pub.publish(self._odom_cdr(event.t_ns, s.x, s.y, s.theta, s.v, s.w))
+            elif kind == "instant":
+                self._instant_pub.publish(wire.instant_cdr(event.t_ns, event.odom_ns))
             elif kind == "clock":
                 self._clock_pub.publish(self._clock_cdr(event.t_ns))
             elif kind == "stopped":

@@ -3,14 +3,20 @@
 ``REFERENCE`` is the latched reference: reliable and transient-local, depth 1, so a late
 subscriber (a restarted controller, the recorder) gets the current Path. ``ODOMETRY`` is how
 the controller listens to a driver: best effort, which matches reliable and best-effort
-publishers alike, and a late sample is worth less than the next one. In lockstep on this
-package's simulator the controller takes its odometry as ``LOCKSTEP_ODOMETRY`` and its
-``/clock`` as ``CLOCK`` (the simulator's ``/clock`` publisher's QoS) instead, both
-reliable as the simulator publishes them: a best-effort sample that DDS drops (the
-shared-memory port of a process starved of CPU overflows, and best-effort samples are then
-discarded, not repaired) is an instant the controller never answers, where a reliable one is
-sent again. rclpy's own ``/clock`` subscription is best effort, depth 1, with no way to
-change it. ``DATA`` is every per-tick topic the nodes publish (odometry, ground
+publishers alike, and a late sample is worth less than the next one; off lockstep the
+controller's time is rclpy's (wall time, or its ``/clock`` subscription: best effort, depth
+1, with no way to change it). In lockstep on this package's simulator the controller takes
+its odometry as ``LOCKSTEP_ODOMETRY`` and its time from the simulator's ``lockstep`` topic
+as ``LOCKSTEP`` instead (no ``/clock``), both reliable as the simulator publishes them: a
+best-effort sample that DDS drops (the shared-memory port of a process starved of CPU
+overflows, and best-effort samples are then discarded, not repaired) is an instant the
+controller never answers, where a reliable one is sent again. Sent again by its own writer:
+the odometry and the instant come from two writers, and one's repair can come after the
+other's next sample, so each instant carries the stamp of the newest odometry sent before
+it, and the controller ticks on it only once it has that sample. ``CLOCK`` is the
+simulator's ``/clock``, for every other node (rclpy's best-effort subscriptions and the
+recorder's reliable one both match it).
+``DATA`` is every per-tick topic the nodes publish (odometry, ground
 truth, commands, reference samples, ``controller_state``, ``/tf``): reliable and 5000 deep,
 so that a recorder starved of CPU for a few seconds (in lockstep, thousands of messages)
 catches up instead of losing messages; a subscriber with a shallow queue (a robot's
@@ -37,9 +43,12 @@ ODOMETRY = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
 # simulator's repeats while paused are all taken at the next tick; deep enough that none is
 # pushed out of the queue while the controller is starved.
 LOCKSTEP_ODOMETRY = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
-# The simulator's /clock, and the lockstep controller's subscription to it: every instant
-# is taken, in order.
+# The simulator's /clock: reliable, which best-effort and reliable subscribers both match.
 CLOCK = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+# The lockstep's instants (the simulator's publisher and the controller's subscription):
+# every one taken, in order. One is sent per command answered (and one every 0.2 s while
+# the simulator holds), so a few tens cover a controller starved for seconds.
+LOCKSTEP = QoSProfile(depth=20, reliability=ReliabilityPolicy.RELIABLE)
 DATA = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE)
 PLAN = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                   durability=DurabilityPolicy.VOLATILE)

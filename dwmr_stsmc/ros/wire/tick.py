@@ -1,12 +1,13 @@
 """The messages of every tick as CDR bytes: read where the fields lie, built by patching.
 
 Nodes take and publish these at every control period (three odometry samples, a command,
-the reference sample, ``controller_state``, ``/clock``); a Python message object costs more
-to build than DDS takes to carry it. The readers (``struct`` at the fields' offsets in plain
-little-endian CDR) fall back to ``deserialize_message`` for anything else, and then to
-:mod:`dwmr_stsmc.ros.wire.adapters`' message route, whose results they equal (fuzz tests); the
-builders patch a serialized template (:mod:`dwmr_stsmc.ros.wire.patched`) into bytes equal to
-``serialize_message`` of the adapters' message.
+the reference sample, ``controller_state``, ``/clock``, the lockstep's instant); a Python
+message object costs more to build than DDS takes to carry it. The readers (``struct`` at
+the fields' offsets in plain little-endian CDR) fall back to ``deserialize_message`` for
+anything else, and then to :mod:`dwmr_stsmc.ros.wire.adapters`' message route, whose
+results they equal (fuzz tests); the builders patch a serialized template
+(:mod:`dwmr_stsmc.ros.wire.patched`) into bytes equal to ``serialize_message`` of the
+adapters' message (the instant's, two integers, is packed whole).
 """
 
 from __future__ import annotations
@@ -185,6 +186,39 @@ class ClockCdr:
     def __call__(self, t_ns: int) -> bytes:
         sec, nsec = divmod(int(t_ns), 1_000_000_000)
         return self._patch.cdr(sec=sec, nsec=nsec)
+
+
+# The lockstep's instant: std_msgs/Int64MultiArray [t_ns, newest odometry stamp ns] with
+# an empty layout. Plain little-endian CDR: layout.dim (count 0), layout.data_offset, the
+# data's count (2), 4 bytes of padding to the int64s' alignment, the two int64s.
+_INSTANT = struct.Struct("<IIIIqq")
+_INSTANT_HEAD = b"\x00\x01\x00\x00"
+
+
+def instant_cdr(t_ns: int, odom_ns: int) -> bytes:
+    """The bytes of ``Int64MultiArray(data=[t_ns, odom_ns])`` (the simulator sends one per
+    lockstep instant; the padding is zero here, whatever ``serialize_message`` leaves)."""
+    return _INSTANT_HEAD + _INSTANT.pack(0, 0, 2, 0, int(t_ns), int(odom_ns))
+
+
+def instant_from_cdr(data: bytes) -> tuple[int, int]:
+    """``(t_ns, odom_ns)`` of a lockstep instant's bytes (:func:`instant_cdr`, or any
+    Int64MultiArray of two values); anything else is a :class:`BadMessage`."""
+    if data[:4] == _INSTANT_HEAD and len(data) == 4 + _INSTANT.size:
+        dims, _, count, _, t_ns, odom_ns = _INSTANT.unpack_from(data, 4)
+        if dims == 0 and count == 2:
+            return t_ns, odom_ns
+    from rclpy.serialization import deserialize_message
+    from std_msgs.msg import Int64MultiArray
+
+    try:
+        values = list(deserialize_message(data, Int64MultiArray).data)
+    except Exception as err:  # noqa: BLE001 - rclpy raises bare exceptions for bad CDR
+        raise BadMessage(f"not a valid std_msgs/Int64MultiArray: {err}") from err
+    if len(values) != 2:
+        raise BadMessage(f"a lockstep instant has 2 values (t, odometry stamp), got "
+                         f"{len(values)}")
+    return int(values[0]), int(values[1])
 
 
 # --- a whole Path ----------------------------------------------------------------------
