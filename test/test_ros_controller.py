@@ -244,6 +244,7 @@ def test_lockstep_ticks_on_the_odometry_of_its_instant_whatever_comes_first(ros_
     print(f"odom_age of {len(ages)} ticks, {len(reordered)} with the instant "
           f"{ODOM_LATE_S * 1e3:.0f} ms before its odometry: {sorted(set(ages.values()))}")
     assert set(ages.values()) == {0.0}
+    play.probe.spin_for(0.3)     # the last tick's /diagnostics, published after its state
     values = adapters.diagnostics_values(play.diags.last, "controller")
     assert values["lockstep_instants_held"] >= len(reordered)
     assert values["lockstep_odometry_timeouts"] == 0 and values["status"] == "TRACKING"

@@ -184,6 +184,10 @@ class ControllerNode(Node):
             return
         # A newer instant replaces one still waiting: its odometry comes after that one's.
         self._instant = (t_ns, odom_ns, self._steady.now().nanoseconds)
+        if self._last_odom_ns < odom_ns:
+            # Its odometry is usually here already, queued behind it in this wait: taken
+            # now, so that only an instant that came before its odometry waits (counted).
+            drain(self._odom_sub, self._take_odom)
         if not self._release_instant():
             self._instants_held += 1
 
