@@ -70,7 +70,8 @@ CONTROLLER_NODE_PARAMETERS: dict[str, Param] = {
     "clock_timeout": Param(0.5, "with use_sim_time: zero command when /clock has not advanced "
                                 "for this long of wall time, s", 0.01, 60.0),
     "lockstep": Param(False, "with use_sim_time, on this package's simulator in lockstep: "
-                             "/clock and odom taken reliably, so that no instant is lost "
+                             "the time from its lockstep instants (each once its odometry "
+                             "has come) and odom, both reliable, so that no instant is lost "
                              "(read-only; a robot's driver: false, odom best effort)"),
     "goal_xy_tolerance": Param(0.05, "after the reference ends: the goal (its last pose) is "
                                      "reached within this distance, m (0: no goal check, "
@@ -176,7 +177,9 @@ RECORDER_NODE_PARAMETERS: dict[str, Param] = {
                          choices=("none", "zstd", "lz4")),
     "fsync": Param(True, "fsync the file at every flush (by a thread of the writer), so a "
                          "power loss loses no more than a SIGKILL"),
-    "queue_depth": Param(2000, "history depth of each subscription", 1, 1_000_000),
+    "queue_depth": Param(20000, "history depth of each subscription (deeper than its "
+                                "publishers', so that what they resend after a stall fits)",
+                         1, 1_000_000),
     "diagnostics_period": Param(1.0, "time between /diagnostics reports, s", 1e-2, 3600.0),
 }
 

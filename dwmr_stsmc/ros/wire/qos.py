@@ -3,20 +3,34 @@
 ``REFERENCE`` is the latched reference: reliable and transient-local, depth 1, so a late
 subscriber (a restarted controller, the recorder) gets the current Path. ``ODOMETRY`` is how
 the controller listens to a driver: best effort, which matches reliable and best-effort
-publishers alike, and a late sample is worth less than the next one. In lockstep on this
-package's simulator the controller takes its odometry as ``LOCKSTEP_ODOMETRY`` and its
-``/clock`` as ``CLOCK`` (the simulator's ``/clock`` publisher's QoS) instead, both
-reliable as the simulator publishes them: a best-effort sample that DDS drops (the
-shared-memory port of a process starved of CPU overflows, and best-effort samples are then
-discarded, not repaired) is an instant the controller never answers, where a reliable one is
-sent again. rclpy's own ``/clock`` subscription is best effort, depth 1, with no way to
-change it. ``DATA`` is every per-tick topic the nodes publish (odometry, ground
+publishers alike, and a late sample is worth less than the next one; off lockstep the
+controller's time is rclpy's (wall time, or its ``/clock`` subscription: best effort, depth
+1, with no way to change it). In lockstep on this package's simulator the controller takes
+its odometry as ``LOCKSTEP_ODOMETRY`` and its time from the simulator's ``lockstep`` topic
+as ``LOCKSTEP`` instead (no ``/clock``), both reliable as the simulator publishes them: a
+best-effort sample that DDS drops (the shared-memory port of a process starved of CPU
+overflows, and best-effort samples are then discarded, not repaired) is an instant the
+controller never answers, where a reliable one is sent again. Sent again by its own writer:
+the odometry and the instant come from two writers, and one's repair can come after the
+other's next sample, so each instant carries the stamp of the newest odometry sent before
+it, and the controller ticks on it only once it has that sample. ``CLOCK`` is the
+simulator's ``/clock``, for every other node (rclpy's best-effort subscriptions and the
+recorder's reliable one both match it).
+``DATA`` is every per-tick topic the nodes publish (odometry, ground
 truth, commands, reference samples, ``controller_state``, ``/tf``): reliable and 5000 deep,
-so that a recorder starved of CPU for a few seconds (in lockstep, thousands of messages)
-catches up instead of losing messages; a subscriber with a shallow queue (a robot's
-driver) still sees only its newest few. ``PLAN`` is how the reference node listens to a
-planner's ``plan``: reliable and volatile, depth 1 (the newest plan is what counts), which
-matches nav2's planner server (reliable, volatile) and transient-local publishers alike.
+so that a recorder starved of CPU, or stopped altogether, catches up instead of losing
+messages: a writer keeps what a reliable subscriber has not acknowledged yet, up to its
+depth, and sends it again once the subscriber is back (5000 is 1.25 s of odometry at 4000 a
+second, a lockstep run at 20x real time); beyond that the oldest go. The writers are no
+deeper because a writer slows down with what it holds unacknowledged: with the recorder
+stopped, a publish took up to 0.12 s at depth 5000 and up to 0.5 s at 20000, the lockstep's
+wait for a command (docs/reliability.md). The recorder's subscriptions are deeper than the
+writers (its ``queue_depth``, 20000): what the writers send again at once after a stall
+must fit, with what comes meanwhile, or the subscription drops the oldest of it. A
+subscriber with a shallow queue (a robot's driver) still sees only its newest few. ``PLAN``
+is how the reference node listens to a planner's ``plan``: reliable and volatile, depth 1
+(the newest plan is what counts), which matches nav2's planner server (reliable, volatile)
+and transient-local publishers alike.
 ``ACTION_SERVICES`` are the goal, cancel and result services of the reference node's
 FollowPath server: :data:`ACTION_QUEUE` requests deep. At rclpy's default of 10, the goals of
 a burst beyond that get no answer at all: the server takes one request a wait, and DDS keeps
@@ -37,9 +51,12 @@ ODOMETRY = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
 # simulator's repeats while paused are all taken at the next tick; deep enough that none is
 # pushed out of the queue while the controller is starved.
 LOCKSTEP_ODOMETRY = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
-# The simulator's /clock, and the lockstep controller's subscription to it: every instant
-# is taken, in order.
+# The simulator's /clock: reliable, which best-effort and reliable subscribers both match.
 CLOCK = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+# The lockstep's instants (the simulator's publisher and the controller's subscription):
+# every one taken, in order. One is sent per command answered (and one every 0.2 s while
+# the simulator holds), so a few tens cover a controller starved for seconds.
+LOCKSTEP = QoSProfile(depth=20, reliability=ReliabilityPolicy.RELIABLE)
 DATA = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE)
 PLAN = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                   durability=DurabilityPolicy.VOLATILE)
@@ -82,7 +99,9 @@ def offered_qos(profile) -> dict:
 
 
 def subscription_qos(profiles, depth: int) -> QoSProfile:
-    """Match the publishers (as rosbag2 does): reliable / transient-local only if all offer it."""
+    """Match the publishers (as rosbag2 does): reliable / transient-local only if all offer it.
+    ``depth`` is the caller's: the graph does not tell a publisher's depth (discovery carries
+    no history), so it cannot be matched."""
     reliable = bool(profiles) and all(p.reliability == ReliabilityPolicy.RELIABLE for p in profiles)
     latched = bool(profiles) and all(p.durability == DurabilityPolicy.TRANSIENT_LOCAL
                                      for p in profiles)
