@@ -6,6 +6,7 @@ bring the robot to rest. A simulator (the robot's driver) that dies and comes ba
 controller stops on stale odometry and resumes on the new one, without a restart.
 """
 
+import re
 import signal
 import time
 
@@ -16,7 +17,7 @@ from nav_msgs.msg import Odometry
 from dwmr_stsmc.core.plant import PowerbotParams
 from dwmr_stsmc.ros.wire import adapters
 from support.defaults import ODOM_PERIOD, ODOM_TIMEOUT, PERIOD, WATCHDOG_S
-from support.nodes import ros_runs, start_pose, wait_log
+from support.nodes import LOGGED_AT, logged_ns, ros_runs, start_pose, wait_log
 from support.robots import start_tracking, yaw_of
 from support.watch import Watch, median_max
 
@@ -48,7 +49,10 @@ def signalled(tmp_path_factory):
                 run.probe.spin_for(0.3)
                 zero_ns = watch.first_zero_after(sent_ns)
                 last = adapters.twist_from_msg(watch.cmds.last)[:2]
-                runs.append({"delay": (zero_ns - sent_ns) * 1e-9 if zero_ns else np.inf,
+                said = re.search(LOGGED_AT + rf"stopped \({sig.name}\): zero command published",
+                                 ctrl.log_text())
+                runs.append({"delay": (logged_ns(said) - sent_ns) * 1e-9 if said else np.inf,
+                             "received": (zero_ns - sent_ns) * 1e-9 if zero_ns else np.inf,
                              "last_is_zero": last == (0.0, 0.0), "code": code,
                              "log": ctrl.log_text()})
         out[sig.name] = runs
@@ -59,11 +63,16 @@ def signalled(tmp_path_factory):
 def test_signal_publishes_a_zero_command_before_exit(signalled, sig):
     runs = signalled[sig]
     med, worst = median_max([r["delay"] for r in runs])
-    print(f"{sig} while driving, {len(runs)} runs: zero command received median "
-          f"{med * 1e3:.1f} ms, max {worst * 1e3:.1f} ms after the signal; exit codes "
+    received = max(r["received"] for r in runs)
+    print(f"{sig} while driving, {len(runs)} runs: zero command published (the controller's "
+          f"log) median {med * 1e3:.1f} ms, max {worst * 1e3:.1f} ms after the signal, "
+          f"received here at most {received * 1e3:.1f} ms after; exit codes "
           f"{[r['code'] for r in runs]}")
     assert all(r["last_is_zero"] for r in runs)
+    # The controller's own time of its zero command; where this process received it also
+    # carries this process's lag on a busy machine, held to the strictest driver watchdog.
     assert worst <= SIGNAL_BOUND_S
+    assert received < min(WATCHDOGS_S.values())
     assert all(r["code"] == 0 and f"stopped ({sig}): zero command published" in r["log"]
                for r in runs)
 

@@ -244,7 +244,10 @@ def test_backward_clock_jump_tracks_again_within_two_ticks(sim_rig):
     run, ctrl, watch, clock = sim_rig
     # 4 s on, a jump of 3 s back lands about a second into the reference: a jump to before
     # its first stamp holds still until then ("not started"), which is not what is measured.
-    run.probe.spin_for(4.0)
+    # In the test's own sim time: on a busy machine its 5 ms steps come late, and 4 s of wall
+    # time can be less than 3.5 s of it.
+    start_ns = clock.t_ns
+    assert run.spin_until(lambda: clock.t_ns >= start_ns + 4_000_000_000, 30.0)
     log_at = len(ctrl.log_text())
     clock.jump(-3.0)
     line = wait_log(run, ctrl, r"clock jumped back from [\d.]+ s to [\d.]+ s", 5.0, since=log_at)

@@ -29,6 +29,17 @@ def state_fields(msg) -> dict:
     return row
 
 
+def _made_since(stamp_ns: int, since_ns: int) -> bool:
+    """Whether a message the controller stamped ``stamp_ns`` was made after ``since_ns``
+    (this process's wall time), as far as its stamp tells: a message received after
+    ``since_ns`` may have waited in this process's queue on a busy machine. A stamp in sim
+    time (not within a day of the wall clock) tells nothing, and the reception decides."""
+    return abs(stamp_ns - since_ns) > DAY_NS or stamp_ns >= since_ns
+
+
+DAY_NS = 86_400 * 1_000_000_000
+
+
 class Watch:
     """What the controller publishes, as the probe receives it."""
 
@@ -89,12 +100,13 @@ class Watch:
 
     # --- state and diagnostics ------------------------------------------------------
     def state_rows(self, since_ns: int = 0) -> list[dict]:
-        return [state_fields(m) for t, m in self.states.items if t >= since_ns]
+        rows = (state_fields(m) for t, m in self.states.items if t >= since_ns)
+        return [r for r in rows if _made_since(r["t_ns"], since_ns)]
 
     def diagnostics(self, since_ns: int = 0) -> list[dict]:
         out = []
         for t, m in self.diags.items:
-            if t < since_ns:
+            if t < since_ns or not _made_since(adapters.time_to_ns(m.header.stamp), since_ns):
                 continue
             values = adapters.diagnostics_values(m, "controller")
             if values is not None:
