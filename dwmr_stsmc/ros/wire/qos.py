@@ -15,7 +15,10 @@ the odometry and the instant come from two writers, and one's repair can come af
 other's next sample, so each instant carries the stamp of the newest odometry sent before
 it, and the controller ticks on it only once it has that sample. ``CLOCK`` is the
 simulator's ``/clock``, for every other node (rclpy's best-effort subscriptions and the
-recorder's reliable one both match it).
+recorder's reliable one both match it), as deep as ``DATA``: the recorder logs each message
+at the ``/clock`` that arrived before it, so a recorder held back must still get every
+``/clock`` of the stretch (at depth 10 the writer overwrote them, and odometry was logged up
+to 0.9 s after its stamp).
 ``DATA`` is every per-tick topic the nodes publish (odometry, ground
 truth, commands, reference samples, ``controller_state``, ``/tf``): reliable and 5000 deep,
 so that a recorder starved of CPU, or stopped altogether, catches up instead of losing
@@ -51,13 +54,13 @@ ODOMETRY = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
 # simulator's repeats while paused are all taken at the next tick; deep enough that none is
 # pushed out of the queue while the controller is starved.
 LOCKSTEP_ODOMETRY = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
-# The simulator's /clock: reliable, which best-effort and reliable subscribers both match.
-CLOCK = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 # The lockstep's instants (the simulator's publisher and the controller's subscription):
 # every one taken, in order. One is sent per command answered (and one every 0.2 s while
 # the simulator holds), so a few tens cover a controller starved for seconds.
 LOCKSTEP = QoSProfile(depth=20, reliability=ReliabilityPolicy.RELIABLE)
 DATA = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE)
+# The simulator's /clock: reliable, which best-effort and reliable subscribers both match.
+CLOCK = QoSProfile(depth=DATA.depth, reliability=ReliabilityPolicy.RELIABLE)
 PLAN = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                   durability=DurabilityPolicy.VOLATILE)
 # Requests of one burst a client may send that are all answered; each held is a goal's
