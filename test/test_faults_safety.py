@@ -156,12 +156,14 @@ def test_restarted_controller_does_not_restart_the_trajectory_under_a_robot_far_
         run.probe.spin_for(7.0)            # the reference passes the robot ~5 s after it starts
         refs = [(t, m.pose.pose.position) for t, m in watch.refs.items if t > restarted]
         closest = min(math.hypot(p.x - frozen[0], p.y - frozen[1]) for _, p in refs)
-        cmds = watch.commands(restarted)
+        # The new controller's ticks by their own stamps: a command of the killed one can
+        # still reach this process after the restart on a busy machine.
+        cmds = np.array([(r["v_cmd"], r["w_cmd"]) for r in watch.state_rows(restarted)])
         print(f"restart: {line.group(0)}; reference came within {closest:.3f} m of the robot; "
-              f"{cmds.shape[0]} commands, all zero: {not np.any(cmds[:, 1:])}")
+              f"{cmds.shape[0]} ticks, all zero: {not np.any(cmds)}")
         assert closest < DIST_STOP
         assert cmds.shape[0] > 0.5 * 7.0 / PERIOD  # it kept ticking: zeros, not silence
-        assert not np.any(cmds[:, 1:])
+        assert not np.any(cmds)
 
 
 # --- 2. a restarted controller ramps from the robot's state ---------------------------------
