@@ -4,7 +4,7 @@
   <!-- Named nav2_msgs on purpose: the same import works here and with the real package. -->
   <name>nav2_msgs</name>
   <version>1.3.0</version>
-  <description>Test stand-in for nav2_msgs: only action/FollowPath, the ROS 2 Jazzy definition.</description>
+  <description>Test stand-in for nav2_msgs: only action/FollowPath and msg/SpeedLimit, the ROS 2 Jazzy definitions.</description>
   <maintainer email="dev@dwmr.invalid">dwmr_stsmc developers</maintainer>
   <license>Apache-2.0</license>
 
