@@ -48,7 +48,8 @@ def predict_pose(odom: Odometry, t: float) -> Pose:
 
 def control_step(controller: Controller, ref, odom: Odometry, t: float, dt: float, *,
                  prev: tuple[float, float] | None = None, period: float = CONTROL_PERIOD,
-                 predict: bool = True) -> tuple[TrackingError, ControlOutput]:
+                 predict: bool = True, v_limit: float = 0.0
+                 ) -> tuple[TrackingError, ControlOutput]:
     """One control instant ``t``: the pose the controller believes (the odometry sample,
     predicted to ``t`` when ``predict``), the tracking error (10) against the reference
     sample ``ref`` and the controller's step over ``dt``. Shared by :func:`run_closed_loop`
@@ -57,11 +58,18 @@ def control_step(controller: Controller, ref, odom: Odometry, t: float, dt: floa
     The command stays within the rate limits of the previous command ``prev`` (the first
     step after a (re)start has ``dt = 0`` and ``prev`` the robot's measured velocity: the
     command then ramps from what the robot does, over one ``period``); ``prev=None`` is
-    the odometry's own twist."""
+    the odometry's own twist.
+
+    ``v_limit > 0`` (a speed limit) narrows the box to ``|v_c| <= v_limit`` as far as the
+    rate limits allow (from above it, the nearest edge they reach), so that the integral
+    terms do not wind up against it either; 0 leaves the box as it is."""
     measured = predict_pose(odom, t) if predict else Pose(odom.x, odom.y, odom.theta)
     err = tracking_error(measured, ref.pose)
     prev_v, prev_w = (odom.v, odom.w) if prev is None else prev
     box = controller.rate_box(prev_v, prev_w, dt if dt > 0.0 else period)
+    if v_limit > 0.0:
+        box = box._replace(v_lo=max(box.v_lo, min(-v_limit, box.v_hi)),
+                           v_hi=min(box.v_hi, max(v_limit, box.v_lo)))
     return err, controller.step(err, ref, dt, box=box)
 
 

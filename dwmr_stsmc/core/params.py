@@ -37,6 +37,8 @@ class Param:
             return "true or false"
         if self.low is None:
             return type(self.default).__name__
+        if math.isinf(self.high):       # unbounded above: no finite value reaches it
+            return f"[{self.low:g}, inf)"
         return f"[{self.low:g}, {self.high:g}]"
 
 
