@@ -25,6 +25,10 @@ controller:
     goal_xy_tolerance: 0.05    # m: after the reference ends, the goal is reached within this
     goal_theta_tolerance: 0.1  # rad   ... and this (zero command, GOAL_REACHED); 0 xy: off
     goal_settle_time: 1.0      # s: closing on the goal outside the tolerance, at most
+    # Speed limit (also nav2's speed_limit topic, nav2_msgs/SpeedLimit, when nav2_msgs is
+    # installed): the reference is slowed down to keep |v_r| within it (0: no limit).
+    speed_limit: 0.0           # m/s
+    speed_limit_accel: 0.5     # m/s^2: how hard the slowed reference may change speed
     # sliding surfaces (12)
     k1: 1.0
     k2: 5.0

@@ -6,11 +6,12 @@ import math
 import numpy as np
 import pytest
 
+from dwmr_stsmc.bag.state import STATE_FIELDS, state_delay_ns, state_time_ns
 from dwmr_stsmc.core.closed_loop import CONTROL_PERIOD
 from dwmr_stsmc.core.run_config import RunConfig
 from dwmr_stsmc.core.timed_path import TimedPath, sample_times, sample_trajectory
 from dwmr_stsmc.core.trajectories import make_trajectory
-from dwmr_stsmc.ros.nodes.control_loop import ControlLoop
+from dwmr_stsmc.ros.nodes.control_loop import SPEED_LIMIT_HEADROOM, ControlLoop
 from dwmr_stsmc.ros.nodes.control_status import ClockWatch, Status
 from dwmr_stsmc.ros.params import controller_config
 from dwmr_stsmc.ros.wire.adapters import OdomSample
@@ -590,3 +591,80 @@ def test_a_safety_stop_while_moving_is_still_immediate():
     assert loop.tick(t).v > 0.3
     tick = loop.tick(t + 20 * T_NS)              # the odometry 0.3 s old
     assert tick.status is Status.ODOMETRY_STALE and (tick.v, tick.w) == (0.0, 0.0)
+
+
+# --- speed limits: the reference followed at a progress time s ------------------------
+
+def _on_plant(loop, seconds, *, each=None):
+    """``loop`` on C1 against the nominal plant for ``seconds``: its ticks."""
+    exp = RunConfig.of("C1", "stsmc", "nominal", duration=seconds)
+    traj, _, plant = exp.build()
+    times = sample_times(traj, horizon=seconds + 1.0)
+    x, y, yaw = sample_trajectory(traj, times)
+    loop.set_reference(TimedPath(times + START, x, y, yaw))
+    ticks = []
+    for k in range(int(round(seconds / CONTROL_PERIOD)) + 1):
+        if each is not None:
+            each(loop, k)
+        for o in plant.take_odometry():
+            loop.on_odometry(OdomSample(START + round(o.t * 1e9), o.x, o.y, o.theta, o.v, o.w,
+                                        *FRAMES))
+        tick = loop.tick(START + k * T_NS)
+        ticks.append((tick, loop.state_values(tick)))
+        plant.command(k * CONTROL_PERIOD, tick.v, tick.w)
+        plant.advance((k + 1) * CONTROL_PERIOD)
+    return ticks
+
+
+def test_a_limit_above_the_reference_speed_leaves_every_tick_as_without_one():
+    free = _on_plant(ControlLoop(controller_config({})), 6.0)
+    high = _on_plant(ControlLoop(controller_config({"speed_limit": 0.6})), 6.0)
+    assert repr(free) == repr(high)              # bit for bit (repr: exact floats)
+
+
+@pytest.mark.parametrize("how", ["parameter", "message"])
+def test_under_a_speed_limit_the_robot_keeps_within_it_and_tracks_the_slowed_reference(how):
+    free = _on_plant(ControlLoop(controller_config({})), 20.0)
+    if how == "parameter":
+        loop = ControlLoop(controller_config({"speed_limit": 0.3}))
+        ticks = _on_plant(loop, 20.0)
+    else:   # 50 % of v_max 0.6, from 5 s on, at speed
+        loop = ControlLoop(controller_config({"v_max": 0.6}))
+        ticks = _on_plant(loop, 20.0, each=lambda lp, k: k == 333 and lp.set_speed_limit(
+            50.0, percentage=True))
+    assert loop.speed_limit == pytest.approx(0.3)
+    v = np.array([t.v for t, _ in ticks])
+    ref_v = np.array([t.ref.v for t, _ in ticks])
+    e = np.array([t.err.distance for t, _ in ticks])
+    e_free = np.array([t.err.distance for t, _ in free])
+    after = slice(int(7.0 / CONTROL_PERIOD), None)   # the braking to the limit is over
+    print(f"{how}: max |v| {np.max(np.abs(v[after])):.4f} m/s (limit 0.3), max |v_r| "
+          f"{np.max(np.abs(ref_v[after])):.4f}, e_rms {np.sqrt(np.mean(e ** 2)):.2e} m "
+          f"(unlimited {np.sqrt(np.mean(e_free ** 2)):.2e}), delay "
+          f"{loop.scaling.delay_ns * 1e-9:.3f} s, ds/dt {loop.scaling.rate:.3f}")
+    slowed = 0.3 * (1 - SPEED_LIMIT_HEADROOM)       # the reference, below the command's cap
+    assert np.max(np.abs(v[after])) <= 0.3 * (1 + 1e-12)
+    assert np.max(np.abs(ref_v[after])) <= slowed * (1 + 1e-9)
+    assert loop.scaling.rate == pytest.approx(slowed / 0.5)
+    assert np.sqrt(np.mean(e ** 2)) <= 2 * np.sqrt(np.mean(e_free ** 2))
+    assert loop.scaling.delay_ns > 5e9               # 13+ s at 0.6: the reference waited
+    # controller_state: s on the clock, exactly the stamp less the delay; ds/dt the rate.
+    row = dict(zip(STATE_FIELDS, ticks[-1][1], strict=True))
+    t_ns, _ = state_time_ns(row)
+    assert state_delay_ns(np.array([t_ns]), {k: np.array([row[k]]) for k in row})[0] \
+        == loop.scaling.delay_ns
+    assert row["ds_dt"] == loop.scaling.rate
+
+
+def test_a_bad_speed_limit_message_is_refused_counted_and_the_last_good_one_stays():
+    loop = ControlLoop(controller_config({}))
+    assert loop.set_speed_limit(0.4)
+    for bad in (-0.1, math.nan, math.inf, -math.inf):
+        assert not loop.set_speed_limit(bad)
+    assert loop.speed_limits_refused == 4
+    assert loop.speed_limit == 0.4
+    assert loop.set_speed_limit(0.0) and loop.speed_limit == 0.0     # 0: no limit
+    # Both a parameter and a message: the smaller holds.
+    loop.configure(controller_config({"speed_limit": 0.25}))
+    assert loop.set_speed_limit(20.0, percentage=True)               # 0.42 m/s of 2.1
+    assert loop.speed_limit == 0.25

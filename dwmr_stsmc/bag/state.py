@@ -18,6 +18,11 @@ v_raw w_raw          the command before the limits, m/s, rad/s
 v_cmd w_cmd          the command published, m/s, rad/s
 period               measured time since the previous tick, s
 odom_age             control instant minus the stamp of the odometry used, s
+s_sec                the progress time s the reference was taken at, on the controller's
+s_nsec               clock: whole seconds and nanoseconds (integers, as the stamp); the
+                     stamp minus s is the delay accumulated under speed limits
+ds_dt                the progress rate ds/dt in [0, 1] (1: on schedule) that scaled the
+                     reference's velocities
 ===================  ======================================================================
 
 Fields that do not exist at a tick (no reference, stale odometry) are NaN; the command
@@ -28,7 +33,9 @@ holds integers only up to 2**53, and epoch nanoseconds are about 1.8e18, so one 
 could not hold the stamp. Bags recorded before these two fields have one field ``t``
 (float seconds; at epoch times its steps are 0.2 us): they are still read, their times
 marked as not exact (:func:`state_time_ns`), and the tools snap those to the stamps they
-approximate (:func:`dwmr_stsmc.analysis.evaluate.snap_times`).
+approximate (:func:`dwmr_stsmc.analysis.evaluate.snap_times`). Bags recorded before the
+progress fields (:data:`PROGRESS_FIELDS`) lack them: they were on schedule
+(:func:`state_delay_ns`).
 """
 
 from __future__ import annotations
@@ -37,10 +44,12 @@ import numpy as np
 
 STATE_TYPE = "std_msgs/msg/Float64MultiArray"
 STATE_FIELDS = ("stamp_sec", "stamp_nsec", "x_e", "y_e", "theta_e", "e", "sigma_v", "sigma_w",
-                "int_v", "int_w", "v_raw", "w_raw", "v_cmd", "w_cmd", "period", "odom_age")
+                "int_v", "int_w", "v_raw", "w_raw", "v_cmd", "w_cmd", "period", "odom_age",
+                "s_sec", "s_nsec", "ds_dt")
 STATE_LABEL = ",".join(STATE_FIELDS)
 STAMP_FIELDS = ("stamp_sec", "stamp_nsec")
 LEGACY_TIME_FIELD = "t"      # float seconds, in bags recorded before STAMP_FIELDS
+PROGRESS_FIELDS = ("s_sec", "s_nsec", "ds_dt")    # absent in bags recorded before them
 
 
 def state_row(t_ns: int, **fields: float) -> tuple[float, ...]:
@@ -78,5 +87,20 @@ def state_time_ns(fields) -> tuple:
     return round(t * 1e9), False
 
 
-__all__ = ["LEGACY_TIME_FIELD", "STAMP_FIELDS", "STATE_FIELDS", "STATE_LABEL", "STATE_TYPE",
-           "state_row", "state_time_ns", "time_fields"]
+def state_delay_ns(t_ns: np.ndarray, fields) -> np.ndarray:
+    """The delay accumulated at each control instant ``t_ns`` (integer ns, as from
+    :func:`state_time_ns`): the stamp minus the progress time of :data:`PROGRESS_FIELDS` in
+    ``fields`` (columns by name), as float ns; NaN where no reference was followed, and
+    zeros for a bag recorded before those fields."""
+    t_ns = np.asarray(t_ns, dtype=np.int64)
+    if not all(n in fields for n in PROGRESS_FIELDS[:2]):
+        return np.zeros(t_ns.shape)
+    sec, nsec = np.asarray(fields["s_sec"]), np.asarray(fields["s_nsec"])
+    valid = np.isfinite(sec) & np.isfinite(nsec)
+    s_ns = (np.where(valid, sec, 0).astype(np.int64) * 1_000_000_000
+            + np.where(valid, nsec, 0).astype(np.int64))
+    return np.where(valid, (t_ns - s_ns).astype(float), np.nan)
+
+
+__all__ = ["LEGACY_TIME_FIELD", "PROGRESS_FIELDS", "STAMP_FIELDS", "STATE_FIELDS", "STATE_LABEL",
+           "STATE_TYPE", "state_delay_ns", "state_row", "state_time_ns", "time_fields"]

@@ -23,6 +23,7 @@ and the params-file helpers are tested without ``rclpy.init()``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, fields, replace
 
 import yaml
@@ -81,6 +82,14 @@ CONTROLLER_NODE_PARAMETERS: dict[str, Param] = {
     "goal_settle_time": Param(1.0, "after the reference ends outside the goal tolerance: keep "
                                    "closing on its last pose this long, s, then hold still",
                               0.0, 60.0),
+    "speed_limit": Param(0.0, "largest speed of the reference followed, m/s (0: no limit): "
+                              "the reference is slowed down, its progress rate ds/dt in "
+                              "[0, 1], so that |v_r| stays within it; with a speed_limit "
+                              "message as well, the smaller of the two holds",
+                         0.0, math.inf),
+    "speed_limit_accel": Param(0.5, "under a speed limit the slowed reference's |dv_r/dt| "
+                                    "stays within this and accel_v_max, m/s^2 (the reference "
+                                    "node's accel_limit by default)", 1e-3, 100.0),
 }
 
 # --- simulator node -------------------------------------------------------------------
@@ -322,6 +331,8 @@ class ControllerConfig:
     goal_xy_tolerance: float
     goal_theta_tolerance: float
     goal_settle_time: float
+    speed_limit: float
+    speed_limit_accel: float
     gains: tuple[tuple[str, object], ...]
 
     @property

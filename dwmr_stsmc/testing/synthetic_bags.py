@@ -16,6 +16,7 @@ import numpy as np
 
 from dwmr_stsmc.bag.state import (
     LEGACY_TIME_FIELD,
+    PROGRESS_FIELDS,
     STAMP_FIELDS,
     STATE_FIELDS,
     STATE_TYPE,
@@ -220,7 +221,9 @@ def synthesize_closed_loop(path: str | Path, *, trajectory: str = "C1",
                    if state else None)
         rng = np.random.default_rng(seed)
         T = store.types
-        fields = STATE_FIELDS[len(STAMP_FIELDS):] if legacy_state else STATE_FIELDS
+        # A legacy bag predates the stamp fields and the progress fields after them.
+        kept = len(STATE_FIELDS) - len(PROGRESS_FIELDS)
+        fields = STATE_FIELDS[len(STAMP_FIELDS):kept] if legacy_state else STATE_FIELDS
         fields = (LEGACY_TIME_FIELD, *fields) if legacy_state else fields
         layout = T["std_msgs/msg/MultiArrayLayout"](
             dim=[T["std_msgs/msg/MultiArrayDimension"](label=",".join(fields), size=len(fields),
@@ -257,9 +260,11 @@ def synthesize_closed_loop(path: str | Path, *, trajectory: str = "C1",
                                    e=err.distance, sigma_v=out.sigma_v, sigma_w=out.sigma_w,
                                    int_v=out.int_v, int_w=out.int_w, v_raw=out.v_raw,
                                    w_raw=out.w_raw, v_cmd=v_rec, w_cmd=out.w, period=period,
-                                   odom_age=(tick - ns(odom.t - t_start)) * 1e-9)
+                                   odom_age=(tick - ns(odom.t - t_start)) * 1e-9,
+                                   s_sec=tick // 1_000_000_000, s_nsec=tick % 1_000_000_000,
+                                   ds_dt=1.0)
                 if legacy_state:
-                    values = (tick * 1e-9, *values[len(STAMP_FIELDS):])
+                    values = (tick * 1e-9, *values[len(STAMP_FIELDS):kept])
                 msg = T[STATE_TYPE](layout=layout, data=np.array(values, dtype=float))
                 writer.write(c_state, tick + 2000, bytes(ser(msg, STATE_TYPE)))
             cmds.append((t - t_start, out.v, out.w))

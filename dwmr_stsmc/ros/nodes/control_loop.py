@@ -37,6 +37,19 @@ restarts a relative reference at the next trackable tick; absolute references ke
 stamps. A reference that has ended stays ended: its end is kept as far behind the clock as
 it was, so a jump alone never drives a finished path again; a reference published again
 (``dwmr play --loop`` republishes the latched one) starts again.
+
+Speed limits. Under a speed limit (the ``speed_limit`` parameter, or a ``speed_limit``
+message: :meth:`ControlLoop.set_speed_limit`; the smaller holds) the reference is followed
+at a progress time ``s`` instead of the clock (:mod:`dwmr_stsmc.core.time_scaling`): its
+pose, velocities and feed-forward are taken at ``s`` and its velocities scaled by ``ds/dt``,
+the largest rate in [0, 1] that keeps ``|v_r|`` within the limit less
+:data:`SPEED_LIMIT_HEADROOM`, reached within ``speed_limit_accel`` (and ``accel_v_max``,
+``accel_w_max``). The command is capped at the limit (while the slowed reference still
+brakes towards it, at the headroom above that reference), within the rate limits, and
+STSMC's integral terms do not wind up against the cap. The reference's start, end and
+goal shift by the delay ``t - s`` accumulated. A new reference is a new schedule: its delay
+starts at zero (the rate carries over); a relative one restarted after a clock jump too.
+Without a limit, and while no delay has accumulated, the tick is exactly the unscaled one.
 """
 
 from __future__ import annotations
@@ -50,6 +63,7 @@ from dwmr_stsmc.core.controllers import gains_for, make_controller
 from dwmr_stsmc.core.errors import ConfigError, NonFiniteInputError, TrajectoryError
 from dwmr_stsmc.core.geometry import Pose, saturate, tracking_error, wrap_angle
 from dwmr_stsmc.core.plant import Odometry
+from dwmr_stsmc.core.time_scaling import TimeScaling, scale, target_rate
 from dwmr_stsmc.core.timed_path import TimedPath
 from dwmr_stsmc.core.trajectories import RefSample
 from dwmr_stsmc.ros.nodes.control_status import (
@@ -64,6 +78,11 @@ from dwmr_stsmc.ros.nodes.control_status import (
     frame_without_slash,
 )
 from dwmr_stsmc.ros.params import ControllerConfig
+
+# Under a speed limit the reference is slowed to this fraction below it, and the command is
+# capped at the limit: the feedback keeps room to correct (STSMC's command chatters about
+# +-0.02 m/s around the reference on C1), and a robot that fell behind can catch up.
+SPEED_LIMIT_HEADROOM = 0.05
 
 
 class ControlLoop:
@@ -98,6 +117,14 @@ class ControlLoop:
         self.goal_reached_ns: int | None = None  # when the goal of this reference was reached
         self.goal_error: tuple[float, float] | None = None   # (m, rad) from it, after the end
         self.status = Status.NO_REFERENCE
+        self.scaling = TimeScaling(self.config.speed_limit_accel,
+                                   self.controller.gains.accel_w_max)
+        self._scaled_ns: int | None = None      # last tick at which s moved on
+        self._scale_dt = 0.0                    # the time since, s
+        self._progress_ns: int | None = None    # this tick's s on the node clock, or None
+        # The last good speed_limit message: (limit, percentage); (0, False) is no limit.
+        self.limit_message = (0.0, False)
+        self.speed_limits_refused = 0
 
     # --- inputs ---------------------------------------------------------------------
     def configure(self, config: ControllerConfig) -> bool:
@@ -120,6 +147,8 @@ class ControlLoop:
         trajectory republished), and is reset by the stop that an unusable one causes."""
         self.path = path
         self.anchor_ns = None if path is None or path.relative else 0
+        self.scaling.delay_ns = 0
+        self._scaled_ns = None
         self.ended = False
         self.goal_reached_ns = None
         self.goal_error = None
@@ -143,12 +172,14 @@ class ControlLoop:
             self.odom = None
             self._last_seq = None
             self._last_tick_ns = self._prev_tick_ns = None
+            self._scaled_ns = None
             self.controller.reset()
             if self.ended:
                 # Finished stays finished: the end as far behind the clock as before.
                 self.anchor_ns += now_ns - latest
             elif self.path is not None and self.path.relative:
                 self.anchor_ns = None
+                self.scaling.delay_ns = 0
             self._latest_ns = {s: now_ns for s in ("tick", "odometry")}  # seen once, by one
             return True
         if latest is None or now_ns > latest:
@@ -221,6 +252,26 @@ class ControlLoop:
         self.last_rejection = reason
         return False
 
+    def set_speed_limit(self, limit: float, percentage: bool = False) -> bool:
+        """Take a ``speed_limit`` message's limit (m/s, or percent of ``v_max`` with
+        ``percentage``; 0: no limit), or refuse a negative or non-finite one (counted in
+        :attr:`speed_limits_refused`; the last good one stays). Whether it was taken."""
+        if not (math.isfinite(limit) and limit >= 0.0):
+            self.speed_limits_refused += 1
+            return False
+        self.limit_message = (float(limit), bool(percentage))
+        return True
+
+    @property
+    def speed_limit(self) -> float:
+        """The speed limit in force, m/s (0: none): the smaller of the parameter's and the
+        last message's."""
+        value, percentage = self.limit_message
+        limits = [x for x in (self.config.speed_limit,
+                              value * 0.01 * self.controller.gains.v_max if percentage
+                              else value) if x > 0.0]
+        return min(limits) if limits else 0.0
+
     @property
     def direction(self) -> int | None:
         return None if self.path is None else self.path.direction
@@ -233,6 +284,7 @@ class ControlLoop:
             self._sample(t_ns)
 
     def tick(self, t_ns: int) -> Tick:
+        self._progress_ns = None
         self.observe_time(t_ns)
         period = math.nan if self._prev_tick_ns is None else (t_ns - self._prev_tick_ns) * 1e-9
         self._prev_tick_ns = t_ns
@@ -245,6 +297,7 @@ class ControlLoop:
 
     def hold(self, t_ns: int, status: Status) -> Tick:
         """A zero command for a reason found outside the tick (a lost clock: no ticks)."""
+        self._progress_ns = None
         return self._record(Tick(t_ns, status, 0.0, 0.0))
 
     def _brake(self, result: Tick) -> Tick:
@@ -284,7 +337,8 @@ class ControlLoop:
                 status = Status.NO_ODOMETRY if odom is None else Status.ODOMETRY_STALE
                 return self._stop(t_ns, status, period)
             self.anchor_ns = t_ns
-        offset = self.anchor_ns
+        self._progress(t_ns)
+        offset = self.anchor_ns + self.scaling.delay_ns
         start_ns, end_ns = path.start_ns + offset, path.end_ns + offset
         settling = self.ended or t_ns > end_ns
         if t_ns < start_ns and not settling:
@@ -296,10 +350,18 @@ class ControlLoop:
                 return done
         # Times relative to the path's start keep the float seconds small and exact.
         t = (t_ns - start_ns) * 1e-9
+        at_ns = max(t_ns, end_ns) if settling else t_ns
         try:         # once ended, the goal (its last pose), whatever the clock did since
-            ref = path.sample((max(t_ns, end_ns) if settling else t_ns) - offset, t)
+            ref = path.sample(at_ns - offset, t)
         except (TrajectoryError, ValueError):
             return self._stop(t_ns, Status.NON_FINITE, period)
+        self._progress_ns = at_ns - self.scaling.delay_ns
+        v_limit = 0.0
+        if not settling:
+            ref = self._scaled(ref)
+            limit = self.speed_limit
+            if limit > 0.0:      # the command too, with headroom over a reference still above
+                v_limit = max(limit, abs(ref.v) / (1.0 - SPEED_LIMIT_HEADROOM))
         if odom is None:
             return self._stop(t_ns, Status.NO_ODOMETRY, period, ref=ref)
         age = (t_ns - odom.t_ns) * 1e-9
@@ -315,7 +377,8 @@ class ControlLoop:
         prev = None if self._last_tick_ns is None else self._last_cmd
         try:
             err, out = control_step(self.controller, ref, core_odom, t, dt, prev=prev,
-                                    period=cfg.period, predict=cfg.predict_odometry)
+                                    period=cfg.period, predict=cfg.predict_odometry,
+                                    v_limit=v_limit)
         except (NonFiniteInputError, ConfigError):
             return self._stop(t_ns, Status.NON_FINITE, period, ref=ref, odom_age=age)
         distance = err.distance
@@ -333,6 +396,36 @@ class ControlLoop:
         status = Status.SETTLING if settling else Status.TRACKING
         return Tick(t_ns, status, saturate(v, v_max), saturate(w, w_max),
                     ref=ref, err=err, out=out, odom_age=age, period=period, distance=distance)
+
+    def _progress(self, t_ns: int) -> None:
+        """Move ``s`` on over the time since the last tick, while the reference is under
+        way (started, not ended); before its start and after its end ``s`` does not move."""
+        path = self.path
+        if self.ended or t_ns < path.start_ns + self.anchor_ns + self.scaling.delay_ns:
+            self._scaled_ns, self._scale_dt = None, 0.0
+            return
+        last = self._scaled_ns
+        dt_ns = 0 if last is None or t_ns <= last else t_ns - last
+        self.scaling.advance(dt_ns)
+        self._scaled_ns, self._scale_dt = t_ns, dt_ns * 1e-9
+
+    def _scaled(self, ref: RefSample) -> RefSample:
+        """``ref`` (the reference at ``s``) as followed: its velocities scaled by a rate
+        moved towards the target the speed limit sets; ``ref`` itself while on schedule."""
+        scaling = self.scaling
+        target = target_rate(ref.v, self.speed_limit * (1.0 - SPEED_LIMIT_HEADROOM))
+        if target == 1.0 and scaling.idle:
+            return ref
+        gains = self.controller.gains
+        scaling.accel_v = min(self.config.speed_limit_accel, gains.accel_v_max)
+        scaling.accel_w = gains.accel_w_max
+        return scaling.update(ref, target, self._scale_dt)
+
+    @property
+    def progress_ns(self) -> int | None:
+        """The last tick's progress time ``s`` on the node clock (None: no reference
+        followed at that tick)."""
+        return self._progress_ns
 
     def _at_goal(self, t_ns: int, end_ns: int, offset: int, period: float) -> Tick | None:
         """After the reference's end: the stop at the goal (``GOAL_REACHED``) or after the
@@ -356,16 +449,19 @@ class ControlLoop:
         return None
 
     def _sample(self, t_ns: int) -> RefSample | None:
-        """The reference at ``t_ns`` if it has started and not ended, else None."""
-        path, offset = self.path, self.anchor_ns
-        if offset is None:
+        """The reference at ``t_ns`` (at its progress time, scaled by the current rate) if it
+        has started and not ended, else None."""
+        path, scaling = self.path, self.scaling
+        if self.anchor_ns is None:
             return None
+        offset = self.anchor_ns + scaling.delay_ns
         if not path.start_ns + offset <= t_ns <= path.end_ns + offset:
             return None
         try:
-            return path.sample(t_ns - offset, (t_ns - path.start_ns - offset) * 1e-9)
+            ref = path.sample(t_ns - offset, (t_ns - path.start_ns - offset) * 1e-9)
         except (TrajectoryError, ValueError):
             return None
+        return ref if scaling.idle else scale(ref, scaling.rate, scaling.rate_dot)
 
     @property
     def reference_start(self) -> str:
@@ -389,6 +485,13 @@ class ControlLoop:
         else:
             sv, sw, iv, iw, vr, wr = (out.sigma_v, out.sigma_w, out.int_v, out.int_w,
                                       out.v_raw, out.w_raw)
+        progress = self._progress_ns
+        if progress is None:
+            s_sec = s_nsec = ds_dt = nan
+        else:
+            s_sec, s_nsec = divmod(progress, 1_000_000_000)
+            ds_dt = self.scaling.rate
         return state_row(tick.t_ns, x_e=x_e, y_e=y_e, theta_e=th_e, e=e, sigma_v=sv, sigma_w=sw,
                          int_v=iv, int_w=iw, v_raw=vr, w_raw=wr, v_cmd=tick.v, w_cmd=tick.w,
-                         period=tick.period, odom_age=tick.odom_age)
+                         period=tick.period, odom_age=tick.odom_age, s_sec=s_sec,
+                         s_nsec=s_nsec, ds_dt=ds_dt)

@@ -31,6 +31,18 @@ odometry. An instant whose odometry has not come within :data:`LOCKSTEP_ODOM_WAI
 wall time sets the time anyway (a warning, counted as ``lockstep_odometry_timeouts`` on
 ``/diagnostics``), so nothing hangs; the clock watchdog then watches the ``lockstep`` topic.
 SIGINT, SIGTERM and destruction publish a zero command first.
+
+Speed limits: the ``speed_limit`` parameter (m/s, 0: none) and, where ``nav2_msgs`` is
+importable, the ``speed_limit`` topic (``nav2_msgs/msg/SpeedLimit``, as nav2's
+controller_server takes it: ``speed_limit`` in m/s or, with ``percentage``, percent of
+``v_max``; 0: none; the header ignored; QoS :data:`dwmr_stsmc.ros.wire.qos.SPEED_LIMIT`). The
+smaller of the two holds: the reference is slowed down to keep its speed within it
+(:mod:`dwmr_stsmc.ros.nodes.control_loop`), and ``reference_sample`` is the slowed one. A
+negative or non-finite limit is refused: as a parameter with the reason, as a message
+ignored, logged and counted (``speed_limits_refused`` on ``/diagnostics``); the last good
+one stays. ``/diagnostics`` says the limit in force (``speed_limit_mps``), the progress rate
+(``ds_dt``) and the delay accumulated (``delay_s``); ``controller_state`` the progress time
+and rate of each tick.
 """
 
 from __future__ import annotations
@@ -145,6 +157,7 @@ class ControllerNode(Node):
         self._timer.wake_early_ns = TICK_WAKE_EARLY_NS    # executor.LeanExecutor: on time
         self._timer.before_due = self._before_tick
         self.create_service(Trigger, "~/reset", self._on_reset)
+        self._speed_limit_sub = self._subscribe_speed_limits()
         self._last_diag_wall = 0
         self.create_timer(HEARTBEAT_S, self._heartbeat, clock=self._steady)
         self._clock_watch = None
@@ -352,6 +365,30 @@ class ControllerNode(Node):
                                       f"({released.status.name}: {released.detail})")
         self._publish_diagnostics(now, force=True)
 
+    def _subscribe_speed_limits(self):
+        """nav2's ``speed_limit`` topic, where nav2_msgs is importable (the parameter
+        alone otherwise)."""
+        try:
+            from nav2_msgs.msg import SpeedLimit
+        except ImportError:
+            self.get_logger().info("nav2_msgs is not importable: no speed_limit topic "
+                                   "(the speed_limit parameter holds)")
+            return None
+        return self.create_subscription(SpeedLimit, "speed_limit", self._on_speed_limit,
+                                        qos.SPEED_LIMIT)
+
+    def _on_speed_limit(self, msg) -> None:
+        before = self.loop.speed_limit
+        if not self.loop.set_speed_limit(msg.speed_limit, msg.percentage):
+            self.get_logger().warning(
+                f"speed_limit ignored: {msg.speed_limit!r}"
+                f"{' %' if msg.percentage else ' m/s'} is not a finite limit >= 0 (the "
+                f"limit in force stays {before:g} m/s)", throttle_duration_sec=1.0)
+        elif self.loop.speed_limit != before:
+            self.get_logger().info(f"speed limit in force: {self.loop.speed_limit:g} m/s "
+                                   "(0: none)")
+        self._publish_diagnostics(self.get_clock().now().nanoseconds, force=True)
+
     def _on_reset(self, request, response):
         """``~/reset``: release a latched stop (the next tick stops again if its cause
         persists)."""
@@ -528,7 +565,11 @@ class ControllerNode(Node):
                                      else self.loop.goal_error[0],
                   "goal_heading_error_rad": math.nan if self.loop.goal_error is None
                                             else self.loop.goal_error[1],
-                  "predict_odometry": self.config.predict_odometry}
+                  "predict_odometry": self.config.predict_odometry,
+                  "speed_limit_mps": self.loop.speed_limit,
+                  "speed_limits_refused": self.loop.speed_limits_refused,
+                  "ds_dt": self.loop.scaling.rate,
+                  "delay_s": self.loop.scaling.delay_ns * 1e-9}
         values.update({f"count_{s.name.lower()}": n for s, n in self.loop.counts.items() if n})
         values.update(self.timing.summary)
         self._diag_pub.publish(adapters.diagnostics_msg(

@@ -60,6 +60,11 @@ LOCKSTEP = QoSProfile(depth=20, reliability=ReliabilityPolicy.RELIABLE)
 DATA = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE)
 PLAN = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                   durability=DurabilityPolicy.VOLATILE)
+# nav2's speed limits (nav2_msgs/SpeedLimit on speed_limit): as nav2's controller_server
+# (Jazzy) subscribes them, rclcpp::QoS(10): reliable, volatile, keep last 10; its publishers
+# (the costmap's speed filter, the route server) offer the same.
+SPEED_LIMIT = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE)
 # Requests of one burst a client may send that are all answered; each held is a goal's
 # path, so the depth bounds the memory a burst can take.
 ACTION_QUEUE = 100
