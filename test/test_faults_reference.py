@@ -255,11 +255,12 @@ def test_replaced_reference_out_of_reach_stops_and_reports(rig):
     # since reports reach this process late on a busy machine).
     assert run.spin_until(lambda: watch.last_diagnostics()["status"] == "TOO_FAR", 5.0)
     diag = watch.last_diagnostics()
-    first_zero = watch.first_zero_tick_after(sent_ns)
-    print(f"reference 3 m away: zero command at the tick {(first_zero - sent_ns) * 1e-6:.1f} ms "
-          f"after publication; status {diag['status']} (level {diag['_level']}): "
-          f"{diag['_message']}")
-    assert held
+    after = [((r["t_ns"] - latched_ns) * 1e-6, r["v_cmd"], r["w_cmd"])
+             for r in watch.state_rows() if r["t_ns"] > sent_ns]
+    print(f"reference 3 m away: latched {(latched_ns - sent_ns) * 1e-6:.1f} ms after "
+          f"publication; ticks since (ms after the latch, v, w): {after[:4]}; status "
+          f"{diag['status']} (level {diag['_level']}): {diag['_message']}")
+    assert held, after[:20]
     assert diag["_level"] == 2
 
 

@@ -30,8 +30,8 @@ def _clock(events):
     return [e.t_ns for e in events if e.kind == "clock"]
 
 
-def test_start_publishes_the_first_instant_clock_then_truth():
-    assert _kinds(_loop().start()) == ["instant", "clock", "truth"]
+def test_start_publishes_the_first_clock_instant_then_truth():
+    assert _kinds(_loop().start()) == ["clock", "instant", "truth"]
     assert _kinds(_loop(lockstep=False).start()) == ["clock", "truth"]
 
 
@@ -44,9 +44,9 @@ def test_lockstep_waits_for_the_command_then_advances_one_period():
     events = loop.on_command(0.5, 0.0, None, 0, 11 * MS)
     assert _clock(events) == [1000 * MS + STEP]
     assert loop.commands == 1 and loop.lockstep_timeouts == 0
-    # odometry due by the new instant, the instant, /clock, then its ground truth
+    # odometry due by the new instant, /clock, the instant, then its ground truth
     kinds = _kinds(events)
-    assert kinds[-3:] == ["instant", "clock", "truth"] and set(kinds[:-3]) == {"odom"}
+    assert kinds[-3:] == ["clock", "instant", "truth"] and set(kinds[:-3]) == {"odom"}
     assert all(e.t_ns <= 1000 * MS + STEP for e in events if e.kind == "odom")
 
 

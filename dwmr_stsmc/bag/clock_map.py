@@ -1,6 +1,6 @@
-"""Log times on sim time: the sim time at a moment of DDS reception, from ``/clock``'s
-arrivals (the recorder logs each message at the sim time it arrived, however late it takes
-it from its queue). Pure: times are ints in ns."""
+"""Log times on sim time: the sim time at a moment on the machine's clock, from the moments
+``/clock`` was published (the recorder logs each message at the sim time it was published
+at, however late DDS delivers it and the recorder takes it). Pure: times are ints in ns."""
 
 from __future__ import annotations
 
@@ -10,14 +10,14 @@ CLOCK_HISTORY = 100_000  # /clock arrivals remembered for the log times of queue
 
 
 class SimClockMap:
-    """The sim time at a moment of DDS reception: the value of the last ``/clock`` that
-    arrived at or before it (what the node's clock read then), from the arrivals of
-    ``/clock`` in order. Pure: times are ints in ns.
+    """The sim time at a moment: the value of the last ``/clock`` published at or before it
+    (what a node's clock read then), from the ``/clock`` updates in order, each with the
+    moment it was published (its DDS source timestamp). Pure: times are ints in ns.
 
-    A moment before the first arrival it knows has no time here (``None``: the caller
-    decides; :attr:`first` is the earliest value). A reception clock that steps back is held
-    at its latest value, so the arrivals stay sorted. Only the last ``keep`` arrivals are
-    remembered (a message queued longer than that gets the oldest one kept).
+    A moment before the first update it knows has no time here (``None``: the caller
+    decides; :attr:`first` is the earliest value). Moments that step back are held at the
+    latest, so the updates stay sorted. Only the last ``keep`` updates are remembered (a
+    message queued longer than that gets the oldest one kept).
     """
 
     def __init__(self, keep: int = CLOCK_HISTORY) -> None:
@@ -38,6 +38,16 @@ class SimClockMap:
     @property
     def first(self) -> int | None:
         return self._sim[0] if self._sim else None
+
+    @property
+    def newest_ns(self) -> int | None:
+        """The moment of the newest update (None before the first)."""
+        return self._received[-1] if self._received else None
+
+    @property
+    def newest(self) -> int | None:
+        """The value of the newest update (None before the first)."""
+        return self._sim[-1] if self._sim else None
 
     def at(self, received_ns: int) -> int | None:
         i = bisect.bisect_right(self._received, received_ns) - 1

@@ -42,14 +42,21 @@ in between is not recorded), and reports ``recording`` / ``waiting_for`` on
 for the ``matched`` lines before it lets time run (a lockstep simulation at 20x real time
 is over in seconds).
 
-Log times are the time of the message's arrival: the DDS reception time, or under
-``use_sim_time`` the sim time then, so they line up with the header stamps of a simulated
-run. The recorder subscribes to ``/clock`` itself (with its publishers' QoS, at least
-``CLOCK_DEPTH`` deep; recorded only if it is among ``topics``) and logs each message at the
-value of the last ``/clock`` that arrived before it
-(:class:`~dwmr_stsmc.bag.clock_map.SimClockMap`), however late it takes the message: a
-recorder starved of CPU in a fast lockstep run, or draining its queues at shutdown, still
-logs each message at its instant. It logs ``following /clock for the log times`` and
+Log times are the time of the message's arrival (the DDS reception time), or under
+``use_sim_time`` the sim time it was published at, so they line up with the header stamps
+of a simulated run. The recorder subscribes to ``/clock`` itself (with its publishers' QoS,
+at least ``CLOCK_DEPTH`` deep; recorded only if it is among ``topics``) and logs each
+message at the value of the last ``/clock`` published before it, by their DDS source
+timestamps (:class:`~dwmr_stsmc.bag.clock_map.SimClockMap`). By publication, not by
+arrival: a recorder starved of CPU in a fast lockstep run, stopped for seconds, or draining
+its queues at shutdown gets what it missed from the writers all at once, each writer's in
+order but the writers' interleaved anyhow (a dropped ``/clock`` sent again after the
+odometry published behind it), and an arrival-based log time was then up to 0.4 s early or
+0.9 s late. A message published after the newest ``/clock`` that has come waits for the
+next one (one writer delivers in order: once a ``/clock`` published after the message has
+come, so has every one before it), or :data:`CLOCK_WAIT_S` of wall time, then takes the
+newest (a ``/clock`` that stopped; a publisher whose clock runs ahead of this machine's).
+It logs ``following /clock for the log times`` and
 ``matched /clock`` for that subscription; what arrives before its first ``/clock`` is
 logged at that first sim time (a paused simulator sends its clock again every 0.2 s).
 ``dropped`` counts gaps in the publishers' sequence numbers on topics with one publisher
@@ -63,6 +70,7 @@ from __future__ import annotations
 import importlib
 import sys
 import time
+from collections import deque
 from datetime import datetime
 
 import rclpy
@@ -95,6 +103,9 @@ PRELOAD_TYPES = ("nav_msgs/msg/Odometry", "nav_msgs/msg/Path", "geometry_msgs/ms
 CLOCK_TOPIC = "/clock"
 CLOCK_TYPE = "rosgraph_msgs/msg/Clock"
 CLOCK_DEPTH = 20_000    # /clock updates kept queued (at least): 10 s of a 2 kHz lockstep clock
+# Wall time a message published after the newest /clock waits for the next one (a paused
+# simulator sends its /clock again every 0.2 s).
+CLOCK_WAIT_S = 1.0
 
 
 def import_message_type(msgtype: str):
@@ -156,6 +167,9 @@ class Recorder(Node):
                 pass  # not installed here; found (or reported) when a topic uses it
         self.taken = 0
         self._before_clock: list = []    # (topic, data, publish_ns, seq) before any /clock
+        # Under sim time, published after the newest /clock come: (topic, data, publish_ns,
+        # seq, wall ns when taken), in the order taken.
+        self._after_clock: deque = deque()
         self._clock_map = SimClockMap()
         self._clock_sub = None           # under use_sim_time: the /clock of the log times
         self._clock_taken_at = 0         # wall ns: every /clock that arrived before is mapped
@@ -260,13 +274,27 @@ class Recorder(Node):
 
     def _clock_arrived(self, data: bytes, info: dict) -> None:
         try:
-            self._clock_map.add(info["received_timestamp"], wire.clock_from_cdr(data))
+            self._clock_map.add(info["source_timestamp"], wire.clock_from_cdr(data))
         except BadMessage as err:
             self._bad_clock += 1
             if self._bad_clock == 1:
                 self.get_logger().warning(f"{CLOCK_TOPIC}: {err}; log times ignore it")
+        self._write_after_clock()
         if CLOCK_TOPIC in self.stats:
             self.on_message(self.stats[CLOCK_TOPIC], data, info)
+
+    def _write_after_clock(self, *, older_than_ns: int | None = None) -> None:
+        """Write what waited for a /clock published after it, now that one has come (with
+        ``older_than_ns``: also what was taken before that wall time, at the newest)."""
+        newest = self._clock_map.newest_ns
+        pending = self._after_clock
+        while pending and newest is not None:
+            name, data, publish_ns, seq, taken_ns = pending[0]
+            if publish_ns >= newest and (older_than_ns is None or taken_ns >= older_than_ns):
+                break
+            pending.popleft()
+            self.writer.write(name, self._clock_map.at(publish_ns), data,
+                              publish_ns=publish_ns, sequence=seq)
 
     def _take_clock(self) -> None:
         """Take every /clock update that has arrived, before any message that came after
@@ -280,15 +308,20 @@ class Recorder(Node):
                 self._clock_arrived(*taken)
 
     def _log_time(self, info: dict) -> int | None:
-        """The log time of a message with DDS ``info``; None under sim time before any /clock."""
+        """The log time of a message with DDS ``info``; under sim time None before any
+        /clock, and -1 for one published after the newest /clock come (it waits)."""
         received = info["received_timestamp"]
         if not self.sim_time:
             return received
         if received > self._clock_taken_at:     # a /clock may have come since the last take
             self._take_clock()
+        published = info["source_timestamp"]
+        newest = self._clock_map.newest_ns
+        if newest is not None and published > newest:
+            return -1
         # None before the first /clock of the recorder's own subscription: the message then
         # waits for that first sim time (the node clock, when it is taken, may be far on).
-        return self._clock_map.at(received)
+        return self._clock_map.at(published)
 
     def on_message(self, stats: TopicStats, data: bytes, info: dict) -> None:
         if self.finished:
@@ -305,6 +338,9 @@ class Recorder(Node):
             # No /clock yet: held, and logged at the first sim time there is (a log time of
             # 0 would put the bag's start at 1970, decades before its run).
             self._before_clock.append((stats.name, data, info["source_timestamp"], seq))
+        elif log_ns < 0:
+            self._after_clock.append((stats.name, data, info["source_timestamp"], seq,
+                                      time.time_ns()))
         else:
             if self._before_clock:
                 self._write_before_clock(self._clock_map.first)   # the first sim time
@@ -338,6 +374,8 @@ class Recorder(Node):
 
     def flush(self, now: float | None = None) -> None:
         if not self.finished:
+            if self._after_clock:
+                self._write_after_clock(older_than_ns=time.time_ns() - int(CLOCK_WAIT_S * 1e9))
             self.writer.flush()
             self._last_flush = time.monotonic() if now is None else now
 
@@ -409,6 +447,7 @@ class Recorder(Node):
             except Exception as err:  # noqa: BLE001 - a destroyed context must not lose the bag
                 self.get_logger().warning(f"could not take the last messages of {name}: {err}")
         self._write_before_clock(self._clock_map.first or 0)   # 0 if no /clock came
+        self._write_after_clock(older_than_ns=time.time_ns() + 1)   # at the newest /clock
         self.finished = True
         self.writer.custom_data.update({"dwmr_recorder_dropped": str(self.dropped),
                                         **{f"dwmr_recorder_dropped{n}": str(d)

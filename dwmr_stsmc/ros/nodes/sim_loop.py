@@ -2,7 +2,7 @@
 
 :class:`SimLoop` owns the Powerbot plant (:class:`dwmr_stsmc.core.plant.Powerbot`) and
 decides when it advances and what is published: each call returns the events to publish,
-in order (:class:`Event`: the odometry samples due, in lockstep the instant, ``/clock``,
+in order (:class:`Event`: the odometry samples due, ``/clock``, in lockstep the instant,
 then the ground truth of the instant; log lines). The node only converts them to messages.
 Three ways of stepping:
 
@@ -178,7 +178,7 @@ class SimLoop:
         return Event("odom", stamp, sample)
 
     def _instant(self, t_ns: int) -> list[Event]:
-        """Odometry samples due by ``t_ns``, in lockstep the instant, /clock, then the
+        """Odometry samples due by ``t_ns``, /clock, in lockstep the instant, then the
         ground truth at ``t_ns``."""
         events = []
         if self.epoch_ns is not None and self._pending:
@@ -190,10 +190,13 @@ class SimLoop:
                 else:
                     keep.append(sample)
             self._pending = keep
-        if self.timing.lockstep:
-            events.append(Event("instant", t_ns, odom_ns=self.newest_odom_ns))
+        # /clock before the instant that releases the controller: the controller's answer
+        # is then published after the /clock of its instant, and a recorder that logs by
+        # publication logs it at that instant.
         if self.timing.publish_clock:
             events.append(Event("clock", t_ns))
+        if self.timing.lockstep:
+            events.append(Event("instant", t_ns, odom_ns=self.newest_odom_ns))
         p = self.plant
         held = self._plant_time(t_ns) is None
         v, w = (0.0, 0.0) if held else (p.v, p.w)

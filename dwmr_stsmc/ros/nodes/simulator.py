@@ -209,8 +209,8 @@ class SimulatorNode(Node):
 
     # --- publishing -----------------------------------------------------------------
     def _publish(self, events) -> None:
-        """Publish :class:`SimLoop`'s events in their order (odometry, the lockstep's
-        instant, /clock, truth)."""
+        """Publish :class:`SimLoop`'s events in their order (odometry, /clock, the
+        lockstep's instant, truth)."""
         for event in events:
             kind = event.kind
             if kind == "odom":
