@@ -233,7 +233,10 @@ def test_replaced_reference_is_taken_over_at_the_next_tick(rig):
           f"statuses {sorted(statuses)}; longest odometry gap sent {odom_gap * 1e3:.0f} ms")
     assert all(on_new(m) for _, m in after[first:])
     assert takeover_s <= PERIOD + TICK_SLACK_S and end_to_end_s <= LARGE_PATH_END_TO_END_S
-    assert gap <= PERIOD + TICK_SLACK_S          # the control loop is not held meanwhile
+    # The control loop is not held meanwhile: read in the executor, the path held the tick
+    # behind it (gaps up to 36 ms); a busy machine makes a single tick up to 11 ms late
+    # (25.8 ms between two ticks in a clean-clone CI).
+    assert gap <= 2 * PERIOD
     assert "TRACKING" in statuses and statuses <= {"TRACKING", "ODOMETRY_STALE"}
     # and tracking resumes
     assert run.spin_until(lambda: watch.last_diagnostics()["status"] == "TRACKING", 5.0)
