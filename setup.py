@@ -27,7 +27,8 @@ setup(
                       "rosbags>=0.10", "matplotlib"],
     extras_require={
         "ros": ["ros-jazzy-rclpy[fastrtps]", "ros-jazzy-common-interfaces"],
-        "test": ["pytest", "pytest-xdist", "hypothesis", "psutil", "pandas", "ruff==0.17.8"],
+        "test": ["pytest", "pytest-xdist", "pytest-rerunfailures", "hypothesis", "psutil",
+                 "pandas", "ruff==0.17.8"],
         # dwmr study / dwmr tune: Dask clusters, Optuna, runs.parquet, pandas for runs.csv
         "study": ["dask", "distributed", "optuna>=4.0", "pyarrow", "pandas"],
     },

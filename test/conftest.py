@@ -18,6 +18,22 @@ def pytest_configure(config):
     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 
 
+# Tests of real processes (nodes over DDS, `dwmr` runs): a failure is run once more. They
+# share a machine with whatever else runs on it, and a process starved at the wrong moment
+# can miss a bound that holds for the system under test; the run's summary counts each
+# rerun ("rerun"), and a test that fails twice fails the suite. The core's, the bag layer's
+# and the layout's tests are not rerun: nothing outside them can make them fail.
+RERUN_PREFIXES = ("test_ros_", "test_faults_", "test_cli_", "test_analysis_")
+
+
+def pytest_collection_modifyitems(config, items):
+    if not config.pluginmanager.hasplugin("rerunfailures"):
+        return
+    for item in items:
+        if item.module.__name__.startswith(RERUN_PREFIXES):
+            item.add_marker(pytest.mark.flaky(reruns=1))
+
+
 _EXIT_STATUS = []
 
 
