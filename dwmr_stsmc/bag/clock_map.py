@@ -22,17 +22,17 @@ class SimClockMap:
 
     def __init__(self, keep: int = CLOCK_HISTORY) -> None:
         self._keep = keep
-        self._received: list[int] = []
+        self._moments: list[int] = []
         self._sim: list[int] = []
         self._trimmed = False
 
-    def add(self, received_ns: int, sim_ns: int) -> None:
-        if self._received and received_ns < self._received[-1]:
-            received_ns = self._received[-1]
-        self._received.append(received_ns)
+    def add(self, at_ns: int, sim_ns: int) -> None:
+        if self._moments and at_ns < self._moments[-1]:
+            at_ns = self._moments[-1]
+        self._moments.append(at_ns)
         self._sim.append(sim_ns)
-        if len(self._received) > 2 * self._keep:
-            del self._received[:self._keep], self._sim[:self._keep]
+        if len(self._moments) > 2 * self._keep:
+            del self._moments[:self._keep], self._sim[:self._keep]
             self._trimmed = True
 
     @property
@@ -42,15 +42,10 @@ class SimClockMap:
     @property
     def newest_ns(self) -> int | None:
         """The moment of the newest update (None before the first)."""
-        return self._received[-1] if self._received else None
+        return self._moments[-1] if self._moments else None
 
-    @property
-    def newest(self) -> int | None:
-        """The value of the newest update (None before the first)."""
-        return self._sim[-1] if self._sim else None
-
-    def at(self, received_ns: int) -> int | None:
-        i = bisect.bisect_right(self._received, received_ns) - 1
+    def at(self, at_ns: int) -> int | None:
+        i = bisect.bisect_right(self._moments, at_ns) - 1
         if i < 0:
             return self._sim[0] if self._trimmed else None
         return self._sim[i]

@@ -421,11 +421,6 @@ class ControlLoop:
         scaling.accel_w = gains.accel_w_max
         return scaling.update(ref, target, self._scale_dt)
 
-    @property
-    def progress_ns(self) -> int | None:
-        """The last tick's progress time ``s`` on the node clock (None: no reference
-        followed at that tick)."""
-        return self._progress_ns
 
     def _at_goal(self, t_ns: int, end_ns: int, offset: int, period: float) -> Tick | None:
         """After the reference's end: the stop at the goal (``GOAL_REACHED``) or after the
