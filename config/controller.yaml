@@ -29,6 +29,9 @@ controller:
     # installed): the reference is slowed down to keep |v_r| within it (0: no limit).
     speed_limit: 0.0           # m/s
     speed_limit_accel: 0.5     # m/s^2: how hard the slowed reference may change speed
+    # A robot that does not follow the command (a collision monitor's stop) for this long is
+    # held: the reference waits for it, the integral terms freeze (0: never held).
+    hold_detect_time: 0.3      # s
     # sliding surfaces (12)
     k1: 1.0
     k2: 5.0

@@ -101,7 +101,9 @@ def test_far_away_stop_stays_latched_as_the_reference_comes_back(ros_run):
 
 
 def test_reset_service_releases_the_latch_and_it_latches_again_when_still_far(ros_run):
-    ctrl = ros_run.start("controller")
+    # The robot stands still whatever the commands: with the hold on, the reference would
+    # wait for it after the release instead of driving off (not what is tested here).
+    ctrl = ros_run.start("controller", params={"hold_detect_time": 0.0})
     watch = Watch(ros_run.probe)
     robot = FakeRobot(ros_run.probe, pose=_pose_at("C1", 5.0))
     publish_reference(ros_run.probe)

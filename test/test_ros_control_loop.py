@@ -11,7 +11,10 @@ from dwmr_stsmc.core.closed_loop import CONTROL_PERIOD
 from dwmr_stsmc.core.run_config import RunConfig
 from dwmr_stsmc.core.timed_path import TimedPath, sample_times, sample_trajectory
 from dwmr_stsmc.core.trajectories import make_trajectory
-from dwmr_stsmc.ros.nodes.control_loop import SPEED_LIMIT_HEADROOM, ControlLoop
+from dwmr_stsmc.ros.nodes.control_loop import (
+    SPEED_LIMIT_HEADROOM,
+    ControlLoop,
+)
 from dwmr_stsmc.ros.nodes.control_status import ClockWatch, Status
 from dwmr_stsmc.ros.params import controller_config
 from dwmr_stsmc.ros.wire.adapters import OdomSample
@@ -257,7 +260,9 @@ def test_preparing_a_tick_changes_none_of_its_decisions(start):
     tick as it would have been: through waiting for odometry, tracking, a stale gap, a
     latched stop and its release, and the end of the reference."""
     traj, path = _path(start=start, horizon=4.0)
-    loops = [ControlLoop(controller_config({})) for _ in range(2)]
+    # (The odometry runs on the absolute schedule whatever the commands: ahead of a relative
+    # reference, it would be held and run away from it; the hold is not what is tested.)
+    loops = [ControlLoop(controller_config({"hold_detect_time": 0.0})) for _ in range(2)]
     for loop in loops:
         loop.set_reference(path)
     ticks = ([], [])
@@ -595,13 +600,16 @@ def test_a_safety_stop_while_moving_is_still_immediate():
 
 # --- speed limits: the reference followed at a progress time s ------------------------
 
-def _on_plant(loop, seconds, *, each=None):
-    """``loop`` on C1 against the nominal plant for ``seconds``: its ticks."""
-    exp = RunConfig.of("C1", "stsmc", "nominal", duration=seconds)
+def _on_plant(loop, seconds, *, each=None, gate=None, trajectory="C1", profile="nominal",
+              relative=False):
+    """``loop`` on ``trajectory`` against the ``profile`` plant for ``seconds``: its ticks.
+    ``gate(t)``: the factor the commands reach the plant with at ``t`` s (a collision
+    monitor between them), 1 when None."""
+    exp = RunConfig.of(trajectory, loop.config.controller, profile, duration=seconds)
     traj, _, plant = exp.build()
     times = sample_times(traj, horizon=seconds + 1.0)
     x, y, yaw = sample_trajectory(traj, times)
-    loop.set_reference(TimedPath(times + START, x, y, yaw))
+    loop.set_reference(TimedPath(times + (0 if relative else START), x, y, yaw))
     ticks = []
     for k in range(int(round(seconds / CONTROL_PERIOD)) + 1):
         if each is not None:
@@ -611,7 +619,8 @@ def _on_plant(loop, seconds, *, each=None):
                                         *FRAMES))
         tick = loop.tick(START + k * T_NS)
         ticks.append((tick, loop.state_values(tick)))
-        plant.command(k * CONTROL_PERIOD, tick.v, tick.w)
+        g = 1.0 if gate is None else gate(k * CONTROL_PERIOD)
+        plant.command(k * CONTROL_PERIOD, g * tick.v, g * tick.w)
         plant.advance((k + 1) * CONTROL_PERIOD)
     return ticks
 
@@ -668,3 +677,96 @@ def test_a_bad_speed_limit_message_is_refused_counted_and_the_last_good_one_stay
     loop.configure(controller_config({"speed_limit": 0.25}))
     assert loop.set_speed_limit(20.0, percentage=True)               # 0.42 m/s of 2.1
     assert loop.speed_limit == 0.25
+
+
+# --- a held robot: the reference waits ------------------------------------------------
+
+STOP = (8.0, 13.0)      # s: the commands do not reach the plant (a collision monitor's stop)
+
+
+def _rms(values) -> float:
+    return float(np.sqrt(np.mean(np.square(values))))
+
+
+def test_a_stopped_robot_is_held_the_reference_waits_and_resumes_where_it_waited():
+    loop = ControlLoop(controller_config({"dist_stop": 1.0}))
+    ticks = _on_plant(loop, 20.0, gate=lambda t: 0.0 if STOP[0] <= t < STOP[1] else 1.0)
+    t = np.array([(tick.t_ns - START) * 1e-9 for tick, _ in ticks])
+    status = [tick.status for tick, _ in ticks]
+    held = t[[s is Status.HELD for s in status]]
+    rows = [dict(zip(STATE_FIELDS, row, strict=True)) for _, row in ticks]
+    e = np.array([r["e"] for r in rows])
+    rate = np.array([r["ds_dt"] for r in rows])
+    int_v = np.array([r["int_v"] for r in rows])
+    v = np.array([tick.v for tick, _ in ticks])
+    w = np.array([tick.w for tick, _ in ticks])
+    released = held[-1] + CONTROL_PERIOD
+    steady = _rms(e[(t >= 3.0) & (t < STOP[0])])
+    after = _rms(e[(t >= released + 3.0)])
+    delay = loop.scaling.delay_ns * 1e-9
+    print(f"held {held[0] - STOP[0]:.3f} s after the stop until {released - STOP[1]:.3f} s "
+          f"after its end; e max {np.nanmax(e):.3f} m; e_rms {steady:.2e} m before, "
+          f"{after:.2e} m from 3 s after the release; delay {delay:.3f} s; largest steps "
+          f"{np.abs(np.diff(v)).max() / CONTROL_PERIOD:.2f} m/s^2, "
+          f"{np.abs(np.diff(w)).max() / CONTROL_PERIOD:.2f} rad/s^2")
+    assert set(status) == {Status.TRACKING, Status.HELD} and loop.latch is None
+    assert len(held) == round((released - held[0]) / CONTROL_PERIOD)   # one spell
+    assert 0.3 <= held[0] - STOP[0] <= 0.6 and 0.0 < released - STOP[1] <= 0.1
+    waiting = (t > held[0] + 0.5) & (t < STOP[1])
+    assert np.all(rate[waiting] == 0.0)                       # the reference waits ...
+    assert np.all(int_v[waiting] == int_v[waiting][0])        # ... the integrals freeze ...
+    assert np.all(v[waiting] > 0.1)                           # ... the command still asks
+    assert np.nanmax(e) < 0.25                                # no TOO_FAR (dist_stop 1 m)
+    assert np.abs(np.diff(v)).max() <= 8.0 * CONTROL_PERIOD * (1 + 1e-9)
+    assert np.abs(np.diff(w)).max() <= 25.0 * CONTROL_PERIOD * (1 + 1e-9)
+    assert rate[-1] == 1.0 and after <= 2.0 * steady
+    assert STOP[1] - STOP[0] - 0.6 <= delay <= STOP[1] - STOP[0] + 0.6
+
+
+def test_without_the_hold_the_stopped_robot_latches_too_far():
+    loop = ControlLoop(controller_config({"dist_stop": 1.0, "hold_detect_time": 0.0}))
+    ticks = _on_plant(loop, 14.0, gate=lambda t: 0.0 if STOP[0] <= t < STOP[1] else 1.0)
+    assert Status.HELD not in {tick.status for tick, _ in ticks}
+    assert loop.latch is not None and loop.latch.status is Status.TOO_FAR
+
+
+@pytest.mark.parametrize("ratio, held", [(0.1, True), (0.5, False)])
+def test_a_slowdown_below_a_fifth_is_a_hold_and_above_it_the_feedback_makes_up(ratio, held):
+    loop = ControlLoop(controller_config({"dist_stop": 1.0}))
+    ticks = _on_plant(loop, 12.0, gate=lambda t: ratio if t >= STOP[0] else 1.0)
+    statuses = {tick.status for tick, _ in ticks[-100:]}
+    print(f"slowdown to {ratio:.0%}: statuses at the end {sorted(s.name for s in statuses)}, "
+          f"delay {loop.scaling.delay_ns * 1e-9:.2f} s")
+    assert (Status.HELD in statuses) is held and loop.latch is None
+
+
+def test_a_relative_reference_whose_robot_does_not_move_waits_at_its_start():
+    loop = ControlLoop(controller_config({"dist_stop": 1.0}))
+    ticks = _on_plant(loop, 10.0, gate=lambda t: 0.0, relative=True)
+    e = np.array([tick.err.distance for tick, _ in ticks if tick.err is not None])
+    print(f"nothing drives the robot: status {loop.status.name}, e max {e.max():.3f} m, "
+          f"delay {loop.scaling.delay_ns * 1e-9:.2f} s of 10 s, command "
+          f"{ticks[-1][0].v:.3f} m/s")
+    assert loop.status is Status.HELD and loop.latch is None
+    assert e.max() < 0.1 and loop.scaling.delay_ns > 8.5e9
+    assert ticks[-1][0].v > 0.05          # it still asks the robot to go
+
+
+@pytest.mark.parametrize("trajectory", ["C1", "C2"])
+@pytest.mark.parametrize("controller", ["stsmc", "fosmc_bl", "kanayama"])
+@pytest.mark.parametrize("profile", ["nominal", "harsh"])
+def test_table_1s_runs_are_never_held(profile, controller, trajectory):
+    """The robot follows its commands in every run of Table 1 (torque limits, 100 ms odometry
+    included): no hold, and no spell of not following half as long as hold_detect_time."""
+    loop = ControlLoop(controller_config({"controller": controller}))
+    spells = []     # ticks into a spell of not following, before each tick
+
+    def note(lp, k):
+        since = lp._unfollowed_ns
+        spells.append(0.0 if since is None else (START + k * T_NS - since) * 1e-9)
+
+    _on_plant(loop, 10.0, trajectory=trajectory, profile=profile, each=note)
+    print(f"{profile} {trajectory} {controller}: longest spell of not following "
+          f"{max(spells):.3f} s (held at {loop.config.hold_detect_time} s)")
+    assert loop.counts[Status.HELD] == 0
+    assert max(spells) <= 0.2 < loop.config.hold_detect_time

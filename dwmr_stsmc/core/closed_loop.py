@@ -48,7 +48,7 @@ def predict_pose(odom: Odometry, t: float) -> Pose:
 
 def control_step(controller: Controller, ref, odom: Odometry, t: float, dt: float, *,
                  prev: tuple[float, float] | None = None, period: float = CONTROL_PERIOD,
-                 predict: bool = True, v_limit: float = 0.0
+                 predict: bool = True, v_limit: float = 0.0, integrate: bool = True
                  ) -> tuple[TrackingError, ControlOutput]:
     """One control instant ``t``: the pose the controller believes (the odometry sample,
     predicted to ``t`` when ``predict``), the tracking error (10) against the reference
@@ -62,7 +62,8 @@ def control_step(controller: Controller, ref, odom: Odometry, t: float, dt: floa
 
     ``v_limit > 0`` (a speed limit) narrows the box to ``|v_c| <= v_limit`` as far as the
     rate limits allow (from above it, the nearest edge they reach), so that the integral
-    terms do not wind up against it either; 0 leaves the box as it is."""
+    terms do not wind up against it either; 0 leaves the box as it is. ``integrate=False``
+    leaves the integral terms where they are (:meth:`Controller.step`)."""
     measured = predict_pose(odom, t) if predict else Pose(odom.x, odom.y, odom.theta)
     err = tracking_error(measured, ref.pose)
     prev_v, prev_w = (odom.v, odom.w) if prev is None else prev
@@ -70,7 +71,7 @@ def control_step(controller: Controller, ref, odom: Odometry, t: float, dt: floa
     if v_limit > 0.0:
         box = box._replace(v_lo=max(box.v_lo, min(-v_limit, box.v_hi)),
                            v_hi=min(box.v_hi, max(v_limit, box.v_lo)))
-    return err, controller.step(err, ref, dt, box=box)
+    return err, controller.step(err, ref, dt, box=box, integrate=integrate)
 
 
 def control_steps(duration: float, period: float) -> int:

@@ -343,10 +343,11 @@ class Controller:
         return sliding_surfaces(err, g.k1, k2_for_direction(g.k2, v_r, g.k2_sign_rule), g.k3)
 
     def step(self, err: TrackingError, ref: RefSample, dt: float, *,
-             box: CommandBox | None = None) -> ControlOutput:
+             box: CommandBox | None = None, integrate: bool = True) -> ControlOutput:
         """One step over ``dt``; the command is clipped into ``box`` (default: the platform
         limits, :meth:`magnitude_box`; the closed loops pass :meth:`rate_box`), and the
-        integral terms do not wind up against it."""
+        integral terms do not wind up against it. ``integrate=False`` computes the law with
+        the integral terms as they are and leaves them there (they are stepped over 0 s)."""
         values = (*err, ref.v, ref.w, dt)
         if not all(math.isfinite(x) for x in values):
             raise NonFiniteInputError(f"{self.kind}: non-finite input {values!r}")
@@ -354,7 +355,7 @@ class Controller:
             raise NonFiniteInputError(f"{self.kind}: negative time step {dt!r}")
         box = self.magnitude_box() if box is None else box
         sigma_v, sigma_w = self.surfaces(err, ref.v)
-        v_raw, w_raw = self._law(err, ref, sigma_v, sigma_w, dt, box)
+        v_raw, w_raw = self._law(err, ref, sigma_v, sigma_w, dt if integrate else 0.0, box)
         if math.isnan(v_raw) or math.isnan(w_raw):
             # Terms that overflowed in opposite directions: no command follows from them
             # (and the limits below would turn NaN into +v_max).

@@ -90,6 +90,11 @@ CONTROLLER_NODE_PARAMETERS: dict[str, Param] = {
     "speed_limit_accel": Param(0.5, "under a speed limit the slowed reference's |dv_r/dt| "
                                     "stays within this and accel_v_max, m/s^2 (the reference "
                                     "node's accel_limit by default)", 1e-3, 100.0),
+    "hold_detect_time": Param(0.3, "the robot is held (HELD: the reference waits, the "
+                                   "integral terms freeze) once it has not followed the "
+                                   "command for this long: its measured speed below a fifth "
+                                   "of a command of at least 0.05 m/s or 0.1 rad/s, s "
+                                   "(0: never held)", 0.0, 10.0),
 }
 
 # --- simulator node -------------------------------------------------------------------
@@ -333,6 +338,7 @@ class ControllerConfig:
     goal_settle_time: float
     speed_limit: float
     speed_limit_accel: float
+    hold_detect_time: float
     gains: tuple[tuple[str, object], ...]
 
     @property

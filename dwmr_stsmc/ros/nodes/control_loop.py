@@ -50,6 +50,28 @@ STSMC's integral terms do not wind up against the cap. The reference's start, en
 goal shift by the delay ``t - s`` accumulated. A new reference is a new schedule: its delay
 starts at zero (the rate carries over); a relative one restarted after a clock jump too.
 Without a limit, and while no delay has accumulated, the tick is exactly the unscaled one.
+
+A held robot. Something between the controller and the base may stop the robot (nav2's
+collision_monitor) or slow it: the commands are then not followed, and a timed reference
+would run ahead while STSMC's integral terms wind up, so that on release the robot lurched
+towards a point seconds ahead or latched ``TOO_FAR``. The controller tells it from the
+odometry: the robot does not follow a command when, in a channel commanded at least
+:data:`HOLD_MIN_V` (m/s) or :data:`HOLD_MIN_W` (rad/s), its measured velocity along the
+command is below :data:`HOLD_FRACTION` of it (fresh odometry, the previous tick's command).
+After ``hold_detect_time`` of that (0: never) it is **held** (``HELD``): the target rate
+``ds/dt`` is 0 (reached within ``accel_v_max`` and ``accel_w_max``), so the reference
+waits; the integral terms freeze (at their values when the robot stopped following); the
+law runs on against the waiting reference, so the command keeps asking the robot towards
+it (with ``ds/dt = 0`` a fixed point: the command falls as the error does). The hold ends
+at the first tick at which the robot follows the command again (at
+:data:`RELEASE_FRACTION` of it in every channel judged), or the command is too small to
+tell (the reference may then move on; if the robot still does not follow, it is held again
+``hold_detect_time`` later): the rate ramps back to 1 within ``speed_limit_accel``, the
+reference resuming from the ``s`` where it waited, the delay kept. ``dist_stop`` is judged as
+ever: the reference runs on only for the detection time and the braking of the rate (0.15 m
+and 0.02 m on C1), far inside the default 1 m, so a hold from tracking never latches
+``TOO_FAR``, while a robot that drifts off or a reference out of reach still does. A relative reference whose robot does not move at
+its start (nothing drives it yet) is held the same way and waits.
 """
 
 from __future__ import annotations
@@ -83,6 +105,18 @@ from dwmr_stsmc.ros.params import ControllerConfig
 # capped at the limit: the feedback keeps room to correct (STSMC's command chatters about
 # +-0.02 m/s around the reference on C1), and a robot that fell behind can catch up.
 SPEED_LIMIT_HEADROOM = 0.05
+# A held robot (the module docstring). A fifth: a robot at its torque limit still moves at
+# well above half of the command, a collision monitor's stop brings it to rest (and its
+# slowdown to the ratio it sets: below a fifth held, above it the feedback makes up for
+# it); the fake robots of the tests move on the reference whatever the command (at least
+# 0.5 / 2.1 of it on C1 once STSMC's integral has wound up to v_max). Commands below the
+# minimums say nothing (a robot at rest next to the reference, odometry quantisation).
+HOLD_FRACTION = 0.2
+# Held, it follows again at half of the command: a robot coasting to rest, the command
+# falling, is not released by its last motion.
+RELEASE_FRACTION = 0.5
+HOLD_MIN_V = 0.05       # m/s
+HOLD_MIN_W = 0.1        # rad/s
 
 
 class ControlLoop:
@@ -125,6 +159,9 @@ class ControlLoop:
         # The last good speed_limit message: (limit, percentage); (0, False) is no limit.
         self.limit_message = (0.0, False)
         self.speed_limits_refused = 0
+        self.held = False
+        self._unfollowed_ns: int | None = None   # first tick of this spell of not following
+        self._spell_integrals = (0.0, 0.0)      # the integral terms then
 
     # --- inputs ---------------------------------------------------------------------
     def configure(self, config: ControllerConfig) -> bool:
@@ -174,6 +211,7 @@ class ControlLoop:
             self._last_tick_ns = self._prev_tick_ns = None
             self._scaled_ns = None
             self.controller.reset()
+            self._end_hold()
             if self.ended:
                 # Finished stays finished: the end as far behind the clock as before.
                 self.anchor_ns += now_ns - latest
@@ -315,7 +353,13 @@ class ControlLoop:
         if result.status not in CONTROLLING:
             self.controller.reset()
             self._last_tick_ns = None
+            self._end_hold()
         return result
+
+    def _end_hold(self) -> None:
+        """No hold and no spell of not following (a restart judges afresh)."""
+        self.held = False
+        self._unfollowed_ns = None
 
     def _stop(self, t_ns, status, period, **extra) -> Tick:
         return Tick(t_ns, status, 0.0, 0.0, period=period, **extra)
@@ -358,6 +402,7 @@ class ControlLoop:
         self._progress_ns = at_ns - self.scaling.delay_ns
         v_limit = 0.0
         if not settling:
+            self._judge_hold(t_ns)
             ref = self._scaled(ref)
             limit = self.speed_limit
             if limit > 0.0:      # the command too, with headroom over a reference still above
@@ -376,9 +421,14 @@ class ControlLoop:
         # robot's measured velocity (the odometry's twist), so the command ramps from it.
         prev = None if self._last_tick_ns is None else self._last_cmd
         try:
+            # Held, the integral terms are stepped over 0 s: they keep the values they had
+            # while the robot tracked, since their rates (b sign(sigma)) would integrate an
+            # error the robot cannot reduce while something else holds it, and the robot
+            # would lurch by what they wound up on release. The paper has no such case;
+            # the feedback terms and the feed-forward (of the waiting reference: 0) still act.
             err, out = control_step(self.controller, ref, core_odom, t, dt, prev=prev,
                                     period=cfg.period, predict=cfg.predict_odometry,
-                                    v_limit=v_limit)
+                                    v_limit=v_limit, integrate=not self.held)
         except (NonFiniteInputError, ConfigError):
             return self._stop(t_ns, Status.NON_FINITE, period, ref=ref, odom_age=age)
         distance = err.distance
@@ -393,7 +443,8 @@ class ControlLoop:
             return self._stop(t_ns, Status.NON_FINITE, period, ref=ref, err=err, odom_age=age)
         self._last_tick_ns = t_ns
         self._last_cmd = (v, w)
-        status = Status.SETTLING if settling else Status.TRACKING
+        status = (Status.SETTLING if settling else Status.HELD if self.held
+                  else Status.TRACKING)
         return Tick(t_ns, status, saturate(v, v_max), saturate(w, w_max),
                     ref=ref, err=err, out=out, odom_age=age, period=period, distance=distance)
 
@@ -413,14 +464,54 @@ class ControlLoop:
         """``ref`` (the reference at ``s``) as followed: its velocities scaled by a rate
         moved towards the target the speed limit sets; ``ref`` itself while on schedule."""
         scaling = self.scaling
-        target = target_rate(ref.v, self.speed_limit * (1.0 - SPEED_LIMIT_HEADROOM))
+        target = (0.0 if self.held else
+                  target_rate(ref.v, self.speed_limit * (1.0 - SPEED_LIMIT_HEADROOM)))
         if target == 1.0 and scaling.idle:
             return ref
         gains = self.controller.gains
-        scaling.accel_v = min(self.config.speed_limit_accel, gains.accel_v_max)
+        # Held, the reference brakes as hard as the command may change: the robot does not
+        # follow it, and each metre it runs on is one to catch up on release. Otherwise the
+        # robot follows it, within speed_limit_accel.
+        scaling.accel_v = (gains.accel_v_max if self.held else
+                           min(self.config.speed_limit_accel, gains.accel_v_max))
         scaling.accel_w = gains.accel_w_max
         return scaling.update(ref, target, self._scale_dt)
 
+    def _follows(self, fraction: float) -> bool | None:
+        """Whether the robot follows the last command by its odometry's twist, each channel
+        commanded at ``fraction`` of it at least: None when no channel of the command is
+        large enough to tell (module docstring)."""
+        v_c, w_c = self._last_cmd
+        odom = self.odom
+        judged = [measured * math.copysign(1.0, cmd) >= fraction * abs(cmd)
+                  for cmd, measured, least in ((v_c, odom.v, HOLD_MIN_V),
+                                               (w_c, odom.w, HOLD_MIN_W))
+                  if abs(cmd) >= least]
+        return all(judged) if judged else None
+
+    def _judge_hold(self, t_ns: int) -> None:
+        """Hold or release the reference for the robot's following of the last command
+        (module docstring)."""
+        detect = self.config.hold_detect_time
+        if not detect > 0.0:
+            self._unfollowed_ns = None
+            self.held = False
+            return
+        if self._last_tick_ns is None or not self._fresh(t_ns):
+            return          # no command of this spell of tracking yet, or nothing measured
+        if self.held:
+            if self._follows(RELEASE_FRACTION) is not False:
+                self.held = False
+                self._unfollowed_ns = None
+        elif self._follows(HOLD_FRACTION) is not False:
+            self._unfollowed_ns = None
+        elif self._unfollowed_ns is None:
+            self._unfollowed_ns = t_ns
+            self._spell_integrals = (self.controller.int_v, self.controller.int_w)
+        elif t_ns - self._unfollowed_ns >= round(detect * 1e9):
+            self.held = True
+            # What they integrated since the robot stopped following is undone too.
+            self.controller.int_v, self.controller.int_w = self._spell_integrals
 
     def _at_goal(self, t_ns: int, end_ns: int, offset: int, period: float) -> Tick | None:
         """After the reference's end: the stop at the goal (``GOAL_REACHED``) or after the

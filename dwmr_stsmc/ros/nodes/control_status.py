@@ -54,6 +54,8 @@ class Status(enum.Enum):
 
     TRACKING = ("OK", "tracking the reference")
     SETTLING = ("OK", "reference ended: closing on its last pose (the goal)")
+    HELD = ("WARN", "the robot does not follow the command (a collision monitor's stop?): "
+                    "the reference waits for it")
     GOAL_REACHED = ("OK", "goal reached (within the goal tolerance): holding still")
     NO_REFERENCE = ("WARN", "no reference yet: holding still")
     NOT_STARTED = ("OK", "reference not started yet: holding still")
@@ -80,7 +82,8 @@ class Status(enum.Enum):
 
 
 LATCHING = frozenset({Status.TOO_FAR, Status.ODOMETRY_JUMP})
-CONTROLLING = frozenset({Status.TRACKING, Status.SETTLING})   # the controller's state runs on
+# The controller's state runs on (while HELD it is kept, its integral terms frozen).
+CONTROLLING = frozenset({Status.TRACKING, Status.SETTLING, Status.HELD})
 # The normal ends of a reference: the command brakes to zero within the rate limits. Every
 # other stop is for safety (no or stale odometry, a lost clock, a latch, a bad input) and
 # commands zero at once.

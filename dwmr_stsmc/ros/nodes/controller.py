@@ -43,6 +43,15 @@ ignored, logged and counted (``speed_limits_refused`` on ``/diagnostics``); the 
 one stays. ``/diagnostics`` says the limit in force (``speed_limit_mps``), the progress rate
 (``ds_dt``) and the delay accumulated (``delay_s``); ``controller_state`` the progress time
 and rate of each tick.
+
+A held robot: when the robot does not follow the command for ``hold_detect_time`` (its
+measured speed below a fifth of the command: a collision monitor's stop, or no one driving
+it yet), the reference waits for it (``ds/dt`` to 0 within the rate limits), STSMC's
+integral terms freeze, and the command still asks it towards the waiting reference; the
+status is ``HELD`` (WARN; ``held``, ``held_ticks`` on ``/diagnostics``), and the distance
+the reference ran on meanwhile does not count towards ``dist_stop``. Once the robot follows
+again the rate ramps back to 1 and the reference resumes where it waited
+(:mod:`dwmr_stsmc.ros.nodes.control_loop`).
 """
 
 from __future__ import annotations
@@ -569,7 +578,9 @@ class ControllerNode(Node):
                   "speed_limit_mps": self.loop.speed_limit,
                   "speed_limits_refused": self.loop.speed_limits_refused,
                   "ds_dt": self.loop.scaling.rate,
-                  "delay_s": self.loop.scaling.delay_ns * 1e-9}
+                  "delay_s": self.loop.scaling.delay_ns * 1e-9,
+                  "held": self.loop.held,
+                  "held_ticks": self.loop.counts[Status.HELD]}
         values.update({f"count_{s.name.lower()}": n for s, n in self.loop.counts.items() if n})
         values.update(self.timing.summary)
         self._diag_pub.publish(adapters.diagnostics_msg(
