@@ -43,6 +43,7 @@ def test_ros_run_matches_the_offline_core(tmp_path, trajectory, controller, zygo
         assert rel < TOLERANCE, (key, ros[key], core[key])
     assert ros["samples"] == core["samples"] == spec.steps + 1
     assert ros["lockstep_timeouts"] == 0
+    assert ros["held_ticks"] == 0       # the robot followed every command: never held
     check_log_times(ros["bag"], DURATION)
     assert ros["exit_codes"] == {"controller": 0, "reference": 0, "simulator": 0,
                                  "recorder": 0}

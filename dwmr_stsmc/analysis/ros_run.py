@@ -60,6 +60,11 @@ class RunSpec:
     lockstep: bool = True
     real_time_factor: float = 0.0
     dist_stop: float = 0.0  # the controller's safety stop, off as in the offline core
+    # A node between the controller and the simulator (a collision monitor, a test's gate):
+    # its executable and parameters; it takes the controller's commands on cmd_vel_in and
+    # sends the simulator one on cmd_vel for each (stamped as they came, in lockstep).
+    relay: str | None = None
+    relay_params: tuple[tuple[str, object], ...] = ()
 
     @property
     def steps(self) -> int:
@@ -199,7 +204,7 @@ def run_experiment(spec: RunSpec, out_dir: str | Path, *, domain_id: int | None 
     with contextlib.nullcontext() if slot is None else slot:
         domain = claim_domain_id() if own_domain else domain_id
         try:
-            wall, codes, (timeouts, first_timeout), sim_rtf = _run_nodes(
+            wall, codes, (timeouts, first_timeout), sim_rtf, held = _run_nodes(
                 spec, out, domain, (sim_params, ref_params, ctrl_params), zygote=zygote,
                 collect=collect, timeout=timeout, log=log, cancel=cancel, start_ns=start_ns)
         finally:
@@ -209,7 +214,8 @@ def run_experiment(spec: RunSpec, out_dir: str | Path, *, domain_id: int | None 
                 predict=exp.predict, settings=exp.settings(), lockstep=spec.lockstep, wall_s=wall,
                 rtf=spec.steps * exp.control_period / wall if wall > 0 else math.nan,
                 sim_rtf=sim_rtf, lockstep_timeouts=timeouts,
-                lockstep_timeout_first_s=first_timeout, exit_codes=codes, out=str(out))
+                lockstep_timeout_first_s=first_timeout, held_ticks=held, exit_codes=codes,
+                out=str(out))
     if not collect:
         return meta
     result = evaluate_recording(bag, spec, start_ns, end_ns,
@@ -223,7 +229,8 @@ def _run_nodes(spec, out: Path, domain: int, params, *, zygote, collect, timeout
                start_ns):
     """The nodes of a run (``params``: the simulator's, the reference's, the controller's),
     from their start to their stop: (wall s of the run, exit codes, (lockstep timeouts, the
-    sim time in s of the first instant not answered), the simulator's real-time factor)."""
+    sim time in s of the first instant not answered), the simulator's real-time factor, the
+    controller's held ticks as its last /diagnostics said)."""
     from dwmr_stsmc.ros.probe import Probe
     from dwmr_stsmc.ros.process.procs import NodeGroup, NodeProcessError
 
@@ -245,8 +252,11 @@ def _run_nodes(spec, out: Path, domain: int, params, *, zygote, collect, timeout
             sim = nodes.start("simulator", params=sim_params)
             unpause = _unpause_request(probe)    # discovered while the nodes start
             ref = nodes.start("reference", params=ref_params)
-            ctrl = nodes.start("controller", params=ctrl_params)
-            for node in (sim, ref, ctrl):
+            relay = None if spec.relay is None else nodes.start(
+                spec.relay, params={"use_stamped": spec.lockstep, **dict(spec.relay_params)})
+            ctrl = nodes.start("controller", params=ctrl_params,
+                               remaps=None if relay is None else {"cmd_vel": "cmd_vel_in"})
+            for node in (sim, ref, ctrl, *(() if relay is None else (relay,))):
                 node.wait_ready(READY_TIMEOUT)
             # (and /clock, by which the recorder gives each message its log time)
             for topic in (*EVALUATED_TOPICS, "/clock") if collect else ():
@@ -267,7 +277,9 @@ def _run_nodes(spec, out: Path, domain: int, params, *, zygote, collect, timeout
             # matched on the recorder's side may not be one yet on the publisher's:
             # 33 control instants were missing at the start of a bag). /odom: the
             # controller (the reference node reads none, follow_plans false).
-            wanted = [(ctrl, "/cmd_vel", 1 + collect), (sim, "/odom", 1 + collect)]
+            wanted = ([(ctrl, "/cmd_vel", 1 + collect)] if relay is None else
+                      [(ctrl, "/cmd_vel_in", 1), (relay, "/cmd_vel", 1 + collect)])
+            wanted += [(sim, "/odom", 1 + collect)]
             if collect:
                 # /clock: the time sources of the other nodes (the controller's in lockstep
                 # is the simulator's instants instead), and the recorder's own
@@ -306,9 +318,10 @@ def _run_nodes(spec, out: Path, domain: int, params, *, zygote, collect, timeout
             timeouts = (collector.status("simulator", "lockstep_timeouts"),
                         first if isinstance(first, float) and math.isfinite(first) else None)
             sim_rtf = collector.status("simulator", "real_time_factor")
+            held = collector.status("controller", "held_ticks")
         except NodeProcessError as err:
             raise ExperimentError(str(err)) from err
-    return wall, codes, timeouts, sim_rtf
+    return wall, codes, timeouts, sim_rtf, held
 
 
 def _subscribers(node, topic: str) -> int:

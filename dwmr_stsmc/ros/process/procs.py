@@ -49,6 +49,8 @@ NODE_MODULES = {
     "load_publisher": "dwmr_stsmc.testing.load_publisher",
     # Not an entry point: the bare-rclpy anchor of dwmr bench ros.
     "pingpong": "dwmr_stsmc.testing.pingpong",
+    # Not an entry point: a collision monitor's effect on cmd_vel, for tests.
+    "gate": "dwmr_stsmc.testing.gate",
 }
 READY_PATTERN = r"\]: ready\b"
 STOP_SEQUENCE = ((signal.SIGINT, 5.0), (signal.SIGTERM, 3.0), (signal.SIGKILL, 3.0))

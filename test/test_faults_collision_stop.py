@@ -1,0 +1,85 @@
+"""A collision monitor stops the robot for 5 s: the controller holds the reference until the
+robot moves again, and then tracks as before.
+
+C1 with STSMC through ROS in lockstep (``dwmr experiment``'s run: four node processes over
+DDS), with a gate (:mod:`dwmr_stsmc.testing.gate`) between the controller's ``cmd_vel`` and
+the simulator that passes zero from t = 20 s to t = 25 s of the trajectory, and the
+controller's ``dist_stop`` at its default 1 m. Measured from the bag's ``controller_state``
+(the controller's own stamps): no TOO_FAR latch; every command within the rate limits; the
+error against the reference as followed (the controller's ``e``) back within twice the
+undisturbed steady e_rms within 3 s of the release; the rate back to 1 and the reference's
+end delayed by the stop, less the time the reference ran on before the hold, plus the
+rate's ramps. Figures printed (``pytest -s``).
+"""
+
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dwmr_stsmc.analysis.ros_run import START_TIME, RunSpec, run_experiment
+from dwmr_stsmc.core.closed_loop import CONTROL_PERIOD
+from dwmr_stsmc.core.controllers import PARAMETERS
+from dwmr_stsmc.core.run_config import RunConfig
+
+DURATION = 35.0             # s of trajectory: enough for the steady state after the release
+STOP = (20.0, 25.0)         # s of trajectory time: the gate passes zero
+RECOVER_S = 3.0             # the error is back this long after the release
+ACCEL_V = PARAMETERS["accel_v_max"].default
+ACCEL_W = PARAMETERS["accel_w_max"].default
+
+pytestmark = pytest.mark.usefixtures("isolated_process")
+
+
+def _rms(values) -> float:
+    return float(np.sqrt(np.mean(np.square(values))))
+
+
+def test_a_five_second_stop_holds_the_reference_and_tracking_resumes(tmp_path):
+    from dwmr_stsmc.bag import decode_controller_state, open_bag
+
+    spec = RunSpec(RunConfig.of("C1", "stsmc", duration=DURATION), dist_stop=1.0,
+                   relay="gate", relay_params=(
+                       ("times", [START_TIME + STOP[0], START_TIME + STOP[1]]),
+                       ("factors", [0.0, 1.0])))
+    ros = run_experiment(spec, tmp_path)
+    log = (Path(ros["out"]) / "logs" / "controller.log").read_text()
+    with open_bag(ros["bag"]) as bag:
+        raw = bag.read(["/controller_state"])
+        state = decode_controller_state(raw["/controller_state"], bag, names=(
+            "e", "v_cmd", "w_cmd", "s_sec", "s_nsec", "ds_dt", "int_v"))
+    c = state.columns
+    t = (state.t_ns - round(START_TIME * 1e9)) * 1e-9      # trajectory time
+    delay = (state.t_ns - (c["s_sec"] * 1e9 + c["s_nsec"])) * 1e-9
+    rate, e = c["ds_dt"], c["e"]
+    waiting = np.flatnonzero(rate == 0.0)
+    released = t[waiting[-1]] + CONTROL_PERIOD          # the reference moves on again
+    steady = _rms(e[(t >= 5.0) & (t < STOP[0])])
+    # The error's 1 s RMS, from the release on: the first time it is back within twice the
+    # undisturbed one for good.
+    window = int(round(1.0 / CONTROL_PERIOD))
+    after = t >= released
+    rolling = np.sqrt(np.convolve(e[after] ** 2, np.ones(window) / window, mode="valid"))
+    above = np.flatnonzero(rolling > 2.0 * steady)
+    back_s = 0.0 if above.size == 0 else (above[-1] + window) * CONTROL_PERIOD
+    dv = np.abs(np.diff(c["v_cmd"])) / np.diff(t)
+    dw = np.abs(np.diff(c["w_cmd"])) / np.diff(t)
+    held = re.findall(r"\]: held: ", log)
+    print(f"stop {STOP[0]:g}-{STOP[1]:g} s: held {len(held)} time(s), the reference waiting "
+          f"from {t[waiting[0]]:.3f} s to {released:.3f} s; e max {e.max():.3f} m "
+          f"(dist_stop 1 m); undisturbed e_rms {steady:.2e} m, back within twice it "
+          f"{back_s:.2f} s after the release, {_rms(e[t >= released + RECOVER_S]):.2e} m from "
+          f"{RECOVER_S:g} s after it; largest command steps {dv.max():.2f} m/s^2, "
+          f"{dw.max():.2f} rad/s^2 (limits {ACCEL_V:g}, {ACCEL_W:g}); at the end ds/dt "
+          f"{rate[-1]:g}, the reference {delay[-1]:.3f} s behind schedule (its end as much "
+          f"later); held_ticks {ros['held_ticks']}")
+    assert "too_far" not in log and "TOO_FAR" not in log
+    assert len(held) == 1 and ros["lockstep_timeouts"] == 0
+    assert dv.max() <= ACCEL_V * (1 + 1e-6) and dw.max() <= ACCEL_W * (1 + 1e-6)
+    assert back_s <= RECOVER_S
+    assert rate[-1] == 1.0
+    # The stop, less the time the reference ran on before the hold (the robot's braking and
+    # hold_detect_time: about 0.5 s), plus the ramps of the rate (within 0.1 s of the stop and
+    # 0.5 m/s^2 from the release: about 0.5 s).
+    assert 4.5 <= delay[-1] <= 6.5
