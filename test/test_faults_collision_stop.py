@@ -82,4 +82,4 @@ def test_a_five_second_stop_holds_the_reference_and_tracking_resumes(tmp_path):
     # The stop, less the time the reference ran on before the hold (the robot's braking and
     # hold_detect_time: about 0.5 s), plus the ramps of the rate (within 0.1 s of the stop and
     # 0.5 m/s^2 from the release: about 0.5 s).
-    assert 4.5 <= delay[-1] <= 6.5
+    assert 5.0 <= delay[-1] <= 6.5
