@@ -22,6 +22,7 @@ from dwmr_stsmc.analysis.ros_run import START_TIME, RunSpec, run_experiment
 from dwmr_stsmc.core.closed_loop import CONTROL_PERIOD
 from dwmr_stsmc.core.controllers import PARAMETERS
 from dwmr_stsmc.core.run_config import RunConfig
+from support.nav2 import require_nav2_msgs
 
 DURATION = 35.0             # s of trajectory: enough for the steady state after the release
 STOP = (20.0, 25.0)         # s of trajectory time: the gate passes zero
@@ -36,13 +37,19 @@ def _rms(values) -> float:
     return float(np.sqrt(np.mean(np.square(values))))
 
 
-def test_a_five_second_stop_holds_the_reference_and_tracking_resumes(tmp_path):
+@pytest.mark.parametrize("published", [False, True], ids=["odometry_alone", "monitor_state"])
+def test_a_five_second_stop_holds_the_reference_and_tracking_resumes(tmp_path, published):
+    """Without the gate's state the hold is seen in the odometry (hold_detect_time after
+    the stop); with it, the STOP holds at the tick that hears it."""
     from dwmr_stsmc.bag import decode_controller_state, open_bag
 
+    if published:
+        require_nav2_msgs()
     spec = RunSpec(RunConfig.of("C1", "stsmc", duration=DURATION), dist_stop=1.0,
                    relay="gate", relay_params=(
                        ("times", [START_TIME + STOP[0], START_TIME + STOP[1]]),
-                       ("factors", [0.0, 1.0])))
+                       ("factors", [0.0, 1.0]),
+                       *([("state_topic", "collision_monitor_state")] if published else ())))
     ros = run_experiment(spec, tmp_path)
     log = (Path(ros["out"]) / "logs" / "controller.log").read_text()
     with open_bag(ros["bag"]) as bag:
@@ -66,15 +73,26 @@ def test_a_five_second_stop_holds_the_reference_and_tracking_resumes(tmp_path):
     dv = np.abs(np.diff(c["v_cmd"])) / np.diff(t)
     dw = np.abs(np.diff(c["w_cmd"])) / np.diff(t)
     held = re.findall(r"\]: held: ", log)
-    print(f"stop {STOP[0]:g}-{STOP[1]:g} s: held {len(held)} time(s), the reference waiting "
-          f"from {t[waiting[0]]:.3f} s to {released:.3f} s; e max {e.max():.3f} m "
+    # The hold: from the odometry hold_detect_time (0.3 s) and a tick or two after the stop;
+    # from the monitor's STOP, within the two ticks its message may take.
+    held_at = t[np.flatnonzero(c["ds_dt"] < 1.0)[0]] - STOP[0]
+    print(f"monitor state {'published' if published else 'not published'}; "
+          f"stop {STOP[0]:g}-{STOP[1]:g} s: held {len(held)} time(s), {held_at:.3f} s after it; "
+          f"the reference waiting "
+          f"from {t[waiting[0]]:.3f} s to {released:.3f} s; e max {np.nanmax(e):.3f} m "
           f"(dist_stop 1 m); undisturbed e_rms {steady:.2e} m, back within twice it "
           f"{back_s:.2f} s after the release, {_rms(e[t >= released + RECOVER_S]):.2e} m from "
           f"{RECOVER_S:g} s after it; largest command steps {dv.max():.2f} m/s^2, "
           f"{dw.max():.2f} rad/s^2 (limits {ACCEL_V:g}, {ACCEL_W:g}); at the end ds/dt "
           f"{rate[-1]:g}, the reference {delay[-1]:.3f} s behind schedule (its end as much "
-          f"later); held_ticks {ros['held_ticks']}")
+          f"later); held_ticks {ros['held_ticks']}; least v_cmd while held "
+          f"{c['v_cmd'][waiting].min():.4f} m/s")
     assert "too_far" not in log and "TOO_FAR" not in log
+    monitored = re.findall(r"collision monitor: STOP", log)
+    assert len(monitored) == (1 if published else 0)
+    assert (0.0 <= held_at <= 0.05) if published else (0.3 <= held_at <= 0.6)
+    # The reference waits ahead of the robot, never behind it: no command backwards.
+    assert c["v_cmd"][waiting].min() >= 0.0
     assert len(held) == 1 and ros["lockstep_timeouts"] == 0
     assert dv.max() <= ACCEL_V * (1 + 1e-6) and dw.max() <= ACCEL_W * (1 + 1e-6)
     assert back_s <= RECOVER_S

@@ -740,6 +740,41 @@ def test_a_slowdown_below_a_fifth_is_a_hold_and_above_it_the_feedback_makes_up(r
     assert (Status.HELD in statuses) is held and loop.latch is None
 
 
+def test_a_monitors_stop_holds_at_once_even_with_detection_off_and_the_robot_follows_on():
+    """A collision monitor's STOP holds at the tick that hears it, with hold_detect_time 0
+    too; DO_NOTHING releases once the robot follows again, and the reference waited ahead
+    of the robot (no command backwards)."""
+    loop = ControlLoop(controller_config({"dist_stop": 1.0, "hold_detect_time": 0.0}))
+    k_stop, k_go = round(STOP[0] / CONTROL_PERIOD), round(STOP[1] / CONTROL_PERIOD)
+
+    def monitor(lp, k):
+        if k in (k_stop, k_go):
+            assert lp.set_monitor_state(1 if k == k_stop else 0)
+
+    ticks = _on_plant(loop, 20.0, each=monitor,
+                      gate=lambda t: 0.0 if STOP[0] <= t < STOP[1] else 1.0)
+    t = np.array([(tick.t_ns - START) * 1e-9 for tick, _ in ticks])
+    held = t[[tick.status is Status.HELD for tick, _ in ticks]]
+    v = np.array([tick.v for tick, _ in ticks])
+    e = np.array([tick.err.distance for tick, _ in ticks])
+    print(f"monitor STOP at {STOP[0]:g} s: held from {held[0]:.3f} s to {held[-1]:.3f} s; "
+          f"least command while held {v[(t >= held[0]) & (t <= held[-1])].min():.3f} m/s; "
+          f"e max {e.max():.3f} m, {e[-1]:.2e} m at the end")
+    # From the tick that hears STOP to the last before DO_NOTHING (detection off: no wait
+    # for the robot to follow), in one spell.
+    assert held[0] == t[k_stop] and held[-1] == t[k_go - 1]
+    assert len(held) == k_go - k_stop
+    assert v[(t >= held[0]) & (t <= held[-1])].min() >= 0.0
+    assert loop.latch is None and e[-1] < 0.01
+
+
+def test_a_monitor_state_nav2_does_not_define_is_refused_and_counted():
+    loop = ControlLoop(controller_config({}))
+    assert loop.set_monitor_state(1) and loop.monitor_action == 1
+    assert not loop.set_monitor_state(5) and not loop.set_monitor_state(255)
+    assert loop.monitor_action == 1 and loop.monitor_states_refused == 2
+
+
 def test_a_relative_reference_whose_robot_does_not_move_waits_at_its_start():
     loop = ControlLoop(controller_config({"dist_stop": 1.0}))
     ticks = _on_plant(loop, 10.0, gate=lambda t: 0.0, relative=True)

@@ -70,8 +70,12 @@ tell (the reference may then move on; if the robot still does not follow, it is 
 reference resuming from the ``s`` where it waited, the delay kept. ``dist_stop`` is judged as
 ever: the reference runs on only for the detection time and the braking of the rate (0.15 m
 and 0.02 m on C1), far inside the default 1 m, so a hold from tracking never latches
-``TOO_FAR``, while a robot that drifts off or a reference out of reach still does. A relative reference whose robot does not move at
-its start (nothing drives it yet) is held the same way and waits.
+``TOO_FAR``, while a robot that drifts off or a reference out of reach still does. A
+relative reference whose robot does not move at its start (nothing drives it yet) is held
+the same way and waits. A collision monitor
+that says STOP (:meth:`ControlLoop.set_monitor_state`) holds it at once, whatever
+``hold_detect_time``; its other states release nothing themselves: the robot's following
+does, as above.
 """
 
 from __future__ import annotations
@@ -117,6 +121,11 @@ HOLD_FRACTION = 0.2
 RELEASE_FRACTION = 0.5
 HOLD_MIN_V = 0.05       # m/s
 HOLD_MIN_W = 0.1        # rad/s
+# nav2_msgs/CollisionMonitorState's action_type (ROS 2 Jazzy), by value, so that this module
+# needs no nav2_msgs. Only STOP holds at once: SLOWDOWN, APPROACH and LIMIT carry no share
+# of the command, and are seen, as every other cause, in the robot's response.
+MONITOR_ACTIONS = ("DO_NOTHING", "STOP", "SLOWDOWN", "APPROACH", "LIMIT")
+MONITOR_STOP = MONITOR_ACTIONS.index("STOP")
 
 
 class ControlLoop:
@@ -162,6 +171,9 @@ class ControlLoop:
         self.held = False
         self._unfollowed_ns: int | None = None   # first tick of this spell of not following
         self._spell_integrals = (0.0, 0.0)      # the integral terms then
+        self.monitor_action = 0                 # the last collision monitor state's
+        self._monitor_held = False              # held by the monitor's STOP
+        self.monitor_states_refused = 0
 
     # --- inputs ---------------------------------------------------------------------
     def configure(self, config: ControllerConfig) -> bool:
@@ -300,6 +312,16 @@ class ControlLoop:
         self.limit_message = (float(limit), bool(percentage))
         return True
 
+    def set_monitor_state(self, action_type: int) -> bool:
+        """Take a collision monitor's state (:data:`MONITOR_ACTIONS`), or refuse an
+        action type nav2 does not define (counted in :attr:`monitor_states_refused`; the
+        last good one stays). Whether it was taken."""
+        if not 0 <= action_type < len(MONITOR_ACTIONS):
+            self.monitor_states_refused += 1
+            return False
+        self.monitor_action = int(action_type)
+        return True
+
     @property
     def speed_limit(self) -> float:
         """The speed limit in force, m/s (0: none): the smaller of the parameter's and the
@@ -358,7 +380,7 @@ class ControlLoop:
 
     def _end_hold(self) -> None:
         """No hold and no spell of not following (a restart judges afresh)."""
-        self.held = False
+        self.held = self._monitor_held = False
         self._unfollowed_ns = None
 
     def _stop(self, t_ns, status, period, **extra) -> Tick:
@@ -469,10 +491,12 @@ class ControlLoop:
         if target == 1.0 and scaling.idle:
             return ref
         gains = self.controller.gains
-        # Held, the reference brakes as hard as the command may change: the robot does not
-        # follow it, and each metre it runs on is one to catch up on release. Otherwise the
-        # robot follows it, within speed_limit_accel.
-        scaling.accel_v = (gains.accel_v_max if self.held else
+        # Held as seen in the odometry, the reference brakes as hard as the command may
+        # change: it has run on for the detection time, and each metre more is one to catch
+        # up on release. Otherwise, and held by a monitor's STOP (heard as the robot starts
+        # to brake: a reference stopped at once would wait behind the robot, and its command
+        # ask it backwards), within speed_limit_accel, as the robot follows it.
+        scaling.accel_v = (gains.accel_v_max if self.held and not self._monitor_held else
                            min(self.config.speed_limit_accel, gains.accel_v_max))
         scaling.accel_w = gains.accel_w_max
         return scaling.update(ref, target, self._scale_dt)
@@ -493,15 +517,25 @@ class ControlLoop:
         """Hold or release the reference for the robot's following of the last command
         (module docstring)."""
         detect = self.config.hold_detect_time
+        if self.monitor_action == MONITOR_STOP:
+            # The monitor says so: held at once, the integral terms kept from its first
+            # tick (or from when the robot stopped following, if that came first).
+            if not self.held:
+                self.held = self._monitor_held = True
+                if self._unfollowed_ns is None:
+                    self._unfollowed_ns = t_ns
+                else:
+                    self.controller.int_v, self.controller.int_w = self._spell_integrals
+            return
         if not detect > 0.0:
             self._unfollowed_ns = None
-            self.held = False
+            self.held = self._monitor_held = False
             return
         if self._last_tick_ns is None or not self._fresh(t_ns):
             return          # no command of this spell of tracking yet, or nothing measured
         if self.held:
             if self._follows(RELEASE_FRACTION) is not False:
-                self.held = False
+                self.held = self._monitor_held = False
                 self._unfollowed_ns = None
         elif self._follows(HOLD_FRACTION) is not False:
             self._unfollowed_ns = None

@@ -72,7 +72,7 @@ from std_srvs.srv import Trigger
 
 from dwmr_stsmc.core.controllers import PARAMETERS
 from dwmr_stsmc.core.errors import ConfigError
-from dwmr_stsmc.ros.nodes.control_loop import ControlLoop
+from dwmr_stsmc.ros.nodes.control_loop import MONITOR_ACTIONS, ControlLoop
 from dwmr_stsmc.ros.nodes.control_status import (
     REJECT_REASONS,
     ClockWatch,
@@ -167,6 +167,7 @@ class ControllerNode(Node):
         self._timer.before_due = self._before_tick
         self.create_service(Trigger, "~/reset", self._on_reset)
         self._speed_limit_sub = self._subscribe_speed_limits()
+        self._monitor_sub = self._subscribe_monitor_state()
         self._last_diag_wall = 0
         self.create_timer(HEARTBEAT_S, self._heartbeat, clock=self._steady)
         self._clock_watch = None
@@ -398,6 +399,32 @@ class ControllerNode(Node):
                                    "(0: none)")
         self._publish_diagnostics(self.get_clock().now().nanoseconds, force=True)
 
+    def _subscribe_monitor_state(self):
+        """nav2 collision_monitor's state, where nav2_msgs is importable (the hold is
+        detected from the odometry alone otherwise, as it is when the monitor publishes no
+        state: its ``state_topic`` is empty by default)."""
+        try:
+            from nav2_msgs.msg import CollisionMonitorState
+        except ImportError:
+            self.get_logger().info("nav2_msgs.msg.CollisionMonitorState is not importable: "
+                                   "a held robot is seen in its odometry alone")
+            return None
+        return self.create_subscription(CollisionMonitorState, "collision_monitor_state",
+                                        self._on_monitor_state, qos.COLLISION_MONITOR_STATE)
+
+    def _on_monitor_state(self, msg) -> None:
+        before = self.loop.monitor_action
+        if not self.loop.set_monitor_state(msg.action_type):
+            self.get_logger().warning(
+                f"collision_monitor_state ignored: action_type {msg.action_type} is none of "
+                f"nav2's 0-{len(MONITOR_ACTIONS) - 1} (the state in force stays "
+                f"{MONITOR_ACTIONS[before]})", throttle_duration_sec=1.0)
+        elif self.loop.monitor_action != before:
+            self.get_logger().info(
+                f"collision monitor: {MONITOR_ACTIONS[self.loop.monitor_action]} "
+                f"(polygon {msg.polygon_name!r})")
+        self._publish_diagnostics(self.get_clock().now().nanoseconds, force=True)
+
     def _on_reset(self, request, response):
         """``~/reset``: release a latched stop (the next tick stops again if its cause
         persists)."""
@@ -580,6 +607,8 @@ class ControllerNode(Node):
                   "ds_dt": self.loop.scaling.rate,
                   "delay_s": self.loop.scaling.delay_ns * 1e-9,
                   "held": self.loop.held,
+                  "collision_monitor": MONITOR_ACTIONS[self.loop.monitor_action],
+                  "collision_monitor_states_refused": self.loop.monitor_states_refused,
                   "held_ticks": self.loop.counts[Status.HELD]}
         values.update({f"count_{s.name.lower()}": n for s, n in self.loop.counts.items() if n})
         values.update(self.timing.summary)

@@ -68,6 +68,11 @@ PLAN = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
 # (the costmap's speed filter, the route server) offer the same.
 SPEED_LIMIT = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
+# nav2 collision_monitor's state (nav2_msgs/CollisionMonitorState on its state_topic): its
+# publisher (Jazzy) is create_publisher(state_topic, 1), reliable and volatile, and it
+# publishes a state only when the state changes, so none may be dropped: reliable here too.
+COLLISION_MONITOR_STATE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                                     durability=DurabilityPolicy.VOLATILE)
 # Requests of one burst a client may send that are all answered; each held is a goal's
 # path, so the depth bounds the memory a burst can take.
 ACTION_QUEUE = 100
