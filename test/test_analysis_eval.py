@@ -283,6 +283,17 @@ def test_commands_come_from_controller_state_when_recorded(closed_loop_with_stat
                                                 rel=1e-9)
 
 
+def test_an_on_schedule_run_has_no_delay_and_no_held_tick_and_a_bag_without_state_says_so(
+        closed_loop_with_state, written):
+    """On schedule (the synthetic closed loop, and bags recorded before the progress fields:
+    read as on schedule), delay 0 and no held tick; without controller_state, NaN. A run
+    that was held and delayed is measured in test_faults_collision_stop.py."""
+    res = evaluate_bag(closed_loop_with_state["path"], odom_topic="ground_truth")
+    assert res["delay_s"] == 0.0 and res["held_ticks"] == 0
+    bare = evaluate_bag(written["rosbag2-mcap-odometry-ref"]["path"])
+    assert math.isnan(bare["delay_s"]) and math.isnan(bare["held_ticks"])
+
+
 def test_cmd_source_cmd_vel_reads_every_recorded_command(closed_loop_with_state):
     run = load_run(closed_loop_with_state["path"], odom_topic="ground_truth",
                    cmd_source="cmd_vel")

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from dwmr_stsmc.analysis.evaluate import evaluate_bag
 from dwmr_stsmc.analysis.ros_run import START_TIME, RunSpec, run_experiment
 from dwmr_stsmc.core.closed_loop import CONTROL_PERIOD
 from dwmr_stsmc.core.controllers import PARAMETERS
@@ -55,7 +56,7 @@ def test_a_five_second_stop_holds_the_reference_and_tracking_resumes(tmp_path, p
     with open_bag(ros["bag"]) as bag:
         raw = bag.read(["/controller_state"])
         state = decode_controller_state(raw["/controller_state"], bag, names=(
-            "e", "v_cmd", "w_cmd", "s_sec", "s_nsec", "ds_dt", "int_v"))
+            "e", "v_cmd", "w_cmd", "s_sec", "s_nsec", "ds_dt", "int_v", "held"))
     c = state.columns
     t = (state.t_ns - round(START_TIME * 1e9)) * 1e-9      # trajectory time
     delay = (state.t_ns - (c["s_sec"] * 1e9 + c["s_nsec"])) * 1e-9
@@ -101,3 +102,7 @@ def test_a_five_second_stop_holds_the_reference_and_tracking_resumes(tmp_path, p
     # hold_detect_time: about 0.5 s), plus the ramps of the rate (within 0.1 s of the stop and
     # 0.5 m/s^2 from the release: about 0.5 s).
     assert 5.0 <= delay[-1] <= 6.5
+    # dwmr eval reads the same from the bag: the delay at the end and the held ticks.
+    figures = evaluate_bag(ros["bag"])
+    assert figures["delay_s"] == pytest.approx(delay[-1], abs=1e-9)
+    assert figures["held_ticks"] == np.count_nonzero(c["held"] == 1.0) == ros["held_ticks"]

@@ -386,10 +386,11 @@ def test_a_new_path_mid_run_takes_over_without_a_jump(rig, via):
     assert step <= ACCEL_V * PERIOD * 1.01
 
 
-@pytest.fixture
-def stuck(tmp_path):
+@pytest.fixture(params=["held", "not_judged"])
+def stuck(tmp_path, request):
     """The controller and the reference node on the wall clock, the robot scripted by the
-    test: its odometry stays where it is, whatever the commands."""
+    test: its odometry stays where it is, whatever the commands. ``held``: the controller
+    judges it held (its default); ``not_judged``: with ``hold_detect_time`` 0 it never does."""
     require_nav2_msgs()
     from nav2_msgs.action import FollowPath
     from rclpy.action import ActionClient
@@ -397,23 +398,29 @@ def stuck(tmp_path):
     with ros_runs(tmp_path) as run:
         probe = run.probe
         robot = FakeRobot(probe, pose=(1.0, 2.0, 0.5))
-        run.start("controller")
-        ref = run.start("reference", params={"trajectory": "none", "progress_time": 1.5})
+        run.start("controller", params={} if request.param == "held" else
+                  {"hold_detect_time": 0.0})
+        ref = run.start("reference", params={"trajectory": "none", "progress_time": 1.5,
+                                             "hold_patience": 1.5})
         client = ActionClient(probe.node, FollowPath, "follow_path")
         cmds = probe.subscribe("cmd_vel", Twist, 10000)
         assert probe.spin_until(client.server_is_ready, 30.0)
         # A goal before the node has heard the robot is refused as TF_ERROR (CI: the goal
         # went 4 ms before the first odometry): not what is tested here.
         wait_log(run, ref, r"first odometry received", 30.0)
-        yield run, client, cmds, ref, FollowPath
+        yield run, client, cmds, ref, FollowPath, request.param
         robot.stop()
         client.destroy()
 
 
-def test_a_robot_that_does_not_move_fails_to_make_progress(stuck):
+def test_a_robot_that_does_not_move_is_held_past_its_patience_or_fails_to_make_progress(stuck):
+    """Held (the controller sees its commands not followed): the progress check waits and
+    the hold ends the goal after hold_patience, PATIENCE_EXCEEDED, as nav2 ends one whose
+    controller cannot act; not judged held: FAILED_TO_MAKE_PROGRESS after progress_time.
+    Either way the goal is aborted and the command zero after it."""
     from action_msgs.msg import GoalStatus
 
-    run, client, cmds, ref, FollowPath = stuck
+    run, client, cmds, ref, FollowPath, how = stuck
     path = plan_msg([[1.0, 2.0], [1.0 + 3 * math.cos(0.5), 2.0 + 3 * math.sin(0.5)]])
     sent = time.time_ns()
     future = client.send_goal_async(FollowPath.Goal(path=path))
@@ -425,11 +432,17 @@ def test_a_robot_that_does_not_move_fails_to_make_progress(stuck):
     run.probe.spin_for(0.5)
     after = np.array([(m.linear.x, m.angular.z) for t, m in cmds.items if t > done + 0.1e9])
     driven = [m.linear.x for t, m in cmds.items if sent < t < done and m.linear.x != 0.0]
-    print(f"stuck robot: {answer.result.error_msg} after {(done - sent) * 1e-9:.2f} s "
-          f"(progress_time 1.5 s); {len(driven)} non-zero commands before, "
-          f"{len(after)} zero after")
+    print(f"stuck robot ({how}): {answer.result.error_code} {answer.result.error_msg} after "
+          f"{(done - sent) * 1e-9:.2f} s (progress_time and hold_patience 1.5 s); "
+          f"{len(driven)} non-zero commands before, {len(after)} zero after")
     assert answer.status == GoalStatus.STATUS_ABORTED
-    assert answer.result.error_code == FollowPath.Result.FAILED_TO_MAKE_PROGRESS
-    assert 1.5 <= (done - sent) * 1e-9 <= 3.5
+    if how == "held":
+        # hold_detect_time (0.3 s) and the patience after it
+        assert answer.result.error_code == FollowPath.Result.PATIENCE_EXCEEDED
+        assert 1.8 <= (done - sent) * 1e-9 <= 3.8
+        assert "hold_patience" in answer.result.error_msg
+    else:
+        assert answer.result.error_code == FollowPath.Result.FAILED_TO_MAKE_PROGRESS
+        assert 1.5 <= (done - sent) * 1e-9 <= 3.5
     assert len(driven) > 10                     # the controller did try
     assert len(after) > 10 and np.all(after == 0.0)

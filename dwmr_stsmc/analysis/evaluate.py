@@ -13,7 +13,12 @@ time span; the tracking error (10) follows from
 :func:`dwmr_stsmc.core.geometry.tracking_errors` and the metrics from
 :func:`dwmr_stsmc.core.metrics.summarize`, the same code the offline closed loop uses.
 Times are header stamps (sim time in simulation) when messages carry them, log times
-otherwise.
+otherwise. The controller slows and holds its reference (speed limits, a held robot), and
+what it records on ``reference_sample`` is the reference as followed, so the error is the
+tracking error against the slowed reference; from ``controller_state`` come the delay the
+reference had accumulated at the last tick (``delay_s``: how much later than scheduled the
+run ended) and the ticks at which the robot was held (``held_ticks``), NaN for a bag
+without it.
 """
 
 from __future__ import annotations
@@ -40,6 +45,7 @@ from dwmr_stsmc.bag import (
     open_bag,
 )
 from dwmr_stsmc.bag.reader import describe_topics
+from dwmr_stsmc.bag.state import HELD_FIELD, PROGRESS_FIELDS, state_delay_ns
 from dwmr_stsmc.core.errors import DwmrError
 from dwmr_stsmc.core.geometry import tracking_errors
 from dwmr_stsmc.core.metrics import STEADY_WINDOW_S, command_metrics, summarize
@@ -79,6 +85,10 @@ class Run:
     cmd_topic: str | None
     truncated: bool = False
     warnings: tuple = field(default_factory=tuple)
+    # From controller_state, where the bag has it: the delay t - s the reference had
+    # accumulated at the last tick (speed limits, holds), s, and the ticks held.
+    delay_s: float = math.nan
+    held_ticks: float = math.nan
 
     @property
     def e(self) -> np.ndarray:
@@ -183,6 +193,7 @@ def load_run(path: str | Path, *, odom_topic: str = "odom",
                                f"give --trajectory NAME --start T; "
                                f"the bag has: {describe_topics(bag)}")
         cmd_name = state_name = None
+        delay_s = held_ticks = math.nan
         if cmd_topic and cmd_source != "cmd_vel":
             state_name = find_topic(bag, state_topic, (), (STATE_TYPE,))
             if state_name is None and cmd_source == "controller_state":
@@ -206,8 +217,14 @@ def load_run(path: str | Path, *, odom_topic: str = "odom",
         cmds = decode_twists(raw[cmd_name], bag) if cmd_name else None
         slack = 0
         if state_name:
-            state = decode_controller_state(raw[state_name], bag, names=("v_cmd", "w_cmd"))
+            state = decode_controller_state(raw[state_name], bag, names=("v_cmd", "w_cmd"),
+                                            optional=PROGRESS_FIELDS)
             ct = state.t_ns
+            delay = state_delay_ns(ct, state.columns)
+            delay = delay[np.isfinite(delay)]
+            delay_s = float(delay[-1]) * 1e-9 if delay.size else math.nan
+            held = state.columns.get(HELD_FIELD)
+            held_ticks = 0.0 if held is None else float(np.count_nonzero(held == 1.0))
             if not state.exact:                   # an older bag: its float seconds ...
                 slack = MATCH_NS
                 if ref is not None:               # ... snapped to the ticks' stamps
@@ -263,12 +280,14 @@ def load_run(path: str | Path, *, odom_topic: str = "odom",
             cmd_t = (ct - ct[0]) / 1e9
     return Run(str(path), t0, (t_ns - t0) / 1e9, x, y, theta, np.asarray(x_r), np.asarray(y_r),
                np.asarray(th_r), x_e, y_e, th_e, cmd_t, v_cmd, w_cmd, odom_name, reference,
-               cmd_name, truncated, tuple(warnings))
+               cmd_name, truncated, tuple(warnings), delay_s, held_ticks)
 
 
 def metrics_of(run: Run, *, steady_window: float = STEADY_WINDOW_S) -> dict:
     """:func:`summarize` of a run, chattering from the commands on their own sample times."""
     out = summarize(run.t, run.e, run.theta_e, steady_window=steady_window)
+    out.update(delay_s=run.delay_s, held_ticks=(int(run.held_ticks) if math.isfinite(
+        run.held_ticks) else math.nan))
     for channel, u in (("v", run.v_cmd), ("w", run.w_cmd)):
         figures = command_metrics(run.cmd_t, u, channel)
         out.update(figures if run.cmd_t.size >= 2 else dict.fromkeys(figures, math.nan))

@@ -261,22 +261,25 @@ def decode_path(raw: RawTopic, bag: Bag, *, index: int = -1) -> PoseSeries:
 # --- controller_state --------------------------------------------------------------------
 
 def decode_controller_state(raw: RawTopic, bag: Bag, *,
-                            names=("x_e", "v_cmd", "w_cmd", "odom_age")) -> StateColumns:
+                            names=("x_e", "v_cmd", "w_cmd", "odom_age"),
+                            optional=()) -> StateColumns:
     """The control instants and the columns ``names`` of the controller node's
     ``controller_state`` (:mod:`dwmr_stsmc.bag.state`: fields named by the label of its one
-    dimension), as float arrays; older bags' float time ``t`` gives inexact instants."""
+    dimension), as float arrays; older bags' float time ``t`` gives inexact instants. Of the
+    columns ``optional``, those the bag's layout has (fields added since some were made)."""
     if raw.msgtype != STATE_TYPE:
         raise BagError(f"topic {raw.name} has type {raw.msgtype}; expected {STATE_TYPE}")
-    rows, wanted = [], None
+    rows, wanted, timed = [], None, False
     for data in raw.data:
         msg = bag.deserialize(data, raw.msgtype, raw.cdr)
         if not msg.layout.dim:
             raise BagError(f"{raw.name}: a message without layout labels")
         labels = msg.layout.dim[0].label.split(",")
         if wanted is None:
-            wanted = (*time_fields(labels), *names)
+            timed = bool(time_fields(labels))
+            wanted = (*time_fields(labels), *names, *(n for n in optional if n in labels))
         missing = [n for n in wanted if n not in labels]
-        if missing or len(labels) != len(msg.data) or len(wanted) == len(names):
+        if missing or len(labels) != len(msg.data) or not timed:
             raise BagError(f"{raw.name}: labels {labels} lack {missing or 'a time'} or do not "
                            "match the data")
         rows.append([msg.data[labels.index(n)] for n in wanted])
@@ -285,7 +288,9 @@ def decode_controller_state(raw: RawTopic, bag: Bag, *,
     a = np.array(rows, dtype=float).reshape(-1, len(wanted))
     columns = {n: a[:, i] for i, n in enumerate(wanted)}
     t_ns, exact = state_time_ns(columns)
-    return StateColumns(t_ns, exact, {n: columns[n] for n in names})
+    kept = {n: columns[n] for n in names}
+    kept.update({n: columns[n] for n in optional if n in columns})
+    return StateColumns(t_ns, exact, kept)
 
 
 __all__ = ["CmdSeries", "PATH_TYPE", "POSE_TYPES", "PathColumns", "PoseSeries", "StateColumns",

@@ -23,6 +23,8 @@ s_nsec               clock: whole seconds and nanoseconds (integers, as the stam
                      stamp minus s is the delay accumulated under speed limits
 ds_dt                the progress rate ds/dt in [0, 1] (1: on schedule) that scaled the
                      reference's velocities
+held                 1 at a tick whose robot was held (status HELD: it did not follow the
+                     commands, or a collision monitor said STOP), else 0
 ===================  ======================================================================
 
 Fields that do not exist at a tick (no reference, stale odometry) are NaN; the command
@@ -45,11 +47,12 @@ import numpy as np
 STATE_TYPE = "std_msgs/msg/Float64MultiArray"
 STATE_FIELDS = ("stamp_sec", "stamp_nsec", "x_e", "y_e", "theta_e", "e", "sigma_v", "sigma_w",
                 "int_v", "int_w", "v_raw", "w_raw", "v_cmd", "w_cmd", "period", "odom_age",
-                "s_sec", "s_nsec", "ds_dt")
+                "s_sec", "s_nsec", "ds_dt", "held")
 STATE_LABEL = ",".join(STATE_FIELDS)
 STAMP_FIELDS = ("stamp_sec", "stamp_nsec")
 LEGACY_TIME_FIELD = "t"      # float seconds, in bags recorded before STAMP_FIELDS
-PROGRESS_FIELDS = ("s_sec", "s_nsec", "ds_dt")    # absent in bags recorded before them
+PROGRESS_FIELDS = ("s_sec", "s_nsec", "ds_dt", "held")    # absent in bags recorded before them
+HELD_FIELD = "held"     # and absent in some that have the other three: read it by label
 
 
 def state_row(t_ns: int, **fields: float) -> tuple[float, ...]:
@@ -102,5 +105,6 @@ def state_delay_ns(t_ns: np.ndarray, fields) -> np.ndarray:
     return np.where(valid, (t_ns - s_ns).astype(float), np.nan)
 
 
-__all__ = ["LEGACY_TIME_FIELD", "PROGRESS_FIELDS", "STAMP_FIELDS", "STATE_FIELDS", "STATE_LABEL",
-           "STATE_TYPE", "state_delay_ns", "state_row", "state_time_ns", "time_fields"]
+__all__ = ["HELD_FIELD", "LEGACY_TIME_FIELD", "PROGRESS_FIELDS", "STAMP_FIELDS", "STATE_FIELDS",
+           "STATE_LABEL", "STATE_TYPE", "state_delay_ns", "state_row", "state_time_ns",
+           "time_fields"]

@@ -19,7 +19,8 @@ ROWS = (("e_rms", "e RMS (m)"), ("theta_rms", "theta_e RMS (rad)"),
         ("e_max", "e max (m)"), ("theta_max", "theta_e max (rad)"),
         ("tv_v", "chatter TV v (m/s^2)"), ("tv_w", "chatter TV w (rad/s^2)"),
         ("chatter_v_hz", "chatter v (Hz)"), ("chatter_w_hz", "chatter w (Hz)"),
-        ("duration_s", "duration (s)"), ("samples", "samples"))
+        ("duration_s", "duration (s)"), ("samples", "samples"),
+        ("delay_s", "delay at the end (s)"), ("held_ticks", "held ticks"))
 
 
 def _fmt(value) -> str:

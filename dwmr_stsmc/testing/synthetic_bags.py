@@ -262,7 +262,7 @@ def synthesize_closed_loop(path: str | Path, *, trajectory: str = "C1",
                                    w_raw=out.w_raw, v_cmd=v_rec, w_cmd=out.w, period=period,
                                    odom_age=(tick - ns(odom.t - t_start)) * 1e-9,
                                    s_sec=tick // 1_000_000_000, s_nsec=tick % 1_000_000_000,
-                                   ds_dt=1.0)
+                                   ds_dt=1.0, held=0.0)
                 if legacy_state:
                     values = (tick * 1e-9, *values[len(STAMP_FIELDS):kept])
                 msg = T[STATE_TYPE](layout=layout, data=np.array(values, dtype=float))

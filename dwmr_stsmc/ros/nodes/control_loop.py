@@ -614,4 +614,5 @@ class ControlLoop:
         return state_row(tick.t_ns, x_e=x_e, y_e=y_e, theta_e=th_e, e=e, sigma_v=sv, sigma_w=sw,
                          int_v=iv, int_w=iw, v_raw=vr, w_raw=wr, v_cmd=tick.v, w_cmd=tick.w,
                          period=tick.period, odom_age=tick.odom_age, s_sec=s_sec,
-                         s_nsec=s_nsec, ds_dt=ds_dt)
+                         s_nsec=s_nsec, ds_dt=ds_dt,
+                         held=1.0 if tick.status is Status.HELD else 0.0)

@@ -18,7 +18,11 @@ controller's command is rate-limited besides.
 the reference, the robot's ``speed``), success once the reference has ended and the robot is
 about at rest within the goal tolerance (the controller's own, :mod:`.control_loop`), and
 nav2's progress checker: ``FAILED_TO_MAKE_PROGRESS`` when the robot has moved less than
-``progress_distance`` and turned less than ``progress_angle`` for ``progress_time``.
+``progress_distance`` and turned less than ``progress_angle`` for ``progress_time``. While
+the controller holds the robot (it does not follow the commands: a collision monitor's stop)
+the progress check waits, the reference waiting with it; a hold longer than ``hold_patience``
+ends the goal with ``PATIENCE_EXCEEDED``, as nav2's controller server ends one whose
+controller could not act for its ``failure_tolerance``.
 """
 
 from __future__ import annotations
@@ -45,9 +49,11 @@ NONE = 0
 UNKNOWN = 100
 TF_ERROR = 102
 INVALID_PATH = 103
+PATIENCE_EXCEEDED = 104
 FAILED_TO_MAKE_PROGRESS = 105
 CODE_NAMES = {NONE: "NONE", UNKNOWN: "UNKNOWN", TF_ERROR: "TF_ERROR",
-              INVALID_PATH: "INVALID_PATH", FAILED_TO_MAKE_PROGRESS: "FAILED_TO_MAKE_PROGRESS"}
+              INVALID_PATH: "INVALID_PATH", PATIENCE_EXCEEDED: "PATIENCE_EXCEEDED",
+              FAILED_TO_MAKE_PROGRESS: "FAILED_TO_MAKE_PROGRESS"}
 
 # The reference node's parameters for plans and goals (beside its trajectory's).
 FOLLOW_PARAMETERS: dict[str, Param] = {
@@ -71,6 +77,13 @@ FOLLOW_PARAMETERS: dict[str, Param] = {
                                 "has not moved for this long, s", 0.1, 600.0),
     "progress_distance": Param(0.05, "moving this far is progress, m", 1e-4, 10.0),
     "progress_angle": Param(0.1, "turning this far is progress, rad", 1e-4, 6.3),
+    # As long as nav2_bringup's progress checker lets a robot stand (movement_time_allowance
+    # 10 s), so that a goal held by a collision monitor ends when nav2's would, with the
+    # code that says why.
+    "hold_patience": Param(10.0, "FollowPath fails (PATIENCE_EXCEEDED) when the controller "
+                                 "has held the robot (HELD: a collision monitor's stop) "
+                                 "for longer than this, s; while held the progress check "
+                                 "waits", 0.1, 3600.0),
     "feedback_period": Param(0.1, "time between FollowPath feedback messages, s", 0.01, 10.0),
 }
 
@@ -285,12 +298,17 @@ class GoalMonitor:
         self._remaining = np.concatenate((np.cumsum(steps[::-1])[::-1], [0.0]))
         self.goal = traj.sample(traj.end)
         self._mark: tuple[int, float, float, float] | None = None   # t_ns, x, y, theta
+        self._held_since: int | None = None       # this spell of holding's first call
+        self._last_held_ns = start_ns               # the last call that was held
 
-    def distance_to_goal(self, now_ns: int, robot: RobotState | None) -> float:
+    def distance_to_goal(self, now_ns: int, robot: RobotState | None,
+                         progress_ns: int | None = None) -> float:
         """What remains of the path from the point nearest the robot, m. The search stays
-        within 2 s of where the reference is now, so legs that overlap (a cusp) do not mix."""
-        tau = (now_ns - self.start_ns) * 1e-9
-        lo = int(np.searchsorted(self._t, tau - 2.0))
+        within 2 s of where the reference is now (at the controller's progress time
+        ``progress_ns`` when known: a reference that waited is behind the clock), so legs
+        that overlap (a cusp) do not mix."""
+        tau = ((now_ns if progress_ns is None else progress_ns) - self.start_ns) * 1e-9
+        lo = min(int(np.searchsorted(self._t, tau - 2.0)), len(self._t) - 1)
         hi = max(int(np.searchsorted(self._t, tau + 2.0)), lo + 1)
         if robot is None:
             return float(self._remaining[min(lo, len(self._remaining) - 1)])
@@ -303,9 +321,23 @@ class GoalMonitor:
         return (dist <= self.values["goal_xy_tolerance"]
                 and dth <= self.values["goal_theta_tolerance"]), dist, dth
 
-    def update(self, now_ns: int, robot: RobotState | None) -> Outcome | None:
-        """The outcome at ``now_ns`` if the goal is over, else None."""
+    def update(self, now_ns: int, robot: RobotState | None, *,
+               held: bool = False) -> Outcome | None:
+        """The outcome at ``now_ns`` if the goal is over, else None; ``held``: the
+        controller holds the robot now."""
         v = self.values
+        if held:
+            if self._held_since is None:
+                self._held_since = now_ns
+            if (now_ns - self._held_since) * 1e-9 > v["hold_patience"]:
+                return Outcome(False, PATIENCE_EXCEEDED,
+                               f"patience exceeded: the robot was held (it did not follow "
+                               f"the commands: a collision monitor's stop?) for more than "
+                               f"{v['hold_patience']} s (hold_patience)")
+            # The progress check waits: its time starts again where the hold ends.
+            self._last_held_ns = now_ns
+            return None
+        self._held_since = None
         if robot is not None and now_ns > self.end_ns:
             done, dist, dth = self.at_goal(robot)
             if done and abs(robot.v) <= REST_V and abs(robot.w) <= REST_W:
@@ -317,7 +349,8 @@ class GoalMonitor:
                     >= v["progress_distance"]
                     or abs(wrap_angle(robot.theta - mark[3])) >= v["progress_angle"]):
                 self._mark = (now_ns, robot.x, robot.y, robot.theta)
-        since = self.start_ns if self._mark is None else self._mark[0]
+        since = max(self.start_ns if self._mark is None else self._mark[0],
+                    self._last_held_ns)
         if (now_ns - since) * 1e-9 > v["progress_time"]:
             return Outcome(False, FAILED_TO_MAKE_PROGRESS,
                            f"failed to make progress: the robot moved less than "

@@ -26,9 +26,12 @@ Publishes ``reference`` transient-local (late subscribers get it). Three sources
   NONE) once the reference has ended and the robot is within ``goal_xy_tolerance`` /
   ``goal_theta_tolerance``; ``INVALID_PATH`` for an empty, one-pose, non-finite or
   wrong-frame path or one too long for a Path's poses, ``TF_ERROR`` without odometry,
-  ``FAILED_TO_MAKE_PROGRESS`` when the robot has not moved for ``progress_time`` (each stops
-  the robot); a cancel stops the robot; a new goal (or plan) preempts the running one, which
-  is aborted, and takes over from the robot's speed. The execute callback is a coroutine
+  ``FAILED_TO_MAKE_PROGRESS`` when the robot has not moved for ``progress_time``,
+  ``PATIENCE_EXCEEDED`` when the controller has held the robot for ``hold_patience`` (each
+  stops the robot; the progress check waits while it is held: the node reads the
+  controller's ``controller_state``, its ``held`` and progress time, newest only); a cancel
+  stops the robot; a new goal (or plan) preempts the running one, which is aborted, and
+  takes over from the robot's speed. The execute callback is a coroutine
   that waits for a timer to finish its goal, so the single-threaded executor is never
   blocked.
 
@@ -48,7 +51,9 @@ from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.task import Future
+from std_msgs.msg import Float64MultiArray
 
+from dwmr_stsmc.bag.state import HELD_FIELD
 from dwmr_stsmc.core.errors import ConfigError, DwmrError
 from dwmr_stsmc.core.ramp_out import RampOut
 from dwmr_stsmc.core.timed_path import sample_times, sample_trajectory
@@ -73,6 +78,9 @@ from dwmr_stsmc.ros.wire import tick as wire
 
 NO_TRAJECTORY = "none"
 IDLE_PAUSE_S = 0.05   # s between looks at parameters and clock with follow_plans false
+# The controller's state says whether it holds the robot for this long (its ticks are 15 ms
+# apart; the controller's odom_timeout is 0.2 s): past it, a silent controller holds nothing.
+CONTROLLER_STATE_FRESH_NS = 500_000_000
 
 
 def check_source(values: dict) -> None:
@@ -148,6 +156,8 @@ class ReferenceNode(Node):
         self._scheduled = None         # (timer, message) of a plan due to be published
         self._current = None           # the timed plan published last (None after a stop)
         self.robot: RobotState | None = None
+        # The controller's newest tick: (its stamp, held, progress time s), ns.
+        self.controller: tuple[int, bool, int | None] | None = None
         self._goal: _Goal | None = None
         self._result_type = None
         self._action = self._monitor_timer = None
@@ -157,6 +167,8 @@ class ReferenceNode(Node):
             # was most of this node's CPU.
             self.create_subscription(Odometry, "odom", self._on_odom, qos.ODOMETRY, raw=True)
             self.create_subscription(Path, "plan", self._on_plan, qos.PLAN)
+            self.create_subscription(Float64MultiArray, "controller_state",
+                                     self._on_controller_state, qos.CONTROLLER_STATE_NEWEST)
             self._action = self._make_action_server()
             self._monitor_timer = self.create_timer(self.follow["feedback_period"],
                                                     self._monitor)
@@ -236,6 +248,29 @@ class ReferenceNode(Node):
             self.get_logger().info("first odometry received: plans start from the robot")
         if self.robot is None or s.t_ns > self.robot.t_ns:
             self.robot = RobotState(s.t_ns, s.x, s.y, s.theta, s.v, s.w)
+
+    def _on_controller_state(self, msg) -> None:
+        try:
+            fields = adapters.controller_state_from_msg(msg)
+            t_ns = int(fields["stamp_sec"]) * 1_000_000_000 + int(fields["stamp_nsec"])
+            s_sec, s_nsec = fields.get("s_sec", math.nan), fields.get("s_nsec", math.nan)
+            s_ns = (int(s_sec) * 1_000_000_000 + int(s_nsec)
+                    if math.isfinite(s_sec) and math.isfinite(s_nsec) else None)
+            held = fields.get(HELD_FIELD, 0.0) == 1.0
+        except (adapters.BadMessage, KeyError, ValueError, OverflowError):
+            return      # not the controller's layout: nothing to learn from it
+        if self.controller is None or t_ns > self.controller[0]:
+            self.controller = (t_ns, held, s_ns)
+
+    def _controller_now(self, now_ns: int, start_ns: int) -> tuple[bool, int | None]:
+        """Whether the controller holds the robot now, and its progress time along the
+        reference that started at ``start_ns``: from its newest state if that is fresh (a
+        controller gone silent holds nothing) and of a tick since that start (before it,
+        the controller followed another reference)."""
+        c = self.controller
+        if c is None or abs(now_ns - c[0]) > CONTROLLER_STATE_FRESH_NS or c[0] < start_ns:
+            return False, None
+        return c[1], c[2]
 
     def _now(self) -> int:
         return self.get_clock().now().nanoseconds
@@ -407,12 +442,13 @@ class ReferenceNode(Node):
             self._finish(Outcome(False, NONE, "canceled by the client"), stop=True,
                          canceled=True)
             return
-        outcome = goal.monitor.update(now, self.robot)
+        held, progress_ns = self._controller_now(now, goal.monitor.start_ns)
+        outcome = goal.monitor.update(now, self.robot, held=held)
         if outcome is not None:
             self._finish(outcome, stop=not outcome.succeeded)
             return
         feedback = self._feedback_type()
-        feedback.distance_to_goal = goal.monitor.distance_to_goal(now, self.robot)
+        feedback.distance_to_goal = goal.monitor.distance_to_goal(now, self.robot, progress_ns)
         feedback.speed = math.nan if self.robot is None else abs(self.robot.v)
         goal.handle.publish_feedback(feedback)
 

@@ -61,6 +61,9 @@ LOCKSTEP = QoSProfile(depth=20, reliability=ReliabilityPolicy.RELIABLE)
 DATA = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE)
 # The simulator's /clock: reliable, which best-effort and reliable subscribers both match.
 CLOCK = QoSProfile(depth=DATA.depth, reliability=ReliabilityPolicy.RELIABLE)
+# The reference node's view of the controller's state (is the robot held? where is the
+# reference?): only the newest matters, and the next comes a tick later.
+CONTROLLER_STATE_NEWEST = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
 PLAN = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                   durability=DurabilityPolicy.VOLATILE)
 # nav2's speed limits (nav2_msgs/SpeedLimit on speed_limit): as nav2's controller_server
