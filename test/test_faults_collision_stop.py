@@ -106,3 +106,45 @@ def test_a_five_second_stop_holds_the_reference_and_tracking_resumes(tmp_path, p
     figures = evaluate_bag(ros["bag"])
     assert figures["delay_s"] == pytest.approx(delay[-1], abs=1e-9)
     assert figures["held_ticks"] == np.count_nonzero(c["held"] == 1.0) == ros["held_ticks"]
+
+
+SLOW = (20.0, 30.0)         # s of trajectory time: the gate passes 30 % of each command
+
+
+def test_a_slowdown_to_30_percent_slows_the_reference_and_it_is_tracked(tmp_path):
+    """collision_monitor's SLOWDOWN (its state carries no share) for 10 s: the controller
+    sees the share in the robot's response and slows the reference to it; the error against
+    the slowed reference, once the slowed loop has settled (the slowdown's second half), is
+    within twice the undisturbed; every command within the rate limits; no TOO_FAR."""
+    from dwmr_stsmc.bag import decode_controller_state, open_bag
+
+    spec = RunSpec(RunConfig.of("C1", "stsmc", duration=45.0), dist_stop=1.0,
+                   relay="gate", relay_params=(
+                       ("times", [START_TIME + SLOW[0], START_TIME + SLOW[1]]),
+                       ("factors", [0.3, 1.0])))
+    ros = run_experiment(spec, tmp_path)
+    log = (Path(ros["out"]) / "logs" / "controller.log").read_text()
+    with open_bag(ros["bag"]) as bag:
+        raw = bag.read(["/controller_state"])
+        state = decode_controller_state(raw["/controller_state"], bag, names=(
+            "e", "v_cmd", "w_cmd", "ds_dt", "held"))
+    c = state.columns
+    t = (state.t_ns - round(START_TIME * 1e9)) * 1e-9
+    e, rate, v = c["e"], c["ds_dt"], c["v_cmd"]
+    steady = (t >= SLOW[0] + 5.0) & (t < SLOW[1])
+    free = (t >= 5.0) & (t < SLOW[0])
+    after = (t >= SLOW[1] + 5.0)
+    dv = np.abs(np.diff(v)) / np.diff(t)
+    dw = np.abs(np.diff(c["w_cmd"])) / np.diff(t)
+    print(f"slowdown to 30 % from {SLOW[0]:g} to {SLOW[1]:g} s: ds/dt {rate[steady].mean():.3f} "
+          f"in its second half, {rate[-1]:g} at the end; command at most "
+          f"{v[steady].max():.3f} m/s there; e_rms {_rms(e[steady]):.2e} m there, undisturbed "
+          f"{_rms(e[free]):.2e} m, {_rms(e[after]):.2e} m from 5 s after; e max "
+          f"{np.nanmax(e):.3f} m; largest command steps {dv.max():.2f} m/s^2, "
+          f"{dw.max():.2f} rad/s^2; held ticks {int(np.count_nonzero(c['held'] == 1.0))}")
+    assert "too_far" not in log and ros["lockstep_timeouts"] == 0
+    assert np.count_nonzero(c["held"] == 1.0) == 0
+    assert abs(rate[steady].mean() - 0.3) < 0.03 and v[steady].max() < 0.6
+    assert _rms(e[steady]) <= 2.0 * _rms(e[free])
+    assert rate[-1] == 1.0 and _rms(e[after]) <= 2.0 * _rms(e[free])
+    assert dv.max() <= ACCEL_V * (1 + 1e-6) and dw.max() <= ACCEL_W * (1 + 1e-6)

@@ -8,10 +8,12 @@ import pytest
 
 from dwmr_stsmc.bag.state import STATE_FIELDS, state_delay_ns, state_time_ns
 from dwmr_stsmc.core.closed_loop import CONTROL_PERIOD
+from dwmr_stsmc.core.controllers import PARAMETERS
 from dwmr_stsmc.core.run_config import RunConfig
 from dwmr_stsmc.core.timed_path import TimedPath, sample_times, sample_trajectory
 from dwmr_stsmc.core.trajectories import make_trajectory
 from dwmr_stsmc.ros.nodes.control_loop import (
+    SLOW_FRACTION,
     SPEED_LIMIT_HEADROOM,
     ControlLoop,
 )
@@ -731,7 +733,7 @@ def test_without_the_hold_the_stopped_robot_latches_too_far():
 
 
 @pytest.mark.parametrize("ratio, held", [(0.1, True), (0.5, False)])
-def test_a_slowdown_below_a_fifth_is_a_hold_and_above_it_the_feedback_makes_up(ratio, held):
+def test_a_slowdown_below_a_fifth_is_a_hold_and_above_it_is_not(ratio, held):
     loop = ControlLoop(controller_config({"dist_stop": 1.0}))
     ticks = _on_plant(loop, 12.0, gate=lambda t: ratio if t >= STOP[0] else 1.0)
     statuses = {tick.status for tick, _ in ticks[-100:]}
@@ -792,16 +794,59 @@ def test_a_relative_reference_whose_robot_does_not_move_waits_at_its_start():
 @pytest.mark.parametrize("profile", ["nominal", "harsh"])
 def test_table_1s_runs_are_never_held(profile, controller, trajectory):
     """The robot follows its commands in every run of Table 1 (torque limits, 100 ms odometry
-    included): no hold, and no spell of not following half as long as hold_detect_time."""
+    included): no hold and no slowdown, and no spell of not following, or of following below
+    SLOW_FRACTION, two thirds as long as hold_detect_time."""
     loop = ControlLoop(controller_config({"controller": controller}))
-    spells = []     # ticks into a spell of not following, before each tick
+    spells, slow = [], []     # s into a spell of not following / below SLOW_FRACTION
 
     def note(lp, k):
-        since = lp._unfollowed_ns
-        spells.append(0.0 if since is None else (START + k * T_NS - since) * 1e-9)
+        now = START + k * T_NS
+        spells.append(0.0 if lp._unfollowed_ns is None else (now - lp._unfollowed_ns) * 1e-9)
+        slow.append(0.0 if lp._slow_since is None else (now - lp._slow_since) * 1e-9)
+        assert lp.slowed_share is None
 
     _on_plant(loop, 10.0, trajectory=trajectory, profile=profile, each=note)
     print(f"{profile} {trajectory} {controller}: longest spell of not following "
-          f"{max(spells):.3f} s (held at {loop.config.hold_detect_time} s)")
-    assert loop.counts[Status.HELD] == 0
+          f"{max(spells):.3f} s, below {SLOW_FRACTION} of the command {max(slow):.3f} s "
+          f"(held or slowed at {loop.config.hold_detect_time} s)")
+    assert loop.counts[Status.HELD] == 0 and loop.slowed_share is None
     assert max(spells) <= 0.2 < loop.config.hold_detect_time
+    assert max(slow) <= 0.2
+
+
+@pytest.mark.parametrize("share", [0.3, 0.5])
+def test_a_slowdown_slows_the_reference_to_the_share_the_robot_follows_at(share):
+    """A collision monitor's SLOWDOWN (the commands reach the plant at ``share``; its state
+    carries no share): the reference slows to it, so the command stays near the reference's
+    and the robot tracks the slowed reference; released, the rate ramps back to 1 and the
+    command never jumps beyond the rate limits."""
+    free = _on_plant(ControlLoop(controller_config({"dist_stop": 1.0})), 30.0)
+    loop = ControlLoop(controller_config({"dist_stop": 1.0}))
+    slow = (8.0, 18.0)
+    ticks = _on_plant(loop, 30.0, gate=lambda t: share if slow[0] <= t < slow[1] else 1.0)
+    t = np.array([(tick.t_ns - START) * 1e-9 for tick, _ in ticks])
+    rows = [dict(zip(STATE_FIELDS, row, strict=True)) for _, row in ticks]
+    e = np.array([r["e"] for r in rows])
+    e_free = np.array([dict(zip(STATE_FIELDS, row, strict=True))["e"] for _, row in free])
+    rate = np.array([r["ds_dt"] for r in rows])
+    v = np.array([tick.v for tick, _ in ticks])
+    # The slowed loop's own steady state: its second half (at 30 % the robot answers the
+    # feedback at 30 %, and the error it took on while the reference slowed fades
+    # three times slower).
+    steady = (t >= slow[0] + 5.0) & (t < slow[1])
+    before = (t >= 3.0) & (t < slow[0])
+    after = t >= slow[1] + 3.0
+    dv = np.abs(np.diff(v)).max() / CONTROL_PERIOD
+    print(f"slowdown to {share:.0%}: ds/dt {rate[steady].mean():.3f} while slowed, "
+          f"{rate[-1]:g} at the end; command at most {v[steady].max():.3f} m/s while slowed "
+          f"(reference {0.5 * share:.3f} m/s at the robot); e_rms {_rms(e[steady]):.2e} m "
+          f"in the slowdown's second half, {_rms(e[before]):.2e} before, "
+          f"{_rms(e[after]):.2e} from 3 s after "
+          f"(undisturbed {_rms(e_free[steady]):.2e}); e max {np.nanmax(e):.3f} m; largest "
+          f"step {dv:.2f} m/s^2; delay {loop.scaling.delay_ns * 1e-9:.2f} s")
+    assert Status.HELD not in {tick.status for tick, _ in ticks} and loop.latch is None
+    assert abs(rate[steady].mean() - share) < 0.05
+    assert v[steady].max() < 0.5 * 1.2       # not the 0.5/share the feedback would ask
+    assert _rms(e[steady]) <= 2.0 * _rms(e_free[steady])
+    assert rate[-1] == 1.0 and _rms(e[after]) <= 2.0 * _rms(e_free[after])
+    assert dv <= PARAMETERS["accel_v_max"].default * (1 + 1e-9)

@@ -72,7 +72,11 @@ ever: the reference runs on only for the detection time and the braking of the r
 and 0.02 m on C1), far inside the default 1 m, so a hold from tracking never latches
 ``TOO_FAR``, while a robot that drifts off or a reference out of reach still does. A
 relative reference whose robot does not move at its start (nothing drives it yet) is held
-the same way and waits. A collision monitor
+the same way and waits. A robot that follows the linear command only at a share below
+:data:`SLOW_FRACTION` for ``hold_detect_time`` (a collision monitor's SLOWDOWN or LIMIT) is
+**slowed**: the target rate is that share, and the law's feed-forward asks what at that
+share makes the slowed reference's velocities; at :data:`SLOW_RELEASE_FRACTION` it ends.
+A collision monitor
 that says STOP (:meth:`ControlLoop.set_monitor_state`) holds it at once, whatever
 ``hold_detect_time``; its other states release nothing themselves: the robot's following
 does, as above.
@@ -121,6 +125,15 @@ HOLD_FRACTION = 0.2
 RELEASE_FRACTION = 0.5
 HOLD_MIN_V = 0.05       # m/s
 HOLD_MIN_W = 0.1        # rad/s
+# A slowed robot (a collision monitor's SLOWDOWN or LIMIT, which carry no share: the
+# module docstring): below this share of the linear command for hold_detect_time, the
+# reference is slowed to the share measured (its mean over hold_detect_time); at
+# SLOW_RELEASE_FRACTION the slowdown is over. In Table 1's runs a spell below 0.6 lasts at
+# most 0.165 s (harsh STSMC on C1, the robot lagging its own ramp-in; 0.28 s below 0.8),
+# inside hold_detect_time; above it the feedback makes up for the share (at most 1/0.6 of
+# the command), and the robot is not slowed.
+SLOW_FRACTION = 0.6
+SLOW_RELEASE_FRACTION = 0.9
 # nav2_msgs/CollisionMonitorState's action_type (ROS 2 Jazzy), by value, so that this module
 # needs no nav2_msgs. Only STOP holds at once: SLOWDOWN, APPROACH and LIMIT carry no share
 # of the command, and are seen, as every other cause, in the robot's response.
@@ -173,6 +186,9 @@ class ControlLoop:
         self._spell_integrals = (0.0, 0.0)      # the integral terms then
         self.monitor_action = 0                 # the last collision monitor state's
         self._monitor_held = False              # held by the monitor's STOP
+        self.slowed_share: float | None = None  # the share the robot is slowed to
+        self._slow_since: int | None = None     # first tick of this spell below the share
+        self._shares: list[float] = []          # the shares measured in it
         self.monitor_states_refused = 0
 
     # --- inputs ---------------------------------------------------------------------
@@ -382,6 +398,11 @@ class ControlLoop:
         """No hold and no spell of not following (a restart judges afresh)."""
         self.held = self._monitor_held = False
         self._unfollowed_ns = None
+        self._end_slowdown()
+
+    def _end_slowdown(self) -> None:
+        self.slowed_share = self._slow_since = None
+        self._shares = []
 
     def _stop(self, t_ns, status, period, **extra) -> Tick:
         return Tick(t_ns, status, 0.0, 0.0, period=period, **extra)
@@ -448,7 +469,15 @@ class ControlLoop:
             # error the robot cannot reduce while something else holds it, and the robot
             # would lurch by what they wound up on release. The paper has no such case;
             # the feedback terms and the feed-forward (of the waiting reference: 0) still act.
-            err, out = control_step(self.controller, ref, core_odom, t, dt, prev=prev,
+            # Slowed, the law is given the velocities that, at the share of the command the
+            # robot follows at, make the slowed reference's own: its feed-forward then asks
+            # what the robot needs, and the integral terms need not wind up the difference
+            # (at b_v = 0.05 m/s^2 that took seconds, the robot behind all the while). The
+            # pose, and so the error, is the slowed reference's. The paper has no such case.
+            share = self.slowed_share
+            law_ref = (ref if settling or share is None or share <= 0.0
+                       else ref._replace(v=ref.v / share, w=ref.w / share))
+            err, out = control_step(self.controller, law_ref, core_odom, t, dt, prev=prev,
                                     period=cfg.period, predict=cfg.predict_odometry,
                                     v_limit=v_limit, integrate=not self.held)
         except (NonFiniteInputError, ConfigError):
@@ -488,6 +517,8 @@ class ControlLoop:
         scaling = self.scaling
         target = (0.0 if self.held else
                   target_rate(ref.v, self.speed_limit * (1.0 - SPEED_LIMIT_HEADROOM)))
+        if self.slowed_share is not None:
+            target = min(target, self.slowed_share)
         if target == 1.0 and scaling.idle:
             return ref
         gains = self.controller.gains
@@ -526,10 +557,10 @@ class ControlLoop:
                     self._unfollowed_ns = t_ns
                 else:
                     self.controller.int_v, self.controller.int_w = self._spell_integrals
+            self._end_slowdown()
             return
         if not detect > 0.0:
-            self._unfollowed_ns = None
-            self.held = self._monitor_held = False
+            self._end_hold()
             return
         if self._last_tick_ns is None or not self._fresh(t_ns):
             return          # no command of this spell of tracking yet, or nothing measured
@@ -546,6 +577,35 @@ class ControlLoop:
             self.held = True
             # What they integrated since the robot stopped following is undone too.
             self.controller.int_v, self.controller.int_w = self._spell_integrals
+        if self.held:
+            self._end_slowdown()
+        else:
+            self._judge_slowdown(t_ns, round(detect * 1e9))
+
+    def _judge_slowdown(self, t_ns: int, detect_ns: int) -> None:
+        """Slow the reference to the share of the linear command the robot follows at, or
+        end the slowdown (:data:`SLOW_FRACTION`). A command too small to tell ends a spell
+        below the share, and leaves a slowdown as it is."""
+        v_c = self._last_cmd[0]
+        if abs(v_c) < HOLD_MIN_V:
+            if self.slowed_share is None:
+                self._slow_since, self._shares = None, []
+            return
+        share = self.odom.v * math.copysign(1.0, v_c) / abs(v_c)
+        if self.slowed_share is not None:
+            if share >= SLOW_RELEASE_FRACTION:
+                self._end_slowdown()
+                return
+        elif share >= SLOW_FRACTION:
+            self._slow_since, self._shares = None, []
+            return
+        elif self._slow_since is None:
+            self._slow_since = t_ns
+        self._shares.append(share)
+        window = max(1, int(round(detect_ns / (self.config.period * 1e9))))
+        del self._shares[:-window]
+        if self.slowed_share is not None or t_ns - self._slow_since >= detect_ns:
+            self.slowed_share = min(1.0, max(0.0, sum(self._shares) / len(self._shares)))
 
     def _at_goal(self, t_ns: int, end_ns: int, offset: int, period: float) -> Tick | None:
         """After the reference's end: the stop at the goal (``GOAL_REACHED``) or after the
