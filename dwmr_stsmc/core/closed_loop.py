@@ -16,6 +16,7 @@ import numpy as np
 
 from dwmr_stsmc.core.controllers import Controller, ControlOutput, check_k2_direction
 from dwmr_stsmc.core.errors import ConfigError
+from dwmr_stsmc.core.following import spell_ticks
 from dwmr_stsmc.core.geometry import Pose, TrackingError, tracking_error, unicycle_step
 from dwmr_stsmc.core.metrics import summarize
 from dwmr_stsmc.core.plant import Odometry, Powerbot
@@ -92,6 +93,7 @@ def run_closed_loop(trajectory, controller: Controller, plant: Powerbot, *,
     if controller.k2_conflicts(trajectory.direction):
         check_k2_direction(controller.gains.k2, trajectory.direction, False)
     rows = np.empty((steps + 1, len(COLUMNS)))
+    twist = np.empty((steps + 1, 2))     # the odometry's, as the controller node judges it
     odom = None  # the plant emits its first odometry sample at its start time
     t0 = plant.t
     last_t = None
@@ -101,6 +103,7 @@ def run_closed_loop(trajectory, controller: Controller, plant: Powerbot, *,
         samples = plant.take_odometry()
         if samples:
             odom = samples[-1]
+        twist[k] = odom.v, odom.w
         ref = trajectory.sample(t)
         _, out = control_step(controller, ref, odom, t, 0.0 if last_t is None else t - last_t,
                               prev=None if out is None else (out.v, out.w), period=period,
@@ -116,6 +119,8 @@ def run_closed_loop(trajectory, controller: Controller, plant: Powerbot, *,
     metrics = summarize(result_t - t0, e, rows[:, COLUMNS.index("theta_e")],
                         rows[:, COLUMNS.index("v_c")], rows[:, COLUMNS.index("w_c")])
     metrics["torque_saturated_s"] = plant.saturated_loops * plant.params.loop_period
+    metrics.update(spell_ticks(rows[:, COLUMNS.index("v_c")], rows[:, COLUMNS.index("w_c")],
+                               twist[:, 0], twist[:, 1], period))
     return ClosedLoopResult(rows, metrics)
 
 

@@ -36,6 +36,7 @@ from dwmr_stsmc.core.controllers import (
     validate_params,
 )
 from dwmr_stsmc.core.errors import ConfigError
+from dwmr_stsmc.core.following import HOLD_DETECT_TIME
 from dwmr_stsmc.core.params import Param, coerce
 from dwmr_stsmc.core.plant import POWERBOT_PARAMETERS, PROFILES, UNCERTAINTY_PARAMETERS, Uncertainty
 from dwmr_stsmc.core.run_config import TRAJECTORY_PARAMETERS, RunConfig, TrajectorySpec
@@ -90,7 +91,7 @@ CONTROLLER_NODE_PARAMETERS: dict[str, Param] = {
     "speed_limit_accel": Param(0.5, "under a speed limit the slowed reference's |dv_r/dt| "
                                     "stays within this and accel_v_max, m/s^2 (the reference "
                                     "node's accel_limit by default)", 1e-3, 100.0),
-    "hold_detect_time": Param(0.3, "the robot is held (HELD: the reference waits, the "
+    "hold_detect_time": Param(HOLD_DETECT_TIME, "the robot is held (HELD: the reference waits, the "
                                    "integral terms freeze) once it has not followed the "
                                    "command for this long: its measured speed below a fifth "
                                    "of a command of at least 0.05 m/s or 0.1 rad/s, s "

@@ -16,7 +16,8 @@ from dwmr_stsmc.core.errors import DwmrError
 # The metrics summarised per controller (core/metrics.py keys; median, p95, max).
 SUMMARY_METRICS = ("e_rms", "theta_rms", "e_ss", "theta_ss", "e_max", "theta_max",
                    "settling_s", "tv_v", "tv_w", "chatter_power_v", "chatter_power_w",
-                   "effort_v_rms", "effort_w_rms", "torque_saturated_s")
+                   "effort_v_rms", "effort_w_rms", "torque_saturated_s", "held_ticks",
+                   "slowed_ticks")
 # Where a controller breaks: the p95 of e_rms above this (README, Robustness), m.
 BREAK_E_RMS = 0.05
 

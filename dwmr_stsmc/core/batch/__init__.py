@@ -43,6 +43,7 @@ from dwmr_stsmc.core.batch.state import BatchState
 from dwmr_stsmc.core.closed_loop import control_steps
 from dwmr_stsmc.core.controllers import PARAMETERS, check_k2_direction
 from dwmr_stsmc.core.errors import ConfigError, DwmrError
+from dwmr_stsmc.core.following import spell_ticks
 from dwmr_stsmc.core.metrics import summarize
 from dwmr_stsmc.core.trajectories import sample_many
 
@@ -358,6 +359,8 @@ class _Group:
             figures = summarize(rel_t, np.ascontiguousarray(e[:, i]), err[:, 2 * n + i],
                                 s.hist_c[:, i], s.hist_c[:, n + i])
             figures["torque_saturated_s"] = int(s.saturated[i]) * self.lp
+            figures.update(spell_ticks(s.hist_c[:, i], s.hist_c[:, n + i],
+                                       s.hist_twist[:, i], s.hist_twist[:, n + i], self.period))
             out[self.order[i]] = figures
         return out
 

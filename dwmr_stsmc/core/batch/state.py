@@ -38,6 +38,7 @@ class BatchState:
         # outputs and the true pose's tracking error (10) at each control instant.
         self.cmd = np.zeros((g.command_ring + 1, 2 * n))
         self.hist_c = np.empty((ticks, 2 * n))
+        self.hist_twist = np.empty((ticks, 2 * n))     # the odometry's (core.following)
         self.hist_err = np.empty((ticks, 3 * n))
         # Controller: STSMC integral terms (v_2, w_2), the previous command.
         self.integral = np.zeros(2 * n)
@@ -65,6 +66,7 @@ class BatchState:
         pose = quantised if g.all_quantised else np.where(g.quantised, quantised, pose)
         x, y, theta = pose[:n], pose[n:2 * n], wrap_angles(pose[2 * n:])
         twist = g.odom_gain * sample[3 * n:] if g.drifts else sample[3 * n:]
+        self.hist_twist[k] = twist
         # predict_pose: from the sample's stamp to t with its own twist (1), if later.
         dt_odom = t - b.odom_t[kb]
         ahead = g.predict & (dt_odom > 0.0)

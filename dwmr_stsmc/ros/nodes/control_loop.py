@@ -55,27 +55,28 @@ A held robot. Something between the controller and the base may stop the robot (
 collision_monitor) or slow it: the commands are then not followed, and a timed reference
 would run ahead while STSMC's integral terms wind up, so that on release the robot lurched
 towards a point seconds ahead or latched ``TOO_FAR``. The controller tells it from the
-odometry: the robot does not follow a command when, in a channel commanded at least
-:data:`HOLD_MIN_V` (m/s) or :data:`HOLD_MIN_W` (rad/s), its measured velocity along the
-command is below :data:`HOLD_FRACTION` of it (fresh odometry, the previous tick's command).
+odometry (:mod:`dwmr_stsmc.core.following` states the rule and its figures): the robot
+does not follow a command when, in a channel commanded at least ``HOLD_MIN_V`` (m/s) or
+``HOLD_MIN_W`` (rad/s), its measured velocity along the command is below ``HOLD_FRACTION``
+of it (fresh odometry, the previous tick's command).
 After ``hold_detect_time`` of that (0: never) it is **held** (``HELD``): the target rate
 ``ds/dt`` is 0 (reached within ``accel_v_max`` and ``accel_w_max``), so the reference
 waits; the integral terms freeze (at their values when the robot stopped following); the
 law runs on against the waiting reference, so the command keeps asking the robot towards
 it (with ``ds/dt = 0`` a fixed point: the command falls as the error does). The hold ends
-at the first tick at which the robot follows the command again (at
-:data:`RELEASE_FRACTION` of it in every channel judged), or the command is too small to
-tell (the reference may then move on; if the robot still does not follow, it is held again
-``hold_detect_time`` later): the rate ramps back to 1 within ``speed_limit_accel``, the
+at the first tick at which the robot follows the command again (at ``RELEASE_FRACTION``
+of it in every channel judged), or the command is too small to tell (the reference may
+then move on; if the robot still does not follow, it is held again ``hold_detect_time``
+later): the rate ramps back to 1 within ``speed_limit_accel``, the
 reference resuming from the ``s`` where it waited, the delay kept. ``dist_stop`` is judged as
 ever: the reference runs on only for the detection time and the braking of the rate (0.15 m
 and 0.02 m on C1), far inside the default 1 m, so a hold from tracking never latches
 ``TOO_FAR``, while a robot that drifts off or a reference out of reach still does. A
 relative reference whose robot does not move at its start (nothing drives it yet) is held
 the same way and waits. A robot that follows the linear command only at a share below
-:data:`SLOW_FRACTION` for ``hold_detect_time`` (a collision monitor's SLOWDOWN or LIMIT) is
+``SLOW_FRACTION`` for ``hold_detect_time`` (a collision monitor's SLOWDOWN or LIMIT) is
 **slowed**: the target rate is that share, and the law's feed-forward asks what at that
-share makes the slowed reference's velocities; at :data:`SLOW_RELEASE_FRACTION` it ends.
+share makes the slowed reference's velocities; at ``SLOW_RELEASE_FRACTION`` it ends.
 A collision monitor
 that says STOP (:meth:`ControlLoop.set_monitor_state`) holds it at once, whatever
 ``hold_detect_time``; its other states release nothing themselves: the robot's following
@@ -91,6 +92,14 @@ from dwmr_stsmc.bag.state import state_row
 from dwmr_stsmc.core.closed_loop import control_step, predict_pose
 from dwmr_stsmc.core.controllers import gains_for, make_controller
 from dwmr_stsmc.core.errors import ConfigError, NonFiniteInputError, TrajectoryError
+from dwmr_stsmc.core.following import (
+    HOLD_FRACTION,
+    RELEASE_FRACTION,
+    SLOW_FRACTION,
+    SLOW_RELEASE_FRACTION,
+    follows,
+    linear_share,
+)
 from dwmr_stsmc.core.geometry import Pose, saturate, tracking_error, wrap_angle
 from dwmr_stsmc.core.plant import Odometry
 from dwmr_stsmc.core.time_scaling import TimeScaling, scale, target_rate
@@ -113,27 +122,6 @@ from dwmr_stsmc.ros.params import ControllerConfig
 # capped at the limit: the feedback keeps room to correct (STSMC's command chatters about
 # +-0.02 m/s around the reference on C1), and a robot that fell behind can catch up.
 SPEED_LIMIT_HEADROOM = 0.05
-# A held robot (the module docstring). A fifth: a robot at its torque limit still moves at
-# well above half of the command, a collision monitor's stop brings it to rest (and its
-# slowdown to the ratio it sets: below a fifth held, above it the feedback makes up for
-# it); the fake robots of the tests move on the reference whatever the command (at least
-# 0.5 / 2.1 of it on C1 once STSMC's integral has wound up to v_max). Commands below the
-# minimums say nothing (a robot at rest next to the reference, odometry quantisation).
-HOLD_FRACTION = 0.2
-# Held, it follows again at half of the command: a robot coasting to rest, the command
-# falling, is not released by its last motion.
-RELEASE_FRACTION = 0.5
-HOLD_MIN_V = 0.05       # m/s
-HOLD_MIN_W = 0.1        # rad/s
-# A slowed robot (a collision monitor's SLOWDOWN or LIMIT, which carry no share: the
-# module docstring): below this share of the linear command for hold_detect_time, the
-# reference is slowed to the share measured (its mean over hold_detect_time); at
-# SLOW_RELEASE_FRACTION the slowdown is over. In Table 1's runs a spell below 0.6 lasts at
-# most 0.165 s (harsh STSMC on C1, the robot lagging its own ramp-in; 0.28 s below 0.8),
-# inside hold_detect_time; above it the feedback makes up for the share (at most 1/0.6 of
-# the command), and the robot is not slowed.
-SLOW_FRACTION = 0.6
-SLOW_RELEASE_FRACTION = 0.9
 # nav2_msgs/CollisionMonitorState's action_type (ROS 2 Jazzy), by value, so that this module
 # needs no nav2_msgs. Only STOP holds at once: SLOWDOWN, APPROACH and LIMIT carry no share
 # of the command, and are seen, as every other cause, in the robot's response.
@@ -533,16 +521,9 @@ class ControlLoop:
         return scaling.update(ref, target, self._scale_dt)
 
     def _follows(self, fraction: float) -> bool | None:
-        """Whether the robot follows the last command by its odometry's twist, each channel
-        commanded at ``fraction`` of it at least: None when no channel of the command is
-        large enough to tell (module docstring)."""
-        v_c, w_c = self._last_cmd
-        odom = self.odom
-        judged = [measured * math.copysign(1.0, cmd) >= fraction * abs(cmd)
-                  for cmd, measured, least in ((v_c, odom.v, HOLD_MIN_V),
-                                               (w_c, odom.w, HOLD_MIN_W))
-                  if abs(cmd) >= least]
-        return all(judged) if judged else None
+        """:func:`~dwmr_stsmc.core.following.follows` for the last command and the newest
+        odometry's twist."""
+        return follows(self._last_cmd, (self.odom.v, self.odom.w), fraction)
 
     def _judge_hold(self, t_ns: int) -> None:
         """Hold or release the reference for the robot's following of the last command
@@ -584,14 +565,13 @@ class ControlLoop:
 
     def _judge_slowdown(self, t_ns: int, detect_ns: int) -> None:
         """Slow the reference to the share of the linear command the robot follows at, or
-        end the slowdown (:data:`SLOW_FRACTION`). A command too small to tell ends a spell
+        end the slowdown (``SLOW_FRACTION``). A command too small to tell ends a spell
         below the share, and leaves a slowdown as it is."""
-        v_c = self._last_cmd[0]
-        if abs(v_c) < HOLD_MIN_V:
+        share = linear_share(self._last_cmd[0], self.odom.v)
+        if share is None:
             if self.slowed_share is None:
                 self._slow_since, self._shares = None, []
             return
-        share = self.odom.v * math.copysign(1.0, v_c) / abs(v_c)
         if self.slowed_share is not None:
             if share >= SLOW_RELEASE_FRACTION:
                 self._end_slowdown()
