@@ -1,5 +1,6 @@
-"""nav2 for the tests: nav2_msgs (the test interface package built by
-scripts/build-test-interfaces), and a plan as nav2's planner gives it (:func:`plan_msg`).
+"""nav2 for the tests: nav2_msgs and tf2_msgs (the test interface packages built by
+scripts/build-test-interfaces into one prefix: what makes one importable makes both), and a
+plan as nav2's planner gives it (:func:`plan_msg`).
 
 :func:`require_nav2_msgs` makes ``from nav2_msgs.action import FollowPath`` work in this
 process and in the node processes it starts, or skips the test; :func:`provide_nav2_msgs`
@@ -42,7 +43,7 @@ def _prepend(name: str, value: str) -> None:
 
 def _preload(lib_dir: Path) -> None:
     """Load the package's C libraries by path, retrying until their dependencies are in."""
-    pending = sorted(lib_dir.glob("libnav2_msgs__*.so"))
+    pending = sorted([*lib_dir.glob("libnav2_msgs__*.so"), *lib_dir.glob("libtf2_msgs__*.so")])
     while pending:
         failed = []
         for lib in pending:
