@@ -208,3 +208,39 @@ def apply_math(func, *args) -> np.ndarray:
     columns = [itertools.repeat(a) if np.ndim(a) == 0 else
                np.broadcast_to(np.asarray(a, dtype=float), shape).ravel().tolist() for a in args]
     return np.fromiter(map(func, *columns), dtype=float, count=count).reshape(shape)
+
+
+class Transform2D(NamedTuple):
+    """A rigid motion of the plane, as a transform from a child frame to its parent:
+    ``p_parent = R(yaw) p_child + (x, y)`` (REP 103; what a ``geometry_msgs/Transform``
+    between two frames of a planar robot says, its z, roll and pitch dropped)."""
+
+    x: float
+    y: float
+    yaw: float
+
+    def compose(self, other: "Transform2D") -> "Transform2D":
+        """``self`` after ``other``: child-of-child to parent (``a.compose(b)`` maps what
+        ``b`` maps into ``a``'s child frame on into ``a``'s parent)."""
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        return Transform2D(self.x + c * other.x - s * other.y, self.y + s * other.x + c * other.y,
+                           wrap_angle(self.yaw + other.yaw))
+
+    def inverse(self) -> "Transform2D":
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        return Transform2D(-(c * self.x + s * self.y), s * self.x - c * self.y,
+                           wrap_angle(-self.yaw))
+
+    def apply(self, xy, yaw=None):
+        """Points ``xy`` (``(n, 2)``) of the child frame in the parent's, and with ``yaw``
+        (``(n,)``) their headings too: ``(xy, yaw)``, headings wrapped."""
+        xy = np.asarray(xy, dtype=float).reshape(-1, 2)
+        c, s = math.cos(self.yaw), math.sin(self.yaw)
+        out = np.column_stack((self.x + c * xy[:, 0] - s * xy[:, 1],
+                               self.y + s * xy[:, 0] + c * xy[:, 1]))
+        if yaw is None:
+            return out
+        return out, wrap_angles(np.asarray(yaw, dtype=float) + self.yaw)
+
+
+IDENTITY = Transform2D(0.0, 0.0, 0.0)

@@ -3,7 +3,8 @@
 A plan (``nav_msgs/Path`` on ``plan``, or the path of a ``nav2_msgs/action/FollowPath``
 goal) carries poses whose stamps mean nothing. :func:`check_plan` refuses what cannot be
 followed -- no poses, one pose, a non-finite pose, another frame than the node's
-``frame_id``, no recent odometry; after the time-parameterisation, a plan whose timed poses
+``frame_id`` (the node carries a plan in another frame into it first,
+:mod:`.plan_frames`), no recent odometry; after the time-parameterisation, a plan whose timed poses
 would be more than a Path may carry (:data:`~dwmr_stsmc.core.timed_path.MAX_POSES`, counted
 before they are made) -- with a :class:`PlanError` whose ``code`` is FollowPath's
 result code (``INVALID_PATH``; ``TF_ERROR`` when the robot's pose is unknown, as nav2's
@@ -39,6 +40,7 @@ from dwmr_stsmc.core.timeparam import (
     time_parameterise,
 )
 from dwmr_stsmc.core.trajectories import sample_many
+from dwmr_stsmc.ros.nodes.plan_frames import TF_PARAMETERS
 
 # nav2_msgs/action/FollowPath result codes (ROS 2 Jazzy), so that this module needs no nav2_msgs.
 NONE = 0
@@ -73,6 +75,7 @@ FOLLOW_PARAMETERS: dict[str, Param] = {
     "progress_angle": Param(0.1, "turning this far is progress, rad", 1e-4, 6.3),
     "feedback_period": Param(0.1, "time between FollowPath feedback messages, s", 0.01, 10.0),
 }
+FOLLOW_PARAMETERS.update(TF_PARAMETERS)    # plans in another frame (plan_frames)
 
 
 REST_V, REST_W = 0.02, 0.05   # m/s, rad/s: FollowPath succeeds with the robot about at rest
@@ -325,3 +328,9 @@ class GoalMonitor:
                            f"{v['progress_angle']} rad in {v['progress_time']} s "
                            "(progress_time)")
         return None
+
+    def carry_on(self, before: "GoalMonitor") -> "GoalMonitor":
+        """This monitor going on with ``before``'s goal (its plan carried into the frame
+        again): the progress check keeps its mark, so corrections do not reset it."""
+        self._mark = before._mark
+        return self

@@ -41,7 +41,9 @@ from __future__ import annotations
 
 import math
 import time
+from dataclasses import dataclass
 
+import numpy as np
 from nav_msgs.msg import Odometry, Path
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.callback_groups import ReentrantCallbackGroup
@@ -50,6 +52,7 @@ from rclpy.node import Node
 from rclpy.task import Future
 
 from dwmr_stsmc.core.errors import ConfigError, DwmrError
+from dwmr_stsmc.core.geometry import Transform2D
 from dwmr_stsmc.core.ramp_out import RampOut
 from dwmr_stsmc.core.timed_path import sample_times, sample_trajectory
 from dwmr_stsmc.ros.nodes.follow_logic import (
@@ -57,14 +60,25 @@ from dwmr_stsmc.ros.nodes.follow_logic import (
     FOLLOW_PARAMETERS,
     INVALID_PATH,
     NONE,
+    TF_ERROR,
     UNKNOWN,
     GoalMonitor,
     Outcome,
+    Plan,
     PlanError,
     RobotState,
+    check_plan,
     reference_poses,
+    splice_state,
     timed_plan,
 )
+from dwmr_stsmc.ros.nodes.plan_frames import (
+    TfLookupError,
+    correction,
+    retransformed_plan,
+    transform_plan,
+)
+from dwmr_stsmc.ros.nodes.tf_listener import MISSING, make_listener
 from dwmr_stsmc.ros.param_files import check_parameters
 from dwmr_stsmc.ros.params import REFERENCE_NODE_PARAMETERS, coerce, declare, trajectory_spec
 from dwmr_stsmc.ros.process.runtime import run_node
@@ -134,6 +148,32 @@ class _Goal:
         self.last_feedback_ns = 0
 
 
+@dataclass
+class _Framed:
+    """The running reference's plan in a frame of its own: the plan as given, the transform
+    into ``frame_id`` the reference was made with, the leg of the plan it was on then."""
+
+    plan: Plan
+    used: Transform2D
+    leg: int
+    t_ns: int
+
+
+@dataclass
+class _Pending:
+    """A plan waiting for a transform into ``frame_id`` until ``deadline_ns``; ``goal`` the
+    FollowPath goal it is (None: the plan topic's)."""
+
+    plan: Plan
+    source: str
+    deadline_ns: int
+    goal: _Goal | None
+
+
+def _same_frame(a: str, b: str) -> bool:
+    return a.lstrip("/") == b.lstrip("/")
+
+
 class ReferenceNode(Node):
     """See the module docstring."""
 
@@ -151,12 +191,16 @@ class ReferenceNode(Node):
         self._goal: _Goal | None = None
         self._result_type = None
         self._action = self._monitor_timer = None
+        self._tf = None                # TfListener: /tf and /tf_static (None without tf2_msgs)
+        self._framed: _Framed | None = None
+        self._pending: _Pending | None = None
         if self.values["follow_plans"]:
             # Raw: the robot's pose is read from the CDR where it lies
             # (wire.odometry_from_cdr), not built as a message: at 200 Hz odometry that
             # was most of this node's CPU.
             self.create_subscription(Odometry, "odom", self._on_odom, qos.ODOMETRY, raw=True)
             self.create_subscription(Path, "plan", self._on_plan, qos.PLAN)
+            self._tf = make_listener(self)
             self._action = self._make_action_server()
             self._monitor_timer = self.create_timer(self.follow["feedback_period"],
                                                     self._monitor)
@@ -186,6 +230,7 @@ class ReferenceNode(Node):
         msg, info = build_path(self.values, self.get_clock().now().nanoseconds)
         self._unschedule()
         self._current = None
+        self._framed = self._pending = None
         self._pub.publish(msg)
         start = "on reception" if info["start_ns"] == 0 else f"at {info['start_ns'] * 1e-9:.3f} s"
         self.get_logger().info(
@@ -246,7 +291,7 @@ class ReferenceNode(Node):
             self._finish(Outcome(False, NONE, "preempted by a plan on the plan topic"),
                          stop=False)
         try:
-            self._start_plan(adapters.plan_from_msg(msg), "plan")
+            self._start_any(adapters.plan_from_msg(msg), "plan", None)
         except (PlanError, adapters.BadMessage) as err:
             self.get_logger().error(f"plan refused: {err}")
             self._stop_robot("the plan was refused")
@@ -291,6 +336,143 @@ class ReferenceNode(Node):
         self._schedule(msg, 0 if at_rest else start_ns)   # at rest: publish at once
         return GoalMonitor(traj, self.follow, start_ns=start_ns)
 
+    # --- plans in another frame ------------------------------------------------------
+    def _start_any(self, plan, source: str, goal: _Goal | None) -> GoalMonitor | None:
+        """:meth:`_start_plan` for a plan in any frame: one in ``frame_id`` at once; one in
+        another frame carried into it through TF when a transform is there, else kept
+        waiting for one (None; :meth:`_tf_tick` starts it or ends it with TF_ERROR after
+        ``tf_timeout``). PlanError at once for a plan that cannot be followed in any frame,
+        and TF_ERROR without tf2_msgs."""
+        self._pending = None
+        frame = self.values["frame_id"]
+        if not plan.frame_id.lstrip("/") or _same_frame(plan.frame_id, frame):
+            self._framed = None
+            return self._start_plan(plan, source)
+        check_plan(plan, frame_id=plan.frame_id)
+        if self._tf is None:
+            raise PlanError(f"the plan is in frame '{plan.frame_id}', not '{frame}' (frame_id), "
+                            f"and {MISSING}", TF_ERROR)
+        try:
+            tf = self._tf.lookup(frame, plan.frame_id)
+        except TfLookupError as err:
+            wait = self.follow["tf_timeout"]
+            self._pending = _Pending(plan, source, self._now() + int(round(wait * 1e9)), goal)
+            self.get_logger().info(f"{source}: plan in '{plan.frame_id}': waiting up to "
+                                   f"{wait:g} s (tf_timeout) for a transform into '{frame}' "
+                                   f"({err})")
+            return None
+        return self._start_transformed(plan, tf, source)
+
+    def _start_transformed(self, plan, tf: Transform2D, source: str) -> GoalMonitor:
+        frame = self.values["frame_id"]
+        monitor = self._start_plan(transform_plan(plan, tf, frame),
+                                   f"{source} (from '{plan.frame_id}')")
+        self._framed = _Framed(plan, tf, 0, self._now())
+        self.get_logger().info(f"{source}: '{plan.frame_id}' -> '{frame}' is x {tf.x:+.3f} m, "
+                               f"y {tf.y:+.3f} m, yaw {math.degrees(tf.yaw):+.2f} deg")
+        return monitor
+
+    def _tf_tick(self) -> None:
+        """Every feedback_period: a plan waiting for its transform started, or ended with
+        TF_ERROR at its deadline; the running reference carried onto its plan again when
+        the transform has moved it by more than ``retransform_distance`` /
+        ``retransform_angle``."""
+        pending = self._pending
+        if pending is not None:
+            if pending.goal is not None and pending.goal is not self._goal:
+                self._pending = None                 # its goal has ended meanwhile
+            else:
+                self._wait_transform(pending)
+        if self._framed is not None and self._pending is None:
+            try:
+                self._follow_transform()
+            except PlanError as err:
+                self._fail(err, self._goal, "the plan carried into the frame again")
+
+    def _wait_transform(self, pending: _Pending) -> None:
+        frame = self.values["frame_id"]
+        try:
+            tf = self._tf.lookup(frame, pending.plan.frame_id)
+        except TfLookupError as err:
+            if self._now() < pending.deadline_ns:
+                return
+            self._pending = None
+            self._fail(PlanError(f"no transform from '{pending.plan.frame_id}' to '{frame}' "
+                                 f"within tf_timeout {self.follow['tf_timeout']:g} s: {err}"
+                                 f"{self._tf.refusals()}", TF_ERROR),
+                       pending.goal, pending.source)
+            return
+        self._pending = None
+        try:
+            monitor = self._start_transformed(pending.plan, tf, pending.source)
+        except PlanError as err:
+            self._fail(err, pending.goal, pending.source)
+            return
+        if pending.goal is not None:
+            pending.goal.monitor = monitor
+
+    def _fail(self, err: PlanError, goal: _Goal | None, source: str) -> None:
+        """A plan that cannot go on: its goal ended with the error's code, or (the plan
+        topic's) refused in one line; the robot stopped either way."""
+        if goal is not None and goal is self._goal:
+            self.get_logger().error(f"follow_path goal refused ({CODE_NAMES[err.code]}): {err}")
+            self._finish(Outcome(False, err.code, str(err)), stop=True)
+        else:
+            self.get_logger().error(f"plan refused ({source}): {err}")
+            self._stop_robot("the plan was refused")
+
+    def _follow_transform(self) -> None:
+        """The running reference onto its plan as the newest transform puts it (see
+        :meth:`_tf_tick`); what remains of the plan is what is measured."""
+        framed, frame = self._framed, self.values["frame_id"]
+        try:
+            tf = self._tf.lookup(frame, framed.plan.frame_id)
+        except TfLookupError:
+            return          # a link lost: the reference made with the last one goes on
+        dist, turn = correction(framed.used, tf, framed.plan.xy[framed.leg:])
+        if dist <= self.follow["retransform_distance"] and turn <= self.follow["retransform_angle"]:
+            return
+        if self.robot is None:
+            return
+        now = self._now()
+        start_ns = now + int(round(self.follow["plan_lead"] * 1e9))
+        current = self._current
+        goal = self._goal if self._goal is not None and self._goal.monitor is not None else None
+        what = (f"'{framed.plan.frame_id}' -> '{frame}' moved the remaining plan by "
+                f"{dist * 1e3:.1f} mm, {math.degrees(turn):.2f} deg")
+        if current is None or current.end <= start_ns * 1e-9:
+            # The reference has ended: the goal where the plan's end now is.
+            (end,), (end_yaw,) = tf.apply(framed.plan.xy[-1:], framed.plan.yaw[-1:])
+            here = self.robot.predicted(now)
+            framed.used, framed.leg, framed.t_ns = tf, len(framed.plan.xy) - 2, now
+            if goal is not None:
+                monitor = goal.monitor
+                monitor.goal = monitor.goal._replace(x=float(end[0]), y=float(end[1]),
+                                                     theta=float(end_yaw))
+                if monitor.at_goal(here)[0]:
+                    self.get_logger().info(f"tf: {what}: the robot is within the goal "
+                                           "tolerance of the plan's end there")
+                    return
+            if math.hypot(end[0] - here.x, end[1] - here.y) < 1e-3:
+                return      # no leg to drive: the goal check judges the heading
+            self.get_logger().info(f"tf: {what}: to the plan's end from the robot")
+            monitor = self._start_plan(Plan(frame, np.array([[here.x, here.y], end]),
+                                            np.array([here.theta, float(end_yaw)])), "tf")
+        else:
+            here = splice_state(self.robot, current, start_ns)
+            reach = self.follow["v_max"] * max((now - framed.t_ns) * 1e-9, 0.0) \
+                + self.follow["plan_start_tolerance"] + 1.0
+            moved = retransformed_plan(framed.plan, tf, framed.used, here, framed.leg, reach,
+                                       self.follow["corner_tolerance"])
+            if moved is None:
+                return      # turning, or at a vertex: on a later tick
+            self.get_logger().info(f"tf: {what}: carried onto it again from the reference "
+                                   f"on leg {moved.leg}")
+            monitor = self._start_plan(Plan(frame, moved.xy, moved.yaw), "tf")
+            framed.used, framed.leg, framed.t_ns = tf, moved.leg, now
+        if goal is not None and goal is self._goal:
+            goal.monitor = monitor.carry_on(goal.monitor)
+
     def _schedule(self, msg: bytes, due_ns: int) -> None:
         """Publish ``msg`` (a Path's bytes) at ``due_ns`` on the node clock (at once if that
         has passed)."""
@@ -325,6 +507,7 @@ class ReferenceNode(Node):
         """A reference at rest where the robot is: the controller commands zero at once."""
         self._unschedule()
         self._current = None
+        self._framed = self._pending = None
         now = self._now()
         frame = self.values["frame_id"]
         if self.robot is None:
@@ -364,7 +547,7 @@ class ReferenceNode(Node):
         self._goal = goal
         try:
             plan = adapters.plan_from_msg(handle.request.path)
-            goal.monitor = self._start_plan(plan, "follow_path")
+            goal.monitor = self._start_any(plan, "follow_path", goal)
         except (PlanError, adapters.BadMessage) as err:
             code = err.code if isinstance(err, PlanError) else INVALID_PATH
             self.get_logger().error(f"follow_path goal refused ({CODE_NAMES[code]}): {err}")
@@ -399,6 +582,7 @@ class ReferenceNode(Node):
 
     def _monitor(self) -> None:
         """The running goal, every feedback_period: cancel, outcome, feedback."""
+        self._tf_tick()
         goal = self._goal
         if goal is None or goal.monitor is None:
             return

@@ -68,6 +68,14 @@ PLAN = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
 # (the costmap's speed filter, the route server) offer the same.
 SPEED_LIMIT = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
+# /tf and /tf_static as tf2_ros's TransformListener (Jazzy, transform_listener.py) subscribes
+# them: reliable, keep last 100; /tf volatile, /tf_static transient-local, so the static
+# transforms broadcast before the subscriber started (a static_transform_publisher's are
+# sent once, transient-local, depth 1) still reach it.
+TF = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                durability=DurabilityPolicy.VOLATILE)
+TF_STATIC = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
 # Requests of one burst a client may send that are all answered; each held is a goal's
 # path, so the depth bounds the memory a burst can take.
 ACTION_QUEUE = 100
