@@ -166,6 +166,7 @@ class _Pending:
 
     plan: Plan
     source: str
+    since_ns: int
     deadline_ns: int
     goal: _Goal | None
 
@@ -356,7 +357,8 @@ class ReferenceNode(Node):
             tf = self._tf.lookup(frame, plan.frame_id)
         except TfLookupError as err:
             wait = self.follow["tf_timeout"]
-            self._pending = _Pending(plan, source, self._now() + int(round(wait * 1e9)), goal)
+            now = self._now()
+            self._pending = _Pending(plan, source, now, now + int(round(wait * 1e9)), goal)
             self.get_logger().info(f"{source}: plan in '{plan.frame_id}': waiting up to "
                                    f"{wait:g} s (tf_timeout) for a transform into '{frame}' "
                                    f"({err})")
@@ -394,11 +396,13 @@ class ReferenceNode(Node):
         try:
             tf = self._tf.lookup(frame, pending.plan.frame_id)
         except TfLookupError as err:
-            if self._now() < pending.deadline_ns:
+            now = self._now()
+            if now < pending.deadline_ns:
                 return
             self._pending = None
             self._fail(PlanError(f"no transform from '{pending.plan.frame_id}' to '{frame}' "
-                                 f"within tf_timeout {self.follow['tf_timeout']:g} s: {err}"
+                                 f"within tf_timeout {self.follow['tf_timeout']:g} s (waited "
+                                 f"{(now - pending.since_ns) * 1e-9:.2f} s): {err}"
                                  f"{self._tf.refusals()}", TF_ERROR),
                        pending.goal, pending.source)
             return
@@ -441,7 +445,10 @@ class ReferenceNode(Node):
         what = (f"'{framed.plan.frame_id}' -> '{frame}' moved the remaining plan by "
                 f"{dist * 1e3:.1f} mm, {math.degrees(turn):.2f} deg")
         if current is None or current.end <= start_ns * 1e-9:
-            # The reference has ended: the goal where the plan's end now is.
+            if goal is None:
+                self._framed = None      # a plan (no goal) ended: nothing left to carry
+                return
+            # The reference has ended, the goal not yet: the goal where the plan's end is.
             (end,), (end_yaw,) = tf.apply(framed.plan.xy[-1:], framed.plan.yaw[-1:])
             here = self.robot.predicted(now)
             framed.used, framed.leg, framed.t_ns = tf, len(framed.plan.xy) - 2, now
@@ -562,6 +569,7 @@ class ReferenceNode(Node):
         goal, self._goal = self._goal, None
         if goal is None:
             return
+        self._framed = None     # a goal ended: a later transform moves nothing
         if stop:
             self._stop_robot(outcome.message)
         result = self._result_type(error_code=outcome.code, error_msg=outcome.message)
