@@ -38,3 +38,7 @@ reference:
     progress_distance: 0.05    # m
     progress_angle: 0.1        # rad
     feedback_period: 0.1       # s
+    # Plans in another frame than frame_id (nav2's in map), carried into it through /tf:
+    tf_timeout: 0.3            # s   TF_ERROR when no transform comes within this
+    retransform_distance: 0.02 # m   the remaining plan carried again past this move ...
+    retransform_angle: 0.02    # rad ... or this turn of a newer transform

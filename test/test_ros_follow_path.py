@@ -269,7 +269,7 @@ def test_follow_path_succeeds_with_none_and_the_robot_at_rest_within_tolerance(r
     ("one-pose", "the plan has one pose"),
     ("nan", "pose 1 of the plan is not finite"),
     ("duplicates", "at least two distinct points, got 1"),
-    ("other-frame", "the plan is in frame 'map', not 'odom'"),
+    ("no-frame", "the plan is in frame '', not 'odom'"),
     ("far-away", "m from the robot, more than plan_start_tolerance 0.5 m"),
 ], ids=lambda v: v if isinstance(v, str) and " " not in v else None)
 def test_follow_path_refuses_a_bad_path_with_invalid_path_and_a_zero_command(rig, kind, expect):
@@ -280,7 +280,7 @@ def test_follow_path_refuses_a_bad_path_with_invalid_path_and_a_zero_command(rig
     paths = {"empty": plan_msg(np.zeros((0, 2))), "one-pose": plan_msg(here[:1]),
              "nan": plan_msg([here[0], [math.nan, 0.0], here[1]]),
              "duplicates": plan_msg([here[0], here[0], here[0]]),
-             "other-frame": plan_msg(here, frame="map"),
+             "no-frame": plan_msg(here, frame=""),
              "far-away": plan_msg(here + 5.0)}
     since = time.time_ns()
     answer = rig.result(rig.send(paths[kind]))
@@ -301,13 +301,13 @@ def test_a_bad_plan_on_the_topic_is_refused_and_the_robot_held(rig):
     rig.settle()
     log_at = len(rig.ref.log_text())
     since = time.time_ns()
-    rig.plan_pub.publish(plan_msg(rig.on_robot([[0.0, 0.0], [1.0, 0.0]]), frame="map"))
+    rig.plan_pub.publish(plan_msg(rig.on_robot([[0.0, 0.0], [1.0, 0.0]]), frame=""))
     assert rig.probe.spin_until(lambda: "plan refused" in rig.ref.log_text()[log_at:], 10.0)
     # A count of commands, not a time: a loaded machine may deliver fewer in 0.5 s.
     assert rig.probe.spin_until(lambda: len(rig.commands(since)) > 10, 10.0)
     line = next(ln for ln in rig.ref.log_text()[log_at:].splitlines() if "plan refused" in ln)
     print(line)
-    assert "the plan is in frame 'map', not 'odom'" in line
+    assert "the plan is in frame '', not 'odom'" in line
     cmds = rig.commands(since)
     assert np.all(cmds[:, 1:] == 0.0)
 

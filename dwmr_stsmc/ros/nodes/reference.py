@@ -25,12 +25,20 @@ Publishes ``reference`` transient-local (late subscribers get it). Three sources
   (``distance_to_goal``, ``speed``) every ``feedback_period``; success (``error_code``
   NONE) once the reference has ended and the robot is within ``goal_xy_tolerance`` /
   ``goal_theta_tolerance``; ``INVALID_PATH`` for an empty, one-pose, non-finite or
-  wrong-frame path or one too long for a Path's poses, ``TF_ERROR`` without odometry,
+  frameless path or one too long for a Path's poses, ``TF_ERROR`` without odometry or
+  without a transform into ``frame_id`` within ``tf_timeout``,
   ``FAILED_TO_MAKE_PROGRESS`` when the robot has not moved for ``progress_time`` (each stops
   the robot); a cancel stops the robot; a new goal (or plan) preempts the running one, which
   is aborted, and takes over from the robot's speed. The execute callback is a coroutine
   that waits for a timer to finish its goal, so the single-threaded executor is never
   blocked.
+
+**Plans in another frame** (nav2's, in ``map``): carried into ``frame_id`` through ``/tf``
+and ``/tf_static`` when they arrive (:mod:`dwmr_stsmc.ros.nodes.tf_listener`), waiting up to
+``tf_timeout`` for a transform; the running reference carried onto the plan again when a newer
+transform moves what remains of it by more than ``retransform_distance`` /
+``retransform_angle``, from the reference's own pose and speed
+(:mod:`dwmr_stsmc.ros.nodes.plan_frames`). Without tf2_msgs only plans in ``frame_id``.
 
 **Stopping the robot** is a reference at rest where it is (one pose, stamped now): the
 controller's goal check then commands zero at once (``GOAL_REACHED``), as nav2's controller
