@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -179,11 +179,10 @@ class FrameBuffer:
 
 
 def transform_plan(plan, tf: Transform2D, frame_id: str):
-    """``plan`` (a follow_logic ``Plan``) carried by ``tf`` into ``frame_id``."""
-    from dwmr_stsmc.ros.nodes.follow_logic import Plan
-
+    """``plan`` (a follow_logic ``Plan``: frame_id, xy, yaw) carried by ``tf`` into
+    ``frame_id``."""
     xy, yaw = tf.apply(plan.xy, plan.yaw)
-    return Plan(frame_id, xy, yaw)
+    return replace(plan, frame_id=frame_id, xy=xy, yaw=yaw)
 
 
 def correction(used: Transform2D, now: Transform2D, xy) -> tuple[float, float]:
