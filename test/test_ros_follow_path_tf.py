@@ -310,3 +310,39 @@ def test_without_tf2_msgs_a_plan_in_another_frame_is_tf_error_in_one_line(monkey
     assert "the plan is in frame 'map', not 'odom' (frame_id), and tf2_msgs is missing" \
         in str(err.value)
     assert "tf2_msgs is missing (not importable)" in out.err + out.out
+
+
+def test_transforms_are_read_from_the_cdr_as_the_message_has_them():
+    """The raw reader against rclpy's serialization: any frame ids (empty too), stamps and
+    values, several transforms a message; bytes that are no TFMessage a ValueError."""
+    from support.nav2 import require_nav2_msgs
+
+    require_nav2_msgs()
+    from geometry_msgs.msg import TransformStamped
+    from rclpy.serialization import serialize_message
+    from tf2_msgs.msg import TFMessage
+
+    from dwmr_stsmc.ros.nodes.tf_listener import transforms_from_cdr
+
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        msgs, expect = [], []
+        for _k in range(int(rng.integers(0, 5))):
+            ts = TransformStamped()
+            ts.header.frame_id = "m" * int(rng.integers(0, 10))
+            ts.child_frame_id = "c/" * int(rng.integers(0, 6))
+            ts.header.stamp.sec = int(rng.integers(-5, 2 ** 31 - 1))
+            ts.header.stamp.nanosec = int(rng.integers(0, 10 ** 9))
+            v = [float(x) for x in rng.normal(0.0, 100.0, 7)]
+            t, r = ts.transform.translation, ts.transform.rotation
+            t.x, t.y, t.z, r.x, r.y, r.z, r.w = v
+            msgs.append(ts)
+            expect.append((ts.header.frame_id, ts.child_frame_id,
+                           ts.header.stamp.sec * 10 ** 9 + ts.header.stamp.nanosec, tuple(v)))
+        assert transforms_from_cdr(serialize_message(TFMessage(transforms=msgs)),
+                                   TFMessage) == expect
+    good = serialize_message(TFMessage(transforms=[TransformStamped()]))
+    for bad in (b"", good[:4], good[:-3], b"\x00\x01\x00\x00\xff\xff\xff\x7f"):
+        with pytest.raises(ValueError, match="not a tf2_msgs/TFMessage"):
+            transforms_from_cdr(bad, TFMessage)
+
