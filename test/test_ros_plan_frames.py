@@ -233,3 +233,47 @@ def test_the_correction_waits_while_turning_in_place_or_close_to_a_vertex():
     past = RobotState(0, 6.0, 0.5, math.pi / 2, 0.5, 0.0)
     moved = retransformed_plan(plan, now, used, past, 0, 10.0, 0.1)
     assert moved is not None and moved.leg == 1
+
+
+def _dense_line():
+    x = np.arange(0.0, 8.0001, 0.05)                      # a grid planner's: every 5 cm
+    return np.column_stack((x, np.zeros_like(x)))
+
+
+def _dense_arc():
+    a = np.arange(0.0, 1.5, 0.05 / 3.0)                    # radius 3 m, every 5 cm
+    return np.column_stack((3.0 * np.sin(a), 3.0 - 3.0 * np.cos(a)))
+
+
+@pytest.mark.parametrize("shape", ["dense-line", "dense-arc"])
+def test_a_dense_plan_moved_is_joined_well_ahead_without_a_jump(shape):
+    """A planner's plan with a vertex every 5 cm, moved 5 cm sideways mid-run: joined at a
+    vertex far enough ahead that the reference's heading steps by at most MAX_JOIN_TURN
+    (along a straight run) or not at all (a curve: the lead-in along its heading kept)."""
+    used = MAP_ODOM.inverse()
+    odom_pts = _dense_line() if shape == "dense-line" else _dense_arc()
+    plan = Plan("map", MAP_ODOM.apply(odom_pts), np.zeros(len(odom_pts)))
+    traj = _running(plan, used)
+    t_c = 0.5 * (traj.start + traj.end)
+    ref = traj.sample(t_c)
+    assert abs(ref.v) > 0.3
+    now = Transform2D(0.0, 0.05, 0.0).compose(used)
+    here = RobotState(int(t_c * 1e9), ref.x, ref.y, ref.theta, ref.v, ref.w)
+    moved = retransformed_plan(plan, now, used, here, 0, 100.0, LIMITS["corner_tolerance"])
+    assert moved is not None
+    new, _ = timed_plan(Plan("odom", moved.xy, moved.yaw), here, LIMITS, frame_id="odom",
+                        now_ns=here.t_ns, start_ns=here.t_ns, current=traj)
+    a, b = traj.sample(t_c + 1e-6), new.sample(new.start + 1e-6)
+    rows = sample_many(new, np.arange(new.start + 1e-6, new.end, 0.01))
+    step = np.hypot(np.diff(rows[:, 1]), np.diff(rows[:, 2]))
+    print(f"{shape}: joined {math.hypot(*(moved.xy[2] - moved.xy[0])):.2f} m ahead; heading "
+          f"step {abs(a.theta - b.theta):.4f} rad, speed {a.v:.3f} -> {b.v:.3f} m/s; "
+          f"largest step {step.max() * 1e3:.2f} mm per 10 ms; |w| max "
+          f"{np.abs(rows[:, 5]).max():.3f} rad/s")
+    assert math.hypot(a.x - b.x, a.y - b.y) < 1e-6 and abs(a.v - b.v) < 1e-6
+    assert abs(math.remainder(a.theta - b.theta, 2 * math.pi)) <= MAX_JOIN_TURN
+    assert step.max() <= LIMITS["v_max"] * 0.01 * 1.01
+    assert np.abs(rows[:, 5]).max() <= LIMITS["w_max"] * 1.005
+    end = new.sample(new.end)
+    goal = now.apply(plan.xy[-1:])[0]
+    assert math.hypot(end.x - goal[0], end.y - goal[1]) < 1e-6

@@ -62,6 +62,8 @@ LEAD_IN_MIN = 0.05       # m
 LEAD_IN_SHARE = 0.4      # of the way to the next vertex, at most
 CLEAR_OF_VERTEX = 0.3    # m: the moved plan is joined at a vertex at least this far ahead
 MAX_JOIN_TURN = 0.05     # rad: the largest step of the reference's heading a correction makes
+ALIGN_TURN = 0.5         # rad: a lead-in turning more than this onto the plan waits for later
+JOIN_REACH = 10.0        # m: the farthest vertex the moved plan is joined at
 MOVING = 1e-3            # m/s, rad/s: below this the reference is at rest
 
 
@@ -222,6 +224,26 @@ def plan_progress(xy, point, direction, first_leg: int, reach: float) -> tuple[i
     return best
 
 
+def _join(ahead: np.ndarray, start: np.ndarray, tolerance: float) -> int | None:
+    """The vertex of ``ahead`` the moved plan is joined at: the farthest (up to
+    :data:`JOIN_REACH`) whose leg from ``start`` passes within ``tolerance / 2`` of every
+    vertex before it, so a dense plan (a grid planner's, a vertex every few cm) is joined
+    well ahead; at least :data:`CLEAR_OF_VERTEX` away. None when no vertex is that far."""
+    gaps = np.hypot(*(ahead - start).T)
+    best = None
+    for j in range(len(ahead)):
+        if gaps[j] < CLEAR_OF_VERTEX:
+            continue
+        if best is not None and gaps[j] > JOIN_REACH:
+            break
+        u = (ahead[j] - start) / gaps[j]
+        if j and np.any(np.abs((ahead[:j] - start) @ np.array([-u[1], u[0]]))
+                        > 0.5 * tolerance):
+            break
+        best = j
+    return best
+
+
 @dataclass(frozen=True)
 class Retransform:
     """What :func:`retransformed_plan` made: the polyline ``xy``/``yaw`` in the controller's
@@ -239,14 +261,13 @@ def retransformed_plan(plan, now: Transform2D, used: Transform2D, here, first_le
     (in its own frame) as ``now`` puts it, or None while that has to wait.
 
     From ``here`` straight on along the reference's heading (a lead-in of
-    :data:`LEAD_IN_TIME` at its speed), then to the first vertex of the moved plan ahead
-    that is at least :data:`CLEAR_OF_VERTEX` away, and on along the plan. The vertices
-    skipped must lie within ``tolerance / 2`` (the corner tolerance's simplification) of
-    that leg, and the leg must point within :data:`MAX_JOIN_TURN` of the heading: the
-    time-parameterisation simplifies a lead-in that close to the leg away and starts along
-    the leg, so that is the step of the reference's heading. Otherwise (a corner near, the
-    reference turning in place, the end near) it waits for a later look: past the corner,
-    or from rest once the reference has ended."""
+    :data:`LEAD_IN_TIME` at its speed), then to a vertex of the moved plan ahead
+    (:func:`_join`) and on along the plan. A lead-in within ``tolerance / 2`` (the corner
+    tolerance's simplification) of the leg to that vertex is simplified away, and the
+    reference then starts along the leg: that leg must point within :data:`MAX_JOIN_TURN`
+    of the heading, the step it makes. Otherwise (a corner near, the reference turning in
+    place, the end near) it waits for a later look: past the corner, or from rest once the
+    reference has ended."""
     moving = abs(here.v) >= MOVING
     if not moving and abs(here.w) >= MOVING:
         return None                                   # turning in place
@@ -258,27 +279,23 @@ def retransformed_plan(plan, now: Transform2D, used: Transform2D, here, first_le
     leg, _u = plan_progress(plan.xy, p_plan, d_plan if moving else (0.0, 0.0), first_leg, reach)
     ahead_xy, ahead_yaw = now.apply(plan.xy[leg + 1:], plan.yaw[leg + 1:])
     start = np.array([here.x, here.y])
-    gaps = np.hypot(*(ahead_xy - start).T)
-    j = int(np.argmax(gaps >= CLEAR_OF_VERTEX)) if np.any(gaps >= CLEAR_OF_VERTEX) else None
+    if not moving:          # from rest: the time-parameterisation turns it to the plan
+        return Retransform(np.vstack((start[None, :], ahead_xy)),
+                           np.concatenate(([here.theta], ahead_yaw)), leg)
+    j = _join(ahead_xy, start, tolerance)
     if j is None:
-        if moving:
-            return None      # the end is near: from rest once the reference has ended
-        j = len(ahead_xy) - 1
+        return None          # a corner, or the end, near: past it, or from rest at the end
     chord = ahead_xy[j] - start
-    if j > 0 and gaps[j] > 0.0:
-        u = chord / gaps[j]
-        off = np.abs((ahead_xy[:j] - start) @ np.array([-u[1], u[0]]))
-        if np.any(off > 0.5 * tolerance):
-            return None      # a corner among the skipped vertices: after it
-    if moving and abs(math.remainder(math.atan2(chord[1], chord[0])
-                                     - math.atan2(heading[1], heading[0]), 2 * math.pi)) \
-            > MAX_JOIN_TURN:
+    gap = float(np.hypot(*chord))
+    lead = min(max(abs(here.v) * LEAD_IN_TIME, LEAD_IN_MIN), LEAD_IN_SHARE * gap)
+    turn = abs(math.remainder(math.atan2(chord[1], chord[0])
+                              - math.atan2(heading[1], heading[0]), 2 * math.pi))
+    # The lead-in kept (off the leg by more than the simplification's tolerance): the
+    # reference starts along its own heading and turns in a blend; dropped: it starts along
+    # the leg, a step of `turn`.
+    kept = lead * math.sin(turn) > 0.5 * tolerance
+    if turn > (ALIGN_TURN if kept else MAX_JOIN_TURN):
         return None
-    xy, yaw = [start[None, :]], [np.array([here.theta])]
-    if moving:
-        lead = min(max(abs(here.v) * LEAD_IN_TIME, LEAD_IN_MIN), LEAD_IN_SHARE * gaps[j])
-        xy.append((start + lead * heading)[None, :])
-        yaw.append(np.array([here.theta]))
-    xy.append(ahead_xy[j:])
-    yaw.append(ahead_yaw[j:])
-    return Retransform(np.vstack(xy), np.concatenate(yaw), leg)
+    return Retransform(np.vstack((start[None, :], (start + lead * heading)[None, :],
+                                  ahead_xy[j:])),
+                       np.concatenate(([here.theta, here.theta], ahead_yaw[j:])), leg)
