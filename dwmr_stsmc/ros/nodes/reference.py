@@ -391,6 +391,10 @@ class ReferenceNode(Node):
         if pending is not None:
             if pending.goal is not None and pending.goal is not self._goal:
                 self._pending = None                 # its goal has ended meanwhile
+            elif pending.goal is not None and pending.goal.handle.is_cancel_requested:
+                self._pending = None
+                self._finish(Outcome(False, NONE, "canceled by the client"), stop=True,
+                             canceled=True)
             else:
                 self._wait_transform(pending)
         if self._framed is not None and self._pending is None:
@@ -460,14 +464,13 @@ class ReferenceNode(Node):
             (end,), (end_yaw,) = tf.apply(framed.plan.xy[-1:], framed.plan.yaw[-1:])
             here = self.robot.predicted(now)
             framed.used, framed.leg, framed.t_ns = tf, len(framed.plan.xy) - 2, now
-            if goal is not None:
-                monitor = goal.monitor
-                monitor.goal = monitor.goal._replace(x=float(end[0]), y=float(end[1]),
-                                                     theta=float(end_yaw))
-                if monitor.at_goal(here)[0]:
-                    self.get_logger().info(f"tf: {what}: the robot is within the goal "
-                                           "tolerance of the plan's end there")
-                    return
+            monitor = goal.monitor
+            monitor.goal = monitor.goal._replace(x=float(end[0]), y=float(end[1]),
+                                                 theta=float(end_yaw))
+            if monitor.at_goal(here)[0]:
+                self.get_logger().info(f"tf: {what}: the robot is within the goal tolerance "
+                                       "of the plan's end there")
+                return
             if math.hypot(end[0] - here.x, end[1] - here.y) < 1e-3:
                 return      # no leg to drive: the goal check judges the heading
             self.get_logger().info(f"tf: {what}: to the plan's end from the robot")
