@@ -205,10 +205,11 @@ def test_a_plan_in_map_is_followed_to_its_end_in_map_through_a_correction_withou
     ok = (dt > 1e-4) & (dt < 1.5 * PERIOD)
     dv_ref = np.abs(np.diff(refs[:, 4]))[ok]
     e = rig.errors(since)
-    print(f"map plan: reference step max {jump[ok].max() * 1e3:.2f} mm per tick, speed step "
-          f"max {dv_ref.max() * 1e3:.2f} mm/s per tick; tracking error max {e.max() * 1e3:.2f} "
-          f"mm")
-    assert jump[ok].max() <= LIMITS["v_max"] * PERIOD * 1.5
+    speed = jump[ok] / dt[ok]          # a jump between two samples is a speed beyond v_max
+    print(f"map plan: reference step max {jump[ok].max() * 1e3:.2f} mm per tick, "
+          f"{speed.max():.3f} m/s; speed step max {dv_ref.max() * 1e3:.2f} mm/s per tick; "
+          f"tracking error max {e.max() * 1e3:.2f} mm")
+    assert speed.max() <= LIMITS["v_max"] * 1.05
     assert dv_ref.max() <= LIMITS["a_max"] * PERIOD * 1.5 + 1e-3
     assert e.max() < 0.02
 
