@@ -249,17 +249,27 @@ def test_bad_transforms_are_refused_and_counted_and_do_not_move_the_robot(rig):
     assert len(lines) == 4 and all("(1 refused for this reason)" in ln for ln in lines)
     rig.probe.spin_for(0.3)
     _no_motion(rig, since)
-    # The good transform is the one in use.
+    # The good transform is the one in use; a move within retransform_distance mid-run
+    # (1 cm) is left alone.
     odom_pts = rig.on_robot([[0.0, 0.0], [1.5, 0.0]])
     map_pts = _in_map(rig, odom_pts, held)
-    answer = rig.result(rig.send(plan_msg(map_pts, frame="map")))
+    x0, y0, _ = rig.pose()
+    handle = rig.send(plan_msg(map_pts, frame="map"))
+    assert rig.probe.spin_until(lambda: math.hypot(rig.pose()[0] - x0, rig.pose()[1] - y0) > 0.4,
+                                60.0, check=rig.run.nodes.check_alive), rig.run.logs()
+    small = Transform2D(held.x + 0.01, held.y, held.yaw)
+    rig.tf_pub.publish(_tf_msg("map", "odom", small, rig.sim_ns() + 1_000_000_000))
+    answer = rig.result(handle)
     rig.settle()
     x, y, _ = rig.pose()
     dist = math.hypot(*(held.apply([[x, y]])[0] - map_pts[-1]))
+    moved = math.hypot(*(small.apply([[x, y]])[0] - map_pts[-1]))
     print(f"after the bad transforms: status {answer.status}; the robot ended "
-          f"{dist * 1e3:.2f} mm from the plan's end in map")
+          f"{dist * 1e3:.2f} mm from the plan's end in map as the good transform puts it, "
+          f"{moved * 1e3:.2f} mm as the 1 cm move (below retransform_distance) does")
     assert answer.status == GoalStatus.STATUS_SUCCEEDED, answer.result.error_msg
-    assert dist < GOAL_XY
+    assert dist < GOAL_XY and moved < GOAL_XY
+    assert "moved the remaining plan" not in rig.log_since(at)
     # A plan in the refused parent's frame: not connected, TF_ERROR, no motion.
     since = time.time_ns()
     answer = rig.result(rig.send(plan_msg(rig.on_robot([[0.0, 0.0], [1.0, 0.0]]),
