@@ -75,10 +75,12 @@ FOLLOW_PARAMETERS: dict[str, Param] = {
     "progress_angle": Param(0.1, "turning this far is progress, rad", 1e-4, 6.3),
     "feedback_period": Param(0.1, "time between FollowPath feedback messages, s", 0.01, 10.0),
 }
-FOLLOW_PARAMETERS.update(TF_PARAMETERS)    # plans in another frame (plan_frames)
 
 
 REST_V, REST_W = 0.02, 0.05   # m/s, rad/s: FollowPath succeeds with the robot about at rest
+
+# Plans in another frame than frame_id (plan_frames): the same node, the same table.
+FOLLOW_PARAMETERS.update(TF_PARAMETERS)
 
 
 class PlanError(DwmrError, ValueError):

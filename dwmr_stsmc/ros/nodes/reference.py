@@ -402,6 +402,9 @@ class ReferenceNode(Node):
                 self._follow_transform()
             except PlanError as err:
                 self._fail(err, self._goal, "the plan carried into the frame again")
+            except Exception as err:  # noqa: BLE001 - a timer's exception would end the node
+                self._fail(PlanError(f"carrying the plan into the frame again failed: {err}",
+                                     UNKNOWN), self._goal, "the plan carried into the frame again")
 
     def _wait_transform(self, pending: _Pending) -> None:
         frame = self.values["frame_id"]
