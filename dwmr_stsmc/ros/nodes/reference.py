@@ -396,13 +396,18 @@ class ReferenceNode(Node):
                 self._finish(Outcome(False, NONE, "canceled by the client"), stop=True,
                              canceled=True)
             else:
-                self._wait_transform(pending)
+                try:
+                    self._wait_transform(pending)
+                except Exception as err:  # noqa: BLE001 - a timer's exception ends the node
+                    self._pending = None
+                    self._fail(PlanError(f"starting the plan failed: {err}", UNKNOWN),
+                               pending.goal, pending.source)
         if self._framed is not None and self._pending is None:
             try:
                 self._follow_transform()
             except PlanError as err:
                 self._fail(err, self._goal, "the plan carried into the frame again")
-            except Exception as err:  # noqa: BLE001 - a timer's exception would end the node
+            except Exception as err:  # noqa: BLE001 - a timer's exception ends the node
                 self._fail(PlanError(f"carrying the plan into the frame again failed: {err}",
                                      UNKNOWN), self._goal, "the plan carried into the frame again")
 

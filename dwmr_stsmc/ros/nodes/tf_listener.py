@@ -133,6 +133,13 @@ class TfListener:
                                      raw=raw)
 
     def _on(self, msg, static: bool) -> None:
+        try:
+            self._take(msg, static)
+        except Exception as err:  # noqa: BLE001 - a subscription's exception ends the node
+            self._refuse(f"message on {'/tf_static' if static else '/tf'}",
+                         f"cannot be taken: {err}")
+
+    def _take(self, msg, static: bool) -> None:
         topic = "/tf_static" if static else "/tf"
         if self._own is None:
             items = [(ts.header.frame_id, ts.child_frame_id, ts) for ts in msg.transforms]
