@@ -9,7 +9,7 @@ with the latest transform of every link (a lookup at time zero, as nav2_util's
 
 * :class:`FrameBuffer` holds the latest transform of each frame to its parent from
   ``/tf`` and ``/tf_static`` (tf2_msgs/TFMessage) and looks a frame up in another through
-  their common ancestor (:meth:`FrameBuffer.lookup`). A transform is refused, with a reason
+  their common root (:meth:`FrameBuffer.lookup`). A transform is refused, with a reason
   and counted (:meth:`FrameBuffer.add`), for what tf2's ``BufferCore::setTransform`` refuses
   -- an empty frame id, a frame its own parent, a non-finite value, a quaternion whose norm
   squared is off 1 by :data:`QUATERNION_NORM_TOLERANCE` or more (tf2's figure) -- and for
@@ -23,10 +23,12 @@ with the latest transform of every link (a lookup at time zero, as nav2_util's
   controller's frame. :func:`correction` says how far a newer transform moves what remains
   of it there, and :func:`retransformed_plan` makes the polyline that carries the running
   reference onto the moved plan without a jump: from the reference's own pose, straight on
-  along its heading for a while (:data:`LEAD_IN_TIME`), then to the moved plan's next
-  vertex and on. The time-parameterisation then continues the running reference at its
-  speed (:func:`~dwmr_stsmc.ros.nodes.follow_logic.timed_plan`), so the pose, the speed and
-  the heading of the reference are continuous and the correction is taken up along one leg.
+  along its heading for a while (:data:`LEAD_IN_TIME`), then to a vertex of the moved plan
+  ahead and on. The time-parameterisation then continues the running reference at its
+  speed (:func:`~dwmr_stsmc.ros.nodes.follow_logic.timed_plan`), so the pose and the speed
+  of the reference are continuous and the correction is taken up along one leg; the
+  heading too where the time-parameterisation keeps the lead-in, else it steps by at most
+  :data:`MAX_JOIN_TURN`.
 """
 
 from __future__ import annotations
