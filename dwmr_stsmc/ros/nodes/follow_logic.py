@@ -3,7 +3,8 @@
 A plan (``nav_msgs/Path`` on ``plan``, or the path of a ``nav2_msgs/action/FollowPath``
 goal) carries poses whose stamps mean nothing. :func:`check_plan` refuses what cannot be
 followed -- no poses, one pose, a non-finite pose, another frame than the node's
-``frame_id``, no recent odometry; after the time-parameterisation, a plan whose timed poses
+``frame_id`` (the node carries a plan in another frame into it first,
+:mod:`.plan_frames`), no recent odometry; after the time-parameterisation, a plan whose timed poses
 would be more than a Path may carry (:data:`~dwmr_stsmc.core.timed_path.MAX_POSES`, counted
 before they are made) -- with a :class:`PlanError` whose ``code`` is FollowPath's
 result code (``INVALID_PATH``; ``TF_ERROR`` when the robot's pose is unknown, as nav2's
@@ -43,6 +44,7 @@ from dwmr_stsmc.core.timeparam import (
     time_parameterise,
 )
 from dwmr_stsmc.core.trajectories import sample_many
+from dwmr_stsmc.ros.nodes.plan_frames import TF_PARAMETERS
 
 # nav2_msgs/action/FollowPath result codes (ROS 2 Jazzy), so that this module needs no nav2_msgs.
 NONE = 0
@@ -89,6 +91,9 @@ FOLLOW_PARAMETERS: dict[str, Param] = {
 
 
 REST_V, REST_W = 0.02, 0.05   # m/s, rad/s: FollowPath succeeds with the robot about at rest
+
+# Plans in another frame than frame_id (plan_frames): the same node, the same table.
+FOLLOW_PARAMETERS.update(TF_PARAMETERS)
 
 
 class PlanError(DwmrError, ValueError):
@@ -358,3 +363,12 @@ class GoalMonitor:
                            f"{v['progress_angle']} rad in {v['progress_time']} s "
                            "(progress_time)")
         return None
+
+    def carry_on(self, before: "GoalMonitor") -> "GoalMonitor":
+        """This monitor going on with ``before``'s goal (its plan carried into the frame
+        again): the progress check keeps its mark and the hold its time, so corrections
+        reset neither."""
+        self._mark = before._mark
+        self._held_since = before._held_since
+        self._last_held_ns = max(self._last_held_ns, before._last_held_ns)
+        return self

@@ -76,6 +76,14 @@ SPEED_LIMIT = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
 # publishes a state only when the state changes, so none may be dropped: reliable here too.
 COLLISION_MONITOR_STATE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
                                      durability=DurabilityPolicy.VOLATILE)
+# /tf and /tf_static as tf2_ros's TransformListener (Jazzy, transform_listener.py) subscribes
+# them: reliable, keep last 100; /tf volatile, /tf_static transient-local, so the static
+# transforms broadcast before the subscriber started (a static_transform_publisher's are
+# sent once, transient-local, depth 1) still reach it.
+TF = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                durability=DurabilityPolicy.VOLATILE)
+TF_STATIC = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
 # Requests of one burst a client may send that are all answered; each held is a goal's
 # path, so the depth bounds the memory a burst can take.
 ACTION_QUEUE = 100
