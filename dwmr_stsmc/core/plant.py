@@ -72,6 +72,10 @@ class PowerbotParams:
                                   f"got {value!r}")
 
 
+# Footprint of the payload box, m (length x width), which both the emulated and the MuJoCo
+# plant load onto the deck (the public URDF's base is 0.90 x 0.68 m).
+PAYLOAD_FOOTPRINT = (0.90, 0.66)
+
 # Inclusive ranges of the Uncertainty fields that model effects (2) lacks (the others have
 # their own checks below); the simulator node's parameter table reads them.
 UNCERTAINTY_RANGES: dict[str, tuple[float, float]] = {
@@ -277,9 +281,10 @@ class Powerbot:
         self._next_odom = self.t + u.odom_period
         self._loops = 0
         self._t0 = self.t
-        # True model: payload as a 0.90 x 0.66 m box on the centre of mass.
+        # True model: payload as a box of PAYLOAD_FOOTPRINT on the centre of mass.
         self.true_mass = p.mass + u.payload
-        self.true_inertia = p.inertia + u.payload * (0.90 ** 2 + 0.66 ** 2) / 12.0
+        self.true_inertia = p.inertia + u.payload * (PAYLOAD_FOOTPRINT[0] ** 2
+                                                     + PAYLOAD_FOOTPRINT[1] ** 2) / 12.0
         self.true_com = p.com_offset * p.mass / self.true_mass
         self.saturated_loops = 0
         self.lag_gain = (1.0 if u.actuator_lag <= 0.0
@@ -314,9 +319,22 @@ class Powerbot:
         return out
 
     def _loop(self) -> None:
-        p, u = self.params, self.uncertainty
-        period = p.loop_period
         t = self.t
+        self.firmware_step(t)
+        self.dynamics_step(t)
+        self._loops += 1
+        self.t = self._t0 + self._loops * self.params.loop_period
+        if self.t + 1e-9 >= self._next_odom:
+            self._odom.append(self._measure())
+            self._next_odom += self.uncertainty.odom_period
+            if self._next_odom < self.t + 1e-9:  # period shorter than the loop
+                self._next_odom = self.t + self.uncertainty.odom_period
+
+    def firmware_step(self, t: float) -> None:
+        """The firmware's part of the 5 ms loop at ``t``: the command due (latency, watchdog,
+        clamp), the PD (7) on the encoders' ``(v, w)``, the inverse dynamics (5) with the
+        nominal model, the torque limit and the actuator lag; the result is :attr:`tau`."""
+        p = self.params
         while self._queue and self._queue[0][0] <= t + 1e-9:
             _, v_c, w_c, issued = self._queue.popleft()
             self.cmd = (v_c, w_c)
@@ -337,7 +355,11 @@ class Powerbot:
         g = self.lag_gain
         self.tau[0] += g * (tau_r - self.tau[0])
         self.tau[1] += g * (tau_l - self.tau[1])
-        # Disturbance psi (3): opposes motion along x, and a moment about z.
+
+    def disturbance(self, t: float) -> tuple[float, float]:
+        """The injected part of ``psi`` (3) at ``t``: the disturbance, opposing motion along
+        x, and its moment about z, plus the wheels' friction; ``(force, moment)``."""
+        p, u = self.params, self.uncertainty
         scale = (1.0 if u.disturbance_freq <= 0.0
                  else math.sin(2.0 * math.pi * u.disturbance_freq * t))
         force_d = u.disturbance_force * scale * (1.0 if self.v >= 0.0 else -1.0)
@@ -346,6 +368,14 @@ class Powerbot:
             force_f, moment_f = wheel_friction(u, 0.5 * p.track, self.v, self.w)
             force_d += force_f
             moment_d += moment_f
+        return force_d, moment_d
+
+    def dynamics_step(self, t: float) -> None:
+        """The body's part of the loop: dynamics (2) under :attr:`tau` and
+        :meth:`disturbance` over one period, then the true and the odometry's pose."""
+        p = self.params
+        period = p.loop_period
+        force_d, moment_d = self.disturbance(t)
         dv, dw = forward_dynamics(self.true_mass, self.true_inertia, self.true_com,
                                   p.wheel_radius, 0.5 * p.track, self.v, self.w,
                                   self.tau[0], self.tau[1], force_d, moment_d)
@@ -360,13 +390,6 @@ class Powerbot:
                                            self.odom_gain_w * w_mid, period)
         else:
             self.pose = self.odom_pose = unicycle_step(self.pose, v_mid, w_mid, period)
-        self._loops += 1
-        self.t = self._t0 + self._loops * period
-        if self.t + 1e-9 >= self._next_odom:
-            self._odom.append(self._measure())
-            self._next_odom += u.odom_period
-            if self._next_odom < self.t + 1e-9:  # period shorter than the loop
-                self._next_odom = self.t + u.odom_period
 
     def _measure(self) -> Odometry:
         """Odometry as the robot reports it: its own pose (:attr:`odom_pose`), noisy and
