@@ -31,6 +31,8 @@ setup(
                  "pandas", "ruff==0.17.8"],
         # dwmr study / dwmr tune: Dask clusters, Optuna, runs.parquet, pandas for runs.csv
         "study": ["dask", "distributed", "optuna>=4.0", "pyarrow", "pandas"],
+        # the Powerbot on MuJoCo's contact physics (dwmr_stsmc/plants/mujoco.py), CPU only
+        "mujoco": ["mujoco>=3.1"],
     },
     zip_safe=True,
     maintainer="dwmr_stsmc developers",

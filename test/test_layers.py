@@ -1,4 +1,4 @@
-"""Imports point down only: core <- bag <- ros <- analysis, testing <- cli; no module imports
+"""Imports point down only: core <- bag, plants <- ros <- analysis, testing <- cli; no module imports
 itself back; and no module imports a private name of a module outside its own subpackage.
 
 Read from the source with ``ast`` (imports inside functions count too), so a layer is kept
@@ -12,9 +12,10 @@ import pytest
 
 PACKAGE = Path(__file__).resolve().parent.parent / "dwmr_stsmc"
 # What each layer may import of the package (besides itself).
-ALLOWED = {"core": set(), "bag": {"core"}, "ros": {"core", "bag"},
-           "analysis": {"core", "bag", "ros"}, "testing": {"core", "bag", "ros"},
-           "cli": {"core", "bag", "ros", "analysis", "testing"}}
+ALLOWED = {"core": set(), "bag": {"core"}, "plants": {"core"}, "ros": {"core", "bag", "plants"},
+           "analysis": {"core", "bag", "plants", "ros"},
+           "testing": {"core", "bag", "plants", "ros"},
+           "cli": {"core", "bag", "plants", "ros", "analysis", "testing"}}
 
 
 def _module(path: Path) -> str:
