@@ -1,5 +1,6 @@
-"""Imports point down only: core <- bag, plants <- ros <- analysis, testing <- cli; no module imports
-itself back; and no module imports a private name of a module outside its own subpackage.
+"""Imports point down only: core <- bag, plants <- ros <- analysis, testing <- cli; no module
+imports itself back; and no module imports a private name of a module outside its own
+subpackage.
 
 Read from the source with ``ast`` (imports inside functions count too), so a layer is kept
 whatever a test happens to import.

@@ -55,22 +55,27 @@ LENGTH_FRONT, LENGTH_REAR = 0.369, 0.542
 # along x and 3 % of the inertia about z. A motor's rotor inertia is left out.
 WHEEL_MASS = 1.5
 WHEEL_WIDTH = 0.06
-# No source gives the casters. This package's choice: two passive casters on the centre
-# line, 0.1 m inside the front and the rear of the footprint, each a frictionless sphere of
-# 0.05 m radius and 0.5 kg (a swivel caster that turns and rolls freely: it carries load
-# and resists nothing along the floor) on a vertical spring of 10 kN/m, preloaded to
-# 50 N and damped at 200 N s/m. The centre of mass over the axle (com_offset 0) puts the
-# weight on the drive wheels, and the springs keep the casters' share at the preload: a
-# rigid chassis on four contacts would spread the weight by the contacts' softness (about
-# 70 % on the casters), leaving the tyres little traction.
+# No source gives the casters or a suspension. This package's choice: two passive casters
+# on the centre line, 0.1 m inside the front and the rear of the footprint, rigid on the
+# chassis, each a frictionless sphere of 0.05 m radius (a swivel caster that turns and
+# rolls freely: it carries load and resists nothing along the floor); the drive wheels on
+# vertical springs of 10 kN/m, preloaded so that at rest they carry SPRUNG_SHARE of the
+# weight (the centre of mass over the axle, com_offset 0, puts it there) and damped at
+# 500 N s/m. With rigid casters the chassis cannot pitch on a flat floor, so the encoders
+# (which count a wheel's turn against the chassis) read the wheels' roll; the springs'
+# travel lets the wheels keep their grip where a ramp starts, when the front caster is on
+# the slope and the wheels not yet (a chassis rigid on all four would lift them off).
 CASTER_RADIUS = 0.05
 CASTER_X = (LENGTH_FRONT - 0.1, -(LENGTH_REAR - 0.1))
-CASTER_MASS = 0.5
-CASTER_STIFFNESS = 1.0e5
-CASTER_PRELOAD = 50.0
-CASTER_DAMPING = 2000.0
+SPRUNG_SHARE = 0.7
+# The tyre's contact time constant, s (MuJoCo's default 0.02 scales the contact's stiffness
+# by the light sprung wheel's mass and lets it sink 2 mm into the floor, a rolling radius
+# 0.7 % short): 5 ms, this package's choice, leaves about 0.1 mm.
+TYRE_TIMECONST = 0.005
+SUSPENSION_STIFFNESS = 1.0e4
+SUSPENSION_DAMPING = 500.0
 # Payload: a box of PAYLOAD_FOOTPRINT, 0.1 m tall (this package's choice), on the deck
-# above the centre of mass.
+# above the axle, where the emulated plant puts its mass.
 PAYLOAD_HEIGHT = 0.1
 # The physics step: 1 ms, five per velocity loop (this package's choice: contact of a
 # 120 kg body on tyres is resolved well at 1 kHz, and a loop is a whole number of steps).
@@ -192,39 +197,34 @@ def mjcf(params: PowerbotParams, world: World = World(), payload: float = 0.0) -
     # Parts besides the chassis: (mass, x, y, inertia about their own vertical axis).
     wheel_spin = 0.5 * m_wheel * r * r
     wheel_across = m_wheel * (3.0 * r * r + WHEEL_WIDTH ** 2) / 12.0
-    caster_own = 0.4 * CASTER_MASS * CASTER_RADIUS ** 2
-    parts = [(m_wheel, 0.0, -lever, wheel_across), (m_wheel, 0.0, lever, wheel_across),
-             *((CASTER_MASS, x, 0.0, caster_own) for x in CASTER_X)]
+    parts = [(m_wheel, 0.0, -lever, wheel_across), (m_wheel, 0.0, lever, wheel_across)]
     m_chassis = params.mass - sum(m for m, *_ in parts)
     if m_chassis <= 0.0:
         raise ConfigError(f"plant mass {params.mass:g} kg leaves nothing for the chassis "
-                          "beside its wheels and casters")
+                          "beside its wheels")
     d = params.com_offset
     # The chassis' centre of mass puts the whole robot's d ahead of the axle at COM_HEIGHT
-    # (wheels and casters lie near z = 0 of the frame, the axle's height, r above the floor).
+    # (the wheels lie at z = 0 of the frame, the axle's height, r above the floor).
     x_chassis = (params.mass * d - sum(m * x for m, x, *_ in parts)) / m_chassis
     z_chassis = params.mass * (COM_HEIGHT - r) / m_chassis
     izz = (params.inertia - sum(own + m * ((x - d) ** 2 + y * y) for m, x, y, own in parts)
            - m_chassis * (x_chassis - d) ** 2)
     if izz <= 0.0:
         raise ConfigError(f"plant inertia {params.inertia:g} kg m^2 is less than the wheels' "
-                          "and casters' share of it")
+                          "share of it")
     box_x = 0.5 * (LENGTH_FRONT - LENGTH_REAR)
     box_z = BASE_CLEARANCE + 0.5 * BASE_BOX[2] - r
     caster_z = CASTER_RADIUS - r
     casters = "".join(f"""
-      <body name="caster_{name}" pos="{_f(x, 0, caster_z)}">
-        <joint name="caster_{name}" type="slide" axis="0 0 1" stiffness="{CASTER_STIFFNESS!r}"
-               springref="{-CASTER_PRELOAD / CASTER_STIFFNESS!r}" damping="{CASTER_DAMPING!r}"/>
-        <inertial pos="0 0 0" mass="{CASTER_MASS!r}" diaginertia="{_f(caster_own, caster_own,
-                                                                     caster_own)}"/>
-        <geom name="caster_{name}" type="sphere" size="{CASTER_RADIUS!r}" contype="0"
-              conaffinity="0"/>
-      </body>""" for name, x in (("front", CASTER_X[0]), ("rear", CASTER_X[1])))
+      <geom name="caster_{name}" type="sphere" size="{CASTER_RADIUS!r}"
+            pos="{_f(x, 0, caster_z)}" contype="0" conaffinity="0"/>"""
+                      for name, x in (("front", CASTER_X[0]), ("rear", CASTER_X[1])))
+    # Each spring's preload: its share of the whole weight, less its wheel's own.
+    preload = (0.5 * SPRUNG_SHARE * params.mass - m_wheel) * GRAVITY
     a, b = PAYLOAD_FOOTPRINT
     h = PAYLOAD_HEIGHT
     payload_body = "" if payload <= 0.0 else f"""
-      <body name="payload" pos="{_f(d, 0, BASE_CLEARANCE + BASE_BOX[2] + 0.5 * h - r)}">
+      <body name="payload" pos="{_f(0, 0, BASE_CLEARANCE + BASE_BOX[2] + 0.5 * h - r)}">
         <inertial pos="0 0 0" mass="{payload!r}"
                   diaginertia="{_f(payload * (b * b + h * h) / 12, payload * (a * a + h * h) / 12,
                                    payload * (a * a + b * b) / 12)}"/>
@@ -262,11 +262,15 @@ def mjcf(params: PowerbotParams, world: World = World(), payload: float = 0.0) -
     for surface, mu in surfaces:
         for wheel in ("wheel_r", "wheel_l"):
             pairs.append(f'<pair geom1="{wheel}" geom2="{surface}" condim="3" '
-                         f'friction="{_f(mu, mu, 0.005, 0.0001, 0.0001)}"/>')
+                         f'friction="{_f(mu, mu, 0.005, 0.0001, 0.0001)}" '
+                         f'solref="{_f(TYRE_TIMECONST, 1)}"/>')
         for caster in ("caster_front", "caster_rear"):
             pairs.append(f'<pair geom1="{caster}" geom2="{surface}" condim="1"/>')
     wheels = "".join(f"""
       <body name="wheel_{side}" pos="{_f(0, y, 0)}">
+        <joint name="suspension_{side}" type="slide" axis="0 0 1"
+               stiffness="{SUSPENSION_STIFFNESS!r}" damping="{SUSPENSION_DAMPING!r}"
+               springref="{-preload / SUSPENSION_STIFFNESS!r}"/>
         <joint name="wheel_{side}" type="hinge" axis="0 1 0"/>
         <inertial pos="0 0 0" mass="{m_wheel!r}"
                   diaginertia="{_f(wheel_across, wheel_spin, wheel_across)}"/>
