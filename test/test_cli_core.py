@@ -57,10 +57,12 @@ def test_table_prints_the_figures_the_readme_shows():
 
 
 def test_bench_core_prints_the_keys():
-    out = run_dwmr("bench", "core", "--json", "--steps", "500", "--runs", "1")
+    out = run_dwmr("bench", "core", "--json", "--steps", "500", "--runs", "1",
+                   "--mujoco-runs", "1")
     assert out.returncode == 0, out.stderr
     figures = json.loads(out.stdout)
     assert figures["controller_step_us"] > 0 and figures["closed_loop_60s_s"] > 0
+    assert figures["mujoco_60s_s"] > 0
 
 
 def test_unknown_profile_is_a_one_line_error():
