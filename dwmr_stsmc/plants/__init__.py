@@ -13,9 +13,11 @@ imported only when their plant is built.
 
 from __future__ import annotations
 
+import math
+
 from dwmr_stsmc.core.closed_loop import ClosedLoopResult, run_closed_loop
 from dwmr_stsmc.core.errors import ConfigError
-from dwmr_stsmc.core.geometry import Pose
+from dwmr_stsmc.core.geometry import Pose, wrap_angle
 from dwmr_stsmc.core.plant import Powerbot, PowerbotParams, Uncertainty
 
 PLANTS = ("emulated", "mujoco")
@@ -44,14 +46,21 @@ def make_plant(name: str, params: PowerbotParams, uncertainty: Uncertainty, pose
 
 def run(config, plant: str = "emulated", world=None) -> ClosedLoopResult:
     """``config`` (a :class:`~dwmr_stsmc.core.run_config.RunConfig`) run on ``plant``:
-    the same trajectory, controller and start as :meth:`RunConfig.run`."""
+    the same trajectory, controller and start as :meth:`RunConfig.run`. On a plant other
+    than the emulated one the metrics gain how far the odometry ended from the truth,
+    ``odom_drift_m`` and ``odom_drift_rad`` (the errors are the truth's; the controller
+    sees only the odometry)."""
     if plant == "emulated" and world is None:
         return config.run()
     traj, ctrl, _ = config.build()
     body = make_plant(plant, config.plant, config.uncertainty, traj.sample(traj.start).pose,
                       world)
-    return run_closed_loop(traj, ctrl, body, duration=config.duration,
-                           period=config.control_period, predict=config.predict)
+    result = run_closed_loop(traj, ctrl, body, duration=config.duration,
+                             period=config.control_period, predict=config.predict)
+    result.metrics["odom_drift_m"] = math.hypot(body.pose.x - body.odom_pose.x,
+                                                body.pose.y - body.odom_pose.y)
+    result.metrics["odom_drift_rad"] = abs(wrap_angle(body.pose.theta - body.odom_pose.theta))
+    return result
 
 
 __all__ = ["PLANTS", "check_plant", "make_plant", "run"]

@@ -49,7 +49,6 @@ def _step_times_us(kind: str, steps: int) -> np.ndarray:
 
 def run_bench(args: argparse.Namespace) -> dict:
     from dwmr_stsmc.cli.bench import check_options
-
     from dwmr_stsmc.plants import run as run_on
 
     check_options(positive={"steps": args.steps, "runs": args.runs,
