@@ -92,7 +92,7 @@ def test_the_torque_limit_reduced_by_battery_sag_is_never_exceeded():
     drive(bot, 2.0, 0.0, 2.0)
     drive(bot, -2.0, 1.0, 2.0)
     assert bot.saturated_loops > 0
-    assert bot.max_applied_torque <= limit
+    assert bot.max_applied_torque <= limit * (1.0 + 1e-12)   # to MuJoCo's last bit
     assert bot.max_applied_torque == pytest.approx(limit, rel=1e-9)
 
 

@@ -79,6 +79,9 @@ SUSPENSION_DAMPING = 500.0
 PAYLOAD_HEIGHT = 0.1
 # The physics step: 1 ms, five per velocity loop (this package's choice: contact of a
 # 120 kg body on tyres is resolved well at 1 kHz, and a loop is a whole number of steps).
+# Friction cones are elliptic: MuJoCo's pyramidal ones soften the tangential contact as
+# the friction coefficient grows (on C2 the odometry drifted 5 cm at friction 0.6 and
+# 50 cm at 2.0), while a tyre that grips should not creep more on a grippier floor.
 STEPS_PER_LOOP = 5
 
 
@@ -279,7 +282,8 @@ def mjcf(params: PowerbotParams, world: World = World(), payload: float = 0.0) -
     tmax = params.torque_max
     return f"""<mujoco model="powerbot">
   <compiler angle="radian" inertiafromgeom="false"/>
-  <option timestep="{params.loop_period / STEPS_PER_LOOP!r}" gravity="{_f(0, 0, -GRAVITY)}"/>
+  <option timestep="{params.loop_period / STEPS_PER_LOOP!r}" gravity="{_f(0, 0, -GRAVITY)}"
+          cone="elliptic"/>
   <worldbody>
     {chr(10).join('    ' + g for g in geoms).strip()}
     <body name="chassis" pos="{_f(0, 0, r)}">
@@ -339,14 +343,19 @@ class MujocoPowerbot(Powerbot):
         data.time = 0.0
         mujoco.mj_forward(model, data)
         self._angles = (float(data.qpos[self._qr]), float(data.qpos[self._ql]))
+        # Views into MjData's fixed buffers, read and written every loop.
+        self._xfrc = data.xfrc_applied[self._chassis]
+        self._xpos = data.xpos[self._chassis]
+        self._xquat = data.xquat[self._chassis]
+        self._pushed = False
         self.pose = self._truth()
         self.max_applied_torque = 0.0
 
     def _truth(self) -> Pose:
-        x, y = self.data.xpos[self._chassis][:2]
-        qw, qx, qy, qz = self.data.xquat[self._chassis]
+        x, y, _ = self._xpos.tolist()
+        qw, qx, qy, qz = self._xquat.tolist()
         yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
-        return Pose(float(x), float(y), wrap_angle(yaw))
+        return Pose(x, y, wrap_angle(yaw))
 
     def dynamics_step(self, t: float) -> None:
         """One loop of MuJoCo under :attr:`tau` and the injected ``psi``; the encoders'
@@ -355,15 +364,19 @@ class MujocoPowerbot(Powerbot):
         period = p.loop_period
         data = self.data
         force_d, moment_d = self.disturbance(t)
-        th = self.pose.theta
-        data.xfrc_applied[self._chassis] = (-force_d * math.cos(th), -force_d * math.sin(th),
-                                            0.0, 0.0, 0.0, -moment_d)
-        data.ctrl[0], data.ctrl[1] = self.tau
+        if force_d or moment_d or self._pushed:
+            th = self.pose.theta
+            self._xfrc[:] = (-force_d * math.cos(th), -force_d * math.sin(th), 0.0,
+                             0.0, 0.0, -moment_d)
+            self._pushed = bool(force_d or moment_d)
+        data.ctrl[:] = self.tau
         self._mj.mj_step(self.model, data, nstep=STEPS_PER_LOOP)
-        applied = max(abs(data.actuator_force[0]), abs(data.actuator_force[1]))
+        f_r, f_l = data.actuator_force.tolist()
+        applied = max(abs(f_r), abs(f_l))
         if applied > self.max_applied_torque:
-            self.max_applied_torque = float(applied)
-        a_r, a_l = float(data.qpos[self._qr]), float(data.qpos[self._ql])
+            self.max_applied_torque = applied
+        qpos = data.qpos
+        a_r, a_l = float(qpos[self._qr]), float(qpos[self._ql])
         d_r, d_l = a_r - self._angles[0], a_l - self._angles[1]
         self._angles = (a_r, a_l)
         scale = p.wheel_radius / period
