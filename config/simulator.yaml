@@ -4,6 +4,8 @@
 simulator:
   ros__parameters:
     profile: "sip100"          # nominal | sip100 (odometry every 0.1 s) | harsh
+    plant: "emulated"          # emulated | mujoco (the extra mujoco)
+    world: ""                  # plant mujoco: a YAML file of World fields; "": flat floor
     x0: 0.0                    # start pose (C1 and C2 start at the origin, heading +x)
     y0: 0.0
     theta0: 0.0

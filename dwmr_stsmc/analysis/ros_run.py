@@ -60,6 +60,8 @@ class RunSpec:
     lockstep: bool = True
     real_time_factor: float = 0.0
     dist_stop: float = 0.0  # the controller's safety stop, off as in the offline core
+    plant: str = "emulated"  # the simulator's body (dwmr_stsmc.plants.PLANTS)
+    world: str = ""          # with plant mujoco: a world file; "": a flat floor
 
     @property
     def steps(self) -> int:
@@ -72,12 +74,24 @@ class RunSpec:
 
     @property
     def name(self) -> str:
-        return self.experiment.name
+        """The experiment's name, with the plant's when it is not the emulated one."""
+        return self.experiment.name + ("" if self.plant == "emulated" else f"_{self.plant}")
 
     def offline(self) -> RunConfig:
         """The same configuration for the offline core (a whole number of periods)."""
         exp = self.experiment
         return replace(exp, duration=self.steps * exp.control_period)
+
+    def offline_metrics(self) -> dict:
+        """The figures of :meth:`offline` run on this spec's plant and world, no ROS."""
+        from dwmr_stsmc.plants import run
+
+        world = None
+        if self.world:
+            from dwmr_stsmc.plants.mujoco import load_world
+
+            world = load_world(self.world)
+        return run(self.offline(), self.plant, world).metrics
 
 
 # --- the output folder -----------------------------------------------------------------
@@ -178,6 +192,7 @@ def run_experiment(spec: RunSpec, out_dir: str | Path, *, domain_id: int | None 
     sim_params = {
         **params["simulator"], "x0": float(start.x), "y0": float(start.y),
         "theta0": float(start.theta), "publish_clock": True, "lockstep": spec.lockstep,
+        "plant": spec.plant, "world": str(Path(spec.world).resolve()) if spec.world else "",
         "real_time_factor": float(spec.real_time_factor),
         "clock_start": (start_ns - period_ns) * 1e-9, "start_time": START_TIME,
         "stop_time": end_ns * 1e-9, "paused": True,
@@ -206,6 +221,7 @@ def run_experiment(spec: RunSpec, out_dir: str | Path, *, domain_id: int | None 
             if own_domain:
                 release_domain_id(domain)
     meta = dict(trajectory=exp.trajectory.name, controller=exp.controller, profile=exp.profile,
+                plant=spec.plant, world=spec.world,
                 predict=exp.predict, settings=exp.settings(), lockstep=spec.lockstep, wall_s=wall,
                 rtf=spec.steps * exp.control_period / wall if wall > 0 else math.nan,
                 sim_rtf=sim_rtf, lockstep_timeouts=timeouts,

@@ -36,6 +36,7 @@ from dwmr_stsmc.core.controllers import CONTROLLER_KINDS, check_k2_direction, co
 from dwmr_stsmc.core.errors import ConfigError
 from dwmr_stsmc.core.plant import PROFILES
 from dwmr_stsmc.core.run_config import RunConfig
+from dwmr_stsmc.plants import check_plant
 
 DEFAULT_TRAJECTORIES = paper.TRAJECTORIES
 DEFAULT_CONTROLLERS = paper.CONTROLLERS
@@ -51,6 +52,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "fosmc_bl)")
     parser.add_argument("--profile", default="nominal", choices=tuple(PROFILES),
                         help="uncertainty profile of the simulated Powerbot")
+    parser.add_argument("--plant", default="emulated",
+                        help="the simulator's body: emulated (the default) or mujoco")
+    parser.add_argument("--world", default="", metavar="FILE",
+                        help="with --plant mujoco: the floor, a YAML file of World fields")
     parser.add_argument("--duration", type=float, default=60.0, help="s of sim time per run")
     parser.add_argument("--out", default="out", help="output folder (default: out); a run "
                                                      "folder in it that holds a previous run "
@@ -100,6 +105,17 @@ def specs_from_args(args: argparse.Namespace) -> list[RunSpec]:
         raise ConfigError(f"--dist-stop must be >= 0, got {args.dist_stop}")
     if args.jobs is not None and args.jobs < 1:
         raise ConfigError(f"--jobs must be >= 1, got {args.jobs}")
+    plant = check_plant(args.plant)
+    if args.world:
+        if plant != "mujoco":
+            raise ConfigError("--world needs --plant mujoco")
+        from dwmr_stsmc.plants.mujoco import load_world
+
+        load_world(args.world)   # a bad file is refused here, not by a node that fails
+    if plant == "mujoco":
+        from dwmr_stsmc.plants.mujoco import check_engine
+
+        check_engine()
     specs = []
     for name, kind in itertools.product(trajectories, kinds):
         exp = RunConfig.of(name, kind, args.profile, args.duration, settings=settings)
@@ -107,7 +123,7 @@ def specs_from_args(args: argparse.Namespace) -> list[RunSpec]:
         if exp.controller != "kanayama":  # refused here, not by a node that fails to start
             check_k2_direction(exp.gains.k2, traj.direction, exp.gains.k2_sign_rule)
         specs.append(RunSpec(exp, lockstep=not args.free_run, real_time_factor=rtf,
-                             dist_stop=args.dist_stop))
+                             dist_stop=args.dist_stop, plant=plant, world=args.world))
     return specs
 
 
@@ -191,7 +207,7 @@ def _run_one(i: int, count: int, spec: RunSpec, args, log, cancel, zygote,
                          overwrite=args.overwrite, cancel=cancel, zygote=zygote,
                          slot=places.place(i, announce))
     if args.compare:
-        core = spec.offline().run().metrics
+        core = spec.offline_metrics()
         row["core"] = {k: core[k] for k in ("e_rms", "theta_rms", "e_ss", "theta_ss")}
     log(f"[{i}/{count}] {spec.name}: e_rms {row['e_rms']:.4g} m, theta_rms "
         f"{row['theta_rms']:.4g} rad, {row['wall_s']:.1f} s wall (rtf {row['rtf']:.1f}), "

@@ -184,6 +184,11 @@ def _mujoco():
     return mujoco
 
 
+def check_engine() -> None:
+    """A :class:`ConfigError` naming the extra to install when ``mujoco`` does not import."""
+    _mujoco()
+
+
 def _f(*values: float) -> str:
     return " ".join(repr(float(v)) for v in values)
 
@@ -387,4 +392,5 @@ class MujocoPowerbot(Powerbot):
         self.pose = self._truth()
 
 
-__all__ = ["MujocoPowerbot", "World", "check_world", "load_world", "max_ramp_angle", "mjcf"]
+__all__ = ["MujocoPowerbot", "World", "check_engine", "check_world", "load_world",
+           "max_ramp_angle", "mjcf"]

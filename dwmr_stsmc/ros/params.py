@@ -39,6 +39,7 @@ from dwmr_stsmc.core.errors import ConfigError
 from dwmr_stsmc.core.params import Param, coerce
 from dwmr_stsmc.core.plant import POWERBOT_PARAMETERS, PROFILES, UNCERTAINTY_PARAMETERS, Uncertainty
 from dwmr_stsmc.core.run_config import TRAJECTORY_PARAMETERS, RunConfig, TrajectorySpec
+from dwmr_stsmc.plants import PLANTS
 
 # --- controller node ------------------------------------------------------------------
 
@@ -99,6 +100,11 @@ UNCERTAINTY_FIELDS = tuple(f.name for f in fields(Uncertainty))
 SIMULATOR_NODE_PARAMETERS: dict[str, Param] = {
     "profile": Param("nominal", "uncertainty profile; its fields are the defaults of the "
                                 "uncertainty parameters", choices=tuple(PROFILES)),
+    "plant": Param("emulated", "the robot's body: emulated (dynamics (2)) or mujoco (the "
+                               "same firmware on MuJoCo's contact physics, the extra mujoco)",
+                   choices=PLANTS),
+    "world": Param("", "with plant mujoco: a YAML file of the floor's World fields "
+                       "(friction, ramp, bump, patch); empty: a flat floor"),
     "x0": Param(0.0, "initial x, m", -1e6, 1e6),
     "y0": Param(0.0, "initial y, m", -1e6, 1e6),
     "theta0": Param(0.0, "initial heading, rad", -10.0, 10.0),

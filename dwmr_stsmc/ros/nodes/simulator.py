@@ -1,12 +1,13 @@
 """The Powerbot simulator node: the core's plant behind ``cmd_vel`` -> ``odom``.
 
 Wraps :class:`dwmr_stsmc.core.plant.Powerbot` (dynamics (2), the 5 ms velocity loop
-(5)-(7), the uncertainties (3)). Subscribes ``cmd_vel`` (Twist, or TwistStamped with
-``use_stamped``); publishes ``odom`` (each odometry sample of the plant: every
-``odom_period``, 0.1 s like the Powerbot's SIP packets in the ``sip100`` and ``harsh``
-profiles), ``ground_truth`` (the true pose and twist, at every step of the simulation, so at
-least every control period), ``/tf`` odom -> base_link from the odometry when ``tf2_msgs``
-imports, and ``/diagnostics``.
+(5)-(7), the uncertainties (3)), or with ``plant: mujoco`` the same firmware on MuJoCo
+(:class:`dwmr_stsmc.plants.mujoco.MujocoPowerbot`, its floor from ``world``). Subscribes
+``cmd_vel`` (Twist, or TwistStamped with ``use_stamped``); publishes ``odom`` (each odometry
+sample of the plant: every ``odom_period``, 0.1 s like the Powerbot's SIP packets in the
+``sip100`` and ``harsh`` profiles), ``ground_truth`` (the true pose and twist, at every step
+of the simulation, so at least every control period), ``/tf`` odom -> base_link from the
+odometry when ``tf2_msgs`` imports, and ``/diagnostics``.
 
 Time. Without ``publish_clock`` the plant follows the node's clock on a 5 ms timer.
 With ``publish_clock`` the simulator owns the time and publishes ``/clock`` (run the other
@@ -47,7 +48,8 @@ from std_msgs.msg import Int64MultiArray
 
 from dwmr_stsmc.core.errors import ConfigError
 from dwmr_stsmc.core.geometry import Pose, yaw_to_quaternion
-from dwmr_stsmc.core.plant import Powerbot, PowerbotParams, Uncertainty
+from dwmr_stsmc.core.plant import PowerbotParams, Uncertainty
+from dwmr_stsmc.plants import make_plant
 from dwmr_stsmc.ros.nodes.sim_loop import SimLoop, SimTiming
 from dwmr_stsmc.ros.param_files import check_parameters
 from dwmr_stsmc.ros.params import (
@@ -81,8 +83,15 @@ class SimulatorNode(Node):
         unc = declare(self, uncertain, read_only=uncertain)
         check_parameters(self)
         self.cfg = cfg
-        plant = Powerbot(PowerbotParams(**phys), Uncertainty(**unc),
-                         pose=Pose(cfg["x0"], cfg["y0"], cfg["theta0"]))
+        world = None
+        if cfg["world"]:
+            if cfg["plant"] != "mujoco":
+                raise ConfigError("parameter world needs plant: mujoco")
+            from dwmr_stsmc.plants.mujoco import load_world
+
+            world = load_world(cfg["world"])
+        plant = make_plant(cfg["plant"], PowerbotParams(**phys), Uncertainty(**unc),
+                           Pose(cfg["x0"], cfg["y0"], cfg["theta0"]), world)
         if cfg["lockstep"] and not cfg["publish_clock"]:
             raise ConfigError("lockstep needs publish_clock: true")
         self.sim = SimLoop(plant, SimTiming(
@@ -96,7 +105,8 @@ class SimulatorNode(Node):
             paused=cfg["paused"]))
         self.plant = plant
         self.add_on_set_parameters_callback(self._on_set_parameters)
-        self.get_logger().info(f"profile {cfg['profile']}: {plant.uncertainty}")
+        self.get_logger().info(f"{cfg['plant']} plant, profile {cfg['profile']}: "
+                               f"{plant.uncertainty}")
 
         self._odom_pub = self.create_publisher(Odometry, "odom", qos.DATA,
                                               event_callbacks=qos.subscriber_log(self, "odom"))
