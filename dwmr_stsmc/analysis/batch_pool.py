@@ -111,8 +111,8 @@ def code_files() -> list[Path]:
     """The sources a run's figures depend on: every module of the core, its subpackages
     included, and the modules that turn a study's rows into runs and run them."""
     package = Path(__file__).resolve().parent.parent
-    return [*sorted((package / "core").rglob("*.py")), package / "analysis" / "batch_pool.py",
-            package / "analysis" / "study" / "spec.py"]
+    return [*sorted((package / "core").rglob("*.py")), *sorted((package / "plants").rglob("*.py")),
+            package / "analysis" / "batch_pool.py", package / "analysis" / "study" / "spec.py"]
 
 
 def code_tag() -> str:
@@ -132,12 +132,25 @@ def run_chunk_scalar(chunk: Sequence[RunConfig]) -> tuple[dict, ...]:
     return tuple(exp.run().metrics for exp in chunk)
 
 
-ENGINES: dict[str, Callable] = {"batch": run_chunk, "scalar": run_chunk_scalar}
+def run_chunk_mujoco(chunk: Sequence[RunConfig], world: tuple = ()) -> tuple[dict, ...]:
+    """The same task on the MuJoCo plant (:func:`dwmr_stsmc.plants.run`), one run at a time,
+    on the floor of the ``world`` fields (``((name, value), ...)``; a flat floor if empty)."""
+    from dwmr_stsmc.plants import run
+    from dwmr_stsmc.plants.mujoco import World
+
+    floor = World(**dict(world))
+    return tuple(run(exp, "mujoco", floor).metrics for exp in chunk)
 
 
-def engine_task(chunk: Sequence[RunConfig], engine: str = "batch") -> dict:
+ENGINES: dict[str, Callable] = {"batch": run_chunk, "scalar": run_chunk_scalar,
+                                "mujoco": run_chunk_mujoco}
+
+
+def engine_task(chunk: Sequence[RunConfig], engine: str = "batch", world: tuple = ()) -> dict:
     """One task of a backend: ``{"code": code_tag(), "metrics": (...)}`` of the chunk's runs
-    through ``engine`` (``batch`` or ``scalar``)."""
+    through ``engine`` (``batch``, ``scalar``, or ``mujoco`` on the ``world``)."""
+    if engine == "mujoco":
+        return {"code": code_tag(), "metrics": run_chunk_mujoco(chunk, world)}
     return {"code": code_tag(), "metrics": ENGINES[engine](chunk)}
 
 

@@ -12,7 +12,12 @@ from pathlib import Path
 from dwmr_stsmc.analysis.batch_pool import MAX_CHUNK
 from dwmr_stsmc.analysis.strict_json import dumps
 from dwmr_stsmc.analysis.study import run_study
-from dwmr_stsmc.analysis.study.parse import parse_variant, parse_vary, spec_from_mapping
+from dwmr_stsmc.analysis.study.parse import (
+    parse_variant,
+    parse_vary,
+    spec_from_mapping,
+    world_pairs,
+)
 from dwmr_stsmc.analysis.study.spec import ENGINES, StudySpec
 from dwmr_stsmc.cli.options import add_settings_argument, read_yaml, settings_from_args
 from dwmr_stsmc.core.errors import ConfigError
@@ -42,6 +47,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--engine", default=None, choices=ENGINES,
                         help="batch (default) or scalar (the closed loop one run at a time: "
                              "slow, the same rows)")
+    parser.add_argument("--plant", default=None,
+                        help="the robot the runs drive: emulated (default) or mujoco (one "
+                             "run a task)")
+    parser.add_argument("--world", default=None, metavar="FILE",
+                        help="with --plant mujoco: the floor, a YAML file of World fields "
+                             "(or world: in the study file)")
     parser.add_argument("--chunk", type=int, default=None,
                         help=f"runs per task (default: {MAX_CHUNK}, or half a smaller study)")
     parser.add_argument("--workers", type=int, default=None,
@@ -75,10 +86,13 @@ def spec_from_args(args: argparse.Namespace) -> tuple[StudySpec, Path]:
         changes["trajectories"] = tuple(args.trajectory)
     if args.controller:
         changes["controllers"] = tuple(parse_variant(c) for c in args.controller)
-    for name in ("runs", "duration", "seed", "profile", "engine", "chunk"):
+    for name in ("runs", "duration", "seed", "profile", "engine", "chunk", "plant"):
         value = getattr(args, name)
         if value is not None:
             changes[name] = value
+    if args.world:
+        changes["world"] = world_pairs(read_yaml(args.world, "world file"),
+                                       f"world file {args.world}")
     if args.vary:
         given = {v.name: v for v in spec.vary}
         for text in args.vary:

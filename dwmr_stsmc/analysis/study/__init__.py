@@ -49,10 +49,11 @@ from dwmr_stsmc.core.errors import ConfigError
 
 # --- chunks and their store ----------------------------------------------------------
 
-def chunk_key(chunk: Sequence, engine: str) -> str:
+def chunk_key(chunk: Sequence, engine: str, world: tuple = ()) -> str:
     """The content hash of a chunk: every field of every run (their reprs: floats to the
-    last bit), the engine and the core's code."""
-    digest = hashlib.sha256(f"{code_tag()}\0{engine}\0".encode())
+    last bit), the engine (the MuJoCo plant's world with it) and the core's code."""
+    digest = hashlib.sha256(f"{code_tag()}\0{engine}\0{world!r}\0".encode()
+                            if world else f"{code_tag()}\0{engine}\0".encode())
     for exp in chunk:
         digest.update(repr(exp).encode())
         digest.update(b"\n")
@@ -166,10 +167,14 @@ def run_study(spec: StudySpec, out: Path, *, workers: int | None = None,
         clear_results(out)
     write_spec(spec, out / "study.yaml")
     total = spec.total
-    size = spec.chunk or chunk_for(total, max_chunk)
+    # A plant beside the emulation runs one run a task: no batch engine to feed.
+    size = spec.chunk or (chunk_for(total, max_chunk) if spec.plant == "emulated" else 1)
     count = math.ceil(total / size)
     store = ChunkStore(out)
-    table = RunTable(spec, robots, metric_kinds())
+    kinds = dict(metric_kinds())
+    if spec.plant != "emulated":     # what only a plant with contact reports
+        kinds.update(odom_drift_m=float, odom_drift_rad=float)
+    table = RunTable(spec, robots, kinds)
     meter = Progress(total, 0, progress)
     handed: dict[int, tuple[int, str]] = {}     # place among those handed out -> (row, key)
     places = itertools.count()
@@ -181,7 +186,7 @@ def run_study(spec: StudySpec, out: Path, *, workers: int | None = None,
         for j in range(count):
             start = j * size
             chunk = spec.experiments(robots, start, min(start + size, total))
-            key = chunk_key(chunk, spec.engine)
+            key = chunk_key(chunk, spec.task_engine, spec.world)
             metrics = store.load(key, len(chunk))
             if metrics is not None:
                 table.put(start, metrics)
@@ -194,7 +199,7 @@ def run_study(spec: StudySpec, out: Path, *, workers: int | None = None,
     def keep(j: int, metrics) -> None:
         nonlocal computed, stored
         start, key = handed.pop(j)
-        store.save(key, spec.engine, metrics)
+        store.save(key, spec.task_engine, metrics)
         table.put(start, metrics)
         stored += 1
         computed += 1
@@ -206,7 +211,8 @@ def run_study(spec: StudySpec, out: Path, *, workers: int | None = None,
     backend_name = backend.name
     try:
         with backend:
-            backend.run_tasks(engine_task, tasks(), keep, engine=spec.engine)
+            extra = {"world": spec.world} if spec.world else {}
+            backend.run_tasks(engine_task, tasks(), keep, engine=spec.task_engine, **extra)
     except KeyboardInterrupt:
         if meter.tty and meter.lines:
             progress.write("\n")                # end the progress line being rewritten
@@ -216,13 +222,14 @@ def run_study(spec: StudySpec, out: Path, *, workers: int | None = None,
     wall = time.perf_counter() - t0
     write_runs(table, out)
     summary = summarize_study(spec, table)
-    summary.update(wall_s=wall, backend=backend_name, engine=spec.engine,
+    summary.update(wall_s=wall, backend=backend_name, engine=spec.task_engine,
+                   plant=spec.plant,
                    chunks={"total": count, "computed": computed,
                            "kept": count - computed, "runs_per_chunk": size},
                    code=code_tag())
     if plots:
         from dwmr_stsmc.analysis.study import report as study_report
-        worst = worst_histories(table)
+        worst = worst_histories(table, plant=spec.plant, world=spec.world)
         summary["plots"] = study_report.write_plots(spec, table, worst, out)
         summary["worst"] = {traj: {label: {k: v for k, v in w.items() if k != "history"}
                                    for label, w in by.items()} for traj, by in worst.items()}

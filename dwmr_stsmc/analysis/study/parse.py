@@ -149,7 +149,7 @@ def variant_from_yaml(item) -> Variant:
 
 
 STUDY_KEYS = ("trajectories", "controllers", "runs", "duration", "seed", "profile", "vary",
-              "set", "engine", "chunk", "out", "params_file")
+              "set", "engine", "chunk", "plant", "world", "out", "params_file")
 
 
 def settings_pairs(settings: Mapping[str, object], context: str = "set") -> tuple:
@@ -187,7 +187,7 @@ def spec_from_mapping(doc: Mapping, *, source: str = "study file") -> StudySpec:
             raise ConfigError(f"{source}: controllers is a list")
         kwargs["controllers"] = tuple(variant_from_yaml(c) for c in items)
     for key, kind in (("runs", int), ("seed", int), ("chunk", int), ("duration", float),
-                      ("profile", str), ("engine", str)):
+                      ("profile", str), ("engine", str), ("plant", str)):
         if key in doc:
             value = doc[key]
             ok = (isinstance(value, (int, float)) and not isinstance(value, bool)
@@ -204,8 +204,23 @@ def spec_from_mapping(doc: Mapping, *, source: str = "study file") -> StudySpec:
         if not isinstance(doc["set"], Mapping):
             raise ConfigError(f"{source}: set is a mapping of NAME: VALUE")
         kwargs["settings"] = settings_pairs(doc["set"])
+    if "world" in doc:
+        kwargs["world"] = world_pairs(doc["world"], source)
     return StudySpec(**kwargs)
 
 
+def world_pairs(values, source: str = "study") -> tuple:
+    """A world's fields (a mapping, a study file's ``world:``) checked, as
+    ``((field, value), ...)`` in the order of :class:`~dwmr_stsmc.plants.mujoco.World`."""
+    from dataclasses import asdict
+
+    from dwmr_stsmc.plants.mujoco import World
+
+    if not isinstance(values, Mapping):
+        raise ConfigError(f"{source}: world is a mapping of World fields")
+    given = World.from_mapping(dict(values))
+    return tuple((k, v) for k, v in asdict(given).items() if k in values)
+
+
 __all__ = ["STUDY_KEYS", "parse_variant", "parse_vary", "settings_pairs", "spec_from_mapping",
-           "variant_from_yaml", "vary_from_yaml"]
+           "variant_from_yaml", "vary_from_yaml", "world_pairs"]

@@ -208,9 +208,9 @@ def _order(value):
     return (0, value) if isinstance(value, (int, float)) else (1, str(value))
 
 
-def worst_histories(table: RunTable) -> dict:
+def worst_histories(table: RunTable, plant: str = "emulated", world: tuple = ()) -> dict:
     """Per trajectory and controller, its worst run (largest e_rms; NaN counts as worst),
-    run again through the scalar closed loop for its e(t)."""
+    run again through the scalar closed loop on ``plant`` (on ``world``) for its e(t)."""
     spec, robots = table.spec, table.robots
     out: dict = {}
     for traj, variant, rows in table.groups():
@@ -223,13 +223,20 @@ def worst_histories(table: RunTable) -> dict:
                  "values": {spec_column(spec, k): v for k, v in robot.values.items()},
                  "seed": exp.uncertainty.seed}
         try:
-            result = exp.run()
+            result = exp.run() if plant == "emulated" else _run_on(exp, plant, world)
             entry["history"] = (result.column("t") - result.column("t")[0],
                                 np.hypot(result.column("x_e"), result.column("y_e")))
         except DwmrError as err:   # a run the scalar loop refuses (non-finite state)
             entry["note"] = str(err)
         out.setdefault(traj, {})[variant.label] = entry
     return out
+
+
+def _run_on(exp, plant: str, world: tuple):
+    from dwmr_stsmc.plants import run
+    from dwmr_stsmc.plants.mujoco import World
+
+    return run(exp, plant, World(**dict(world)))
 
 
 def spec_column(spec: StudySpec, qualified: str) -> str:

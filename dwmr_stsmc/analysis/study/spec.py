@@ -32,6 +32,7 @@ from dwmr_stsmc.core.controllers import check_k2_direction
 from dwmr_stsmc.core.errors import ConfigError, DwmrError
 from dwmr_stsmc.core.plant import PROFILES
 from dwmr_stsmc.core.run_config import Field, RunConfig, field_named
+from dwmr_stsmc.plants import check_plant
 
 ENGINES = ("batch", "scalar")
 
@@ -195,6 +196,8 @@ class StudySpec:
     settings: tuple = ()                       # fixed fields: ((qualified, value), ...)
     engine: str = "batch"
     chunk: int = 0                             # runs per task; 0: chunk_for(total)
+    plant: str = "emulated"                    # dwmr_stsmc.plants.PLANTS
+    world: tuple = ()                          # the MuJoCo plant's floor: ((field, value), ...)
     metadata: tuple = field(default=(), compare=False)   # (key, value): notes, not config
 
     def __post_init__(self) -> None:
@@ -225,6 +228,17 @@ class StudySpec:
                               f"{self.engine!r}")
         if isinstance(self.chunk, bool) or not isinstance(self.chunk, int) or self.chunk < 0:
             raise ConfigError(f"--chunk must be an integer >= 1, got {self.chunk!r}")
+        check_plant(self.plant)
+        if self.plant == "emulated" and self.world:
+            raise ConfigError("a world needs plant: mujoco")
+        if self.plant != "emulated":
+            if self.engine != "batch":
+                raise ConfigError(f"--engine {self.engine} is the emulated plant's; the "
+                                  f"{self.plant} plant runs one run at a time")
+            from dwmr_stsmc.core.plant import PowerbotParams
+            from dwmr_stsmc.plants.mujoco import World, check_world
+
+            check_world(World.from_mapping(dict(self.world)), PowerbotParams())
         names = [v.name for v in self.vary]
         if len(set(names)) != len(names):
             dup = sorted({n for n in names if names.count(n) > 1})
@@ -373,7 +387,17 @@ class StudySpec:
                "engine": self.engine}
         if self.chunk:
             out["chunk"] = self.chunk
+        if self.plant != "emulated":
+            out["plant"] = self.plant
+        if self.world:
+            out["world"] = dict(self.world)
         return out
+
+    @property
+    def task_engine(self) -> str:
+        """What runs a chunk (:data:`dwmr_stsmc.analysis.batch_pool.ENGINES`): the engine
+        on the emulated plant, else the plant's name (one run at a time)."""
+        return self.engine if self.plant == "emulated" else self.plant
 
 
 def _variant_mapping(c: Variant) -> dict:
