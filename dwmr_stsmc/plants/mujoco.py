@@ -60,11 +60,13 @@ WHEEL_WIDTH = 0.06
 # chassis, each a frictionless sphere of 0.05 m radius (a swivel caster that turns and
 # rolls freely: it carries load and resists nothing along the floor); the drive wheels on
 # vertical springs of 10 kN/m, preloaded so that at rest they carry SPRUNG_SHARE of the
-# weight (the centre of mass over the axle, com_offset 0, puts it there) and damped at
-# 500 N s/m. With rigid casters the chassis cannot pitch on a flat floor, so the encoders
-# (which count a wheel's turn against the chassis) read the wheels' roll; the springs'
-# travel lets the wheels keep their grip where a ramp starts, when the front caster is on
-# the slope and the wheels not yet (a chassis rigid on all four would lift them off).
+# weight, payload included (the centre of mass over the axle, com_offset 0, puts it there;
+# with rigid casters a spring of fixed preload would leave a payload's weight to the
+# casters and the tyres without its grip), and damped at 500 N s/m. With rigid casters the
+# chassis cannot pitch on a flat floor, so the encoders (which count a wheel's turn
+# against the chassis) read the wheels' roll; the springs' travel lets the wheels keep
+# their grip where a ramp starts, when the front caster is on the slope and the wheels not
+# yet (a chassis rigid on all four would lift them off).
 CASTER_RADIUS = 0.05
 CASTER_X = (LENGTH_FRONT - 0.1, -(LENGTH_REAR - 0.1))
 SPRUNG_SHARE = 0.7
@@ -227,8 +229,9 @@ def mjcf(params: PowerbotParams, world: World = World(), payload: float = 0.0) -
       <geom name="caster_{name}" type="sphere" size="{CASTER_RADIUS!r}"
             pos="{_f(x, 0, caster_z)}" contype="0" conaffinity="0"/>"""
                       for name, x in (("front", CASTER_X[0]), ("rear", CASTER_X[1])))
-    # Each spring's preload: its share of the whole weight, less its wheel's own.
-    preload = (0.5 * SPRUNG_SHARE * params.mass - m_wheel) * GRAVITY
+    # Each spring's preload: its share of the whole weight, payload included (the payload
+    # sits over the axle, on the wheels, as the emulation's does), less its wheel's own.
+    preload = (0.5 * SPRUNG_SHARE * (params.mass + payload) - m_wheel) * GRAVITY
     a, b = PAYLOAD_FOOTPRINT
     h = PAYLOAD_HEIGHT
     payload_body = "" if payload <= 0.0 else f"""
