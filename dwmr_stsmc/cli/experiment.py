@@ -164,7 +164,9 @@ def _table1(rows: list[dict]) -> str | None:
     for kind, tag in zip(paper.CONTROLLERS, ("BL", "ST"), strict=True):
         columns += [paper_column(kind, tag, 10, ".4g"), (f"ROS {tag}", 10, value(kind, False)),
                     (f"core {tag}", 10, value(kind, True))]
-    return format_table1("Table 1: paper (real Powerbot) / ROS run from the bag / offline core",
+    plant = rows[0].get("plant", "emulated")
+    offline = "offline core" if plant == "emulated" else f"offline, {plant} plant"
+    return format_table1(f"Table 1: paper (real Powerbot) / ROS run from the bag / {offline}",
                          columns, trajectories=trajs)
 
 
