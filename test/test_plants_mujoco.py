@@ -231,3 +231,17 @@ def test_without_mujoco_the_error_names_the_extra_and_the_emulated_plant_runs():
                          check=True, timeout=60).stdout.splitlines()
     assert out[0].startswith("error: ") and "'mujoco'" in out[0] and ".[mujoco]" in out[0]
     assert out[1].startswith("emulated e_rms ")
+
+
+def test_a_robot_that_cannot_climb_the_ramp_stalls_and_its_run_says_so():
+    """12 degrees is within the nominal robot's torque (15.2); with 100 kg and 30 % battery
+    sag it asks 449 N of 216 N and stalls at the foot, its wheels against the slope."""
+    floor = World(ramp_angle=12.0, ramp_x=1.5, ramp_length=5.0)
+    nominal = run(RunConfig.of("line", "kanayama", duration=20.0), "mujoco", floor).metrics
+    weak = run(RunConfig.of("line", "kanayama", duration=20.0,
+                            settings={"uncertainty.payload": 100.0,
+                                      "uncertainty.torque_reduction": 0.3}),
+               "mujoco", floor).metrics
+    assert nominal["stalled_s"] < 0.5, nominal["stalled_s"]
+    assert weak["stalled_s"] > 5.0, weak["stalled_s"]
+    assert weak["e_rms"] > 5 * nominal["e_rms"]

@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from dwmr_stsmc.core.closed_loop import ClosedLoopResult, run_closed_loop
 from dwmr_stsmc.core.errors import ConfigError
 from dwmr_stsmc.core.geometry import Pose, wrap_angle
@@ -49,7 +51,8 @@ def run(config, plant: str = "emulated", world=None) -> ClosedLoopResult:
     the same trajectory, controller and start as :meth:`RunConfig.run`. On a plant other
     than the emulated one the metrics gain how far the odometry ended from the truth,
     ``odom_drift_m`` and ``odom_drift_rad`` (the errors are the truth's; the controller
-    sees only the odometry)."""
+    sees only the odometry), and ``stalled_s``: how long the robot truly moved at less than
+    a tenth of a commanded speed above 0.05 m/s (stuck on a ramp, or its wheels spinning)."""
     if plant == "emulated" and world is None:
         return config.run()
     traj, ctrl, _ = config.build()
@@ -60,7 +63,20 @@ def run(config, plant: str = "emulated", world=None) -> ClosedLoopResult:
     result.metrics["odom_drift_m"] = math.hypot(body.pose.x - body.odom_pose.x,
                                                 body.pose.y - body.odom_pose.y)
     result.metrics["odom_drift_rad"] = abs(wrap_angle(body.pose.theta - body.odom_pose.theta))
+    result.metrics["stalled_s"] = stalled_time(result)
     return result
 
 
-__all__ = ["PLANTS", "check_plant", "make_plant", "run"]
+def stalled_time(result: ClosedLoopResult) -> float:
+    """Seconds between control instants in which the true speed stayed below a tenth of a
+    commanded ``|v_c|`` above 0.05 m/s (the thresholds are this package's choice: a robot
+    that moves at 10 % of what it is told is not following, a command below 5 cm/s is
+    none)."""
+    t = result.column("t")
+    dt = np.diff(t)
+    speed = np.hypot(np.diff(result.column("x")), np.diff(result.column("y"))) / dt
+    asked = np.abs(result.column("v_c")[:-1])
+    return float(np.sum(dt[(asked > 0.05) & (speed < 0.1 * asked)]))
+
+
+__all__ = ["PLANTS", "check_plant", "make_plant", "run", "stalled_time"]

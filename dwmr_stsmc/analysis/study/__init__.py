@@ -173,7 +173,7 @@ def run_study(spec: StudySpec, out: Path, *, workers: int | None = None,
     store = ChunkStore(out)
     kinds = dict(metric_kinds())
     if spec.plant != "emulated":     # what only a plant with contact reports
-        kinds.update(odom_drift_m=float, odom_drift_rad=float)
+        kinds.update(odom_drift_m=float, odom_drift_rad=float, stalled_s=float)
     table = RunTable(spec, robots, kinds)
     meter = Progress(total, 0, progress)
     handed: dict[int, tuple[int, str]] = {}     # place among those handed out -> (row, key)
