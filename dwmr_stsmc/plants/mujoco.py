@@ -53,6 +53,9 @@ LENGTH_FRONT, LENGTH_REAR = 0.369, 0.542
 # PowerbotParams.mass, the chassis carries the rest. Their spin inertia (m r^2 / 2 each)
 # is what the firmware's nominal model does not know: about 1.5 kg of effective mass
 # along x and 3 % of the inertia about z. A motor's rotor inertia is left out.
+# The tyre touches the floor at one point, the crown of a sphere of the wheel's radius
+# (this package's choice): a rigid cylinder's flat tread scrubs across its whole width in
+# every turn (about 10 N m against a turn at 0.3 rad/s), which a flexing tyre does not.
 WHEEL_MASS = 1.5
 WHEEL_WIDTH = 0.06
 # No source gives the casters or a suspension. This package's choice: two passive casters
@@ -267,8 +270,9 @@ def mjcf(params: PowerbotParams, world: World = World(), payload: float = 0.0) -
                      f'pos="{_f(world.patch_x, world.patch_y, 0.0005)}" contype="0" '
                      'conaffinity="0"/>')
         surfaces.append(("patch", world.patch_friction))
-    # Contacts as explicit pairs, so each surface sets the tyre's friction on it and the
-    # casters stay frictionless (condim 1); the chassis touches nothing.
+    # Contacts as explicit pairs, so each surface sets the tyre's friction on it (condim 3:
+    # sliding only, the torsional and rolling figures unused) and the casters stay
+    # frictionless (condim 1); the chassis touches nothing.
     pairs = []
     for surface, mu in surfaces:
         for wheel in ("wheel_r", "wheel_l"):
