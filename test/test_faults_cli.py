@@ -163,6 +163,9 @@ ERRORS = [
     ("table-duration-nan", ["table", "--duration", "nan"], "duration must be finite and > 0"),
     ("table-duration-inf", ["table", "--duration", "inf"], "duration must be finite and > 0"),
     ("bench-core-steps-zero", ["bench", "core", "--steps", "0"], "--steps must be"),
+    ("bench-core-mujoco-runs-zero", ["bench", "core", "--mujoco-runs", "0"],
+     "--mujoco-runs must be"),
+    ("table-plant-unknown", ["table", "--plant", "gazebo"], "unknown plant 'gazebo'"),
     ("bench-eval-hours-nan", ["bench", "eval", "--hours", "nan"], "--hours must be"),
     ("bench-ros-duration-negative", ["bench", "ros", "--duration", "-1"], "--duration must be"),
     # (a small study, so that a check that is gone fails fast instead of running one)
