@@ -90,3 +90,23 @@ def test_the_node_holds_at_the_instant_the_offline_count_says():
           f"({(held[0] * T_NS) * 1e-9:.3f} s), {len(held)} held")
     assert out["held_ticks"] > 0
     assert len(v) - out["held_ticks"] == held[0]
+
+
+def test_a_robot_closing_on_its_command_at_its_torque_limit_is_never_held():
+    """From rest, 2 s to reach the command (0.25 m/s^2): below a fifth of it for 0.4 s, which
+    alone would hold it, but its share rises all the while, so each spell starts again."""
+    v_c, w_c, v_m, w_m = _series(n=200)
+    t = np.arange(200) * T
+    v_m[:] = np.minimum(0.5, 0.25 * t)
+    out = spell_ticks(v_c, w_c, v_m, w_m, T)
+    print(f"closing on the command: {out}")
+    assert out["held_ticks"] == 0 and out["slowed_ticks"] == 0
+    assert out["hold_spell_s"] < HOLD_DETECT_TIME
+
+
+def test_a_robot_at_rest_with_a_noisy_twist_is_still_held():
+    v_c, w_c, v_m, w_m = _series()
+    rng = np.random.default_rng(0)
+    v_m[10:] = rng.uniform(-0.005, 0.005, 90)      # encoder noise about rest
+    out = spell_ticks(v_c, w_c, v_m, w_m, T)
+    assert out["held_ticks"] == 90 - DETECT

@@ -355,12 +355,16 @@ class _Group:
         e = np.hypot(err[:, :n], err[:, n:2 * n])
         rel_t = self.t - self.t[0]
         out: list = [None] * n
+        spells = spell_ticks(s.hist_c[:, :n], s.hist_c[:, n:], s.hist_twist[:, :n],
+                             s.hist_twist[:, n:], self.period)
         for i in range(n):
             figures = summarize(rel_t, np.ascontiguousarray(e[:, i]), err[:, 2 * n + i],
                                 s.hist_c[:, i], s.hist_c[:, n + i])
             figures["torque_saturated_s"] = int(s.saturated[i]) * self.lp
-            figures.update(spell_ticks(s.hist_c[:, i], s.hist_c[:, n + i],
-                                       s.hist_twist[:, i], s.hist_twist[:, n + i], self.period))
+            figures.update({"hold_spell_s": float(spells["hold_spell_s"][i]),
+                            "held_ticks": int(spells["held_ticks"][i]),
+                            "slow_spell_s": float(spells["slow_spell_s"][i]),
+                            "slowed_ticks": int(spells["slowed_ticks"][i])})
             out[self.order[i]] = figures
         return out
 

@@ -98,7 +98,9 @@ from dwmr_stsmc.core.following import (
     SLOW_FRACTION,
     SLOW_RELEASE_FRACTION,
     follows,
+    gained,
     linear_share,
+    shares,
 )
 from dwmr_stsmc.core.geometry import Pose, saturate, tracking_error, wrap_angle
 from dwmr_stsmc.core.plant import Odometry
@@ -172,6 +174,8 @@ class ControlLoop:
         self.held = False
         self._unfollowed_ns: int | None = None   # first tick of this spell of not following
         self._spell_integrals = (0.0, 0.0)      # the integral terms then
+        self._hold_start = (0.0, 0.0)           # the shares of the command followed then
+        self._slow_start = (0.0, 0.0)
         self.monitor_action = 0                 # the last collision monitor state's
         self._monitor_held = False              # held by the monitor's STOP
         self.slowed_share: float | None = None  # the share the robot is slowed to
@@ -520,6 +524,14 @@ class ControlLoop:
         scaling.accel_w = gains.accel_w_max
         return scaling.update(ref, target, self._scale_dt)
 
+    def _twist(self) -> tuple[float, float]:
+        return self.odom.v, self.odom.w
+
+    def _followed_shares(self) -> tuple[float, float]:
+        """The shares of the last command the newest odometry's twist follows."""
+        v, w = shares(self._last_cmd, self._twist())
+        return float(v), float(w)
+
     def _follows(self, fraction: float) -> bool | None:
         """:func:`~dwmr_stsmc.core.following.follows` for the last command and the newest
         odometry's twist."""
@@ -551,8 +563,10 @@ class ControlLoop:
                 self._unfollowed_ns = None
         elif self._follows(HOLD_FRACTION) is not False:
             self._unfollowed_ns = None
-        elif self._unfollowed_ns is None:
+        elif self._unfollowed_ns is None or gained(self._last_cmd, self._twist(),
+                                                   self._hold_start):
             self._unfollowed_ns = t_ns
+            self._hold_start = self._followed_shares()
             self._spell_integrals = (self.controller.int_v, self.controller.int_w)
         elif t_ns - self._unfollowed_ns >= round(detect * 1e9):
             self.held = True
@@ -579,8 +593,9 @@ class ControlLoop:
         elif share >= SLOW_FRACTION:
             self._slow_since, self._shares = None, []
             return
-        elif self._slow_since is None:
-            self._slow_since = t_ns
+        elif self._slow_since is None or gained(self._last_cmd, self._twist(),
+                                                self._slow_start, linear_only=True):
+            self._slow_since, self._slow_start = t_ns, self._followed_shares()
         self._shares.append(share)
         window = max(1, int(round(detect_ns / (self.config.period * 1e9))))
         del self._shares[:-window]
