@@ -814,7 +814,7 @@ def test_table_1s_runs_are_never_held(profile, controller, trajectory):
     assert max(slow) <= 0.2
 
 
-@pytest.mark.parametrize("share", [0.3, 0.5])
+@pytest.mark.parametrize("share", [0.3, 0.45])
 def test_a_slowdown_slows_the_reference_to_the_share_the_robot_follows_at(share):
     """A collision monitor's SLOWDOWN (the commands reach the plant at ``share``; its state
     carries no share): the reference slows to it, so the command stays near the reference's

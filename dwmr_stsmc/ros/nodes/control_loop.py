@@ -56,16 +56,18 @@ collision_monitor) or slow it: the commands are then not followed, and a timed r
 would run ahead while STSMC's integral terms wind up, so that on release the robot lurched
 towards a point seconds ahead or latched ``TOO_FAR``. The controller tells it from the
 odometry (:mod:`dwmr_stsmc.core.following` states the rule and its figures): the robot
-does not follow a command when, in a channel commanded at least ``HOLD_MIN_V`` (m/s) or
-``HOLD_MIN_W`` (rad/s), its measured velocity along the command is below ``HOLD_FRACTION``
-of it (fresh odometry, the previous tick's command).
+does not follow a command when no channel commanded at least ``HOLD_MIN_V`` (m/s) or
+``HOLD_MIN_W`` (rad/s) has its measured velocity along the command at ``HOLD_FRACTION`` of
+it (fresh odometry, the previous tick's command), and the share it follows has not risen by
+``HOLD_GAIN`` since it stopped following (a robot closing on its command at its torque
+limit is not held).
 After ``hold_detect_time`` of that (0: never) it is **held** (``HELD``): the target rate
 ``ds/dt`` is 0 (reached within ``accel_v_max`` and ``accel_w_max``), so the reference
 waits; the integral terms freeze (at their values when the robot stopped following); the
 law runs on against the waiting reference, so the command keeps asking the robot towards
 it (with ``ds/dt = 0`` a fixed point: the command falls as the error does). The hold ends
 at the first tick at which the robot follows the command again (at ``RELEASE_FRACTION``
-of it in every channel judged), or the command is too small to tell (the reference may
+of it in a channel judged), or the command is too small to tell (the reference may
 then move on; if the robot still does not follow, it is held again ``hold_detect_time``
 later): the rate ramps back to 1 within ``speed_limit_accel``, the
 reference resuming from the ``s`` where it waited, the delay kept. ``dist_stop`` is judged as
@@ -465,10 +467,16 @@ class ControlLoop:
             # robot follows at, make the slowed reference's own: its feed-forward then asks
             # what the robot needs, and the integral terms need not wind up the difference
             # (at b_v = 0.05 m/s^2 that took seconds, the robot behind all the while). The
-            # pose, and so the error, is the slowed reference's. The paper has no such case.
+            # pose, and so the error, is the slowed reference's. Never more than the
+            # unslowed reference's: while the rate still falls towards a small share, the
+            # robot coasting, 1/share would ask it several times that. The paper has no
+            # such case.
             share = self.slowed_share
-            law_ref = (ref if settling or share is None or share <= 0.0
-                       else ref._replace(v=ref.v / share, w=ref.w / share))
+            law_ref = ref
+            if not settling and share is not None:
+                divisor = max(share, self.scaling.rate)
+                if divisor > 0.0:
+                    law_ref = ref._replace(v=ref.v / divisor, w=ref.w / divisor)
             err, out = control_step(self.controller, law_ref, core_odom, t, dt, prev=prev,
                                     period=cfg.period, predict=cfg.predict_odometry,
                                     v_limit=v_limit, integrate=not self.held)
@@ -528,9 +536,10 @@ class ControlLoop:
         return self.odom.v, self.odom.w
 
     def _followed_shares(self) -> tuple[float, float]:
-        """The shares of the last command the newest odometry's twist follows."""
-        v, w = shares(self._last_cmd, self._twist())
-        return float(v), float(w)
+        """The linear share and the share of the last command that the newest odometry's
+        twist follows."""
+        linear, share = shares(self._last_cmd, self._twist())
+        return float(linear), float(share)
 
     def _follows(self, fraction: float) -> bool | None:
         """:func:`~dwmr_stsmc.core.following.follows` for the last command and the newest
@@ -594,7 +603,7 @@ class ControlLoop:
             self._slow_since, self._shares = None, []
             return
         elif self._slow_since is None or gained(self._last_cmd, self._twist(),
-                                                self._slow_start, linear_only=True):
+                                                self._slow_start, linear=True):
             self._slow_since, self._slow_start = t_ns, self._followed_shares()
         self._shares.append(share)
         window = max(1, int(round(detect_ns / (self.config.period * 1e9))))
