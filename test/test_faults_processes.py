@@ -69,10 +69,11 @@ def test_signal_publishes_a_zero_command_before_exit(signalled, sig):
           f"received here at most {received * 1e3:.1f} ms after; exit codes "
           f"{[r['code'] for r in runs]}")
     assert all(r["last_is_zero"] for r in runs)
-    # The controller's own time of its zero command; where this process received it also
-    # carries this process's lag on a busy machine, held to the strictest driver watchdog.
-    assert worst <= SIGNAL_BOUND_S
-    assert received < min(WATCHDOGS_S.values())
+    # The controller's own time of its zero command, against the strictest driver watchdog
+    # with room to spare. Where this process received it is printed, not held: it carries
+    # this process's lag on a busy machine (0.77 s once in CI, the controller's log
+    # saying it had published within the bound).
+    assert worst <= SIGNAL_BOUND_S < min(WATCHDOGS_S.values())
     assert all(r["code"] == 0 and f"stopped ({sig}): zero command published" in r["log"]
                for r in runs)
 

@@ -31,8 +31,12 @@ def _wait_tracking(run, watch):
 
 
 def _follow_new(run, ctrl, robot, trajectory="C1", **kwargs):
-    """Publish a new reference for the robot to follow; wait until the controller has it."""
+    """Publish a new reference for the robot to follow, starting where the robot is; wait
+    until the controller has it. (One starting elsewhere races the fake robot's jump to it:
+    under load a tick saw the new reference with the old odometry, 1.6-2.3 m away, and
+    latched TOO_FAR.)"""
     log_at = len(ctrl.log_text())
+    kwargs.setdefault("here", True)
     sent_ns = robot.replace_reference(trajectory, **kwargs)
     wait_log(run, ctrl, rf"reference: \d+ poses from {robot.start_ns * 1e-9:.3f} s", 5.0,
              since=log_at)
