@@ -100,14 +100,18 @@ def linear_share(v_cmd: float, v_measured: float) -> float | None:
     return float(shares((v_cmd, 0.0), (v_measured, 0.0))[0])
 
 
-def gained(cmd: tuple, measured: tuple, start: tuple, *, linear: bool = False):
-    """Whether the share (or with ``linear`` the linear share) of ``cmd`` followed has
-    risen by :data:`HOLD_GAIN` since a spell began (``start``: the :func:`shares` then;
+def rose(now: float, start: float) -> bool:
+    """Whether a share has risen by :data:`HOLD_GAIN` since a spell began at ``start``;
     from a share below 0, above 0: a robot coming to rest against a command that turned is
-    not closing on it). Scalars or arrays."""
+    not closing on it."""
+    return now - max(start, 0.0) >= HOLD_GAIN
+
+
+def gained(cmd: tuple, measured: tuple, start: tuple, *, linear: bool = False) -> bool:
+    """Whether the share (or with ``linear`` the linear share) of ``cmd`` followed has
+    :func:`rose` since a spell began (``start``: the :func:`shares` then)."""
     i = 0 if linear else 1
-    now = shares(cmd, measured)[i]
-    return judged(cmd)[i] & (now - np.maximum(start[i], 0.0) >= HOLD_GAIN)
+    return bool(judged(cmd)[i]) and rose(float(shares(cmd, measured)[i]), start[i])
 
 
 def spell_ticks(v_cmd, w_cmd, v_measured, w_measured, period: float,
@@ -154,7 +158,7 @@ def _walk(at, values, detect) -> tuple[int, int]:
     longest = count = 0
     since, start, last = -1, 0.0, -2
     for k, value in zip(at, values, strict=True):
-        if k != last + 1 or value - max(start, 0.0) >= HOLD_GAIN:
+        if k != last + 1 or rose(value, start):
             since, start = k, value
         last = k
         longest = max(longest, k - since)
@@ -164,4 +168,4 @@ def _walk(at, values, detect) -> tuple[int, int]:
 
 __all__ = ["HALF_TRACK", "HOLD_DETECT_TIME", "HOLD_FRACTION", "HOLD_GAIN", "HOLD_MIN_V",
            "RELEASE_FRACTION", "SLOW_FRACTION", "SLOW_RELEASE_FRACTION", "follows", "gained",
-           "judged", "linear_share", "shares", "spell_ticks"]
+           "judged", "linear_share", "rose", "shares", "spell_ticks"]

@@ -56,18 +56,17 @@ collision_monitor) or slow it: the commands are then not followed, and a timed r
 would run ahead while STSMC's integral terms wind up, so that on release the robot lurched
 towards a point seconds ahead or latched ``TOO_FAR``. The controller tells it from the
 odometry (:mod:`dwmr_stsmc.core.following` states the rule and its figures): the robot
-does not follow a command when no channel commanded at least ``HOLD_MIN_V`` (m/s) or
-``HOLD_MIN_W`` (rad/s) has its measured velocity along the command at ``HOLD_FRACTION`` of
-it (fresh odometry, the previous tick's command), and the share it follows has not risen by
-``HOLD_GAIN`` since it stopped following (a robot closing on its command at its torque
-limit is not held).
+does not follow a command when its measured wheel speeds follow less than
+``HOLD_FRACTION`` of the commanded ones (fresh odometry, the previous tick's command), and
+that share has not risen by ``HOLD_GAIN`` since it stopped following (a robot closing on
+its command at its torque limit is not held).
 After ``hold_detect_time`` of that (0: never) it is **held** (``HELD``): the target rate
 ``ds/dt`` is 0 (reached within ``accel_v_max`` and ``accel_w_max``), so the reference
 waits; the integral terms freeze (at their values when the robot stopped following); the
 law runs on against the waiting reference, so the command keeps asking the robot towards
 it (with ``ds/dt = 0`` a fixed point: the command falls as the error does). The hold ends
 at the first tick at which the robot follows the command again (at ``RELEASE_FRACTION``
-of it in a channel judged), or the command is too small to tell (the reference may
+of it), or the command is too small to tell (the reference may
 then move on; if the robot still does not follow, it is held again ``hold_detect_time``
 later): the rate ramps back to 1 within ``speed_limit_accel``, the
 reference resuming from the ``s`` where it waited, the delay kept. ``dist_stop`` is judged as
@@ -544,7 +543,7 @@ class ControlLoop:
     def _follows(self, fraction: float) -> bool | None:
         """:func:`~dwmr_stsmc.core.following.follows` for the last command and the newest
         odometry's twist."""
-        return follows(self._last_cmd, (self.odom.v, self.odom.w), fraction)
+        return follows(self._last_cmd, self._twist(), fraction)
 
     def _judge_hold(self, t_ns: int) -> None:
         """Hold or release the reference for the robot's following of the last command

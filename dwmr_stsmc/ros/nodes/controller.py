@@ -45,12 +45,15 @@ one stays. ``/diagnostics`` says the limit in force (``speed_limit_mps``), the p
 and rate of each tick.
 
 A held robot: when the robot does not follow the command for ``hold_detect_time`` (its
-measured speed below a fifth of the command: a collision monitor's stop, or no one driving
-it yet), the reference waits for it (``ds/dt`` to 0 within the rate limits), STSMC's
+wheels follow less than a fifth of the commanded wheel speeds,
+:mod:`dwmr_stsmc.core.following`: a collision monitor's stop, or no one driving it yet), or a
+``collision_monitor_state`` (nav2_msgs/CollisionMonitorState, where nav2_msgs imports)
+says STOP, the reference waits for it (``ds/dt`` to 0 within the rate limits), STSMC's
 integral terms freeze, and the command still asks it towards the waiting reference; the
-status is ``HELD`` (WARN; ``held``, ``held_ticks`` on ``/diagnostics``), and the distance
-the reference ran on meanwhile does not count towards ``dist_stop``. Once the robot follows
-again the rate ramps back to 1 and the reference resumes where it waited
+status is ``HELD`` (WARN; ``held``, ``held_ticks``, ``collision_monitor`` on
+``/diagnostics``). ``dist_stop`` is judged as ever. Once the robot follows again the rate
+ramps back to 1 and the reference resumes where it waited; a robot that follows only part
+of the command (a monitor's slowdown) is slowed to that share
 (:mod:`dwmr_stsmc.ros.nodes.control_loop`).
 """
 
