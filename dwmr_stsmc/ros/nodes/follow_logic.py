@@ -44,6 +44,7 @@ from dwmr_stsmc.core.timeparam import (
     time_parameterise,
 )
 from dwmr_stsmc.core.trajectories import sample_many
+from dwmr_stsmc.ros.nodes.control_status import frame_without_slash
 from dwmr_stsmc.ros.nodes.plan_frames import TF_PARAMETERS
 
 # nav2_msgs/action/FollowPath result codes (ROS 2 Jazzy), so that this module needs no nav2_msgs.
@@ -133,17 +134,13 @@ class Plan:
     yaw: np.ndarray
 
 
-def _frame(name: str) -> str:
-    return name[1:] if name.startswith("/") else name
-
-
 def check_plan(plan: Plan, *, frame_id: str) -> None:
     """:class:`PlanError` (INVALID_PATH) for a plan that is empty, has one pose, a non-finite
     pose or another frame than ``frame_id``."""
     n = len(plan.xy)
     if n == 0:
         raise PlanError("the plan is empty")
-    if _frame(plan.frame_id) != _frame(frame_id):
+    if frame_without_slash(plan.frame_id) != frame_without_slash(frame_id):
         raise PlanError(f"the plan is in frame '{plan.frame_id}', not '{frame_id}' (frame_id)")
     bad = ~(np.all(np.isfinite(plan.xy), axis=1) & np.isfinite(plan.yaw))
     if bad.any():

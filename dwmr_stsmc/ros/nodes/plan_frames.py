@@ -41,6 +41,7 @@ import numpy as np
 
 from dwmr_stsmc.core.geometry import Transform2D, quaternion_to_yaw
 from dwmr_stsmc.core.params import Param
+from dwmr_stsmc.ros.nodes.control_status import frame_without_slash
 
 # The reference node's parameters for plans in another frame (beside FOLLOW_PARAMETERS).
 TF_PARAMETERS: dict[str, Param] = {
@@ -73,14 +74,10 @@ class TfLookupError(LookupError):
     """No transform between two frames (unknown frame, not connected, a loop)."""
 
 
-def _strip(name: str) -> str:
-    return name[1:] if name.startswith("/") else name
-
-
 def check_transform(parent: str, child: str, values) -> str | None:
     """Why tf2 would refuse a transform ``parent -> child`` of ``values`` (x, y, z, qx, qy,
     qz, qw), or None."""
-    parent, child = _strip(parent), _strip(child)
+    parent, child = frame_without_slash(parent), frame_without_slash(child)
     if not child:
         return "no child_frame_id"
     if not parent:
@@ -123,7 +120,7 @@ class FrameBuffer:
         or None. A static transform replaces whatever its frame had; a dynamic one must be
         newer than a dynamic one held."""
         why = check_transform(parent, child, values)
-        parent, child = _strip(parent), _strip(child)
+        parent, child = frame_without_slash(parent), frame_without_slash(child)
         held = self._links.get(child)
         if why is None and held is not None:
             if held.parent != parent:
@@ -164,7 +161,7 @@ class FrameBuffer:
     def lookup(self, target: str, source: str) -> Transform2D:
         """The transform that carries points of ``source`` into ``target`` (``p_target = T
         p_source``), from the latest of every link; :class:`TfLookupError` says why not."""
-        target, source = _strip(target), _strip(source)
+        target, source = frame_without_slash(target), frame_without_slash(source)
         if target == source:
             return Transform2D(0.0, 0.0, 0.0)
         known = self.frames()
