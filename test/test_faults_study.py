@@ -8,6 +8,7 @@ Each runs the real command in a subprocess; the listeners are the test's own, on
 import http.server
 import json
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -222,19 +223,26 @@ def test_a_study_whose_rows_would_not_fit_on_disk_is_refused_with_the_estimate(t
                      duration=1.0)
     _, per_run = disk_estimate(spec)
     _, mem_per_run = memory_estimate(spec)
-    rows = free // per_run + 1
+    # Twice the rows that fit: the free space of a shared tmpfs moves while the suite runs
+    # (DDS segments come and go), and one row over what was free a moment ago once fitted
+    # by the time the study looked, and it ran.
+    rows = 2 * (free // per_run) + 1
     if rows * mem_per_run >= (available_memory() or 0):
-        where, rows = str(tmp_path), free_disk(tmp_path) // per_run + 1
+        where, rows = str(tmp_path), 2 * (free_disk(tmp_path) // per_run) + 1
     count = -(-rows // MAX_ROBOTS)
     runs = -(-rows // count)
     out = os.path.join(where, f"dwmr-study-{os.getpid()}")
-    code, err, took, peak = _measured("study", "--trajectory", "C1", *_controllers(count),
-                                      "--runs", runs, "--duration", "1", "--out", out)
+    try:
+        code, err, took, peak = _measured("study", "--trajectory", "C1", *_controllers(count),
+                                          "--runs", runs, "--duration", "1", "--out", out)
+        made = os.path.exists(out)
+    finally:
+        shutil.rmtree(out, ignore_errors=True)     # nothing left for a rerun to trip on
     print(f"\n{count * runs:,} runs into {where} ({free / 1e9:.1f} GB free): exit {code} "
           f"after {took:.2f} s, peak RSS {peak:.0f} MB: {err.strip()}")
     line = _refused(code, err, took)
     assert "would write about" in line and "free there" in line
-    assert not os.path.exists(out)
+    assert not made
     # Nothing of the study's size (tens of GB) was made: the process holds what its
     # imports and its draws take (400-560 MB seen, the study libraries loaded).
     assert peak <= 1024.0
